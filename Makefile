@@ -1,0 +1,45 @@
+# Quickstart: `make run` and `make test` work on a fresh machine (they set up first).
+SHELL := /bin/bash
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.setup-stamp
+APT_PACKAGES := libusb-1.0-0 libgl1 libegl1 libgomp1 mesa-vulkan-drivers libvulkan1
+
+.PHONY: setup apt run test bench clean-cache lint
+
+setup: $(STAMP)
+
+# Idempotent: apt packages only when one is missing; the venv only when pyproject changed.
+apt:
+	@missing=""; for p in $(APT_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing apt packages:$$missing"; \
+	  SUDO=""; [ "$$(id -u)" -ne 0 ] && SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing >/dev/null; \
+	fi
+
+$(STAMP): pyproject.toml
+	@$(MAKE) --no-print-directory apt
+	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found (Python 3.11 is required)"; exit 1; }
+	@[ -x $(BIN)/python ] || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+run: setup
+	$(BIN)/compare run --setting 40-from-env
+
+test: setup
+	$(BIN)/python -m pytest -q
+
+bench: setup
+	$(BIN)/compare bench sim --out bench/sim.json
+
+lint: setup
+	$(BIN)/ruff check sim learned classical compare tests
+
+clean-cache:
+	rm -rf "$${NAVCOMPARE_CACHE:-$$HOME/.cache/navcompare}"
