@@ -1,0 +1,158 @@
+"""The ``compare`` command line: a thin layer over importable functions.
+
+Bad input exits with status 2 and one line ``compare: error: ...`` naming the
+value and what is allowed; nothing is written before the input is validated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from sim.cache import Cache
+from sim.config import ConfigError, json_safe
+from sim.splits import SplitError, resolve_buildings
+
+
+class UsageError(Exception):
+    """Bad command-line input (exit status 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2
+        raise UsageError(message)
+
+
+def _positive(name: str, lo: int = 1, hi: int = 10**6):
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {s!r} is not an integer") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} {v} is out of range [{lo}, {hi}]")
+        return v
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="compare", description=__doc__.splitlines()[0])
+    p.add_argument("--cache-dir", type=Path, default=None,
+                   help="cache directory (default: $NAVCOMPARE_CACHE or ~/.cache/navcompare)")
+    p.add_argument("-v", "--verbose", action="store_true")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("scenes", help="pictures and statistics of generated buildings")
+    s.add_argument("--split", default="test", help="train, val, test or seeds:A-B")
+    s.add_argument("--count", type=_positive("--count", 1, 1000), default=3)
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--resolution", type=_positive("--resolution", 16, 1024), default=224,
+                   help="first-person view resolution for views.png")
+    s.add_argument("--texture-richness", type=float, default=None)
+    s.add_argument("--texture-repetition", type=float, default=None)
+
+    e = sub.add_parser("episodes", help="generate (or read from the cache) an episode set")
+    e.add_argument("--split", default="test")
+    e.add_argument("--task", default="path-following")
+    e.add_argument("--count", type=_positive("--count", 1, 10**6), default=8000)
+    e.add_argument("--buildings", type=_positive("--buildings", 1, 10**5), default=None)
+    e.add_argument("--out", type=Path, default=None, help="also write the set here (.json.gz)")
+
+    b = sub.add_parser("bench", help="speed benchmarks")
+    b.add_argument("target", choices=["sim"])
+    b.add_argument("--out", type=Path, default=None, help="write the results here (JSON)")
+    b.add_argument("--buildings", type=_positive("--buildings", 1, 100), default=3)
+    b.add_argument("--repeats", type=_positive("--repeats", 1, 1000), default=5)
+    b.add_argument("--episodes", type=_positive("--episodes", 0, 10**6), default=0,
+                   help="also time generating this many test episodes into a fresh cache")
+    return p
+
+
+def _world_config(args):
+    from dataclasses import replace
+
+    from sim.world import WorldConfig
+
+    cfg = WorldConfig()
+    changes = {}
+    if getattr(args, "texture_richness", None) is not None:
+        changes["texture_richness"] = args.texture_richness
+    if getattr(args, "texture_repetition", None) is not None:
+        changes["texture_repetition"] = args.texture_repetition
+    if changes:
+        cfg = replace(cfg, building=replace(cfg.building, **changes))
+    return cfg
+
+
+def cmd_scenes(args) -> int:
+    refs = resolve_buildings(args.split, args.count)
+    cfg = _world_config(args)
+    from .scenes import write_scenes
+
+    stats = write_scenes(refs, args.out, resolution=args.resolution, config=cfg,
+                         cache=Cache(args.cache_dir))
+    for s in stats:
+        print(f"{s['building_id']}  {s['width_m']:.1f} x {s['depth_m']:.1f} m  rooms {s['rooms']:3d}  "
+              f"doors {s['doors']:3d}  states {s['lattice_states']:6d}  free {s['free_fraction']:.2f}  "
+              f"SIFT/224 {s['mean_sift_keypoints_224']:.0f}")
+    print(f"wrote {len(stats)} building(s) to {args.out}")
+    return 0
+
+
+def cmd_episodes(args) -> int:
+    from sim.cache import atomic_write_bytes
+    from sim.episodes import TASKS, episode_set
+
+    if args.task not in TASKS:
+        raise UsageError(f"unknown task {args.task!r}; choose one of {', '.join(TASKS)}")
+    resolve_buildings(args.split, 1)  # validate before any work
+    es = episode_set(args.split, args.task, args.count, num_buildings=args.buildings,
+                     cache=Cache(args.cache_dir))
+    d = [e.start_distance for e in es.episodes]
+    print(f"{len(es)} {args.task} episodes over {es.num_buildings} buildings of {args.split}; "
+          f"start distance {min(d)}-{max(d)} actions")
+    if args.out:
+        atomic_write_bytes(args.out, es.to_bytes())
+        print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from sim.cache import atomic_write_bytes
+
+    from .bench import bench_sim
+
+    res = bench_sim(buildings=args.buildings, episodes=args.episodes, repeats=args.repeats)
+    keys = [k for k in res if k.startswith(("fps_", "raycast_fps_", "frame_over_raycast"))]
+    keys += ["building_seconds", "building_seconds_max", "bfs_seconds"]
+    keys += [k for k in ("episodes_generate_seconds", "episodes_read_seconds") if k in res]
+    w = max(len(k) for k in keys)
+    for k in keys:
+        print(f"{k:<{w}}  {res[k]:10.4g}")
+    if args.out:
+        atomic_write_bytes(args.out, (json.dumps(json_safe(res), indent=2) + "\n").encode())
+        print(f"wrote {args.out}")
+    return 0
+
+
+COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "bench": cmd_bench}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                            format="%(levelname)s %(name)s: %(message)s")
+        return COMMANDS[args.command](args)
+    except (UsageError, ConfigError, SplitError) as e:
+        print(f"compare: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

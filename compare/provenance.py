@@ -1,0 +1,46 @@
+"""What produced a result: package versions, git commit, host facts."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+import subprocess
+from pathlib import Path
+
+PACKAGES = ("navcompare", "numpy", "scipy", "open3d", "pycolmap", "opencv-python-headless",
+            "ompl", "gtsam", "torch", "gymnasium", "networkx", "pandas", "matplotlib")
+
+
+def versions() -> dict[str, str]:
+    """Installed versions of the suite's dependencies (``"missing"`` when absent)."""
+    out = {"python": platform.python_version()}
+    for p in PACKAGES:
+        try:
+            out[p] = importlib.metadata.version(p)
+        except importlib.metadata.PackageNotFoundError:
+            out[p] = "missing"
+    return out
+
+
+def git_commit() -> str:
+    """The repository's HEAD commit (``+dirty`` if the tree has changes), or ``"unknown"``."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                             text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def provenance() -> dict:
+    return {"versions": versions(), "git_commit": git_commit(), "host": platform.node(),
+            "machine": platform.machine(), "cpus": _cpus()}
+
+
+def _cpus() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1

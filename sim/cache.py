@@ -1,0 +1,108 @@
+"""On-disk cache for buildings, lattices, episodes and renders.
+
+Location: ``$NAVCOMPARE_CACHE`` if set, else the user cache dir
+(``~/.cache/navcompare`` on Linux); every entry point also takes an explicit
+``cache_dir``. Entries are keyed by a hash of the generator version and the
+resolved config. Every file carries a SHA-256 of its payload; a file whose
+hash does not match (truncated, corrupt, hand-edited) is discarded and
+rebuilt, never trusted. Writes go to a temporary file in the same directory
+and are moved into place atomically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import platformdirs
+
+log = logging.getLogger(__name__)
+
+_MAGIC = b"NAVCACHE1\n"
+ENV_VAR = "NAVCOMPARE_CACHE"
+
+
+def default_cache_dir() -> Path:
+    """``$NAVCOMPARE_CACHE`` or the platform user cache dir for ``navcompare``."""
+    env = os.environ.get(ENV_VAR)
+    return Path(env) if env else Path(platformdirs.user_cache_dir("navcompare"))
+
+
+def config_key(*parts: Any) -> str:
+    """A short stable hash of JSON-serializable parts (versions, configs, seeds)."""
+    blob = json.dumps(parts, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class Cache:
+    """A directory of checksummed blobs. ``get_or_build(name, build)`` is the main entry point."""
+
+    def __init__(self, root: str | Path | None = None, *, enabled: bool = True) -> None:
+        self.root = Path(root) if root is not None else default_cache_dir()
+        self.enabled = enabled
+
+    def path(self, name: str) -> Path:
+        return self.root / name
+
+    def write(self, name: str, payload: bytes) -> None:
+        digest = hashlib.sha256(payload).hexdigest().encode()
+        atomic_write_bytes(self.path(name), _MAGIC + digest + b"\n" + payload)
+
+    def read(self, name: str) -> bytes | None:
+        """The payload, or ``None`` if missing or corrupt (a corrupt file is deleted)."""
+        p = self.path(name)
+        try:
+            raw = p.read_bytes()
+        except FileNotFoundError:
+            return None
+        head = len(_MAGIC) + 65
+        if raw[: len(_MAGIC)] == _MAGIC and len(raw) >= head:
+            digest, payload = raw[len(_MAGIC) : head - 1], raw[head:]
+            if hashlib.sha256(payload).hexdigest().encode() == digest:
+                return payload
+        log.warning("cache file %s is corrupt or truncated; rebuilding it", p)
+        p.unlink(missing_ok=True)
+        return None
+
+    def get_or_build(
+        self,
+        name: str,
+        build: Callable[[], Any],
+        dump: Callable[[Any], bytes],
+        load: Callable[[bytes], Any],
+    ) -> Any:
+        """Load ``name`` if present and intact (and ``load`` accepts it), else build and store it."""
+        if self.enabled:
+            payload = self.read(name)
+            if payload is not None:
+                try:
+                    return load(payload)
+                except (ValueError, KeyError, OSError) as e:
+                    log.warning("cache file %s failed to load (%s); rebuilding it", self.path(name), e)
+                    self.path(name).unlink(missing_ok=True)
+        obj = build()
+        if self.enabled:
+            self.write(name, dump(obj))
+        return obj

@@ -1,0 +1,361 @@
+"""Deterministic episode sets: path following, long paths, full system, mapping,
+mapping+planning and localization pairs.
+
+Episode ``index`` of ``(split, task)`` lives in building ``index % num_buildings``
+of the split and is drawn from ``SeedSequence([task code, building seed, index])``:
+the first ``n`` episodes of a set do not depend on how many are generated.
+Sets are stored as versioned ``.json.gz`` files in the cache.
+
+Reference ("registered") images per episode, as lattice states:
+
+* ``k-from-path`` (k = 5, 10): k distinct states sampled along the optimal path;
+  ``all-from-path``: every state of the path;
+* ``N-from-env`` (default 40): random valid states (random orientation) in an
+  ``env_area_m`` square centred on the trajectory's bounding box.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from .cache import Cache, config_key
+from .config import check_pair, check_range, to_dict
+from .lattice import UNREACHABLE, Lattice
+from .splits import BuildingRef, resolve_buildings
+from .types import State
+
+log = logging.getLogger(__name__)
+
+EPISODE_VERSION = "1"
+TASKS: tuple[str, ...] = (
+    "path-following", "long", "full-system", "mapping", "mapping-planning", "localization",
+)
+_TASK_CODE = {t: i + 1 for i, t in enumerate(TASKS)}
+PATH_SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path")
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """How episodes are drawn (the paper's settings by default)."""
+
+    path_distance: tuple[int, int] = (16, 18)
+    """Start-to-goal geodesic distance (actions) for path following and full system."""
+    path_steps: int = 20
+    """Step budget for path following and full system."""
+    long_distance: tuple[int, int] = (32, 36)
+    """Start-to-goal distance for long paths."""
+    long_steps: int = 60
+    """Step budget for long paths."""
+    env_images: int = 40
+    """N of the N-from-env reference set."""
+    env_area_m: float = 8.0
+    """Side of the square around the trajectory that N-from-env images are drawn from."""
+    long_env_area_m: float = 12.0
+    """The same for long paths (their trajectories span more)."""
+    mapping_area_m: float = 32.0
+    """Side of the mapping and localization areas (clipped to the building)."""
+    mapping_planning_area_m: float = 16.0
+    """Side of the mapping+planning areas."""
+    mapping_planning_max_goal: int = 20
+    """Goals up to this many actions from the start in mapping+planning episodes."""
+    max_images: int = 80
+    """Reference images stored per mapping/localization episode (use any prefix)."""
+    localization_pairs: int = 64
+    """(theta, phi) query pairs per localization episode (half near, half far)."""
+    near_m: float = 0.8
+    """Two states are "near" if they share orientation and lie within this distance."""
+
+    def __post_init__(self) -> None:
+        o = "EpisodeConfig"
+        check_pair(o, "path_distance", self.path_distance, 1, 200)
+        check_range(o, "path_steps", self.path_steps, 1, 1000, integer=True)
+        check_pair(o, "long_distance", self.long_distance, 1, 400)
+        check_range(o, "long_steps", self.long_steps, 1, 2000, integer=True)
+        check_range(o, "env_images", self.env_images, 1, 1000, integer=True)
+        check_range(o, "env_area_m", self.env_area_m, 1.0, 100.0)
+        check_range(o, "long_env_area_m", self.long_env_area_m, 1.0, 100.0)
+        check_range(o, "mapping_area_m", self.mapping_area_m, 2.0, 200.0)
+        check_range(o, "mapping_planning_area_m", self.mapping_planning_area_m, 2.0, 200.0)
+        check_range(o, "mapping_planning_max_goal", self.mapping_planning_max_goal, 1, 200,
+                    integer=True)
+        check_range(o, "max_images", self.max_images, 1, 1000, integer=True)
+        check_range(o, "localization_pairs", self.localization_pairs, 2, 10000, integer=True)
+        check_range(o, "near_m", self.near_m, 0.0, 10.0)
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode. States are lattice ``(ix, iy, theta)``; see :mod:`sim.types`.
+
+    ``plan_actions``/``plan_states`` hold the optimal plan (given to the agent in
+    path following and long paths; hidden in full system, where it only serves
+    metrics). ``references`` maps a setting name to its registered-image states.
+    ``area`` is ``(xmin, ymin, xmax, ymax)`` metres for area tasks. ``pairs``
+    are localization queries ``(theta_state, phi_state, near)``.
+    """
+
+    episode_id: str
+    split: str
+    task: str
+    index: int
+    building_seed: int
+    start: State
+    goal: State
+    start_distance: int
+    steps: int
+    noise_seed: int
+    plan_actions: tuple[int, ...] = ()
+    plan_states: tuple[State, ...] = ()
+    references: dict[str, tuple[State, ...]] = field(default_factory=dict)
+    area: tuple[float, float, float, float] | None = None
+    pairs: tuple[tuple[State, State, bool], ...] = ()
+
+    @property
+    def plan_given(self) -> bool:
+        return self.task in ("path-following", "long")
+
+    def reference_states(self, setting: str) -> tuple[State, ...]:
+        """Registered-image states of ``setting`` (e.g. ``"10-from-path"``, ``"40-from-env"``)."""
+        if setting not in self.references:
+            raise KeyError(f"episode {self.episode_id} has no reference setting {setting!r}; "
+                           f"it has {', '.join(self.references)}")
+        return self.references[setting]
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Episode:
+        st = lambda s: tuple(int(v) for v in s)  # noqa: E731
+        return cls(
+            **{k: d[k] for k in ("episode_id", "split", "task", "index", "building_seed",
+                                 "start_distance", "steps", "noise_seed")},
+            start=st(d["start"]), goal=st(d["goal"]),
+            plan_actions=tuple(int(a) for a in d["plan_actions"]),
+            plan_states=tuple(st(s) for s in d["plan_states"]),
+            references={k: tuple(st(s) for s in v) for k, v in d["references"].items()},
+            area=None if d["area"] is None else tuple(float(v) for v in d["area"]),
+            pairs=tuple((st(a), st(b), bool(n)) for a, b, n in d["pairs"]),
+        )
+
+
+# ----------------------------------------------------------------------------- sampling
+def _states_in_box(lat: Lattice, box: tuple[float, float, float, float]) -> np.ndarray:
+    """(M, 3) valid states whose node lies in ``box`` = (xmin, ymin, xmax, ymax)."""
+    s = lat.valid_states()
+    xy = lat.node_xy(s[:, 0], s[:, 1])
+    m = (xy[:, 0] >= box[0]) & (xy[:, 0] <= box[2]) & (xy[:, 1] >= box[1]) & (xy[:, 1] <= box[3])
+    return s[m]
+
+
+def _centred_box(cx: float, cy: float, side: float) -> tuple[float, float, float, float]:
+    h = side / 2
+    return (cx - h, cy - h, cx + h, cy + h)
+
+
+def _sample_states(rng: np.random.Generator, pool: np.ndarray, n: int) -> tuple[State, ...]:
+    replace = len(pool) < n
+    idx = rng.choice(len(pool), size=n, replace=replace)
+    return tuple(tuple(int(v) for v in pool[i]) for i in idx)
+
+
+def _path_episode(lat, rng, dist_range, area_m, cfg: EpisodeConfig, with_subsets: bool):
+    valid = lat.valid_states()
+    nodes = np.unique(valid[:, :2], axis=0)
+    for _ in range(200):
+        g = nodes[rng.integers(len(nodes))]
+        d = lat.distances((int(g[0]), int(g[1])))
+        dv = d[lat.index(valid)]
+        cand = valid[(dv >= dist_range[0]) & (dv <= dist_range[1])]
+        if len(cand):
+            break
+    else:
+        raise RuntimeError(f"building {lat.building_id}: no start {dist_range} actions from any goal")
+    start = tuple(int(v) for v in cand[rng.integers(len(cand))])
+    actions = lat.expert_plan(start, d)
+    states = lat.rollout(start, actions)
+    poses = lat.pose(np.array(states))
+    lo, hi = poses[:, :2].min(0), poses[:, :2].max(0)
+    cx, cy = (lo + hi) / 2
+    pool = _states_in_box(lat, _centred_box(cx, cy, area_m))
+    refs: dict[str, tuple[State, ...]] = {}
+    if with_subsets:
+        for k in (5, 10):
+            idx = np.sort(rng.choice(len(states), size=min(k, len(states)), replace=False))
+            refs[f"{k}-from-path"] = tuple(states[i] for i in idx)
+        refs["all-from-path"] = tuple(states)
+    refs[f"{cfg.env_images}-from-env"] = _sample_states(rng, pool, cfg.env_images)
+    return start, states[-1], int(d[lat.index(start)]), tuple(actions), tuple(states), refs
+
+
+def _area(lat: Lattice, rng, side: float) -> tuple[float, float, float, float]:
+    """A square of ``side`` around a random valid node, shifted and clipped to the building."""
+    valid = lat.valid_states()
+    xy = lat.node_xy(valid[:, 0], valid[:, 1])
+    lo, hi = xy.min(0), xy.max(0)
+    c = xy[rng.integers(len(xy))]
+    half = side / 2
+    cx = float(np.clip(c[0], lo[0] + half, hi[0] - half)) if hi[0] - lo[0] > side else (lo[0] + hi[0]) / 2
+    cy = float(np.clip(c[1], lo[1] + half, hi[1] - half)) if hi[1] - lo[1] > side else (lo[1] + hi[1]) / 2
+    return _centred_box(cx, cy, side)
+
+
+def make_episode(
+    lat: Lattice, ref: BuildingRef, task: str, index: int, cfg: EpisodeConfig
+) -> Episode:
+    """Episode ``index`` of ``task`` in the building of ``ref`` (deterministic)."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+    rng = np.random.default_rng(np.random.SeedSequence([_TASK_CODE[task], ref.seed, index]))
+    noise_seed = int(rng.integers(2**31 - 1))
+    eid = f"{ref.split}/{task}/{index:05d}"
+    base = dict(episode_id=eid, split=ref.split, task=task, index=index,
+                building_seed=ref.seed, noise_seed=noise_seed)
+    if task in ("path-following", "full-system", "long"):
+        long = task == "long"
+        start, goal, d0, actions, states, refs = _path_episode(
+            lat, rng, cfg.long_distance if long else cfg.path_distance,
+            cfg.long_env_area_m if long else cfg.env_area_m, cfg, with_subsets=not long)
+        return Episode(**base, start=start, goal=goal, start_distance=d0,
+                       steps=cfg.long_steps if long else cfg.path_steps,
+                       plan_actions=actions, plan_states=states, references=refs)
+    side = cfg.mapping_planning_area_m if task == "mapping-planning" else cfg.mapping_area_m
+    area = _area(lat, rng, side)
+    pool = _states_in_box(lat, area)
+    refs = {"area": _sample_states(rng, pool, min(cfg.max_images, max(len(pool), 1)))}
+    if task == "mapping":
+        s = refs["area"][0]
+        return Episode(**base, start=s, goal=s, start_distance=0, steps=0, references=refs,
+                       area=area)
+    if task == "mapping-planning":
+        for _ in range(200):
+            g = pool[rng.integers(len(pool))]
+            d = lat.distances((int(g[0]), int(g[1])))
+            dv = d[lat.index(pool)]
+            cand = pool[(dv >= 1) & (dv <= cfg.mapping_planning_max_goal) & (dv < UNREACHABLE)]
+            if len(cand):
+                break
+        else:
+            raise RuntimeError(f"building {lat.building_id}: no mapping-planning start found")
+        start = tuple(int(v) for v in cand[rng.integers(len(cand))])
+        actions = lat.expert_plan(start, d)
+        states = lat.rollout(start, actions)
+        return Episode(**base, start=start, goal=states[-1], start_distance=len(actions),
+                       steps=cfg.mapping_planning_max_goal, plan_actions=tuple(actions),
+                       plan_states=tuple(states), references=refs, area=area)
+    # localization: half near pairs, half far pairs
+    xy = lat.node_xy(pool[:, 0], pool[:, 1])
+    pairs = []
+    n = cfg.localization_pairs
+    for k in range(n):
+        i = int(rng.integers(len(pool)))
+        a = pool[i]
+        dd = np.linalg.norm(xy - xy[i], axis=1)
+        same = pool[:, 2] == a[2]
+        if k % 2 == 0:
+            cand = np.flatnonzero(same & (dd <= cfg.near_m + 1e-9))
+        else:
+            cand = np.flatnonzero(~(same & (dd <= cfg.near_m + 1e-9)))
+        if len(cand) == 0:
+            continue
+        b = pool[cand[rng.integers(len(cand))]]
+        pairs.append((tuple(int(v) for v in a), tuple(int(v) for v in b), k % 2 == 0))
+    s = refs["area"][0]
+    return Episode(**base, start=s, goal=s, start_distance=0, steps=0, references=refs,
+                   area=area, pairs=tuple(pairs))
+
+
+# ----------------------------------------------------------------------------- sets
+DEFAULT_BUILDINGS: dict[str, int] = {"train": 50, "val": 5, "test": 10}
+
+
+@dataclass(frozen=True)
+class EpisodeSet:
+    """A list of episodes plus everything that produced them (stored with the set)."""
+
+    split: str
+    task: str
+    num_buildings: int
+    config: dict[str, Any]
+    versions: dict[str, str]
+    episodes: tuple[Episode, ...]
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def to_bytes(self) -> bytes:
+        doc = {"split": self.split, "task": self.task, "num_buildings": self.num_buildings,
+               "config": self.config, "versions": self.versions,
+               "episodes": [e.to_json() for e in self.episodes]}
+        return gzip.compress(json.dumps(doc, separators=(",", ":")).encode(), mtime=0)
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> EpisodeSet:
+        try:
+            doc = json.loads(gzip.decompress(data))
+            eps = tuple(Episode.from_json(e) for e in doc["episodes"])
+            return cls(doc["split"], doc["task"], int(doc["num_buildings"]), doc["config"],
+                       doc["versions"], eps)
+        except Exception as e:
+            raise ValueError(f"malformed episode set: {e}") from e
+
+
+def episode_set(
+    split: str,
+    task: str,
+    count: int,
+    *,
+    num_buildings: int | None = None,
+    config: EpisodeConfig | None = None,
+    world_config=None,
+    cache: Cache | None = None,
+    progress: bool = True,
+    lattice_loader: Callable[[int], Lattice] | None = None,
+) -> EpisodeSet:
+    """The first ``count`` episodes of ``(split, task)`` over ``num_buildings`` buildings,
+    read from the cache or generated (and cached). ``split`` may be ``seeds:A-B``."""
+    from .building import GENERATOR_VERSION
+    from .world import WorldConfig, load_world
+
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+    cfg = config or EpisodeConfig()
+    wcfg = world_config or WorldConfig()
+    c = cache or Cache()
+    nb = num_buildings or DEFAULT_BUILDINGS.get(split, 10)
+    refs = resolve_buildings(split, nb)
+    nb = len(refs)
+    versions = {"generator": GENERATOR_VERSION, "episodes": EPISODE_VERSION}
+    conf = {"episodes": to_dict(cfg), "building": to_dict(wcfg.building),
+            "lattice": to_dict(wcfg.lattice)}
+    name = f"episodes-{split.replace(':', '_')}-{task}-{count}-{nb}-{config_key(versions, conf)}.json.gz"
+
+    def build() -> EpisodeSet:
+        load = lattice_loader or (lambda seed: load_world(seed, wcfg, cache=c).lattice)
+        eps: list[Episode | None] = [None] * count
+        bar = tqdm(total=count, desc=f"episodes {split}/{task}", unit="ep", disable=not progress)
+        for b, ref in enumerate(refs):
+            idx = range(b, count, nb)
+            if not len(idx):
+                continue
+            lat = load(ref.seed)
+            for i in idx:
+                eps[i] = make_episode(lat, ref, task, i, cfg)
+                bar.update(1)
+        bar.close()
+        return EpisodeSet(split, task, nb, conf, versions, tuple(eps))  # type: ignore[arg-type]
+
+    return c.get_or_build(name, build, EpisodeSet.to_bytes, EpisodeSet.from_bytes)
+
+
+def registered_states(episode: Episode, setting: str) -> Sequence[State]:
+    """Alias of :meth:`Episode.reference_states` for readability at call sites."""
+    return episode.reference_states(setting)

@@ -1,0 +1,82 @@
+"""Disjoint building splits, addressed by ``(split, index)`` or explicit seeds.
+
+Seed ranges (half-open): train ``[0, 100000)``, val ``[100000, 110000)``,
+test ``[200000, 210000)``. ``seeds:A-B`` (inclusive) addresses any seeds
+directly, e.g. ``seeds:300000-300009`` for buildings nobody tuned to. Seeds
+that overlap the train range are refused for evaluation.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+SPLITS: dict[str, range] = {
+    "train": range(0, 100_000),
+    "val": range(100_000, 110_000),
+    "test": range(200_000, 210_000),
+}
+_SEEDS_RE = re.compile(r"^seeds:(\d+)-(\d+)$")
+
+
+class SplitError(ValueError):
+    """An unknown split, an index outside it, or seeds refused for evaluation."""
+
+
+@dataclass(frozen=True)
+class BuildingRef:
+    """One building: its seed and where it came from (``split`` is ``"seeds"`` for explicit)."""
+
+    split: str
+    index: int
+    seed: int
+
+    @property
+    def building_id(self) -> str:
+        return f"b{self.seed:06d}"
+
+
+def building_seed(split: str, index: int) -> int:
+    """The seed of building ``index`` of ``split``."""
+    if split not in SPLITS:
+        raise SplitError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)} or seeds:A-B")
+    r = SPLITS[split]
+    if not (0 <= index < len(r)):
+        raise SplitError(f"building index {index} is out of range [0, {len(r) - 1}] for split {split!r}")
+    return r.start + index
+
+
+def resolve_buildings(spec: str, count: int, *, for_eval: bool = False) -> list[BuildingRef]:
+    """The first ``count`` buildings of ``spec`` (a split name or ``seeds:A-B``).
+
+    With ``for_eval=True`` a seed range overlapping the train split raises
+    :class:`SplitError`, as does asking for ``train`` itself.
+    """
+    if count < 1:
+        raise SplitError(f"count = {count} must be at least 1")
+    m = _SEEDS_RE.match(spec)
+    if m:
+        a, b = int(m.group(1)), int(m.group(2))
+        if b < a:
+            raise SplitError(f"seed range {spec!r} is empty: need A <= B in seeds:A-B")
+        train = SPLITS["train"]
+        if for_eval and a < train.stop and b >= train.start:
+            raise SplitError(
+                f"seed range {spec!r} overlaps the train split seeds "
+                f"[{train.start}, {train.stop - 1}]; evaluation needs unseen buildings"
+            )
+        seeds = list(range(a, b + 1))[:count]
+        return [BuildingRef("seeds", i, s) for i, s in enumerate(seeds)]
+    if spec not in SPLITS:
+        raise SplitError(f"unknown split {spec!r}; choose one of {', '.join(SPLITS)} or seeds:A-B")
+    if for_eval and spec == "train":
+        raise SplitError("split 'train' is refused for evaluation; use val, test or seeds:A-B")
+    return [BuildingRef(spec, i, building_seed(spec, i)) for i in range(min(count, len(SPLITS[spec])))]
+
+
+def split_of_seed(seed: int) -> str:
+    """The split a seed belongs to, or ``"seeds"`` if none."""
+    for name, r in SPLITS.items():
+        if seed in r:
+            return name
+    return "seeds"

@@ -1,0 +1,82 @@
+"""Loading a building and its lattice through the cache: the entry point other modules use."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+from .building import GENERATOR_VERSION, BuildingConfig, generate_building
+from .cache import Cache, config_key
+from .config import to_dict
+from .lattice import LATTICE_VERSION, Lattice, LatticeConfig
+from .render import CameraConfig, Renderer
+from .scene import Building
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Everything that determines a building's geometry, appearance, lattice and camera."""
+
+    building: BuildingConfig = field(default_factory=BuildingConfig)
+    """Procedural generator settings (texture knobs included)."""
+    lattice: LatticeConfig = field(default_factory=LatticeConfig)
+    """Traversability and lattice settings."""
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    """The robot's camera."""
+
+
+@dataclass(eq=False)
+class World:
+    """A loaded building: mesh, lattice and a lazily created renderer."""
+
+    building: Building
+    lattice: Lattice
+    config: WorldConfig
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @cached_property
+    def renderer(self) -> Renderer:
+        return Renderer(self.building, camera=self.config.camera)
+
+
+def building_key(seed: int, cfg: BuildingConfig) -> str:
+    return f"building-{seed}-{config_key(GENERATOR_VERSION, to_dict(cfg))}.npz"
+
+
+def lattice_key(seed: int, wcfg: WorldConfig) -> str:
+    return (f"lattice-{seed}-"
+            f"{config_key(GENERATOR_VERSION, LATTICE_VERSION, to_dict(wcfg.building), to_dict(wcfg.lattice))}.npz")
+
+
+def load_world(
+    seed: int,
+    config: WorldConfig | None = None,
+    *,
+    cache: Cache | str | Path | None = None,
+) -> World:
+    """Building ``seed`` and its lattice, from the cache when present (else built and stored)."""
+    cfg = config or WorldConfig()
+    c = cache if isinstance(cache, Cache) else Cache(cache)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    building = c.get_or_build(
+        building_key(seed, cfg.building),
+        lambda: generate_building(seed, cfg.building),
+        Building.to_bytes,
+        Building.from_bytes,
+    )
+    t1 = time.perf_counter()
+    lattice = c.get_or_build(
+        lattice_key(seed, cfg),
+        lambda: Lattice.from_building(building, cfg.lattice),
+        Lattice.to_bytes,
+        Lattice.from_bytes,
+    )
+    t2 = time.perf_counter()
+    timings.update(building_s=t1 - t0, lattice_s=t2 - t1)
+    return World(building, lattice, cfg, timings)
