@@ -29,8 +29,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	@touch $(STAMP)
 
+# `compare run` (the comparison, issue 5) does not exist yet: until it lands, `make run`
+# generates and pictures three test buildings, which is what the suite can do today.
 run: setup
-	$(BIN)/compare run --setting 40-from-env
+	@echo "make run: 'compare run --setting 40-from-env' is not built yet; running 'compare scenes' instead"
+	$(BIN)/compare scenes --split test --count 3 --out runs/scenes
 
 test: setup
 	$(BIN)/python -m pytest -q

@@ -136,7 +136,7 @@ class Lattice:
     def from_building(cls, building: Building, config: LatticeConfig | None = None) -> Lattice:
         cfg = config or LatticeConfig()
         obstacle, floor = rasterize_obstacles(building, cfg)
-        r = cfg.robot_radius_m / cfg.cell_m
+        r = cfg.robot_radius_m / cfg.cell_m + 1e-6  # 0.15 / 0.05 is 2.9999999999999996
         blocked = cv2.dilate(obstacle.astype(np.uint8), _disk(r)).astype(bool) if r > 0 else obstacle
         free = floor & ~blocked
         lab, n = ndimage.label(free)  # 4-connectivity

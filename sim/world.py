@@ -14,6 +14,7 @@ from .config import to_dict
 from .lattice import LATTICE_VERSION, Lattice, LatticeConfig
 from .render import CameraConfig, Renderer
 from .scene import Building
+from .types import Plan, RegisteredImages
 
 log = logging.getLogger(__name__)
 
@@ -80,3 +81,35 @@ def load_world(
     t2 = time.perf_counter()
     timings.update(building_s=t1 - t0, lattice_s=t2 - t1)
     return World(building, lattice, cfg, timings)
+
+
+def registered_images(
+    world: World,
+    states,
+    resolutions=(64, 224),
+    *,
+    depth: bool = False,
+) -> RegisteredImages:
+    """Render the registered images of lattice ``states`` at every resolution (same poses)."""
+    import numpy as np
+
+    st = tuple(tuple(int(v) for v in s) for s in states)
+    poses = world.lattice.pose(np.array(st, dtype=np.int64).reshape(-1, 3))
+    rgb, dep = {}, {}
+    for r in resolutions:
+        out = world.renderer.render(poses, int(r), depth=depth)
+        rgb[int(r)] = out.rgb
+        if depth:
+            dep[int(r)] = out.depth
+    return RegisteredImages(poses=poses, states=st, rgb=rgb, camera=to_dict(world.config.camera),
+                            depth=dep)
+
+
+def episode_plan(world: World, episode) -> Plan:
+    """The optimal plan stored with ``episode`` as a :class:`~sim.types.Plan` with poses."""
+    import numpy as np
+
+    states = tuple(tuple(s) for s in episode.plan_states)
+    poses = world.lattice.pose(np.array(states, dtype=np.int64).reshape(-1, 3))
+    return Plan(actions=tuple(episode.plan_actions), states=states, poses=poses,
+                info={"source": "optimal"})
