@@ -128,6 +128,14 @@ def views_sheet(world, path: Path, resolution: int, *, n: int = 16, seed: int = 
     cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
 
 
+def _umask() -> int:
+    import os
+
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
 def write_scenes(
     refs: list[BuildingRef],
     out: Path,
@@ -162,6 +170,7 @@ def write_scenes(
             if final.exists():
                 shutil.rmtree(final)
             tmp.rename(final)
+            final.chmod(0o777 & ~_umask())  # mkdtemp made it 0700
         finally:
             if tmp.exists():
                 shutil.rmtree(tmp)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import io
 import json
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -242,14 +243,25 @@ class Lattice:
         return np.stack([node % nx, node // nx, th], axis=-1)
 
     def valid_states(self) -> np.ndarray:
-        """(M, 3) all valid states, in flat-index order."""
+        """(M, 3) all valid states, in flat-index order (read-only, computed once)."""
+        return self._valid_states
+
+    @cached_property
+    def _valid_states(self) -> np.ndarray:
         iy, ix = np.nonzero(self.node_valid)
         s = np.stack([np.repeat(ix, 4), np.repeat(iy, 4), np.tile(np.arange(4), ix.size)], axis=1)
-        return s[np.argsort(self.index(s), kind="stable")]
+        s = s[np.argsort(self.index(s), kind="stable")]
+        s.flags.writeable = False
+        return s
 
     # ------------------------------------------------------------- dynamics
     def successors(self) -> np.ndarray:
-        """(S, 4) flat index of the state each action leads to (a blocked forward stays)."""
+        """(S, 4) flat index of the state each action leads to (a blocked forward stays).
+        Computed once per lattice; do not modify the returned array."""
+        return self._successors
+
+    @cached_property
+    def _successors(self) -> np.ndarray:
         ny, nx = self.shape
         idx = np.arange(ny * nx * 4)
         th = idx % 4
@@ -261,10 +273,15 @@ class Lattice:
         ok = self.forward_ok.reshape(-1)
         step = DIRS[th, 0] + DIRS[th, 1] * nx
         nxt[:, FORWARD] = np.where(ok, (node + step) * 4 + th, idx)
+        nxt.flags.writeable = False
         return nxt
 
+    @cached_property
+    def _reverse_graph(self) -> csr_matrix:
+        return self._graph().T.tocsr()
+
     def _graph(self) -> csr_matrix:
-        nxt = self.successors()
+        nxt = self._successors
         n = nxt.shape[0]
         src = np.repeat(np.arange(n), 3)
         dst = nxt[:, 1:].reshape(-1)
@@ -301,7 +318,7 @@ class Lattice:
         if not self.is_valid((gx, gy, 0)):
             raise ValueError(f"goal node ({gx}, {gy}) is not a valid lattice node")
         goals = self.index([(gx, gy, t) for t in range(4)])
-        d = dijkstra(self._graph().T.tocsr(), directed=True, indices=goals, min_only=True)
+        d = dijkstra(self._reverse_graph, directed=True, indices=goals, min_only=True)
         out = np.full(d.shape, UNREACHABLE, np.int32)
         fin = np.isfinite(d)
         out[fin] = d[fin].astype(np.int32)

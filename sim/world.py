@@ -50,8 +50,8 @@ def building_key(seed: int, cfg: BuildingConfig) -> str:
 
 
 def lattice_key(seed: int, wcfg: WorldConfig) -> str:
-    return (f"lattice-{seed}-"
-            f"{config_key(GENERATOR_VERSION, LATTICE_VERSION, to_dict(wcfg.building), to_dict(wcfg.lattice))}.npz")
+    key = config_key(GENERATOR_VERSION, LATTICE_VERSION, to_dict(wcfg.building), to_dict(wcfg.lattice))
+    return f"lattice-{seed}-{key}.npz"
 
 
 def load_world(

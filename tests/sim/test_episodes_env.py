@@ -132,7 +132,7 @@ def test_expert_reaches_goal_without_noise(world, episodes):
     for i, e in enumerate(episodes):
         _, info = env.reset(options={"episode": i})
         assert info["distance"] == e.start_distance
-        for k, a in enumerate(e.plan_actions):
+        for a in e.plan_actions:
             _, _, term, trunc, info = env.step(a)
             assert not term
         assert info["distance"] == 0 and info["state"] == e.goal
