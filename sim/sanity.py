@@ -47,7 +47,9 @@ def sanity_rollouts(
     res: dict[str, list[tuple[int, int]]] = {"initial": [], "open-loop": [], "expert": []}
     cache: dict[int, Lattice] = {}
     for ep in episodes:
-        lat = cache.setdefault(ep.building_seed, lattice_loader(ep.building_seed))
+        if ep.building_seed not in cache:
+            cache[ep.building_seed] = lattice_loader(ep.building_seed)
+        lat = cache[ep.building_seed]
         dist = lat.distances(ep.goal[:2])
         res["initial"].append((int(dist[lat.index(ep.start)]), 0))
         res["open-loop"].append(_run(lat, ep, dist, p_fail, "open-loop"))

@@ -113,3 +113,52 @@ def episode_plan(world: World, episode) -> Plan:
     poses = world.lattice.pose(np.array(states, dtype=np.int64).reshape(-1, 3))
     return Plan(actions=tuple(episode.plan_actions), states=states, poses=poses,
                 info={"source": "optimal"})
+
+
+def state_renders(
+    world: World,
+    resolution: int = 64,
+    *,
+    cache: Cache | str | Path | None = None,
+    batch: int = 256,
+    progress: bool = False,
+):
+    """(M, res, res, 3) uint8 renders of every valid lattice state, in
+    ``world.lattice.valid_states()`` order, cached per building, config and resolution.
+
+    Optional: training loops that visit many states read images from here instead
+    of rendering each step (``Lattice.index`` -> row via ``np.searchsorted`` on the
+    flat indices of ``valid_states()``).
+    """
+    import io
+
+    import numpy as np
+    from tqdm import tqdm
+
+    c = cache if isinstance(cache, Cache) else Cache(cache)
+    cfg = world.config
+    key = config_key(GENERATOR_VERSION, LATTICE_VERSION, to_dict(cfg.building), to_dict(cfg.lattice),
+                     to_dict(cfg.camera), int(resolution))
+    name = f"renders-{world.building.seed}-{resolution}-{key}.npy"
+
+    def build():
+        states = world.lattice.valid_states()
+        out = np.empty((len(states), resolution, resolution, 3), np.uint8)
+        for s in tqdm(range(0, len(states), batch), desc=f"renders {world.building.building_id}",
+                      disable=not progress):
+            poses = world.lattice.pose(states[s : s + batch])
+            out[s : s + batch] = world.renderer.render(poses, resolution, depth=False).rgb
+        return out
+
+    def dump(a):
+        buf = io.BytesIO()
+        np.save(buf, a, allow_pickle=False)
+        return buf.getvalue()
+
+    def load(b):
+        a = np.load(io.BytesIO(b), allow_pickle=False)
+        if a.shape[1:] != (resolution, resolution, 3) or len(a) != len(world.lattice.valid_states()):
+            raise ValueError(f"cached renders have shape {a.shape}")
+        return a
+
+    return c.get_or_build(name, build, dump, load)

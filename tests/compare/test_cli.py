@@ -17,6 +17,8 @@ from compare.cli import main
     (["scenes", "--out", "X", "--texture-richness", "1.5"], "texture_richness"),
     (["scenes", "--split", "seeds:9-3", "--out", "X"], "seeds:9-3"),
     (["episodes", "--task", "flying"], "flying"),
+    (["episodes", "--p-fail", "1.5"], "--p-fail"),
+    (["episodes", "--split", "seeds:1-0"], "seeds:1-0"),
     (["bench", "gpu"], "gpu"),
     (["frobnicate"], "frobnicate"),
 ])
@@ -51,3 +53,18 @@ def test_scenes_writes_files(world, tmp_path, capsys):
     assert s["config"]["building"]["texture_richness"] == 1.0
     assert s["versions"]["open3d"].startswith("0.20")
     assert [p.name for p in out.iterdir()] == [world.building.building_id]  # no temp folders
+
+
+@pytest.mark.slow
+def test_episodes_with_sanity(world, tmp_path, capsys):
+    out = tmp_path / "eps.json.gz"
+    assert main(["episodes", "--split", "test", "--buildings", "1", "--count", "30", "--sanity",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "30 path-following episodes over 1 buildings" in text
+    assert "open-loop" in text and "expert" in text
+    from sim.episodes import EpisodeSet
+
+    es = EpisodeSet.from_bytes(out.read_bytes())
+    assert len(es) == 30 and es.versions["generator"] == world.building.generator_version
+    assert all(e.building_seed == world.building.seed for e in es.episodes)

@@ -220,3 +220,16 @@ def test_sanity_figures_match_paper_environment(world, ref):
     assert 4.0 <= r["open-loop"]["mean_distance"] <= 8.5
     assert 0.15 <= r["open-loop"]["success_rate"] <= 0.55
     assert r["expert"]["success_rate"] >= 0.85 and r["expert"]["mean_distance"] <= 1.6
+
+
+def test_state_renders_cached_and_equal_to_live_renders(world, tmp_path):
+    from sim.world import state_renders
+
+    a = state_renders(world, 16, cache=tmp_path)
+    states = world.lattice.valid_states()
+    assert a.shape == (len(states), 16, 16, 3)
+    idx = [0, len(states) // 2, len(states) - 1]
+    live = world.renderer.render(world.lattice.pose(states[idx]), 16, depth=False).rgb
+    assert np.array_equal(a[idx], live)
+    b = state_renders(world, 16, cache=tmp_path)  # from the cache
+    assert np.array_equal(a, b)
