@@ -112,6 +112,14 @@ def topdown_figure(world, path: Path) -> None:
     plt.close(fig)
 
 
+def overview_picture(world, path: Path) -> None:
+    """An oblique view of the whole building from above, ceiling and upper walls cut away."""
+    from sim.render import overview_image
+
+    img = overview_image(world.building)
+    cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+
+
 def views_sheet(world, path: Path, resolution: int, *, n: int = 16, seed: int = 0) -> None:
     """A contact sheet of ``n`` first-person views from random valid states."""
     states = random_views(world, n, seed + 1)
@@ -145,7 +153,7 @@ def write_scenes(
     cache: Cache | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """Write ``out/<building_id>/{topdown.png, views.png, stats.json}`` for each building.
+    """Write ``out/<building_id>/{topdown.png, views.png, overview.png, stats.json}`` per building.
 
     Each building's folder is written to a temporary folder and moved into
     place at the end, so an interrupted run leaves no half-written folder.
@@ -165,6 +173,7 @@ def write_scenes(
         try:
             topdown_figure(world, tmp / "topdown.png")
             views_sheet(world, tmp / "views.png", resolution)
+            overview_picture(world, tmp / "overview.png")
             (tmp / "stats.json").write_text(json.dumps(json_safe(stats), indent=2) + "\n")
             final = out / world.building.building_id
             if final.exists():

@@ -43,6 +43,7 @@ def test_scenes_writes_files(world, tmp_path, capsys):
     d = out / world.building.building_id
     assert (d / "topdown.png").stat().st_size > 10_000
     assert (d / "views.png").stat().st_size > 10_000
+    assert (d / "overview.png").stat().st_size > 10_000
     s = json.loads((d / "stats.json").read_text())
     for k in ("building_id", "seed", "split", "area_m2", "rooms", "doors", "lattice_states",
               "free_fraction", "mean_sift_keypoints_224", "mesh_sha256"):
