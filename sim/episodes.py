@@ -356,6 +356,34 @@ def episode_set(
     return c.get_or_build(name, build, EpisodeSet.to_bytes, EpisodeSet.from_bytes)
 
 
+def env_reference_states(
+    lat: Lattice, episode: Episode, n: int, *, area_m: float = 8.0
+) -> tuple[State, ...]:
+    """``n``-from-env reference states for any ``n`` (the factored sweeps over image counts).
+
+    Random valid states in an ``area_m`` square centred on the bounding box of the
+    episode's plan, drawn from a fixed permutation seeded by the episode: the set
+    for ``n`` is a prefix of the set for any larger ``n`` (nested sweeps), and the
+    same episode always gets the same states. Draws repeat only when the area
+    holds fewer than ``n`` states.
+    """
+    if n < 1:
+        raise ValueError(f"n = {n} reference images must be at least 1")
+    states = episode.plan_states or (episode.start,)
+    poses = lat.pose(np.array(states))
+    lo, hi = poses[:, :2].min(0), poses[:, :2].max(0)
+    cx, cy = (lo + hi) / 2
+    pool = _states_in_box(lat, _centred_box(cx, cy, area_m))
+    if len(pool) == 0:
+        raise ValueError(f"episode {episode.episode_id}: no valid state within the {area_m} m area")
+    rng = np.random.default_rng(np.random.SeedSequence(
+        [_TASK_CODE[episode.task], episode.building_seed, episode.index, 0x454E56]))
+    order = rng.permutation(len(pool))
+    if n > len(order):
+        order = np.concatenate([order, rng.integers(len(pool), size=n - len(order))])
+    return tuple(tuple(int(v) for v in pool[i]) for i in order[:n])
+
+
 def registered_states(episode: Episode, setting: str) -> Sequence[State]:
     """Alias of :meth:`Episode.reference_states` for readability at call sites."""
     return episode.reference_states(setting)

@@ -39,10 +39,12 @@ class World:
     lattice: Lattice
     config: WorldConfig
     timings: dict[str, float] = field(default_factory=dict)
+    render_threads: int = 0
+    """Embree threads of the renderer (0 = all cores; use 1 in multi-process workers)."""
 
     @cached_property
     def renderer(self) -> Renderer:
-        return Renderer(self.building, camera=self.config.camera)
+        return Renderer(self.building, camera=self.config.camera, nthreads=self.render_threads)
 
 
 def building_key(seed: int, cfg: BuildingConfig) -> str:
@@ -59,8 +61,10 @@ def load_world(
     config: WorldConfig | None = None,
     *,
     cache: Cache | str | Path | None = None,
+    render_threads: int = 0,
 ) -> World:
-    """Building ``seed`` and its lattice, from the cache when present (else built and stored)."""
+    """Building ``seed`` and its lattice, from the cache when present (else built and stored).
+    ``render_threads``: Embree threads of the world's renderer (0 = all cores)."""
     cfg = config or WorldConfig()
     c = cache if isinstance(cache, Cache) else Cache(cache)
     timings: dict[str, float] = {}
@@ -80,7 +84,7 @@ def load_world(
     )
     t2 = time.perf_counter()
     timings.update(building_s=t1 - t0, lattice_s=t2 - t1)
-    return World(building, lattice, cfg, timings)
+    return World(building, lattice, cfg, timings, render_threads=render_threads)
 
 
 def registered_images(

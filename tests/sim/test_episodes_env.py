@@ -233,3 +233,21 @@ def test_state_renders_cached_and_equal_to_live_renders(world, tmp_path):
     assert np.array_equal(a[idx], live)
     b = state_renders(world, 16, cache=tmp_path)  # from the cache
     assert np.array_equal(a, b)
+
+
+def test_env_reference_states_nested_and_in_area(world, episodes):
+    from sim.episodes import env_reference_states
+
+    lat = world.lattice
+    e = episodes[3]
+    a = env_reference_states(lat, e, 80)
+    b = env_reference_states(lat, e, 20)
+    assert b == a[:20] and len(a) == 80
+    assert env_reference_states(lat, e, 20) == b  # deterministic
+    assert len(set(a)) == 80  # no repeats while the area has enough states
+    poses = lat.pose(np.array(e.plan_states))
+    c = (poses[:, :2].min(0) + poses[:, :2].max(0)) / 2
+    assert (np.abs(lat.pose(np.array(a))[:, :2] - c) <= 4.0 + 1e-9).all()
+    assert all(lat.is_valid(s) for s in a)
+    with pytest.raises(ValueError, match="at least 1"):
+        env_reference_states(lat, e, 0)
