@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from .cache import Cache, config_key
 from .config import check_pair, check_range, to_dict
-from .lattice import UNREACHABLE, Lattice
+from .lattice import Lattice
 from .splits import BuildingRef, resolve_buildings
 from .types import State
 
@@ -167,19 +167,23 @@ def _sample_states(rng: np.random.Generator, pool: np.ndarray, n: int) -> tuple[
     return tuple(tuple(int(v) for v in pool[i]) for i in idx)
 
 
+def _sample_start(lat: Lattice, rng, goals: np.ndarray, starts: np.ndarray, lo: int, hi: int):
+    """A goal node drawn from ``goals`` and a start drawn from ``starts`` that lies
+    ``lo..hi`` actions from it; returns ``(start, distances to the goal)``."""
+    for _ in range(200):
+        g = goals[rng.integers(len(goals))]
+        d = lat.distances((int(g[0]), int(g[1])))
+        dv = d[lat.index(starts)]
+        cand = starts[(dv >= lo) & (dv <= hi)]
+        if len(cand):
+            return tuple(int(v) for v in cand[rng.integers(len(cand))]), d
+    raise RuntimeError(f"building {lat.building_id}: no start {lo}-{hi} actions from any goal tried")
+
+
 def _path_episode(lat, rng, dist_range, area_m, cfg: EpisodeConfig, with_subsets: bool):
     valid = lat.valid_states()
     nodes = np.unique(valid[:, :2], axis=0)
-    for _ in range(200):
-        g = nodes[rng.integers(len(nodes))]
-        d = lat.distances((int(g[0]), int(g[1])))
-        dv = d[lat.index(valid)]
-        cand = valid[(dv >= dist_range[0]) & (dv <= dist_range[1])]
-        if len(cand):
-            break
-    else:
-        raise RuntimeError(f"building {lat.building_id}: no start {dist_range} actions from any goal")
-    start = tuple(int(v) for v in cand[rng.integers(len(cand))])
+    start, d = _sample_start(lat, rng, nodes, valid, dist_range[0], dist_range[1])
     actions = lat.expert_plan(start, d)
     states = lat.rollout(start, actions)
     poses = lat.pose(np.array(states))
@@ -236,16 +240,7 @@ def make_episode(
         return Episode(**base, start=s, goal=s, start_distance=0, steps=0, references=refs,
                        area=area)
     if task == "mapping-planning":
-        for _ in range(200):
-            g = pool[rng.integers(len(pool))]
-            d = lat.distances((int(g[0]), int(g[1])))
-            dv = d[lat.index(pool)]
-            cand = pool[(dv >= 1) & (dv <= cfg.mapping_planning_max_goal) & (dv < UNREACHABLE)]
-            if len(cand):
-                break
-        else:
-            raise RuntimeError(f"building {lat.building_id}: no mapping-planning start found")
-        start = tuple(int(v) for v in cand[rng.integers(len(cand))])
+        start, d = _sample_start(lat, rng, pool, pool, 1, cfg.mapping_planning_max_goal)
         actions = lat.expert_plan(start, d)
         states = lat.rollout(start, actions)
         return Episode(**base, start=start, goal=states[-1], start_distance=len(actions),
