@@ -51,10 +51,13 @@ class NavEnv(gym.Env):
         world_loader: Callable[[int], Any] | None = None,
         render_mode: str | None = None,
         max_worlds: int = 2,
+        expose_state: bool = False,
     ) -> None:
         """``episodes``: the episodes ``reset`` draws from (or picks with
         ``options={"episode": Episode | int}``). ``world_loader(seed) -> World``
-        defaults to :func:`sim.world.load_world` with the default config."""
+        defaults to :func:`sim.world.load_world` with the default config.
+        ``expose_state=True`` adds the true ``state`` (3,) int64 and ``pose`` (3,)
+        float64 to observations: only for oracle baselines (e.g. oracle localization)."""
         if len(episodes) == 0:
             raise ValueError("NavEnv needs at least one episode")
         check_range("NavEnv", "p_fail", p_fail, 0.0, 1.0)
@@ -80,6 +83,10 @@ class NavEnv(gym.Env):
         obs = {f"rgb_{r}": spaces.Box(0, 255, (r, r, 3), np.uint8) for r in res}
         if self.depth:
             obs.update({f"depth_{r}": spaces.Box(0.0, np.inf, (r, r), np.float32) for r in res})
+        self.expose_state = bool(expose_state)
+        if self.expose_state:
+            obs["state"] = spaces.Box(-(2**31), 2**31 - 1, (3,), np.int64)
+            obs["pose"] = spaces.Box(-np.inf, np.inf, (3,), np.float64)
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.episode: Episode | None = None
@@ -107,6 +114,9 @@ class NavEnv(gym.Env):
             out[f"rgb_{r}"] = ro.rgb[0]
             if self.depth:
                 out[f"depth_{r}"] = ro.depth[0].astype(np.float32)
+        if self.expose_state:
+            out["state"] = np.asarray(state, np.int64)
+            out["pose"] = pose[0].astype(np.float64)
         return out
 
     def _info(self, collided=False, failed=False) -> dict[str, Any]:

@@ -66,6 +66,25 @@ class LatticeConfig:
     def step_cells(self) -> int:
         return int(round(self.step_m / self.cell_m))
 
+    @property
+    def offset_cells(self) -> int:
+        """Grid index of lattice node 0 along each axis."""
+        return self.step_cells // 2
+
+    def node_xy(self, ix, iy) -> np.ndarray:
+        """World (x, y) of lattice node indices (pure geometry: no traversability needed)."""
+        ix, iy = np.asarray(ix), np.asarray(iy)
+        x = (self.offset_cells + self.step_cells * ix + 0.5) * self.cell_m
+        y = (self.offset_cells + self.step_cells * iy + 0.5) * self.cell_m
+        return np.stack([x, y], axis=-1)
+
+    def nearest_state(self, pose) -> tuple[int, int, int]:
+        """The lattice state nearest a world pose (x, y, yaw); not necessarily free."""
+        x, y, yaw = (float(v) for v in pose)
+        ix = int(round((x / self.cell_m - 0.5 - self.offset_cells) / self.step_cells))
+        iy = int(round((y / self.cell_m - 0.5 - self.offset_cells) / self.step_cells))
+        return ix, iy, int(round(yaw / (np.pi / 2))) % 4
+
 
 def rasterize_obstacles(
     building: Building, cfg: LatticeConfig
@@ -148,7 +167,7 @@ class Lattice:
         free = lab == int(np.argmax(sizes))
 
         s = cfg.step_cells
-        off = s // 2
+        off = cfg.offset_cells
         h, w = free.shape
         nx = (w - 1 - off) // s + 1
         ny = (h - 1 - off) // s + 1
@@ -203,11 +222,7 @@ class Lattice:
 
     def node_xy(self, ix, iy) -> np.ndarray:
         """World (x, y) of lattice nodes (metres; cell centres)."""
-        c = self.config
-        ix, iy = np.asarray(ix), np.asarray(iy)
-        x = (self.offset + c.step_cells * ix + 0.5) * c.cell_m
-        y = (self.offset + c.step_cells * iy + 0.5) * c.cell_m
-        return np.stack([x, y], axis=-1)
+        return self.config.node_xy(ix, iy)
 
     def pose(self, states) -> np.ndarray:
         """World poses (..., 3) = (x, y, yaw) of lattice states (..., 3)."""
@@ -217,12 +232,7 @@ class Lattice:
 
     def nearest_state(self, pose) -> State:
         """The lattice state nearest a world pose (x, y, yaw); not necessarily valid."""
-        x, y, yaw = (float(v) for v in pose)
-        c = self.config
-        ix = int(round((x / c.cell_m - 0.5 - self.offset) / c.step_cells))
-        iy = int(round((y / c.cell_m - 0.5 - self.offset) / c.step_cells))
-        th = int(round(yaw / (np.pi / 2))) % 4
-        return ix, iy, th
+        return self.config.nearest_state(pose)
 
     def is_valid(self, state) -> bool:
         ix, iy, th = state

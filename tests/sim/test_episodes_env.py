@@ -251,3 +251,12 @@ def test_env_reference_states_nested_and_in_area(world, episodes):
     assert all(lat.is_valid(s) for s in a)
     with pytest.raises(ValueError, match="at least 1"):
         env_reference_states(lat, e, 0)
+
+
+def test_expose_state_for_oracle_baselines(world, episodes):
+    env = _env(world, episodes, expose_state=True)
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(options={"episode": 1})
+    assert tuple(obs["state"]) == info["state"]
+    assert np.allclose(obs["pose"], info["pose"])
+    assert "state" not in _env(world, episodes).reset(options={"episode": 1})[0]
