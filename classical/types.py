@@ -70,3 +70,59 @@ class OccupancyGrid:
         col = np.floor((xy[..., 0] - self.origin[0]) / self.cell_m).astype(np.int64)
         row = np.floor((xy[..., 1] - self.origin[1]) / self.cell_m).astype(np.int64)
         return np.stack([row, col], axis=-1)
+
+
+def _pack(arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> bytes:
+    import io
+    import json
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+    return buf.getvalue()
+
+
+def _unpack(data: bytes) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    import io
+    import json
+
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files if k != "__meta__"}
+            meta = json.loads(z["__meta__"].tobytes().decode())
+    except Exception as e:
+        raise ValueError(f"malformed classical map payload: {e}") from e
+    return arrays, meta
+
+
+def sparse_map_to_bytes(m: SparseMap) -> bytes:
+    """Serialize a :class:`SparseMap` (for the per-reference-set map cache)."""
+    from sim.config import json_safe
+
+    lens = np.array([len(p) for p in m.image_points], np.int64)
+    flat = np.concatenate(m.image_points) if len(m.image_points) else np.zeros(0, np.int64)
+    arrays = {"points": m.points, "desc": m.desc, "desc_point": m.desc_point,
+              "point_error": m.point_error, "camera_centers": m.camera_centers,
+              "image_points_len": lens, "image_points_flat": flat.astype(np.int64)}
+    return _pack(arrays, {"ok": m.ok, "reason": m.reason, "diagnostics": json_safe(m.diagnostics)})
+
+
+def sparse_map_from_bytes(data: bytes) -> SparseMap:
+    a, meta = _unpack(data)
+    splits = np.cumsum(a["image_points_len"])[:-1]
+    parts = tuple(np.split(a["image_points_flat"], splits)) if len(a["image_points_len"]) else ()
+    return SparseMap(a["points"], a["desc"], a["desc_point"], a["point_error"], a["camera_centers"],
+                     parts, ok=bool(meta["ok"]), reason=meta["reason"], diagnostics=meta["diagnostics"])
+
+
+def occupancy_to_bytes(g: OccupancyGrid) -> bytes:
+    from sim.config import json_safe
+
+    return _pack({"state": g.state, "free_prob": g.free_prob},
+                 {"origin": list(g.origin), "cell_m": g.cell_m, "robot_radius_m": g.robot_radius_m,
+                  "diagnostics": json_safe(g.diagnostics)})
+
+
+def occupancy_from_bytes(data: bytes) -> OccupancyGrid:
+    a, meta = _unpack(data)
+    return OccupancyGrid(a["state"], a["free_prob"], tuple(meta["origin"]), float(meta["cell_m"]),
+                         float(meta["robot_radius_m"]), meta["diagnostics"])

@@ -1,0 +1,323 @@
+"""OMPL geometric planning on an occupancy grid, converted to lattice actions.
+
+1. The blocked planning grid (:func:`classical.occupancy.planning_grid`, optimistic or
+   pessimistic) is the only collision model: OMPL plans in ``RealVectorStateSpace(2)``
+   over the grid's extent with a Python validity callback on it (motion checks every
+   half cell), and the solution is simplified.
+2. The continuous path becomes lattice actions by a breadth-first search over lattice
+   states ``(ix, iy, theta)`` (turns and 40 cm forwards, unit cost) restricted to nodes
+   within ``corridor_m`` of the OMPL path (widened once if that fails), where a node is
+   usable when its cell is free and a forward is allowed only if *every* cell of the
+   swept segment is free on the same grid (the simulator's rule). The lattice geometry
+   comes from :class:`sim.lattice.LatticeConfig` only, never the ground truth.
+3. Every failure is a :meth:`sim.types.Plan.failure` with diagnostics in ``info``.
+
+OMPL's global RNG is reseeded from ``PlannerConfig.seed`` before each query, so the same
+inputs give the same plan (for RRT-Connect; RRT* and PRM* run for their whole time
+budget, so their result also depends on the machine's speed).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from classical.occupancy import MODES, cell_offset, planning_grid
+from classical.types import OccupancyGrid
+from sim.config import check_choice, check_range
+from sim.lattice import DIRS, LatticeConfig
+from sim.types import FORWARD, LEFT, RIGHT, MapOutput, Plan
+
+PLANNERS = ("rrtconnect", "prmstar", "rrtstar")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """OMPL planner settings."""
+
+    planner: str = "rrtconnect"
+    """"rrtconnect" (stops at the first solution), "prmstar" or "rrtstar" (use the whole budget)."""
+    time_limit_s: float = 0.1
+    """OMPL solve budget (seconds)."""
+    simplify: bool = True
+    """Shortcut/smooth the OMPL path before the lattice conversion."""
+    simplify_time_s: float = 0.02
+    """Budget of the path simplification (seconds)."""
+    mode: str = "pessimistic"
+    """Unknown cells are blocked ("pessimistic") or free ("optimistic")."""
+    corridor_m: float = 0.6
+    """Lattice nodes within this distance of the OMPL path may be used (doubled once on failure)."""
+    seed: int = 0
+    """Seed of OMPL's RNG (reset before every query)."""
+
+    def __post_init__(self) -> None:
+        check_choice("PlannerConfig", "planner", self.planner, PLANNERS)
+        check_range("PlannerConfig", "time_limit_s", self.time_limit_s, 1e-4, 60.0)
+        check_range("PlannerConfig", "simplify_time_s", self.simplify_time_s, 0.0, 60.0)
+        check_choice("PlannerConfig", "mode", self.mode, MODES)
+        check_range("PlannerConfig", "corridor_m", self.corridor_m, 0.0, 100.0)
+        check_range("PlannerConfig", "seed", self.seed, 0, 2**31 - 1, integer=True)
+        if not isinstance(self.simplify, bool):
+            raise ValueError(f"PlannerConfig.simplify = {self.simplify!r} must be a bool")
+
+
+def _occupancy_of(world_map) -> OccupancyGrid:
+    if isinstance(world_map, OccupancyGrid):
+        return world_map
+    data = getattr(world_map, "data", None)
+    if isinstance(data, OccupancyGrid):
+        return data
+    occ = getattr(data, "occupancy", None)
+    if isinstance(occ, OccupancyGrid):
+        return occ
+    if isinstance(data, dict) and isinstance(data.get("occupancy"), OccupancyGrid):
+        return data["occupancy"]
+    raise ValueError(f"world_map.data = {type(data).__name__} has no OccupancyGrid "
+                     "(expected an OccupancyGrid or an object with .occupancy)")
+
+
+class _LatticeOnGrid:
+    """Lattice nodes and forward moves valid on one blocked grid (vectorized, cached)."""
+
+    def __init__(self, blocked: np.ndarray, grid: OccupancyGrid, lat: LatticeConfig, outside_blocked: bool):
+        if abs(grid.cell_m - lat.cell_m) > 1e-9:
+            raise ValueError(f"grid cell_m = {grid.cell_m} differs from lattice cell_m = {lat.cell_m}")
+        self.blocked = blocked
+        h, w = blocked.shape
+        r0, c0 = cell_offset(grid)
+        s, off = lat.step_cells, lat.offset_cells
+        self.s = s
+        # lattice indices covering the grid (node cell = off + s * i in world cells)
+        self.ix0 = int(math.ceil((c0 - off) / s))
+        self.iy0 = int(math.ceil((r0 - off) / s))
+        ix1 = int(math.floor((c0 + w - 1 - off) / s))
+        iy1 = int(math.floor((r0 + h - 1 - off) / s))
+        self.nx, self.ny = max(ix1 - self.ix0 + 1, 0), max(iy1 - self.iy0 + 1, 0)
+        cols = off + s * (self.ix0 + np.arange(self.nx)) - c0
+        rows = off + s * (self.iy0 + np.arange(self.ny)) - r0
+        free = ~blocked
+        self.node = free[np.ix_(rows, cols)]
+        fx = np.zeros((h, w + 1), np.int32)
+        fx[:, 1:] = np.cumsum(free, axis=1)
+        fy = np.zeros((h + 1, w), np.int32)
+        fy[1:, :] = np.cumsum(free, axis=0)
+        R, C = np.meshgrid(rows, cols, indexing="ij")
+        fwd = np.zeros((self.ny, self.nx, 4), bool)
+        for th, (dx, dy) in enumerate(DIRS):
+            c2, r2 = C + dx * s, R + dy * s
+            inside = (c2 >= 0) & (c2 < w) & (r2 >= 0) & (r2 < h)
+            c2c, r2c = np.clip(c2, 0, w - 1), np.clip(r2, 0, h - 1)
+            if dx:
+                a, b = np.minimum(C, c2c), np.maximum(C, c2c)
+                cnt = fx[R, b + 1] - fx[R, a]
+            else:
+                a, b = np.minimum(R, r2c), np.maximum(R, r2c)
+                cnt = fy[b + 1, C] - fy[a, C]
+            # leaving the grid is only allowed when outside counts as free (optimistic)
+            fwd[:, :, th] = self.node & (cnt == s + 1) & inside
+        self.fwd = fwd
+        self.outside_blocked = outside_blocked
+
+    def node_free(self, ix: int, iy: int) -> bool:
+        j, i = iy - self.iy0, ix - self.ix0
+        if 0 <= i < self.nx and 0 <= j < self.ny:
+            return bool(self.node[j, i])
+        return not self.outside_blocked
+
+
+def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(P,) distance of points p (P, 2) to the polyline with segments a[k] -> b[k]."""
+    ab = b - a  # (S, 2)
+    ap = p[:, None, :] - a[None]  # (P, S, 2)
+    den = np.maximum((ab**2).sum(-1), 1e-12)
+    t = np.clip((ap * ab[None]).sum(-1) / den, 0.0, 1.0)
+    d = ap - t[..., None] * ab[None]
+    return np.sqrt((d**2).sum(-1)).min(axis=1)
+
+
+class OmplGridPlanner:
+    """:class:`sim.types.Planner` on an occupancy map with OMPL (see the module docstring)."""
+
+    def __init__(self, cfg: PlannerConfig | None = None, lattice: LatticeConfig | None = None):
+        self.cfg = cfg or PlannerConfig()
+        self.lattice = lattice or LatticeConfig()
+        self._cache: tuple | None = None  # (grid, mode, blocked, lattice-on-grid)
+
+    # ------------------------------------------------------------------ helpers
+    def _prepare(self, grid: OccupancyGrid):
+        mode = self.cfg.mode
+        if self._cache is not None and self._cache[0] is grid and self._cache[1] == mode:
+            return self._cache[2], self._cache[3]
+        blocked = planning_grid(grid, mode)
+        log = _LatticeOnGrid(blocked, grid, self.lattice, outside_blocked=(mode == "pessimistic"))
+        self._cache = (grid, mode, blocked, log)
+        return blocked, log
+
+    def _ompl(self, grid: OccupancyGrid, blocked: np.ndarray, a_xy, b_xy):
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+
+        ou.setLogLevel(ou.LogLevel.LOG_NONE)  # reseeding after the first RNG logs an error
+        ou.RNG.setSeed(int(self.cfg.seed) + 1)  # OMPL wants a seed > 0
+        ou.setLogLevel(ou.LogLevel.LOG_WARN)
+        x0, y0, x1, y1 = grid.extent
+        cell = grid.cell_m
+        h, w = blocked.shape
+        space = ob.RealVectorStateSpace(2)
+        bounds = ob.RealVectorBounds(2)
+        bounds.setLow(0, x0)
+        bounds.setHigh(0, x1 - 1e-6)
+        bounds.setLow(1, y0)
+        bounds.setHigh(1, y1 - 1e-6)
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+        bl = blocked  # closure
+
+        def valid(state) -> bool:
+            c = int((state[0] - x0) / cell)
+            r = int((state[1] - y0) / cell)
+            if c < 0 or r < 0 or c >= w or r >= h:
+                return False
+            return not bool(bl[r, c])
+
+        ss.setStateValidityChecker(valid)
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(0.5 * cell / max(space.getMaximumExtent(), cell))
+        s, g = space.allocState(), space.allocState()
+        s[0], s[1] = float(a_xy[0]), float(a_xy[1])
+        g[0], g[1] = float(b_xy[0]), float(b_xy[1])
+        ss.setStartAndGoalStates(s, g)
+        planner = {"rrtconnect": og.RRTConnect, "prmstar": og.PRMstar, "rrtstar": og.RRTstar}[
+            self.cfg.planner](si)
+        ss.setPlanner(planner)
+        t0 = time.perf_counter()
+        status = ss.solve(float(self.cfg.time_limit_s))
+        solve_ms = 1000.0 * (time.perf_counter() - t0)
+        info = {"ompl_status": status.asString(), "ompl_solve_ms": solve_ms,
+                "ompl_exact": bool(ss.haveExactSolutionPath())}
+        if not ss.haveSolutionPath():
+            return None, info
+        if ss.haveExactSolutionPath() and self.cfg.simplify:
+            t1 = time.perf_counter()
+            ss.simplifySolution(float(self.cfg.simplify_time_s))
+            info["ompl_simplify_ms"] = 1000.0 * (time.perf_counter() - t1)
+        path = ss.getSolutionPath()
+        xy = np.array([[path.getState(i)[0], path.getState(i)[1]] for i in range(path.getStateCount())])
+        info["path_length_m"] = float(path.length())
+        info["path_states"] = int(len(xy))
+        return xy, info
+
+    def _bfs(self, log: _LatticeOnGrid, start, goal_node, allowed: np.ndarray):
+        """Fewest actions from ``start`` (ix, iy, th) to any orientation at ``goal_node``
+        over states whose node is ``allowed`` (ny, nx) on ``log``'s grid indices."""
+        ox, oy = log.ix0, log.iy0
+        sx, sy, sth = start[0] - ox, start[1] - oy, start[2]
+        gx, gy = goal_node[0] - ox, goal_node[1] - oy
+        ny, nx = log.ny, log.nx
+        parent = {(sx, sy, sth): None}
+        q = deque([(sx, sy, sth)])
+        fwd = log.fwd
+        found = None
+        while q:
+            st = q.popleft()
+            x, y, th = st
+            if x == gx and y == gy:
+                found = st
+                break
+            dx, dy = DIRS[th]
+            nbrs = []
+            if fwd[y, x, th]:
+                x2, y2 = x + int(dx), y + int(dy)
+                if 0 <= x2 < nx and 0 <= y2 < ny and allowed[y2, x2]:
+                    nbrs.append(((x2, y2, th), FORWARD))
+            nbrs.append(((x, y, (th + 1) % 4), LEFT))
+            nbrs.append(((x, y, (th - 1) % 4), RIGHT))
+            for nb, a in nbrs:
+                if nb not in parent:
+                    parent[nb] = (st, a)
+                    q.append(nb)
+        if found is None:
+            return None
+        actions, states = [], [found]
+        st = found
+        while parent[st] is not None:
+            st, a = parent[st]
+            actions.append(a)
+            states.append(st)
+        actions.reverse()
+        states.reverse()
+        return actions, [(x + ox, y + oy, th) for x, y, th in states]
+
+    # ------------------------------------------------------------------ plan
+    def plan(self, world_map: MapOutput, start: np.ndarray, goal: np.ndarray) -> Plan:
+        t_all = time.perf_counter()
+        grid = _occupancy_of(world_map)
+        start = np.asarray(start, np.float64).reshape(-1)
+        goal = np.asarray(goal, np.float64).reshape(-1)
+        if start.shape != (3,) or goal.shape != (3,) or not (np.isfinite(start).all()
+                                                            and np.isfinite(goal).all()):
+            raise ValueError(f"start = {start!r} and goal = {goal!r} must be finite (x, y, yaw)")
+        cfg = self.cfg
+        base = {"planner": cfg.planner, "mode": cfg.mode, "seed": cfg.seed}
+        blocked, log = self._prepare(grid)
+        s_state = self.lattice.nearest_state(start)
+        g_state = self.lattice.nearest_state(goal)
+        base.update(start_state=s_state, goal_node=g_state[:2])
+
+        def done(**info):
+            info["total_ms"] = 1000.0 * (time.perf_counter() - t_all)
+            return info
+
+        def in_grid(ix, iy):
+            return 0 <= ix - log.ix0 < log.nx and 0 <= iy - log.iy0 < log.ny
+
+        if not in_grid(*s_state[:2]) or not log.node_free(*s_state[:2]):
+            return Plan.failure("start blocked", **done(**base))
+        if not in_grid(*g_state[:2]) or not log.node_free(*g_state[:2]):
+            return Plan.failure("goal blocked", **done(**base))
+        a_xy = self.lattice.node_xy(s_state[0], s_state[1])
+        b_xy = self.lattice.node_xy(g_state[0], g_state[1])
+        if s_state[:2] == g_state[:2]:
+            return self._make_plan([], [s_state], done(**base, path_length_m=0.0))
+
+        xy, oinfo = self._ompl(grid, blocked, a_xy, b_xy)
+        base.update(oinfo)
+        if xy is None:
+            return Plan.failure("no solution", **done(**base))
+        if not oinfo["ompl_exact"]:
+            return Plan.failure("approximate solution only", **done(**base))
+
+        t_conv = time.perf_counter()
+        iy, ix = np.mgrid[0 : log.ny, 0 : log.nx]
+        nodes_xy = self.lattice.node_xy(ix + log.ix0, iy + log.iy0).reshape(-1, 2)
+        dist = _seg_dist(nodes_xy, xy[:-1], xy[1:]).reshape(log.ny, log.nx)
+        res = None
+        corridor = cfg.corridor_m
+        for corridor in (cfg.corridor_m, 2.0 * cfg.corridor_m):
+            allowed = (dist <= corridor + 1e-9) & log.node
+            res = self._bfs(log, s_state, g_state[:2], allowed)
+            if res is not None:
+                break
+        base["convert_ms"] = 1000.0 * (time.perf_counter() - t_conv)
+        if res is None:
+            return Plan.failure("no lattice conversion", **done(**base, corridor_m=corridor))
+        actions, states = res
+        base["corridor_m"] = corridor
+        base["lattice_length_m"] = float(sum(a == FORWARD for a in actions) * self.lattice.step_m)
+        return self._make_plan(actions, states, done(**base))
+
+    def _make_plan(self, actions, states, info) -> Plan:
+        st = np.array(states, dtype=np.int64).reshape(-1, 3)
+        xy = self.lattice.node_xy(st[:, 0], st[:, 1]).reshape(-1, 2)
+        poses = np.concatenate([xy, (st[:, 2:3] * (np.pi / 2)).astype(np.float64)], axis=1)
+        info["n_actions"] = len(actions)
+        return Plan(tuple(int(a) for a in actions), tuple(tuple(int(v) for v in s) for s in states),
+                    poses, ok=True, info=info)
+
+
+__all__ = ["PLANNERS", "OmplGridPlanner", "PlannerConfig"]

@@ -1,0 +1,183 @@
+"""Occupancy from points/depth, planning grids, free-space AP and OMPL lattice planning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from classical.occupancy import (
+    OccupancyConfig,
+    average_precision,
+    free_space_ap,
+    occupancy_from_depth,
+    occupancy_from_points,
+    occupancy_from_world_grid,
+    planning_grid,
+    world_grid_to,
+)
+from classical.planning import OmplGridPlanner, PlannerConfig
+from classical.types import FREE, OCCUPIED, UNKNOWN
+from sim.types import FORWARD, MapOutput
+from sim.world import registered_images
+
+K3 = np.ones((3, 3), bool)
+
+
+def _views(world, n, seed):
+    vs = world.lattice.valid_states()
+    rng = np.random.default_rng(seed)
+    return registered_images(world, vs[rng.choice(len(vs), n, replace=False)], (224,), depth=True)
+
+
+@pytest.fixture(scope="module")
+def depth_grid40(world):
+    return occupancy_from_depth(_views(world, 40, 0), OccupancyConfig())
+
+
+@pytest.fixture(scope="module")
+def gt_map(world):
+    lat = world.lattice
+    return MapOutput(data=occupancy_from_world_grid(lat.traversable, lat.config.cell_m, 0.0))
+
+
+# ----------------------------------------------------------------------------- occupancy
+
+
+def test_points_synthetic_wall():
+    # a wall at x = 2.0 .. 2.05 from z 0.2 to 1.4, camera at (0.5, 1.0, 1.2)
+    ys, zs = np.meshgrid(np.linspace(0.5, 1.5, 41), np.linspace(0.2, 1.4, 13))
+    pts = np.stack([np.full(ys.size, 2.02), ys.ravel(), zs.ravel()], axis=1)
+    cams = np.array([[0.5, 1.0, 1.2]])
+    g = occupancy_from_points(pts, cams, [np.arange(len(pts))], OccupancyConfig(margin_m=0.3))
+    assert abs(g.origin[0] / 0.05 - round(g.origin[0] / 0.05)) < 1e-9
+    r, c = g.world_to_cell(np.array([2.02, 1.0]))
+    assert g.state[r, c] == OCCUPIED
+    r, c = g.world_to_cell(np.array([1.2, 1.0]))
+    assert g.state[r, c] == FREE and g.free_prob[r, c] > 0.5
+    r, c = g.world_to_cell(np.array([2.2, 1.0]))  # behind the wall
+    assert g.state[r, c] == UNKNOWN and g.free_prob[r, c] == pytest.approx(0.5)
+    blocked = planning_grid(g, "optimistic")
+    r, c = g.world_to_cell(np.array([1.9, 1.0]))  # within the robot radius of the wall
+    assert blocked[r, c]
+    r, c = g.world_to_cell(np.array([2.2, 1.0]))
+    assert planning_grid(g, "pessimistic")[r, c] and not planning_grid(g, "optimistic")[r, c]
+
+
+def test_depth_occupancy_matches_ground_truth(world, depth_grid40):
+    g = depth_grid40
+    lat = world.lattice
+    gt_obs = world_grid_to(g, lat.obstacle)
+    free, occ = g.state == FREE, g.state == OCCUPIED
+    assert free.sum() > 20_000 and occ.sum() > 2_000
+    # carved free cells are not true obstacles (occupancy of low furniture seen over is the error)
+    assert (free & ~gt_obs).sum() / free.sum() > 0.9
+    # occupied cells are true obstacles (one-cell tolerance for faces on cell borders)
+    assert (occ & ndimage.binary_dilation(gt_obs, K3)).sum() / occ.sum() > 0.95
+    # true obstacle cells bordering the seen free space are mostly found
+    border = gt_obs & ndimage.binary_dilation(free, K3)
+    assert (border & ndimage.binary_dilation(occ, K3)).sum() / border.sum() > 0.6
+    # pessimistic free cells are mostly truly traversable
+    ok = ~planning_grid(g, "pessimistic")
+    assert (ok & world_grid_to(g, lat.traversable)).sum() / ok.sum() > 0.85
+
+
+def test_ap_dense_beats_sparse(world):
+    aps = {}
+    for n in (5, 120):
+        g = occupancy_from_depth(_views(world, n, 1), extent=(0, 0, 23.0, 17.5))
+        aps[n] = free_space_ap(g, world_grid_to(g, world.lattice.traversable))
+    assert aps[120] > aps[5] + 0.05, aps
+
+
+def test_average_precision_reference():
+    assert average_precision(np.array([0.9, 0.8, 0.1]), np.array([1, 1, 0])) == pytest.approx(1.0)
+    # sklearn: average_precision_score([1, 0, 1, 0], [0.9, 0.8, 0.7, 0.1]) = 0.8333...
+    assert average_precision(np.array([0.9, 0.8, 0.7, 0.1]), np.array([1, 0, 1, 0])) == pytest.approx(5 / 6)
+    # ties are one threshold: all equal scores give the base rate
+    assert average_precision(np.full(4, 0.5), np.array([1, 0, 0, 0])) == pytest.approx(0.25)
+
+
+def test_bad_inputs_raise():
+    with pytest.raises(ValueError, match="points"):
+        occupancy_from_points(np.zeros((0, 3)), np.zeros((1, 3)), [np.zeros(0, np.int64)])
+    with pytest.raises(ValueError, match="image_points"):
+        occupancy_from_points(np.ones((2, 3)), np.zeros((1, 3)), [np.array([0, 5])])
+    g = occupancy_from_world_grid(np.ones((10, 10), bool))
+    with pytest.raises(ValueError, match="sideways"):
+        planning_grid(g, "sideways")
+    with pytest.raises(ValueError, match="sideways"):
+        PlannerConfig(mode="sideways")
+    with pytest.raises(ValueError, match="dijkstra"):
+        PlannerConfig(planner="dijkstra")
+    with pytest.raises(ValueError, match="min_points"):
+        OccupancyConfig(min_points=0)
+    with pytest.raises(ValueError, match="shape"):
+        free_space_ap(g, np.ones((3, 3), bool))
+
+
+# ----------------------------------------------------------------------------- planning
+
+
+def test_plans_are_collision_free_on_ground_truth(world, gt_map):
+    lat = world.lattice
+    planner = OmplGridPlanner(PlannerConfig(seed=3), lat.config)
+    vs = lat.valid_states()
+    rng = np.random.default_rng(7)
+    n_ok = 0
+    for _ in range(12):
+        a, b = vs[rng.choice(len(vs), 2, replace=False)]
+        p = planner.plan(gt_map, lat.pose(a), lat.pose(b))
+        assert p.ok, (p.reason, p.info)
+        n_ok += 1
+        s = tuple(int(v) for v in a)
+        for act in p.actions:
+            s, collided = lat.step(s, act)
+            assert not collided, (a, b, p.info)
+        assert s[:2] == (int(b[0]), int(b[1]))
+        assert list(lat.rollout(a, p.actions)) == list(p.states)
+        assert np.allclose(p.poses, lat.pose(np.array(p.states)))
+        assert p.info["path_length_m"] > 0 and "ompl_solve_ms" in p.info
+        assert sum(x == FORWARD for x in p.actions) * 0.4 >= np.hypot(*(lat.pose(b)[:2] - lat.pose(a)[:2])) - 1e-6
+    assert n_ok == 12
+
+
+def test_unreachable_goal_is_a_recorded_failure(world, gt_map):
+    lat = world.lattice
+    planner = OmplGridPlanner(PlannerConfig(time_limit_s=0.05), lat.config)
+    start = lat.pose(lat.valid_states()[0])
+    # goal inside an obstacle
+    iy, ix = np.nonzero(~lat.node_valid)
+    p = planner.plan(gt_map, start, np.array([*lat.node_xy(ix[0], iy[0]), 0.0]))
+    assert not p.ok and p.reason == "goal blocked" and p.actions == ()
+    # goal in a free pocket disconnected from the start: a free box walled off
+    free = np.zeros((80, 120), bool)
+    free[5:75, 5:55] = True
+    free[5:75, 65:115] = True
+    pl2 = OmplGridPlanner(PlannerConfig(time_limit_s=0.05))
+    m = MapOutput(data=occupancy_from_world_grid(free))
+    p = pl2.plan(m, np.array([1.0, 1.0, 0.0]), np.array([5.0, 2.6, 0.0]))
+    assert not p.ok and p.reason in ("approximate solution only", "no solution"), p.reason
+    assert "ompl_status" in p.info
+
+
+def test_same_seed_same_plan(world, gt_map):
+    lat = world.lattice
+    vs = lat.valid_states()
+    a, b = lat.pose(vs[5]), lat.pose(vs[-7])
+    p1 = OmplGridPlanner(PlannerConfig(seed=11), lat.config).plan(gt_map, a, b)
+    p2 = OmplGridPlanner(PlannerConfig(seed=11), lat.config).plan(gt_map, a, b)
+    assert p1.ok and p1.actions == p2.actions
+    assert p1.info["path_length_m"] == p2.info["path_length_m"]
+
+
+def test_optimistic_plans_through_unknown(world):
+    free = np.zeros((80, 120), bool)
+    free[5:75, 5:115] = True
+    state_free = free.copy()
+    state_free[:, 40:80] = False  # a band of unknown cells across the room
+    g = occupancy_from_world_grid(state_free, occupied=~free)
+    m = MapOutput(data=g)
+    s, t = np.array([1.0, 1.8, 0.0]), np.array([5.0, 1.8, 0.0])
+    assert OmplGridPlanner(PlannerConfig(mode="optimistic")).plan(m, s, t).ok
+    assert not OmplGridPlanner(PlannerConfig(mode="pessimistic", time_limit_s=0.02)).plan(m, s, t).ok
