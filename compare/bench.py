@@ -79,3 +79,57 @@ def bench_sim(*, buildings: int = 3, episodes: int = 0, repeats: int = 5,
                      "camera": to_dict(cfg.camera), "buildings": seeds, "repeats": repeats}
     out.update(provenance())
     return out
+
+
+def bench_classical(*, episodes: int = 5, queries: int = 20, config=None) -> dict[str, Any]:
+    """Classical pipeline speed for 40 registered 224x224 images (``40-from-env`` sets of
+    test path-following episodes): map building (features, matching, triangulation,
+    occupancy; no cache), one closed-loop step (SIFT, PnP, ISAM2 update, replan when
+    needed), and OMPL queries with lattice conversion on the built maps. Medians."""
+    from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower
+    from sim.env import NavEnv
+    from sim.episodes import EpisodeConfig, make_episode
+    from sim.world import episode_plan, load_world, registered_images
+
+    cfg = config or ClassicalConfig()
+    ref = resolve_buildings("test", 1)[0]
+    world = load_world(ref.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(episodes)]
+    env = NavEnv(eps, resolutions=(224,), world_loader=lambda s: world)
+    build_s, step_ms, ompl_ms, points, stage = [], [], [], [], []
+    rng = np.random.default_rng(0)
+    states = world.lattice.valid_states()
+    for i, e in enumerate(eps):
+        images = registered_images(world, e.references["40-from-env"], (224,))
+        t0 = time.perf_counter()
+        m = ClassicalMapper(cfg).build_map(images)
+        build_s.append(time.perf_counter() - t0)
+        points.append(m.info.get("points", 0))
+        stage.append(m.info.get("timings_s", {}))
+        ex = ClassicalPathFollower(cfg)
+        ex.mapper.build_map = lambda _images, m=m: m  # reuse the map just timed
+        obs, _ = env.reset(options={"episode": i})
+        ex.reset(episode_plan(world, e), images)
+        for _ in range(e.steps):
+            t = time.perf_counter()
+            a = ex.act(obs)
+            step_ms.append(1000 * (time.perf_counter() - t))
+            obs, *_ = env.step(a)
+        if m.data.occupancy is not None:
+            for _ in range(queries // max(episodes, 1) + 1):
+                s, g = states[rng.choice(len(states), 2, replace=False)]
+                t = time.perf_counter()
+                ex.planner.plan(m, world.lattice.pose(s), world.lattice.pose(g))
+                ompl_ms.append(1000 * (time.perf_counter() - t))
+    out = {
+        "map_build_seconds_40": statistics.median(build_s),
+        "map_build_seconds_40_max": max(build_s),
+        "closed_loop_step_ms": statistics.median(step_ms),
+        "closed_loop_step_ms_p90": float(np.percentile(step_ms, 90)),
+        "ompl_query_ms": statistics.median(ompl_ms) if ompl_ms else float("nan"),
+        "points_40_median": statistics.median(points),
+        "map_stage_seconds": stage,
+        "config": {"classical": to_dict(cfg), "episodes": episodes, "building": ref.seed},
+    }
+    out.update(provenance())
+    return out

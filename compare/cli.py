@@ -67,12 +67,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--p-fail", type=float, default=0.2, help="forward failure rate for --sanity")
 
     b = sub.add_parser("bench", help="speed benchmarks")
-    b.add_argument("target", choices=["sim"])
+    b.add_argument("target", choices=["sim", "classical"])
     b.add_argument("--out", type=Path, default=None, help="write the results here (JSON)")
     b.add_argument("--buildings", type=_positive("--buildings", 1, 100), default=3)
     b.add_argument("--repeats", type=_positive("--repeats", 1, 1000), default=5)
     b.add_argument("--episodes", type=_positive("--episodes", 0, 10**6), default=0,
-                   help="also time generating this many test episodes into a fresh cache")
+                   help="sim: also time generating this many test episodes into a fresh cache; "
+                        "classical: episodes to time (default 5)")
     return p
 
 
@@ -143,12 +144,17 @@ def cmd_episodes(args) -> int:
 def cmd_bench(args) -> int:
     from sim.cache import atomic_write_bytes
 
-    from .bench import bench_sim
+    from .bench import bench_classical, bench_sim
 
-    res = bench_sim(buildings=args.buildings, episodes=args.episodes, repeats=args.repeats)
-    keys = [k for k in res if k.startswith(("fps_", "raycast_fps_", "frame_over_raycast"))]
-    keys += ["building_seconds", "building_seconds_max", "bfs_seconds"]
-    keys += [k for k in ("episodes_generate_seconds", "episodes_read_seconds") if k in res]
+    if args.target == "classical":
+        res = bench_classical(episodes=args.episodes or 5)
+        keys = ["map_build_seconds_40", "map_build_seconds_40_max", "closed_loop_step_ms",
+                "closed_loop_step_ms_p90", "ompl_query_ms", "points_40_median"]
+    else:
+        res = bench_sim(buildings=args.buildings, episodes=args.episodes, repeats=args.repeats)
+        keys = [k for k in res if k.startswith(("fps_", "raycast_fps_", "frame_over_raycast"))]
+        keys += ["building_seconds", "building_seconds_max", "bfs_seconds"]
+        keys += [k for k in ("episodes_generate_seconds", "episodes_read_seconds") if k in res]
     w = max(len(k) for k in keys)
     for k in keys:
         print(f"{k:<{w}}  {res[k]:10.4g}")

@@ -138,7 +138,8 @@ def test_plans_are_collision_free_on_ground_truth(world, gt_map):
         assert list(lat.rollout(a, p.actions)) == list(p.states)
         assert np.allclose(p.poses, lat.pose(np.array(p.states)))
         assert p.info["path_length_m"] > 0 and "ompl_solve_ms" in p.info
-        assert sum(x == FORWARD for x in p.actions) * 0.4 >= np.hypot(*(lat.pose(b)[:2] - lat.pose(a)[:2])) - 1e-6
+        crow = np.hypot(*(lat.pose(b)[:2] - lat.pose(a)[:2]))
+        assert sum(x == FORWARD for x in p.actions) * 0.4 >= crow - 1e-6
     assert n_ok == 12
 
 

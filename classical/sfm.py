@@ -1,0 +1,479 @@
+"""Sparse reconstruction of the registered images with pycolmap.
+
+:func:`triangulate_known_poses` (the classical pipeline's mapper front end) keeps the
+GIVEN poses fixed: SIFT (see :mod:`classical.features`), frustum-overlap pair selection,
+mutual ratio-test matching, filtering by the fundamental matrix the known poses imply,
+then ``pycolmap.triangulate_points`` into a :class:`~classical.types.SparseMap`.
+
+:func:`reconstruct_unknown_poses` ignores the poses for reconstruction
+(``pycolmap.incremental_mapping`` on pose-free geometric verification) and uses them only
+to align the largest model by a similarity (Umeyama on camera centres) and to score it.
+
+Hard scenes never raise: failures come back as ``SparseMap.empty(..., reason=...)``.
+Bad input (no images, poses that do not match the images, no 224 px images) raises
+``ValueError``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.config import check_choice, check_range
+from sim.render import CameraConfig, cam_from_world, intrinsics
+
+from .features import (
+    FeatureConfig,
+    Features,
+    epipolar_filter,
+    extract,
+    fundamental_from_poses,
+    match,
+    select_pairs,
+)
+from .types import SparseMap
+
+
+@dataclass(frozen=True)
+class SfmConfig:
+    """Settings of the known-pose triangulation (and the unknown-pose reconstruction)."""
+
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    ratio: float = 0.8
+    """Lowe ratio of the descriptor matching."""
+    mutual: bool = True
+    """Keep only mutual nearest neighbours."""
+    pair_max_dist_m: float = 4.0
+    """Camera centres of a matched pair at most this far apart."""
+    pair_min_overlap: float = 0.15
+    """Minimum frustum-overlap fraction of a matched pair (see ``select_pairs``)."""
+    max_pairs_per_image: int = 20
+    """Each image keeps at most this many best-overlapping partners."""
+    epipolar_thresh_px: float = 2.0
+    """Sampson distance under the known-pose fundamental matrix, pixels."""
+    min_pair_matches: int = 8
+    """Pairs with fewer epipolar inliers are dropped."""
+    min_track_length: int = 2
+    """Points seen by fewer images are dropped from the output."""
+    min_tri_angle_deg: float = 1.5
+    """Minimum triangulation angle (pycolmap ``triangulation.min_angle`` and filter)."""
+    max_reproj_error_px: float = 2.0
+    """Maximum reprojection error when creating/merging/filtering points."""
+    create_max_angle_error_deg: float = 2.0
+    """pycolmap ``triangulation.create_max_angle_error``."""
+    num_threads: int = 2
+    """pycolmap threads."""
+    unknown_pairs: str = "exhaustive"
+    """Pairs matched by :func:`reconstruct_unknown_poses` (which must not use the poses):
+    "exhaustive" (all pairs) or "sequential" (each image with the next ``sequential_window``)."""
+    sequential_window: int = 10
+
+    def __post_init__(self) -> None:
+        o = "SfmConfig"
+        if not isinstance(self.features, FeatureConfig):
+            raise ValueError(f"{o}.features must be a FeatureConfig, got {type(self.features).__name__}")
+        check_range(o, "ratio", self.ratio, 0.1, 1.0)
+        check_range(o, "pair_max_dist_m", self.pair_max_dist_m, 0.1, 100.0)
+        check_range(o, "pair_min_overlap", self.pair_min_overlap, 0.0, 1.0)
+        check_range(o, "max_pairs_per_image", self.max_pairs_per_image, 1, 10_000, integer=True)
+        check_range(o, "epipolar_thresh_px", self.epipolar_thresh_px, 0.05, 50.0)
+        check_range(o, "min_pair_matches", self.min_pair_matches, 1, 10_000, integer=True)
+        check_range(o, "min_track_length", self.min_track_length, 2, 1000, integer=True)
+        check_range(o, "min_tri_angle_deg", self.min_tri_angle_deg, 0.0, 60.0)
+        check_range(o, "max_reproj_error_px", self.max_reproj_error_px, 0.1, 50.0)
+        check_range(o, "create_max_angle_error_deg", self.create_max_angle_error_deg, 0.1, 20.0)
+        check_range(o, "num_threads", self.num_threads, 1, 256, integer=True)
+        check_choice(o, "unknown_pairs", self.unknown_pairs, ("exhaustive", "sequential"))
+        check_range(o, "sequential_window", self.sequential_window, 1, 10_000, integer=True)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+@contextlib.contextmanager
+def quiet_pycolmap(level: int = 2):
+    """Raise glog's ``minloglevel`` (2 = errors only) for the duration, then restore it."""
+    import pycolmap
+
+    old = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = level
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = old
+
+
+def _validate(images: Any, res: int) -> tuple[np.ndarray, np.ndarray, CameraConfig]:
+    """(poses (N, 3), rgb (N, res, res, 3), camera) or ValueError with a clear message."""
+    poses = getattr(images, "poses", None)
+    rgb_all = getattr(images, "rgb", None)
+    if poses is None or rgb_all is None:
+        raise ValueError("images must be a RegisteredImages (with .poses, .rgb, .camera)")
+    poses = np.asarray(poses, np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3:
+        raise ValueError(f"images.poses must be (N, 3) (x, y, yaw), got shape {poses.shape}")
+    if len(poses) == 0:
+        raise ValueError("no images: need at least 2 registered images to triangulate")
+    if res not in rgb_all:
+        raise ValueError(f"images.rgb has no {res} px images (resolutions present: "
+                         f"{sorted(rgb_all)}); render the registered images at {res}")
+    rgb = np.asarray(rgb_all[res])
+    if rgb.ndim != 4 or rgb.shape[1:] != (res, res, 3) or rgb.dtype != np.uint8:
+        raise ValueError(f"images.rgb[{res}] must be uint8 (N, {res}, {res}, 3), got {rgb.dtype} {rgb.shape}")
+    if len(rgb) != len(poses):
+        raise ValueError(f"images.poses has {len(poses)} poses but images.rgb[{res}] has "
+                         f"{len(rgb)} images; they must match one to one")
+    if not np.all(np.isfinite(poses)):
+        raise ValueError("images.poses contains non-finite values")
+    cam = getattr(images, "camera", None) or {}
+    camera = cam if isinstance(cam, CameraConfig) else CameraConfig(**dict(cam))
+    return poses, rgb, camera
+
+
+def _pycolmap_camera(res: int, camera: CameraConfig, camera_id: int = 1):
+    import pycolmap
+
+    K = intrinsics(res, camera.hfov_deg)
+    return pycolmap.Camera(model="PINHOLE", width=res, height=res,
+                           params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=camera_id)
+
+
+def _write_database(db_path: Path, cam, feats: list[Features]):
+    """Database with one camera, a trivial rig, one frame per image (image_id = i + 1) and
+    the keypoints; returns the open database."""
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    db.write_camera(cam, use_camera_id=True)
+    rig = pycolmap.Rig(rig_id=cam.camera_id)
+    rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cam.camera_id))
+    db.write_rig(rig, use_rig_id=True)
+    for i, f in enumerate(feats):
+        iid = i + 1
+        img = pycolmap.Image(name=f"{i:06d}.png", camera_id=cam.camera_id, image_id=iid)
+        db.write_image(img, use_image_id=True)
+        fr = pycolmap.Frame(frame_id=iid, rig_id=cam.camera_id)
+        fr.add_data_id(pycolmap.data_t(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cam.camera_id), iid))
+        db.write_frame(fr, use_frame_id=True)
+        db.write_keypoints(iid, np.asarray(f.keypoints, np.float32).reshape(-1, 2))
+    return db
+
+
+def _triangulation_options(cfg: SfmConfig):
+    import pycolmap
+
+    o = pycolmap.IncrementalPipelineOptions()
+    o.num_threads = cfg.num_threads
+    o.random_seed = 0
+    o.min_num_matches = cfg.min_pair_matches
+    o.extract_colors = False
+    t = o.triangulation
+    t.ignore_two_view_tracks = False
+    t.min_angle = cfg.min_tri_angle_deg
+    t.create_max_angle_error = cfg.create_max_angle_error_deg
+    t.continue_max_angle_error = cfg.create_max_angle_error_deg
+    t.merge_max_reproj_error = cfg.max_reproj_error_px
+    t.complete_max_reproj_error = cfg.max_reproj_error_px
+    t.random_seed = 0
+    o.mapper.filter_max_reproj_error = cfg.max_reproj_error_px
+    o.mapper.filter_min_tri_angle = cfg.min_tri_angle_deg
+    o.mapper.random_seed = 0
+    o.mapper.num_threads = cfg.num_threads
+    return o
+
+
+def _sparse_map_from_reconstruction(rec, feats: list[Features], n_images: int, cfg: SfmConfig,
+                                    image_index: dict[int, int], diagnostics: dict,
+                                    sim: tuple[float, np.ndarray, np.ndarray] | None = None
+                                    ) -> SparseMap:
+    """SparseMap of ``rec`` (image_id -> input index via ``image_index``); ``sim`` = (s, R, t)
+    maps reconstruction coordinates to the world (None: already world)."""
+    pts, err, tracks = [], [], []
+    for _, p3d in rec.points3D.items():
+        els = [(int(e.image_id), int(e.point2D_idx)) for e in p3d.track.elements]
+        if len({i for i, _ in els}) < cfg.min_track_length:
+            continue
+        pts.append(np.asarray(p3d.xyz, np.float64))
+        err.append(float(p3d.error))
+        tracks.append(els)
+    if not pts:
+        return SparseMap.empty(n_images, "no points triangulated", **diagnostics)
+    P = np.array(pts)
+    if sim is not None:
+        s, R, t = sim
+        P = s * P @ R.T + t
+    desc, dpt = [], []
+    per_image: list[list[int]] = [[] for _ in range(n_images)]
+    for k, els in enumerate(tracks):
+        seen = set()
+        for iid, p2 in els:
+            i = image_index.get(iid)
+            if i is None:
+                continue
+            desc.append(feats[i].descriptors[p2])
+            dpt.append(k)
+            if i not in seen:
+                per_image[i].append(k)
+                seen.add(i)
+    centers = np.full((n_images, 3), np.nan)
+    for iid, img in rec.images.items():
+        i = image_index.get(int(iid))
+        if i is None or not img.has_pose:
+            continue
+        c = np.asarray(img.projection_center(), np.float64)
+        if sim is not None:
+            s, R, t = sim
+            c = s * R @ c + t
+        centers[i] = c
+    track_len = np.array([len({i for i, _ in els}) for els in tracks])
+    diagnostics = dict(diagnostics, points=int(len(P)), mean_track_length=float(track_len.mean()),
+                       observations=int(len(dpt)), mean_reproj_error_px=float(np.mean(err)))
+    return SparseMap(points=P, desc=np.array(desc, np.float32).reshape(-1, 128),
+                     desc_point=np.array(dpt, np.int64), point_error=np.array(err),
+                     camera_centers=centers,
+                     image_points=tuple(np.array(v, np.int64) for v in per_image),
+                     ok=True, reason=None, diagnostics=diagnostics)
+
+
+# --------------------------------------------------------------------------- known poses
+
+
+def triangulate_known_poses(images: Any, cfg: SfmConfig | None = None,
+                            workdir: Path | None = None) -> SparseMap:
+    """Triangulate SIFT tracks of ``images`` (a :class:`sim.types.RegisteredImages`) at
+    their GIVEN poses. ``workdir``: where the pycolmap database goes (default: a temporary
+    directory, removed afterwards). Never raises on a hard scene; ValueError on bad input."""
+    cfg = cfg or SfmConfig()
+    res = cfg.features.resolution
+    poses, rgb, camera = _validate(images, res)
+    n = len(poses)
+    timings: dict[str, float] = {}
+    diag: dict[str, Any] = {"images": n, "pairs": 0, "raw_matches": 0, "inlier_matches": 0,
+                            "points": 0, "mean_track_length": 0.0, "timings_s": timings}
+    t0 = time.perf_counter()
+    feats = extract(rgb, cfg.features)
+    timings["extract"] = time.perf_counter() - t0
+    diag["keypoints"] = int(sum(len(f) for f in feats))
+    if n < 2:
+        return SparseMap.empty(n, "need at least 2 images to triangulate", **diag)
+
+    t0 = time.perf_counter()
+    pairs = select_pairs(poses, camera, max_dist_m=cfg.pair_max_dist_m, min_overlap=cfg.pair_min_overlap,
+                         max_pairs_per_image=cfg.max_pairs_per_image, resolution=res)
+    timings["pairs"] = time.perf_counter() - t0
+    diag["pairs"] = len(pairs)
+    K = intrinsics(res, camera.hfov_deg)
+    T = cam_from_world(poses, camera)
+    t0 = time.perf_counter()
+    verified: dict[tuple[int, int], np.ndarray] = {}
+    raw_total = inl_total = 0
+    for i, j in pairs:
+        m = match(feats[i], feats[j], ratio=cfg.ratio, mutual=cfg.mutual)
+        raw_total += len(m)
+        if len(m) == 0:
+            continue
+        F = fundamental_from_poses(K, T[i], K, T[j])
+        mi = epipolar_filter(feats[i].keypoints, feats[j].keypoints, m, F, cfg.epipolar_thresh_px)
+        if len(mi) >= cfg.min_pair_matches:
+            verified[(i, j)] = mi
+            inl_total += len(mi)
+    timings["match"] = time.perf_counter() - t0
+    diag.update(raw_matches=int(raw_total), inlier_matches=int(inl_total), verified_pairs=len(verified))
+    if not verified:
+        return SparseMap.empty(n, "no image pair has enough epipolar-consistent matches", **diag)
+
+    tmp = None
+    if workdir is None:
+        tmp = tempfile.mkdtemp(prefix="sfm-known-")
+        work = Path(tmp)
+    else:
+        work = Path(workdir)
+        work.mkdir(parents=True, exist_ok=True)
+    try:
+        import pycolmap
+
+        t0 = time.perf_counter()
+        (work / "images").mkdir(exist_ok=True)
+        (work / "out").mkdir(exist_ok=True)
+        db_path = work / "database.db"
+        if db_path.exists():
+            db_path.unlink()
+        cam = _pycolmap_camera(res, camera)
+        db = _write_database(db_path, cam, feats)
+        for (i, j), mi in verified.items():
+            mm = mi.astype(np.uint32)
+            db.write_matches(i + 1, j + 1, mm)
+            F = fundamental_from_poses(K, T[i], K, T[j])
+            rel = T[j] @ np.linalg.inv(T[i])
+            tvg = pycolmap.TwoViewGeometry()
+            tvg.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
+            tvg.inlier_matches = mm
+            tvg.F = F
+            tvg.E = K.T @ F @ K
+            tvg.cam2_from_cam1 = pycolmap.Rigid3d(pycolmap.Rotation3d(rel[:3, :3]), rel[:3, 3])
+            db.write_two_view_geometry(i + 1, j + 1, tvg)
+        db.close()
+        rec = pycolmap.Reconstruction()
+        rec.add_camera_with_trivial_rig(cam)
+        for i in range(n):
+            img = pycolmap.Image(name=f"{i:06d}.png", camera_id=cam.camera_id, image_id=i + 1)
+            img.points2D = pycolmap.Point2DList(
+                [pycolmap.Point2D(np.asarray(p, np.float64)) for p in feats[i].keypoints])
+            rec.add_image_with_trivial_frame(
+                img, pycolmap.Rigid3d(pycolmap.Rotation3d(T[i][:3, :3]), T[i][:3, 3]))
+        timings["database"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        with quiet_pycolmap():
+            rec = pycolmap.triangulate_points(rec, str(db_path), str(work / "images"), str(work / "out"),
+                                              options=_triangulation_options(cfg))
+        timings["triangulate"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        out = _sparse_map_from_reconstruction(rec, feats, n, cfg, {i + 1: i for i in range(n)}, diag)
+        timings["fill"] = time.perf_counter() - t0
+        return out
+    except Exception as e:  # hard scene or pycolmap failure: report, never raise
+        return SparseMap.empty(n, f"pycolmap triangulation failed: {type(e).__name__}: {e}", **diag)
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+# --------------------------------------------------------------------------- unknown poses
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Similarity (s, R, t) minimising ``|| dst - (s R src + t) ||^2`` (Umeyama 1991)."""
+    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    xs, xd = src - mu_s, dst - mu_d
+    cov = xd.T @ xs / len(src)
+    U, D, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    R = U @ S @ Vt
+    var = (xs ** 2).sum() / len(src)
+    s = float(np.trace(np.diag(D) @ S) / var) if var > 0 else 1.0
+    t = mu_d - s * R @ mu_s
+    return s, R, t
+
+
+def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
+                              workdir: Path | None = None) -> tuple[SparseMap, dict]:
+    """Incremental SfM (``pycolmap.incremental_mapping``) WITHOUT the poses; the largest model
+    is then aligned to the given camera centres by a similarity (Umeyama). Returns
+    (SparseMap in world coordinates, info: registered_images, models, alignment error,
+    scale, timings). Failures come back as data (``ok=False``)."""
+    cfg = cfg or SfmConfig()
+    res = cfg.features.resolution
+    poses, rgb, camera = _validate(images, res)
+    n = len(poses)
+    timings: dict[str, float] = {}
+    info: dict[str, Any] = {"images": n, "registered_images": 0, "models": 0,
+                            "alignment_rmse_m": None, "timings_s": timings}
+    t0 = time.perf_counter()
+    feats = extract(rgb, cfg.features)
+    timings["extract"] = time.perf_counter() - t0
+    if n < 3:
+        return SparseMap.empty(n, "need at least 3 images", **info), info
+    if cfg.unknown_pairs == "exhaustive":
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    else:
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, min(n, i + 1 + cfg.sequential_window))]
+    tmp = None
+    if workdir is None:
+        tmp = tempfile.mkdtemp(prefix="sfm-unknown-")
+        work = Path(tmp)
+    else:
+        work = Path(workdir)
+        work.mkdir(parents=True, exist_ok=True)
+    try:
+        import pycolmap
+
+        cam = _pycolmap_camera(res, camera)
+        t0 = time.perf_counter()
+        (work / "images").mkdir(exist_ok=True)
+        (work / "out").mkdir(exist_ok=True)
+        db_path = work / "database.db"
+        if db_path.exists():
+            db_path.unlink()
+        db = _write_database(db_path, cam, feats)
+        tvo = pycolmap.TwoViewGeometryOptions()
+        tvo.ransac.max_error = 2.0
+        tvo.ransac.random_seed = 0
+        tvo.min_num_inliers = max(cfg.min_pair_matches, 15)
+        raw = inl = verified = 0
+        for i, j in pairs:
+            m = match(feats[i], feats[j], ratio=cfg.ratio, mutual=cfg.mutual)
+            raw += len(m)
+            if len(m) < tvo.min_num_inliers:
+                continue
+            mm = m.astype(np.uint32)
+            db.write_matches(i + 1, j + 1, mm)
+            tvg = pycolmap.estimate_two_view_geometry(cam, feats[i].keypoints, cam, feats[j].keypoints,
+                                                      mm, tvo)
+            if len(tvg.inlier_matches) >= tvo.min_num_inliers:
+                db.write_two_view_geometry(i + 1, j + 1, tvg)
+                inl += len(tvg.inlier_matches)
+                verified += 1
+        db.close()
+        timings["match_verify"] = time.perf_counter() - t0
+        info.update(pairs=len(pairs), raw_matches=int(raw), inlier_matches=int(inl), verified_pairs=verified)
+        if verified == 0:
+            return SparseMap.empty(n, "no verified image pair", **info), info
+        o = _triangulation_options(cfg)
+        o.min_model_size = 3
+        o.mapper.init_min_num_inliers = 50
+        o.mapper.abs_pose_min_num_inliers = 15
+        o.mapper.init_min_tri_angle = 4.0
+        o.ba_refine_focal_length = False
+        o.ba_refine_extra_params = False
+        o.mapper.abs_pose_refine_focal_length = False
+        o.mapper.abs_pose_refine_extra_params = False
+        t0 = time.perf_counter()
+        with quiet_pycolmap():
+            models = pycolmap.incremental_mapping(str(db_path), str(work / "images"), str(work / "out"), o)
+        timings["mapping"] = time.perf_counter() - t0
+        info["models"] = len(models)
+        info["model_sizes"] = sorted((int(r.num_reg_images()) for r in models.values()), reverse=True)
+        if not models:
+            return SparseMap.empty(n, "incremental mapping produced no model", **info), info
+        rec = max(models.values(), key=lambda r: r.num_reg_images())
+        ids = [int(i) for i in rec.reg_image_ids()]
+        info["registered_images"] = len(ids)
+        est = np.array([np.asarray(rec.images[i].projection_center()) for i in ids])
+        true = np.array([[poses[i - 1, 0], poses[i - 1, 1], camera.height_m] for i in ids])
+        if len(ids) < 3:
+            return SparseMap.empty(n, f"largest model has only {len(ids)} images", **info), info
+        s, R, t = umeyama(est, true)
+        resid = np.linalg.norm(s * est @ R.T + t - true, axis=1)
+        info.update(alignment_rmse_m=float(np.sqrt(np.mean(resid ** 2))),
+                    alignment_median_m=float(np.median(resid)), alignment_scale=s)
+        sm = _sparse_map_from_reconstruction(rec, feats, n, cfg, {i + 1: i for i in range(n)},
+                                             dict(info), sim=(s, R, t))
+        return sm, info
+    except Exception as e:
+        info["error"] = f"{type(e).__name__}: {e}"
+        return SparseMap.empty(n, f"pycolmap mapping failed: {type(e).__name__}: {e}", **info), info
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def points_world_error(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(P,) unsigned distance of ``points`` to the mesh (Open3D RaycastingScene)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(triangles, np.uint32)))
+    q = o3d.core.Tensor(np.asarray(points, np.float32).reshape(-1, 3))
+    return scene.compute_distance(q).numpy().astype(np.float64)
+
