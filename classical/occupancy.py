@@ -50,6 +50,9 @@ class OccupancyConfig:
     """Carve free space along the camera-to-point rays (else no cell is FREE)."""
     max_ray_m: float = 12.0
     """Rays longer than this (2D, metres) are not carved (obstacle votes still count)."""
+    footprint_free_m: float = 0.25
+    """Cells within this radius of each camera centre are FREE (the robot stood there when
+    it took the image) unless points mark them OCCUPIED; 0 disables."""
 
     def __post_init__(self) -> None:
         check_range("OccupancyConfig", "cell_m", self.cell_m, 0.005, 1.0)
@@ -58,6 +61,7 @@ class OccupancyConfig:
         check_range("OccupancyConfig", "robot_radius_m", self.robot_radius_m, 0.0, 2.0)
         check_range("OccupancyConfig", "margin_m", self.margin_m, 0.0, 100.0)
         check_range("OccupancyConfig", "max_ray_m", self.max_ray_m, 0.01, 1000.0)
+        check_range("OccupancyConfig", "footprint_free_m", self.footprint_free_m, 0.0, 5.0)
         if not isinstance(self.carve, bool):
             raise ValueError(f"OccupancyConfig.carve = {self.carve!r} must be a bool")
 
@@ -213,6 +217,18 @@ def _integrate(
         n_rays += len(n)
         n_samples += tot
 
+    if cfg.footprint_free_m > 0 and len(cams):
+        # the robot's footprint at every registered pose is known free space
+        rr = int(np.ceil(cfg.footprint_free_m / cell))
+        dy, dx = np.mgrid[-rr : rr + 1, -rr : rr + 1]
+        cc = np.floor(cams[:, :2] / cell).astype(np.int64) - np.array([c0, r0])
+        ccol = cc[:, 0, None] + dx.reshape(1, -1)
+        crow = cc[:, 1, None] + dy.reshape(1, -1)
+        cx = (ccol + c0 + 0.5) * cell - cams[:, 0, None]
+        cy = (crow + r0 + 0.5) * cell - cams[:, 1, None]
+        ok = (np.hypot(cx, cy) <= cfg.footprint_free_m) & (ccol >= 0) & (ccol < w) & (crow >= 0) & (crow < h)
+        fp = np.unique((crow * w + ccol)[ok])
+        n_free[fp] += 1
     state = np.full(h * w, UNKNOWN, np.int8)
     state[n_free > 0] = FREE
     state[occupied] = OCCUPIED

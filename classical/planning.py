@@ -53,6 +53,11 @@ class PlannerConfig:
     """Lattice nodes within this distance of the OMPL path may be used (doubled once on failure)."""
     seed: int = 0
     """Seed of OMPL's RNG (reset before every query)."""
+    clear_start_m: float = 0.2
+    """If the start node is blocked on the map, cells within this radius of it are taken as
+    free for this query (the robot stands there, as costmaps clear the robot footprint)."""
+    goal_snap_m: float = 0.4
+    """A blocked goal node moves to the nearest free node within this distance (0: never)."""
 
     def __post_init__(self) -> None:
         check_choice("PlannerConfig", "planner", self.planner, PLANNERS)
@@ -61,6 +66,8 @@ class PlannerConfig:
         check_choice("PlannerConfig", "mode", self.mode, MODES)
         check_range("PlannerConfig", "corridor_m", self.corridor_m, 0.0, 100.0)
         check_range("PlannerConfig", "seed", self.seed, 0, 2**31 - 1, integer=True)
+        check_range("PlannerConfig", "clear_start_m", self.clear_start_m, 0.0, 5.0)
+        check_range("PlannerConfig", "goal_snap_m", self.goal_snap_m, 0.0, 10.0)
         if not isinstance(self.simplify, bool):
             raise ValueError(f"PlannerConfig.simplify = {self.simplify!r} must be a bool")
 
@@ -276,8 +283,26 @@ class OmplGridPlanner:
         def in_grid(ix, iy):
             return 0 <= ix - log.ix0 < log.nx and 0 <= iy - log.iy0 < log.ny
 
-        if not in_grid(*s_state[:2]) or not log.node_free(*s_state[:2]):
+        if not in_grid(*s_state[:2]):
             return Plan.failure("start blocked", **done(**base))
+        if not log.node_free(*s_state[:2]) and cfg.clear_start_m > 0:
+            blocked = blocked.copy()
+            r0, c0 = cell_offset(grid)
+            sx, sy = self.lattice.node_xy(s_state[0], s_state[1])
+            rows, cols = np.mgrid[0 : blocked.shape[0], 0 : blocked.shape[1]]
+            near = np.hypot((cols + c0 + 0.5) * grid.cell_m - sx,
+                            (rows + r0 + 0.5) * grid.cell_m - sy) <= cfg.clear_start_m
+            blocked[near] = False
+            log = _LatticeOnGrid(blocked, grid, self.lattice, outside_blocked=(cfg.mode == "pessimistic"))
+            base["start_cleared"] = True
+        if not log.node_free(*s_state[:2]):
+            return Plan.failure("start blocked", **done(**base))
+        if (not in_grid(*g_state[:2]) or not log.node_free(*g_state[:2])) and cfg.goal_snap_m > 0:
+            snapped = self._snap(log, g_state, cfg.goal_snap_m)
+            if snapped is not None:
+                base["goal_snapped_from"] = g_state[:2]
+                g_state = snapped
+                base["goal_node"] = g_state[:2]
         if not in_grid(*g_state[:2]) or not log.node_free(*g_state[:2]):
             return Plan.failure("goal blocked", **done(**base))
         a_xy = self.lattice.node_xy(s_state[0], s_state[1])
@@ -310,6 +335,22 @@ class OmplGridPlanner:
         base["corridor_m"] = corridor
         base["lattice_length_m"] = float(sum(a == FORWARD for a in actions) * self.lattice.step_m)
         return self._make_plan(actions, states, done(**base))
+
+    def _snap(self, log: _LatticeOnGrid, state, radius_m: float):
+        """The free lattice node nearest ``state``'s node within ``radius_m`` (ties: row-major)."""
+        k = int(radius_m / self.lattice.step_m + 1e-9)
+        best = None
+        for dj in range(-k, k + 1):
+            for di in range(-k, k + 1):
+                d = math.hypot(di, dj) * self.lattice.step_m
+                if d > radius_m + 1e-9 or (di == 0 and dj == 0):
+                    continue
+                ix, iy = state[0] + di, state[1] + dj
+                j, i = iy - log.iy0, ix - log.ix0
+                if 0 <= i < log.nx and 0 <= j < log.ny and log.node[j, i]:
+                    if best is None or d < best[0] - 1e-12:
+                        best = (d, (ix, iy, state[2]))
+        return None if best is None else best[1]
 
     def _make_plan(self, actions, states, info) -> Plan:
         st = np.array(states, dtype=np.int64).reshape(-1, 3)

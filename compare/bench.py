@@ -81,11 +81,16 @@ def bench_sim(*, buildings: int = 3, episodes: int = 0, repeats: int = 5,
     return out
 
 
+def _median(v: list[float]) -> float:
+    return statistics.median(v) if v else float("nan")
+
+
 def bench_classical(*, episodes: int = 5, queries: int = 20, config=None) -> dict[str, Any]:
     """Classical pipeline speed for 40 registered 224x224 images (``40-from-env`` sets of
     test path-following episodes): map building (features, matching, triangulation,
     occupancy; no cache), one closed-loop step (SIFT, PnP, ISAM2 update, replan when
-    needed), and OMPL queries with lattice conversion on the built maps. Medians."""
+    needed), and OMPL queries with lattice conversion on the built maps between pairs of
+    registered camera poses (solved and failed queries reported apart). Medians."""
     from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower
     from sim.env import NavEnv
     from sim.episodes import EpisodeConfig, make_episode
@@ -97,8 +102,8 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None) -> dic
     eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(episodes)]
     env = NavEnv(eps, resolutions=(224,), world_loader=lambda s: world)
     build_s, step_ms, ompl_ms, points, stage = [], [], [], [], []
+    outcomes: dict[str, int] = {}
     rng = np.random.default_rng(0)
-    states = world.lattice.valid_states()
     for i, e in enumerate(eps):
         images = registered_images(world, e.references["40-from-env"], (224,))
         t0 = time.perf_counter()
@@ -116,18 +121,24 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None) -> dic
             step_ms.append(1000 * (time.perf_counter() - t))
             obs, *_ = env.step(a)
         if m.data.occupancy is not None:
+            # queries between the registered camera poses: places the map has seen
+            refs = np.array(e.references["40-from-env"])
             for _ in range(queries // max(episodes, 1) + 1):
-                s, g = states[rng.choice(len(states), 2, replace=False)]
+                s, g = refs[rng.choice(len(refs), 2, replace=False)]
                 t = time.perf_counter()
-                ex.planner.plan(m, world.lattice.pose(s), world.lattice.pose(g))
-                ompl_ms.append(1000 * (time.perf_counter() - t))
+                p = ex.planner.plan(m, world.lattice.pose(s), world.lattice.pose(g))
+                ompl_ms.append((1000 * (time.perf_counter() - t), p.ok))
+                outcomes[p.reason or "ok"] = outcomes.get(p.reason or "ok", 0) + 1
     out = {
         "map_build_seconds_40": statistics.median(build_s),
         "map_build_seconds_40_max": max(build_s),
         "closed_loop_step_ms": statistics.median(step_ms),
         "closed_loop_step_ms_p90": float(np.percentile(step_ms, 90)),
-        "ompl_query_ms": statistics.median(ompl_ms) if ompl_ms else float("nan"),
+        # a solved query (with lattice conversion); failed ones spend OMPL's whole budget
+        "ompl_query_ms": _median([t for t, ok in ompl_ms if ok]),
+        "ompl_query_ms_failed": _median([t for t, ok in ompl_ms if not ok]),
         "points_40_median": statistics.median(points),
+        "ompl_query_outcomes": outcomes,
         "map_stage_seconds": stage,
         "config": {"classical": to_dict(cfg), "episodes": episodes, "building": ref.seed},
     }

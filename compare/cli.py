@@ -149,7 +149,7 @@ def cmd_bench(args) -> int:
     if args.target == "classical":
         res = bench_classical(episodes=args.episodes or 5)
         keys = ["map_build_seconds_40", "map_build_seconds_40_max", "closed_loop_step_ms",
-                "closed_loop_step_ms_p90", "ompl_query_ms", "points_40_median"]
+                "closed_loop_step_ms_p90", "ompl_query_ms", "ompl_query_ms_failed", "points_40_median"]
     else:
         res = bench_sim(buildings=args.buildings, episodes=args.episodes, repeats=args.repeats)
         keys = [k for k in res if k.startswith(("fps_", "raycast_fps_", "frame_over_raycast"))]

@@ -182,3 +182,53 @@ def test_optimistic_plans_through_unknown(world):
     s, t = np.array([1.0, 1.8, 0.0]), np.array([5.0, 1.8, 0.0])
     assert OmplGridPlanner(PlannerConfig(mode="optimistic")).plan(m, s, t).ok
     assert not OmplGridPlanner(PlannerConfig(mode="pessimistic", time_limit_s=0.02)).plan(m, s, t).ok
+
+
+def _wall_grid(**cfg):
+    ys, zs = np.meshgrid(np.linspace(0.5, 1.5, 41), np.linspace(0.2, 1.4, 13))
+    pts = np.stack([np.full(ys.size, 2.02), ys.ravel(), zs.ravel()], axis=1)
+    cams = np.array([[0.5, 1.0, 1.2]])
+    return occupancy_from_points(pts, cams, [np.arange(len(pts))], OccupancyConfig(margin_m=0.3, **cfg))
+
+
+def test_camera_footprint_is_free_space():
+    """The robot stood at each registered pose: with the footprint rule the camera cell
+    stays free after pessimistic dilation; without it, unknown space behind the camera
+    blocks the camera's own cell."""
+    g = _wall_grid()
+    r, c = g.world_to_cell(np.array([0.5, 1.0]))
+    assert not planning_grid(g, "pessimistic")[r, c]
+    g0 = _wall_grid(footprint_free_m=0.0)
+    assert planning_grid(g0, "pessimistic")[r, c]
+
+
+def test_blocked_start_cleared_and_goal_snapped(world, gt_map):
+    """A start node blocked on the map is cleared (the robot stands there); a blocked goal
+    moves to the nearest free node within goal_snap_m; with both off, both fail."""
+    lat = world.lattice
+    occ = gt_map.data
+    free = ~planning_grid(occ, "pessimistic")
+    # a valid node next to an invalid one: block the valid node's cells in a copy
+    vs = lat.valid_states()
+    rng = np.random.default_rng(3)
+    for s in vs[rng.permutation(len(vs))]:
+        ix, iy = int(s[0]), int(s[1])
+        if lat.is_valid((ix + 3, iy, 0)) and lat.distances((ix, iy))[lat.index((ix + 3, iy, 0))] < 20:
+            break
+    state = occ.state.copy()
+    r, c = occ.world_to_cell(lat.node_xy(ix, iy))
+    state[r - 1 : r + 2, c - 1 : c + 2] = OCCUPIED
+    from classical.types import OccupancyGrid
+
+    grid = OccupancyGrid(state, occ.free_prob, occ.origin, occ.cell_m, 0.0)
+    m = MapOutput(data=grid)
+    assert free[r, c]
+    p = OmplGridPlanner(PlannerConfig(), lat.config).plan(m, lat.pose((ix, iy, 0)), lat.pose((ix + 3, iy, 0)))
+    assert p.ok and p.info.get("start_cleared"), p.reason
+    q = OmplGridPlanner(PlannerConfig(), lat.config).plan(m, lat.pose((ix + 3, iy, 0)), lat.pose((ix, iy, 0)))
+    assert q.ok and q.info.get("goal_snapped_from") == (ix, iy), q.reason
+    off = PlannerConfig(clear_start_m=0.0, goal_snap_m=0.0)
+    assert OmplGridPlanner(off, lat.config).plan(m, lat.pose((ix, iy, 0)), lat.pose((ix + 3, iy, 0))).reason \
+        == "start blocked"
+    assert OmplGridPlanner(off, lat.config).plan(m, lat.pose((ix + 3, iy, 0)), lat.pose((ix, iy, 0))).reason \
+        == "goal blocked"
