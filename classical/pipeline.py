@@ -227,6 +227,12 @@ class ClassicalPathFollower:
         return self._inner.act(observation)
 
     @property
+    def trace(self) -> list[dict[str, Any]]:
+        """Per-step records of the last episode: estimated pose, covariance diagonal, PnP
+        inliers (None when relocalization failed), replans and reasons."""
+        return [] if self._inner is None else self._inner.trace
+
+    @property
     def diagnostics(self) -> dict[str, Any]:
         """Counters of the last episode plus the map's stage diagnostics."""
         e = self._inner
@@ -239,3 +245,15 @@ class ClassicalPathFollower:
                        points=self.world_map.info.get("points"),
                        coverage=self.world_map.info.get("coverage"))
         return out
+
+
+def localization_errors(trace: list[dict[str, Any]], true_poses: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-step localization error of an executor ``trace`` against the true poses the
+    environment reported at the same steps (``info["pose"]`` before each ``act``):
+    ``position_m`` (T,) and ``yaw_rad`` (T,) (wrapped to [0, pi])."""
+    true = np.asarray(true_poses, np.float64).reshape(-1, 3)
+    if len(true) != len(trace):
+        raise ValueError(f"{len(true)} true poses for a trace of {len(trace)} steps")
+    est = np.array([t["pose"] for t in trace], np.float64).reshape(-1, 3)
+    dyaw = np.abs((est[:, 2] - true[:, 2] + np.pi) % (2 * np.pi) - np.pi)
+    return {"position_m": np.hypot(*(est[:, :2] - true[:, :2]).T), "yaw_rad": dyaw}

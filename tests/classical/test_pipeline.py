@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower
+from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower, localization_errors
 from sim.cache import Cache
 from sim.env import NavEnv
 from sim.episodes import EpisodeConfig, make_episode
@@ -20,10 +20,12 @@ def episodes(world):
     return [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(4)]
 
 
-def _run(env, ex, plan, images, i, steps):
+def _run(env, ex, plan, images, i, steps, poses=None):
     obs, info = env.reset(options={"episode": i})
     ex.reset(plan, images)
     for _ in range(steps):
+        if poses is not None:
+            poses.append(info["pose"])
         obs, _, _, _, info = env.step(ex.act(obs))
     return info["distance"]
 
@@ -38,8 +40,11 @@ def test_closed_loop_reaches_goal_with_dense_references(world, episodes):
         images = registered_images(world, e.references["all-from-path"], (224,))
         plan = episode_plan(world, e)
         ex = ClassicalPathFollower()
-        closed.append(_run(env, ex, plan, images, i, e.steps))
+        poses: list = []
+        closed.append(_run(env, ex, plan, images, i, e.steps, poses))
         assert ex.diagnostics["map_ok"] and ex.diagnostics["fixes"] > 0
+        err = localization_errors(ex.trace, np.array(poses))
+        assert np.median(err["position_m"]) < 0.2 and np.median(err["yaw_rad"]) < 0.1, err
         opened.append(_run(env, OpenLoopExecutor(), plan, images, i, e.steps))
     assert np.mean(np.array(closed) <= 3) >= 0.75, closed
     assert np.mean(closed) < np.mean(opened), (closed, opened)

@@ -193,6 +193,24 @@ def test_dense_views_points_on_surface(dense_views, world):
     assert np.mean(err < 0.10) > 0.8
     assert sum(len(ip) > 0 for ip in sm.image_points) > 0.9 * len(dense_views)
 
+    # the occupancy grid from these points predicts free space better than from 5 views
+    from classical.occupancy import free_space_ap, occupancy_from_points, world_grid_to
+    from sim.types import RegisteredImages
+
+    dense_grid = occupancy_from_points(sm.points, sm.camera_centers, sm.image_points)
+    gt = world_grid_to(dense_grid, world.lattice.traversable)
+    ap_dense = free_space_ap(dense_grid, gt)
+    pick = np.linspace(0, len(dense_views) - 1, 5).astype(int)
+    few = RegisteredImages(poses=dense_views.poses[pick], states=tuple(dense_views.states[i] for i in pick),
+                           rgb={RES: dense_views.rgb[RES][pick]}, camera=dense_views.camera)
+    sm5 = triangulate_known_poses(few)
+    if sm5.ok and len(sm5.points):
+        g5 = occupancy_from_points(sm5.points, sm5.camera_centers, sm5.image_points, extent=dense_grid.extent)
+        ap5 = free_space_ap(g5, world_grid_to(g5, world.lattice.traversable))
+    else:  # no map at all: every cell keeps the 0.5 prior, AP is the base rate
+        ap5 = float(gt.mean())
+    assert ap_dense > ap5 + 0.02, (ap_dense, ap5)
+
 
 def test_sparse_views_fail_gracefully(world):
     """(b) 5 views far apart: no raise; ok=False with a reason, or a degraded map."""
