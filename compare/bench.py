@@ -103,6 +103,7 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None) -> dic
     env = NavEnv(eps, resolutions=(224,), world_loader=lambda s: world)
     build_s, step_ms, ompl_ms, points, stage = [], [], [], [], []
     outcomes: dict[str, int] = {}
+    final: list[int] = []
     rng = np.random.default_rng(0)
     for i, e in enumerate(eps):
         images = registered_images(world, e.references["40-from-env"], (224,))
@@ -119,7 +120,8 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None) -> dic
             t = time.perf_counter()
             a = ex.act(obs)
             step_ms.append(1000 * (time.perf_counter() - t))
-            obs, *_ = env.step(a)
+            obs, _, _, _, info = env.step(a)
+        final.append(int(info["distance"]))
         if m.data.occupancy is not None:
             # queries between the registered camera poses: places the map has seen
             refs = np.array(e.references["40-from-env"])
@@ -139,6 +141,7 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None) -> dic
         "ompl_query_ms_failed": _median([t for t, ok in ompl_ms if not ok]),
         "points_40_median": statistics.median(points),
         "ompl_query_outcomes": outcomes,
+        "closed_loop_final_distances": final,
         "map_stage_seconds": stage,
         "config": {"classical": to_dict(cfg), "episodes": episodes, "building": ref.seed},
     }
