@@ -1,0 +1,361 @@
+"""Checkpoints: a ``state_dict`` file plus a JSON card that says what produced it.
+
+Files for a checkpoint with stem ``out/mapper``:
+
+* ``out/mapper.pt``: the model's ``state_dict`` (plain ``torch.save``; load with
+  ``weights_only=True``);
+* ``out/mapper.json``: the card: model name and class, config (plain data), iterations,
+  train/val data seeds, validation metrics, wall time, device, git commit, package
+  versions, and the size and SHA-256 of every file it names;
+* ``out/mapper.state.pt`` (only when an optimizer is given): the training state for an
+  exact resume: optimizer, scheduler, iteration, loss history and RNG states (torch CPU
+  and CUDA as tensors; numpy ``Generator`` and python ``random`` states as JSON bytes in a
+  uint8 tensor, so that ``weights_only=True`` loading accepts them).
+
+Every file is written atomically (temporary file + ``os.replace``); the card last, so a
+crash mid-save leaves either the old checkpoint or a card whose hashes refuse the new
+files. :func:`load_checkpoint` refuses, with a one-line :class:`CheckpointError`, a missing
+file, a truncated or corrupt one (size or SHA-256 differ from the card, or unpickling
+fails), a card whose model name, class or config differ from the code's (the differing
+config keys are named), and state_dict key or shape mismatches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import random
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from sim.cache import atomic_write_bytes
+from sim.config import json_safe, to_dict
+
+CARD_FORMAT = "navcompare-checkpoint/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt, or does not match the code. The message is one line."""
+
+
+# ----------------------------------------------------------------------------- paths
+def _stem(path: str | Path) -> Path:
+    """``x``, ``x.pt``, ``x.json`` and ``x.state.pt`` all name checkpoint stem ``x``."""
+    p = Path(path)
+    name = p.name
+    for suf in (".state.pt", ".pt", ".json"):
+        if name.endswith(suf):
+            return p.with_name(name[: -len(suf)])
+    return p
+
+
+def checkpoint_paths(path: str | Path) -> tuple[Path, Path, Path]:
+    """``(weights, card, training_state)`` paths of the checkpoint ``path`` names."""
+    s = _stem(path)
+    return s.with_name(s.name + ".pt"), s.with_name(s.name + ".json"), s.with_name(s.name + ".state.pt")
+
+
+def checkpoint_exists(path: str | Path) -> bool:
+    w, c, _ = checkpoint_paths(path)
+    return w.is_file() and c.is_file()
+
+
+# ----------------------------------------------------------------------------- config
+def plain_config(config: Any) -> Any:
+    """A config as plain JSON data: dataclasses via :func:`sim.config.to_dict`, recursively."""
+    if config is None:
+        return None
+    if dataclasses.is_dataclass(config) and not isinstance(config, type):
+        return to_dict(config)
+    if isinstance(config, Mapping):
+        return {str(k): plain_config(v) for k, v in config.items()}
+    if isinstance(config, list | tuple):
+        return [plain_config(v) for v in config]
+    return json_safe(config)
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        if not d and prefix:
+            out[prefix] = {}
+        return out
+    return {prefix or "<config>": d}
+
+
+def config_diff(card: Any, code: Any) -> list[str]:
+    """Dotted keys where two plain configs differ (missing on either side included)."""
+    a, b = _flatten(plain_config(card)), _flatten(plain_config(code))
+    diffs = []
+    for k in sorted(set(a) | set(b)):
+        if k not in a:
+            diffs.append(f"{k} (missing in checkpoint, code has {b[k]!r})")
+        elif k not in b:
+            diffs.append(f"{k} (checkpoint has {a[k]!r}, missing in code)")
+        elif a[k] != b[k]:
+            diffs.append(f"{k} (checkpoint {a[k]!r} vs code {b[k]!r})")
+    return diffs
+
+
+# ----------------------------------------------------------------------------- RNG states
+def capture_rng_state(generators: Mapping[str, np.random.Generator] | None = None) -> dict[str, Any]:
+    """The torch (CPU and CUDA), python ``random`` and given numpy generators' states."""
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "python": random.getstate(),
+        "numpy": {k: g.bit_generator.state for k, g in (generators or {}).items()},
+    }
+
+
+def restore_rng_state(state: Mapping[str, Any],
+                      generators: Mapping[str, np.random.Generator] | None = None) -> None:
+    """Inverse of :func:`capture_rng_state` (numpy generators are restored in place)."""
+    torch.set_rng_state(state["torch"])
+    if state.get("cuda") and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    for k, g in (generators or {}).items():
+        if k not in state["numpy"]:
+            raise CheckpointError(f"training state has no RNG state for generator {k!r}")
+        g.bit_generator.state = state["numpy"][k]
+
+
+def _rng_to_tensors(state: Mapping[str, Any]) -> dict[str, Any]:
+    blob = json.dumps({"python": state.get("python"), "numpy": state.get("numpy", {})}).encode()
+    return {"torch": state["torch"], "cuda": list(state.get("cuda", [])),
+            "json": torch.frombuffer(bytearray(blob), dtype=torch.uint8)}
+
+
+def _rng_from_tensors(t: Mapping[str, Any]) -> dict[str, Any]:
+    extra = json.loads(bytes(t["json"].numpy().tobytes()).decode())
+    return {"torch": t["torch"], "cuda": list(t["cuda"]), **extra}
+
+
+# ----------------------------------------------------------------------------- save
+def _torch_bytes(obj: Any) -> bytes:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+def _file_entry(path: Path, data: bytes) -> dict[str, Any]:
+    return {"file": path.name, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def save_checkpoint(
+    path_stem: str | Path,
+    model: nn.Module,
+    *,
+    name: str,
+    config: Any,
+    iterations: int,
+    seeds: Mapping[str, Any] | None,
+    metrics: Mapping[str, Any] | None,
+    wall_time_s: float,
+    device: str | torch.device,
+    optimizer: torch.optim.Optimizer | None = None,
+    scheduler: Any = None,
+    rng_state: Mapping[str, Any] | None = None,
+    history: list[float] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> tuple[Path, Path]:
+    """Write ``<stem>.pt`` (state_dict), ``<stem>.json`` (card) and, with ``optimizer``,
+    ``<stem>.state.pt`` (training state); returns ``(weights_path, card_path)``.
+
+    ``config``: the model's config (a dataclass or plain data); ``seeds``: e.g.
+    ``{"train": [...], "val": [...], "trainer": 0}``; ``rng_state``: from
+    :func:`capture_rng_state`; ``history``: per-iteration losses so far; ``extra``: more
+    card fields (e.g. the trainer config).
+    """
+    from compare.provenance import git_commit, versions
+
+    wpath, cpath, spath = checkpoint_paths(path_stem)
+    sd = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    wbytes = _torch_bytes(sd)
+    atomic_write_bytes(wpath, wbytes)
+    state_entry = None
+    if optimizer is not None:
+        st: dict[str, Any] = {
+            "iteration": int(iterations),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict() if scheduler is not None else None,
+            "history": torch.tensor(list(history or []), dtype=torch.float64),
+            "rng": _rng_to_tensors(rng_state) if rng_state is not None else None,
+        }
+        sbytes = _torch_bytes(st)
+        atomic_write_bytes(spath, sbytes)
+        state_entry = _file_entry(spath, sbytes)
+    elif spath.exists():
+        spath.unlink()  # a stale training state would not match these weights
+    card = {
+        "format": CARD_FORMAT,
+        "name": str(name),
+        "model_class": f"{type(model).__module__}.{type(model).__qualname__}",
+        "config": plain_config(config),
+        "iterations": int(iterations),
+        "seeds": json_safe(dict(seeds or {})),
+        "metrics": json_safe(dict(metrics or {})),
+        "wall_time_s": float(wall_time_s),
+        "device": str(device),
+        "git_commit": git_commit(),
+        "versions": versions(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "parameters": int(sum(p.numel() for p in model.parameters())),
+        "weights": _file_entry(wpath, wbytes),
+        "training_state": state_entry,
+        **json_safe(dict(extra or {})),
+    }
+    atomic_write_bytes(cpath, (json.dumps(card, indent=2, sort_keys=False) + "\n").encode())
+    return wpath, cpath
+
+
+# ----------------------------------------------------------------------------- load
+def read_card(path: str | Path) -> dict[str, Any]:
+    """The JSON card of a checkpoint (refused with :class:`CheckpointError` if missing/corrupt)."""
+    _, cpath, _ = checkpoint_paths(path)
+    if not cpath.is_file():
+        raise CheckpointError(f"checkpoint card {cpath} is missing")
+    try:
+        card = json.loads(cpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"checkpoint card {cpath} is corrupt (not valid JSON: {e})") from None
+    if not isinstance(card, dict) or card.get("format") != CARD_FORMAT:
+        raise CheckpointError(f"checkpoint card {cpath} is not a {CARD_FORMAT} card")
+    return card
+
+
+def _read_verified(path: Path, entry: Mapping[str, Any] | None, what: str) -> bytes:
+    if entry is None:
+        raise CheckpointError(f"checkpoint card names no {what} file for {path}")
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {what} file {path} is missing")
+    data = path.read_bytes()
+    if len(data) != int(entry["bytes"]):
+        raise CheckpointError(f"checkpoint {what} file {path} is truncated or corrupt: {len(data)} bytes, "
+                              f"the card says {entry['bytes']}")
+    sha = hashlib.sha256(data).hexdigest()
+    if sha != entry["sha256"]:
+        raise CheckpointError(f"checkpoint {what} file {path} is corrupt: sha256 {sha[:12]}... does not "
+                              f"match the card's {str(entry['sha256'])[:12]}...")
+    return data
+
+
+def _torch_load(data: bytes, path: Path, what: str) -> Any:
+    try:
+        return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - unpickling errors come in many types
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise CheckpointError(f"checkpoint {what} file {path} cannot be unpickled "
+                              f"({type(e).__name__}: {msg})") from None
+
+
+def _check_state_dict(sd: Any, model: nn.Module, path: Path) -> None:
+    if not isinstance(sd, Mapping) or not all(isinstance(v, torch.Tensor) for v in sd.values()):
+        raise CheckpointError(f"checkpoint weights file {path} does not hold a state_dict of tensors")
+    want = model.state_dict()
+    missing = [k for k in want if k not in sd]
+    unexpected = [k for k in sd if k not in want]
+    shapes = [f"{k} {tuple(sd[k].shape)} vs {tuple(want[k].shape)}"
+              for k in want if k in sd and tuple(sd[k].shape) != tuple(want[k].shape)]
+    parts = []
+    for label, items in (("missing keys", missing), ("unexpected keys", unexpected),
+                         ("shape mismatches (checkpoint vs model)", shapes)):
+        if items:
+            more = f" and {len(items) - 5} more" if len(items) > 5 else ""
+            parts.append(f"{label}: {', '.join(items[:5])}{more}")
+    if parts:
+        raise CheckpointError(f"checkpoint {path} does not fit the model: {'; '.join(parts)}")
+
+
+def load_checkpoint(
+    path: str | Path,
+    model_factory_or_model: nn.Module | Callable[[], nn.Module],
+    expected_config: Any,
+    *,
+    name: str | None = None,
+    check_class: bool = True,
+) -> tuple[nn.Module, dict[str, Any]]:
+    """Load a checkpoint into a model; returns ``(model, card)``.
+
+    ``model_factory_or_model``: the model to fill, or a zero-argument callable making it.
+    ``expected_config``: the config the code would use (dataclass or plain data); any
+    difference from the card's refuses the checkpoint. ``name``: the expected model
+    name (checked when given); ``check_class``: also check the model's class.
+    """
+    wpath, _, _ = checkpoint_paths(path)
+    card = read_card(path)
+    if name is not None and card.get("name") != name:
+        raise CheckpointError(f"checkpoint {wpath} is model {card.get('name')!r}, expected {name!r}")
+    model = model_factory_or_model if isinstance(model_factory_or_model, nn.Module) \
+        else model_factory_or_model()
+    if not isinstance(model, nn.Module):
+        raise TypeError(f"model factory returned {type(model).__name__}, not an nn.Module")
+    cls = f"{type(model).__module__}.{type(model).__qualname__}"
+    if check_class and card.get("model_class") != cls:
+        raise CheckpointError(f"checkpoint {wpath} holds a {card.get('model_class')}, "
+                              f"the code builds a {cls}")
+    diffs = config_diff(card.get("config"), expected_config)
+    if diffs:
+        more = f" and {len(diffs) - 6} more" if len(diffs) > 6 else ""
+        raise CheckpointError(f"checkpoint {wpath} config differs from the code's at "
+                              f"{'; '.join(diffs[:6])}{more}")
+    data = _read_verified(wpath, card.get("weights"), "weights")
+    sd = _torch_load(data, wpath, "weights")
+    _check_state_dict(sd, model, wpath)
+    model.load_state_dict(sd)
+    return model, card
+
+
+def load_training_state(
+    path: str | Path,
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: Any,
+    expected_config: Any,
+    *,
+    name: str | None = None,
+    generators: Mapping[str, np.random.Generator] | None = None,
+    restore_rng: bool = True,
+) -> tuple[int, list[float], dict[str, Any]]:
+    """Restore model, optimizer, scheduler and (with ``restore_rng``) the torch, python and
+    ``generators``' RNG states from a training checkpoint; returns
+    ``(iteration, loss history, card)``."""
+    model, card = load_checkpoint(path, model, expected_config, name=name)
+    _, _, spath = checkpoint_paths(path)
+    data = _read_verified(spath, card.get("training_state"), "training-state")
+    st = _torch_load(data, spath, "training-state")
+    try:
+        optimizer.load_state_dict(st["optimizer"])
+        if scheduler is not None:
+            if st["scheduler"] is None:
+                raise CheckpointError(f"training state {spath} has no scheduler state")
+            scheduler.load_state_dict(st["scheduler"])
+    except (KeyError, ValueError, RuntimeError) as e:
+        if isinstance(e, CheckpointError):
+            raise
+        raise CheckpointError(f"training state {spath} does not fit the optimizer/scheduler: "
+                              f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    if restore_rng:
+        if st.get("rng") is None:
+            raise CheckpointError(f"training state {spath} holds no RNG state")
+        restore_rng_state(_rng_from_tensors(st["rng"]), generators)
+    return int(st["iteration"]), [float(v) for v in st["history"].tolist()], card
+
+
+__all__ = [
+    "CARD_FORMAT", "CheckpointError", "capture_rng_state", "checkpoint_exists", "checkpoint_paths",
+    "config_diff", "load_checkpoint", "load_training_state", "plain_config", "read_card",
+    "restore_rng_state", "save_checkpoint",
+]

@@ -1,0 +1,708 @@
+"""On-the-fly training data from the simulator (images from the sim's render cache).
+
+Three samplers, each a callable ``batcher(rng, it) -> dict of numpy arrays`` that
+:class:`learned.trainer.Trainer` uses as its ``batch_fn``; every draw comes from the
+explicit ``np.random.Generator`` passed in, so a batch is a function of the generator's
+state only (data workers use :func:`worker_generator`):
+
+* :class:`FreeSpaceBatcher`: N images + poses in a square area and the ground-truth
+  free-space grid over it (the mapper);
+* :class:`MapPlanBatcher`: N images + poses in a 16 m area, a goal, and the optimal
+  action masks at every planner cell and orientation (mapper + planner);
+* :class:`PathFollowBatcher` / :func:`dagger_rollout`: path-following episodes rolled
+  out under noisy actuation by a policy mixed with the expert, every visited TRUE state
+  labelled with the expert's optimal actions (DAgger; the policy).
+
+Frames (see :mod:`learned`): an **area frame** has its origin at the centre of the
+area's square, axes along the world's (x east, y north); map cell ``(row, col)`` of an
+``M x M`` map of ``cell_m`` cells has its centre at ``x = (col + 0.5) * cell_m - M *
+cell_m / 2`` (same for ``y`` with ``row``). An **episode frame** is the world frame
+translated to the episode's start position (no rotation).
+
+Images come from :func:`sim.world.state_renders` (every valid lattice state rendered
+once per building and resolution, cached on disk), looked up with ``np.searchsorted`` on
+the flat indices of ``lattice.valid_states()``; ``render_cache=False`` renders live.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.cache import Cache
+from sim.episodes import Episode
+from sim.lattice import Lattice, forward_fail_draws
+from sim.types import FORWARD, LEFT, RIGHT, STAY
+from sim.world import World, WorldConfig, load_world, state_renders
+
+
+# ----------------------------------------------------------------------------- seeds
+def worker_generator(seed: int, worker_id: int, epoch: int = 0) -> np.random.Generator:
+    """A generator for data worker ``worker_id`` in ``epoch``: ``SeedSequence(seed,
+    spawn_key=(worker_id, epoch))``. Distinct ids or epochs give independent streams,
+    none equal to the trainer's own ``SeedSequence(seed)`` stream."""
+    for n, v in (("seed", seed), ("worker_id", worker_id), ("epoch", epoch)):
+        if int(v) < 0:
+            raise ValueError(f"worker_generator: {n} = {v} must be non-negative")
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(worker_id), int(epoch))))
+
+
+def _draw_count(rng: np.random.Generator, n: int | tuple[int, int] | Sequence[int] | range) -> int:
+    """``n`` itself, or uniform in an inclusive ``(lo, hi)`` pair / a ``range``."""
+    if isinstance(n, int | np.integer):
+        if n < 1:
+            raise ValueError(f"n_images = {n} must be at least 1")
+        return int(n)
+    if isinstance(n, range):
+        return int(n[rng.integers(len(n))])
+    lo, hi = (int(v) for v in n)
+    if not 1 <= lo <= hi:
+        raise ValueError(f"n_images range {n!r} must be (lo, hi) with 1 <= lo <= hi")
+    return int(rng.integers(lo, hi + 1))
+
+
+# ----------------------------------------------------------------------------- worlds
+@dataclass(eq=False)
+class WorldData:
+    """A loaded world plus the look-ups samplers need (valid states, renders, distances)."""
+
+    world: World
+    image_res: int = 64
+    cache: Cache | None = None
+    render_cache: bool = True
+    max_goals: int = 64
+    _dist: OrderedDict = field(default_factory=OrderedDict, repr=False)
+
+    @property
+    def lattice(self) -> Lattice:
+        return self.world.lattice
+
+    @property
+    def seed(self) -> int:
+        return int(self.world.building.seed)
+
+    @cached_property
+    def valid(self) -> np.ndarray:
+        """(V, 3) int64 valid states (flat-index order)."""
+        return self.lattice.valid_states()
+
+    @cached_property
+    def valid_idx(self) -> np.ndarray:
+        """(V,) sorted flat indices of :attr:`valid`."""
+        return self.lattice.index(self.valid)
+
+    @cached_property
+    def valid_xy(self) -> np.ndarray:
+        """(V, 2) world xy of the valid states' nodes."""
+        return self.lattice.node_xy(self.valid[:, 0], self.valid[:, 1])
+
+    @cached_property
+    def renders(self) -> np.ndarray:
+        """(V, R, R, 3) uint8 renders of every valid state (from the sim cache)."""
+        return state_renders(self.world, self.image_res, cache=self.cache)
+
+    def rows(self, states) -> np.ndarray:
+        """Rows of ``states`` (..., 3) in :attr:`valid` (refuses invalid states)."""
+        s = np.asarray(states, dtype=np.int64)
+        idx = self.lattice.index(s)
+        r = np.searchsorted(self.valid_idx, idx)
+        rc = np.minimum(r, len(self.valid_idx) - 1)
+        if not np.all(self.valid_idx[rc] == idx):
+            bad = s.reshape(-1, 3)[(self.valid_idx[rc] != idx).reshape(-1)][0]
+            raise ValueError(f"state {tuple(int(v) for v in bad)} is not a valid lattice state of "
+                             f"{self.lattice.building_id}")
+        return rc
+
+    def images(self, states) -> np.ndarray:
+        """(..., R, R, 3) uint8 images at lattice ``states`` (..., 3)."""
+        s = np.asarray(states, dtype=np.int64)
+        if self.render_cache:
+            return self.renders[self.rows(s)]
+        self.rows(s)
+        poses = self.lattice.pose(s.reshape(-1, 3))
+        rgb = self.world.renderer.render(poses, self.image_res, depth=False).rgb
+        return rgb.reshape(*s.shape[:-1], self.image_res, self.image_res, 3)
+
+    def distances(self, goal_xy: tuple[int, int]) -> np.ndarray:
+        """(S,) int32 distances to goal node ``goal_xy`` (an LRU of ``max_goals``)."""
+        key = (int(goal_xy[0]), int(goal_xy[1]))
+        if key in self._dist:
+            self._dist.move_to_end(key)
+            return self._dist[key]
+        d = self.lattice.distances(key)
+        self._dist[key] = d
+        while len(self._dist) > self.max_goals:
+            self._dist.popitem(last=False)
+        return d
+
+    def optimal(self, dist: np.ndarray, idx) -> np.ndarray:
+        """(..., 4) bool optimal-action masks at flat indices ``idx``; equals
+        ``lattice.optimal_actions(dist)[idx]`` without computing every state."""
+        idx = np.asarray(idx, dtype=np.int64)
+        nd = dist[self.lattice.successors()[idx]].astype(np.int64)
+        return nd == nd.min(axis=-1, keepdims=True)
+
+
+class WorldPool:
+    """Worlds by building seed, loaded lazily (an LRU of ``max_worlds``; worlds passed in
+    directly are kept). ``buildings``: seeds and/or loaded :class:`~sim.world.World` s."""
+
+    def __init__(
+        self,
+        buildings: Sequence[int | World] | WorldPool,
+        *,
+        image_res: int = 64,
+        cache: Cache | str | Path | None = None,
+        world_config: WorldConfig | None = None,
+        world_loader: Callable[[int], World] | None = None,
+        max_worlds: int = 4,
+        render_cache: bool = True,
+        render_threads: int = 0,
+    ) -> None:
+        self.image_res = int(image_res)
+        self.cache = cache if isinstance(cache, Cache) or cache is None else Cache(cache)
+        self.render_cache = render_cache
+        self._fixed: dict[int, WorldData] = {}
+        seeds: list[int] = []
+        for b in buildings:
+            if isinstance(b, World):
+                self._fixed[int(b.building.seed)] = self._wrap(b)
+                seeds.append(int(b.building.seed))
+            else:
+                seeds.append(int(b))
+        if not seeds:
+            raise ValueError("WorldPool needs at least one building")
+        self.seeds: tuple[int, ...] = tuple(seeds)
+        self._load = world_loader or (lambda s: load_world(s, world_config, cache=self.cache,
+                                                           render_threads=render_threads))
+        self._lru: OrderedDict[int, WorldData] = OrderedDict()
+        self.max_worlds = max_worlds
+
+    def _wrap(self, w: World) -> WorldData:
+        return WorldData(w, self.image_res, self.cache, self.render_cache)
+
+    def __len__(self) -> int:
+        return len(self.seeds)
+
+    def __getitem__(self, seed: int) -> WorldData:
+        seed = int(seed)
+        if seed in self._fixed:
+            return self._fixed[seed]
+        if seed in self._lru:
+            self._lru.move_to_end(seed)
+            return self._lru[seed]
+        wd = self._wrap(self._load(seed))
+        self._lru[seed] = wd
+        while len(self._lru) > self.max_worlds:
+            self._lru.popitem(last=False)
+        return wd
+
+    def sample(self, rng: np.random.Generator) -> WorldData:
+        return self[self.seeds[int(rng.integers(len(self.seeds)))]]
+
+
+def _pool(buildings, **kw) -> WorldPool:
+    if isinstance(buildings, WorldPool):
+        if buildings.image_res != kw.get("image_res", buildings.image_res):
+            raise ValueError(f"WorldPool renders at {buildings.image_res} px, the batcher wants "
+                             f"{kw['image_res']} px")
+        return buildings
+    return WorldPool(buildings, **kw)
+
+
+def _choose(rng: np.random.Generator, n_pool: int, n: int) -> np.ndarray:
+    return rng.choice(n_pool, size=n, replace=n_pool < n)
+
+
+def _centre_range(lo: float, hi: float, half: float) -> tuple[float, float]:
+    """Centres that keep a window of half-width ``half`` inside [lo, hi] when it fits,
+    else keep [lo, hi] inside the window."""
+    a, b = lo + half, hi - half
+    return (min(a, b), max(a, b))
+
+
+# ----------------------------------------------------------------------------- free space
+class FreeSpaceBatcher:
+    """Mapper data: per item a building, a square area (``area_m``, axis-aligned, its
+    corner on the 5 cm grid), N random valid states inside it, their images, and the
+    free-space fraction of every map cell.
+
+    ``batcher(rng, it)`` / ``batcher.sample(rng)`` returns (B items, N images, M cells,
+    R px):
+
+    * ``images`` (B, N, R, R, 3) uint8; ``states`` (B, N, 3) int64 lattice states;
+    * ``poses`` (B, N, 3) float32 (x, y, yaw) in the area frame;
+    * ``free`` (B, M, M) float32 in [0, 1]: the fraction of the ``lattice.traversable``
+      5 cm cells in each map cell that are free (outside the building = not free);
+      ``free > 0.5`` is the boolean target;
+    * ``area`` (B, 4) float64 world (xmin, ymin, xmax, ymax); ``building`` (B,) int64 seed.
+
+    N is ``n_images`` or drawn per batch from an inclusive ``(lo, hi)``/``range``.
+    """
+
+    def __init__(
+        self,
+        buildings: Sequence[int | World] | WorldPool,
+        *,
+        area_m: float = 32.0,
+        map_cells: int = 64,
+        n_images: int | tuple[int, int] | range = 20,
+        image_res: int = 64,
+        batch_size: int = 4,
+        cache: Cache | str | Path | None = None,
+        world_config: WorldConfig | None = None,
+        world_loader: Callable[[int], World] | None = None,
+        max_worlds: int = 4,
+        render_cache: bool = True,
+    ) -> None:
+        self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
+                          world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache)
+        self.area_m, self.map_cells = float(area_m), int(map_cells)
+        self.n_images, self.batch_size = n_images, int(batch_size)
+        self.image_res = int(image_res)
+        self.cell_m = self.area_m / self.map_cells
+        _draw_count(np.random.default_rng(0), n_images)  # validate
+        self._assign: dict[float, tuple[np.ndarray, int, float]] = {}
+
+    def _assignment(self, fine_m: float) -> tuple[np.ndarray, int]:
+        """(M, nf) fine-cell -> map-cell averaging matrix along one axis."""
+        if fine_m not in self._assign:
+            nf = int(round(self.area_m / fine_m))
+            if abs(nf * fine_m - self.area_m) > 1e-6:
+                raise ValueError(f"area_m = {self.area_m} must be a multiple of the {fine_m} m grid")
+            centres = (np.arange(nf) + 0.5) * fine_m
+            m = np.minimum((centres / self.cell_m).astype(np.int64), self.map_cells - 1)
+            a = np.zeros((self.map_cells, nf), np.float64)
+            a[m, np.arange(nf)] = 1.0
+            a /= a.sum(1, keepdims=True)
+            self._assign[fine_m] = (a, nf, fine_m)
+        a, nf, _ = self._assign[fine_m]
+        return a, nf
+
+    def free_target(self, lat: Lattice, x0: float, y0: float) -> np.ndarray:
+        """(M, M) float32 free fraction of the area with world corner ``(x0, y0)`` (on the grid)."""
+        cell = lat.config.cell_m
+        a, nf = self._assignment(cell)
+        j0, i0 = int(round(x0 / cell)), int(round(y0 / cell))
+        h, w = lat.traversable.shape
+        win = np.zeros((nf, nf), np.float64)
+        r0, r1 = max(i0, 0), min(i0 + nf, h)
+        c0, c1 = max(j0, 0), min(j0 + nf, w)
+        if r1 > r0 and c1 > c0:
+            win[r0 - i0 : r1 - i0, c0 - j0 : c1 - j0] = lat.traversable[r0:r1, c0:c1]
+        return (a @ win @ a.T).astype(np.float32)
+
+    def sample_area(self, wd: WorldData, rng: np.random.Generator) -> tuple[float, float]:
+        """World corner ``(x0, y0)`` of an area around a random valid node, kept inside the
+        valid extent (or around it when the building is smaller), snapped to the grid."""
+        cell = wd.lattice.config.cell_m
+        xy = wd.valid_xy
+        lo, hi = xy.min(0), xy.max(0)
+        c = xy[rng.integers(len(xy))]
+        half = self.area_m / 2
+        corner = []
+        for k in range(2):
+            a, b = _centre_range(lo[k], hi[k], half)
+            corner.append(round((float(np.clip(c[k], a, b)) - half) / cell) * cell)
+        return corner[0], corner[1]
+
+    def sample(self, rng: np.random.Generator, batch_size: int | None = None,
+               n_images: int | None = None) -> dict[str, np.ndarray]:
+        bsz = int(batch_size or self.batch_size)
+        n = int(n_images) if n_images is not None else _draw_count(rng, self.n_images)
+        m, r = self.map_cells, self.image_res
+        out = {
+            "images": np.empty((bsz, n, r, r, 3), np.uint8),
+            "states": np.empty((bsz, n, 3), np.int64),
+            "poses": np.empty((bsz, n, 3), np.float32),
+            "free": np.empty((bsz, m, m), np.float32),
+            "area": np.empty((bsz, 4), np.float64),
+            "building": np.empty((bsz,), np.int64),
+        }
+        for b in range(bsz):
+            wd = self.pool.sample(rng)
+            x0, y0 = self.sample_area(wd, rng)
+            xy = wd.valid_xy
+            inside = np.flatnonzero((xy[:, 0] >= x0) & (xy[:, 0] < x0 + self.area_m)
+                                    & (xy[:, 1] >= y0) & (xy[:, 1] < y0 + self.area_m))
+            rows = inside[_choose(rng, len(inside), n)]
+            st = wd.valid[rows]
+            out["states"][b] = st
+            out["images"][b] = wd.renders[rows] if wd.render_cache else wd.images(st)
+            pose = wd.lattice.pose(st)
+            cx, cy = x0 + self.area_m / 2, y0 + self.area_m / 2
+            out["poses"][b] = np.stack([pose[:, 0] - cx, pose[:, 1] - cy, pose[:, 2]], -1)
+            out["free"][b] = self.free_target(wd.lattice, x0, y0)
+            out["area"][b] = (x0, y0, x0 + self.area_m, y0 + self.area_m)
+            out["building"][b] = wd.seed
+        return out
+
+    def __call__(self, rng: np.random.Generator, it: int = 0) -> dict[str, np.ndarray]:
+        return self.sample(rng)
+
+
+# ----------------------------------------------------------------------------- map + plan
+class MapPlanBatcher:
+    """Mapper + planner data: an area of ``map_cells x map_cells`` planner cells, each
+    one lattice node (``area_m / map_cells`` must equal the lattice step, 0.4 m), N images
+    in it, a goal node in it with a start 1..``max_goal_actions`` actions away, and the
+    ground-truth optimal actions at every cell and orientation.
+
+    Cell ``(row, col)`` is lattice node ``(ix0 + col, iy0 + row)`` (``origin`` = (ix0,
+    iy0)); distances are the building's (paths may leave the area). Arrays (B, N, M as above):
+
+    * ``images`` (B, N, R, R, 3) uint8; ``states`` (B, N, 3) int64; ``poses`` (B, N, 3)
+      float32 in the area frame;
+    * ``goal`` (B, M, M) float32 one-hot; ``goal_cell`` (B, 2) int64 (row, col);
+    * ``start_state`` (B, 3) int64; ``start_pose`` (B, 3) float32 (area frame);
+      ``start_cell`` (B, 3) int64 (theta, row, col); ``start_distance`` (B,) int32;
+    * ``optimal`` (B, 4, 4, M, M) bool ``[theta, action, row, col]`` (actions 0 stay,
+      1 left, 2 right, 3 forward); ``valid`` (B, 4, M, M) bool (valid lattice state:
+      mask the loss with it); ``distance`` (B, 4, M, M) int32 actions to the goal (-1 where
+      invalid); ``node_free`` (B, M, M) bool valid lattice nodes;
+    * ``origin`` (B, 2) int64; ``area`` (B, 4) float64 world box; ``building`` (B,) int64.
+    """
+
+    def __init__(
+        self,
+        buildings: Sequence[int | World] | WorldPool,
+        *,
+        area_m: float = 16.0,
+        map_cells: int = 40,
+        n_images: int | tuple[int, int] | range = 20,
+        max_goal_actions: int = 20,
+        image_res: int = 64,
+        batch_size: int = 4,
+        cache: Cache | str | Path | None = None,
+        world_config: WorldConfig | None = None,
+        world_loader: Callable[[int], World] | None = None,
+        max_worlds: int = 4,
+        render_cache: bool = True,
+    ) -> None:
+        self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
+                          world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache)
+        self.area_m, self.map_cells = float(area_m), int(map_cells)
+        self.n_images, self.batch_size = n_images, int(batch_size)
+        self.max_goal_actions, self.image_res = int(max_goal_actions), int(image_res)
+        _draw_count(np.random.default_rng(0), n_images)
+        if self.max_goal_actions < 1:
+            raise ValueError(f"max_goal_actions = {max_goal_actions} must be at least 1")
+
+    def _check_step(self, lat: Lattice) -> None:
+        step = lat.config.step_m
+        if abs(self.area_m / self.map_cells - step) > 1e-6:
+            raise ValueError(f"MapPlanBatcher: area_m / map_cells = {self.area_m / self.map_cells} m "
+                             f"must equal the lattice step {step} m (one planner cell per node)")
+
+    def _origin(self, wd: WorldData, rng) -> tuple[int, int]:
+        v = wd.valid
+        m = self.map_cells
+        c = v[rng.integers(len(v))]
+        org = []
+        for k in range(2):
+            lo, hi = int(v[:, k].min()), int(v[:, k].max())
+            a, b = sorted((lo, hi - m + 1))
+            org.append(int(np.clip(int(c[k]) - m // 2, a, b)))
+        return org[0], org[1]
+
+    def sample(self, rng: np.random.Generator, batch_size: int | None = None,
+               n_images: int | None = None) -> dict[str, np.ndarray]:
+        bsz = int(batch_size or self.batch_size)
+        n = int(n_images) if n_images is not None else _draw_count(rng, self.n_images)
+        m, r = self.map_cells, self.image_res
+        out = {
+            "images": np.empty((bsz, n, r, r, 3), np.uint8),
+            "states": np.empty((bsz, n, 3), np.int64),
+            "poses": np.empty((bsz, n, 3), np.float32),
+            "goal": np.zeros((bsz, m, m), np.float32),
+            "goal_cell": np.empty((bsz, 2), np.int64),
+            "start_state": np.empty((bsz, 3), np.int64),
+            "start_pose": np.empty((bsz, 3), np.float32),
+            "start_cell": np.empty((bsz, 3), np.int64),
+            "start_distance": np.empty((bsz,), np.int32),
+            "optimal": np.empty((bsz, 4, 4, m, m), bool),
+            "valid": np.empty((bsz, 4, m, m), bool),
+            "distance": np.empty((bsz, 4, m, m), np.int32),
+            "node_free": np.empty((bsz, m, m), bool),
+            "origin": np.empty((bsz, 2), np.int64),
+            "area": np.empty((bsz, 4), np.float64),
+            "building": np.empty((bsz,), np.int64),
+        }
+        th, rr, cc = np.meshgrid(np.arange(4), np.arange(m), np.arange(m), indexing="ij")
+        for b in range(bsz):
+            wd = self.pool.sample(rng)
+            lat = wd.lattice
+            self._check_step(lat)
+            ix0, iy0 = self._origin(wd, rng)
+            v = wd.valid
+            inside = np.flatnonzero((v[:, 0] >= ix0) & (v[:, 0] < ix0 + m)
+                                    & (v[:, 1] >= iy0) & (v[:, 1] < iy0 + m))
+            nodes = np.unique(v[inside, :2], axis=0)
+            for _ in range(100):
+                g = nodes[rng.integers(len(nodes))]
+                d = wd.distances((int(g[0]), int(g[1])))
+                dv = d[wd.valid_idx[inside]]
+                cand = inside[(dv >= 1) & (dv <= self.max_goal_actions)]
+                if len(cand):
+                    break
+            else:
+                raise RuntimeError(f"{lat.building_id}: no start within {self.max_goal_actions} "
+                                   f"actions of any goal tried in the area at ({ix0}, {iy0})")
+            start = v[cand[rng.integers(len(cand))]]
+            rows = inside[_choose(rng, len(inside), n)]
+            st = v[rows]
+            # dense grids over the window: (4, M, M) states
+            ny, nx = lat.shape
+            ix, iy = cc + ix0, rr + iy0
+            inb = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+            ixc, iyc = np.clip(ix, 0, nx - 1), np.clip(iy, 0, ny - 1)
+            valid = inb & lat.node_valid[iyc, ixc]
+            idx = (iyc * nx + ixc) * 4 + th
+            dist = np.where(valid, d[idx], -1).astype(np.int32)
+            opt = wd.optimal(d, idx) & valid[..., None]  # (4, M, M, 4)
+            x0 = float(lat.node_xy(ix0, iy0)[0]) - lat.config.step_m / 2
+            y0 = float(lat.node_xy(ix0, iy0)[1]) - lat.config.step_m / 2
+            cx, cy = x0 + self.area_m / 2, y0 + self.area_m / 2
+            pose = lat.pose(st)
+            sp = lat.pose(start)
+            gr, gc = int(g[1]) - iy0, int(g[0]) - ix0
+            out["images"][b] = wd.renders[rows] if wd.render_cache else wd.images(st)
+            out["states"][b] = st
+            out["poses"][b] = np.stack([pose[:, 0] - cx, pose[:, 1] - cy, pose[:, 2]], -1)
+            out["goal"][b, gr, gc] = 1.0
+            out["goal_cell"][b] = (gr, gc)
+            out["start_state"][b] = start
+            out["start_pose"][b] = (sp[0] - cx, sp[1] - cy, sp[2])
+            out["start_cell"][b] = (start[2], start[1] - iy0, start[0] - ix0)
+            out["start_distance"][b] = d[lat.index(start)]
+            out["optimal"][b] = np.moveaxis(opt, -1, 1)
+            out["valid"][b] = valid
+            out["distance"][b] = dist
+            out["node_free"][b] = valid[0]
+            out["origin"][b] = (ix0, iy0)
+            out["area"][b] = (x0, y0, x0 + self.area_m, y0 + self.area_m)
+            out["building"][b] = wd.seed
+        return out
+
+    def __call__(self, rng: np.random.Generator, it: int = 0) -> dict[str, np.ndarray]:
+        return self.sample(rng)
+
+
+# ----------------------------------------------------------------------------- DAgger
+def expert_action(optimal: np.ndarray) -> np.ndarray:
+    """One optimal action per (…, 4) mask: stay if optimal (only at the goal), else
+    forward, then left, then right (as :meth:`sim.lattice.Lattice.expert_plan`)."""
+    opt = np.asarray(optimal, bool)
+    out = np.full(opt.shape[:-1], FORWARD, np.int64)
+    for a in (RIGHT, LEFT, FORWARD, STAY):  # later assignments win: highest priority last
+        out = np.where(opt[..., a], a, out)
+    return out
+
+
+PolicyFn = Callable[[np.ndarray, int], Any]
+
+
+def dagger_rollout(
+    episodes: Sequence[Episode],
+    policy: PolicyFn | None,
+    rng: np.random.Generator,
+    pool: WorldPool,
+    *,
+    steps: int | None = None,
+    p_fail: float = 0.2,
+    beta: float = 0.0,
+    fresh_noise: bool = True,
+) -> dict[str, Any]:
+    """Roll out ``episodes`` (B) for ``steps`` (default: the largest episode budget) under
+    noisy actuation, labelling every visited TRUE state with the expert's optimal actions.
+
+    ``policy(obs, t) -> actions``: ``obs`` (B, R, R, 3) uint8 observations at step ``t``;
+    returns (B,) actions (anything ``np.asarray`` takes; ``None`` policy = expert only).
+    With probability ``beta`` (per episode and step) the expert's action (from the true
+    state) is executed instead of the policy's. Forward ``t`` of an episode fails iff
+    ``forward_fail_draws(noise_seed, T)[t] < p_fail``; the noise seed is drawn from ``rng``
+    (``fresh_noise``) or is the episode's own (the evaluation's failures).
+
+    Returns (T steps):
+
+    * ``obs`` (B, T, R, R, 3) uint8: observation at ``states[:, t]``;
+    * ``states`` (B, T + 1, 3) int64 true states (``states[:, T]`` the final one);
+      ``distance`` (B, T + 1) int32 geodesic distance to the goal;
+    * ``optimal`` (B, T, 4) bool: expert's optimal actions at the true ``states[:, t]``;
+    * ``actions`` (B, T) int64 executed; ``policy_actions`` (B, T) int64 (-1 without a
+      policy); ``expert_actions`` (B, T) int64; ``expert_used`` (B, T) bool;
+    * ``forward_failed`` (B, T) bool (noise); ``collided`` (B, T) bool (blocked forward);
+    * ``noise_seed`` (B,) int64; ``building`` (B,) int64.
+    """
+    bsz = len(episodes)
+    if bsz == 0:
+        raise ValueError("dagger_rollout needs at least one episode")
+    if not 0.0 <= beta <= 1.0 or not 0.0 <= p_fail <= 1.0:
+        raise ValueError(f"beta = {beta} and p_fail = {p_fail} must lie in [0, 1]")
+    t_max = int(steps if steps is not None else max(e.steps for e in episodes))
+    r = pool.image_res
+    wds = [pool[e.building_seed] for e in episodes]
+    dists = [wd.distances(tuple(e.goal[:2])) for wd, e in zip(wds, episodes, strict=True)]
+    seeds = np.array([int(rng.integers(2**31 - 1)) if fresh_noise else int(e.noise_seed)
+                      for e in episodes], np.int64)
+    fails = np.stack([forward_fail_draws(int(s), t_max) for s in seeds]) < p_fail  # (B, T)
+    mix = rng.random((bsz, t_max)) < beta
+    out = {
+        "obs": np.empty((bsz, t_max, r, r, 3), np.uint8),
+        "states": np.empty((bsz, t_max + 1, 3), np.int64),
+        "distance": np.empty((bsz, t_max + 1), np.int32),
+        "optimal": np.empty((bsz, t_max, 4), bool),
+        "actions": np.empty((bsz, t_max), np.int64),
+        "policy_actions": np.full((bsz, t_max), -1, np.int64),
+        "expert_actions": np.empty((bsz, t_max), np.int64),
+        "expert_used": np.empty((bsz, t_max), bool),
+        "forward_failed": np.zeros((bsz, t_max), bool),
+        "collided": np.zeros((bsz, t_max), bool),
+        "noise_seed": seeds,
+        "building": np.array([e.building_seed for e in episodes], np.int64),
+    }
+    idx = np.empty(bsz, np.int64)
+    for b, (wd, e) in enumerate(zip(wds, episodes, strict=True)):
+        if not wd.lattice.is_valid(e.start):
+            raise ValueError(f"episode {e.episode_id}: start {e.start} is not a valid state")
+        idx[b] = wd.lattice.index(e.start)
+    rows = np.empty(bsz, np.int64)
+    for t in range(t_max + 1):
+        for b, wd in enumerate(wds):
+            st = wd.lattice.state_of(idx[b])
+            out["states"][b, t] = st
+            out["distance"][b, t] = dists[b][idx[b]]
+            if t < t_max:
+                rows[b] = wd.rows(st)
+                out["obs"][b, t] = wd.renders[rows[b]] if wd.render_cache else wd.images(st)
+                out["optimal"][b, t] = wd.optimal(dists[b], idx[b])
+        if t == t_max:
+            break
+        exp = expert_action(out["optimal"][:, t])
+        out["expert_actions"][:, t] = exp
+        if policy is None:
+            act = exp.copy()
+            out["expert_used"][:, t] = True
+        else:
+            pa = np.asarray(policy(out["obs"][:, t], t)).astype(np.int64).reshape(-1)
+            if pa.shape != (bsz,) or pa.min() < 0 or pa.max() > 3:
+                raise ValueError(f"policy returned {pa!r}; expected {bsz} actions in 0..3")
+            out["policy_actions"][:, t] = pa
+            out["expert_used"][:, t] = mix[:, t]
+            act = np.where(mix[:, t], exp, pa)
+        out["actions"][:, t] = act
+        for b, wd in enumerate(wds):
+            a = int(act[b])
+            nxt = int(wd.lattice.successors()[idx[b], a])
+            if a == FORWARD:
+                if fails[b, t]:
+                    out["forward_failed"][b, t] = True
+                    nxt = int(idx[b])
+                elif nxt == idx[b]:
+                    out["collided"][b, t] = True
+            idx[b] = nxt
+    return out
+
+
+class PathFollowBatcher:
+    """DAgger batches for the path-following policy: ``batch_size`` episodes drawn from
+    ``episodes`` (with replacement), their reference images, and a :func:`dagger_rollout`
+    by ``policy`` mixed with the expert at ``beta`` (a number or ``beta(it)``).
+
+    Before each rollout, ``policy.reset(refs)`` is called when the policy has a ``reset``
+    method (``refs``: the reference part of the batch below), so that a recurrent policy can
+    build its path signature and zero its state. ``policy=None`` rolls out the expert.
+
+    Batch = the rollout's arrays plus (K = most reference states in the batch):
+
+    * ``ref_images`` (B, K, R, R, 3) uint8, ``ref_states`` (B, K, 3) int64 (padding: the
+      last state repeated), ``ref_poses`` (B, K, 3) float32 in the episode frame,
+      ``ref_mask`` (B, K) bool;
+    * ``plan_actions`` (B, L) int64 padded with -1, ``plan_len`` (B,) int64;
+    * ``goal_pose`` (B, 3) float32 and ``start_pose`` (B, 3) float32 in the episode frame;
+      ``episode`` (B,) int64 indices into ``episodes``.
+    """
+
+    def __init__(
+        self,
+        episodes: Sequence[Episode],
+        buildings: Sequence[int | World] | WorldPool,
+        *,
+        policy: PolicyFn | None = None,
+        beta: float | Callable[[int], float] = 1.0,
+        batch_size: int = 16,
+        steps: int | None = None,
+        p_fail: float = 0.2,
+        fresh_noise: bool = True,
+        reference_setting: str | None = "all-from-path",
+        image_res: int = 64,
+        cache: Cache | str | Path | None = None,
+        world_config: WorldConfig | None = None,
+        world_loader: Callable[[int], World] | None = None,
+        max_worlds: int = 4,
+        render_cache: bool = True,
+    ) -> None:
+        if len(episodes) == 0:
+            raise ValueError("PathFollowBatcher needs at least one episode")
+        self.episodes = list(episodes)
+        self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
+                          world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache)
+        self.policy, self.beta = policy, beta
+        self.batch_size, self.steps, self.p_fail = int(batch_size), steps, float(p_fail)
+        self.fresh_noise, self.reference_setting = fresh_noise, reference_setting
+
+    def references(self, eps: Sequence[Episode]) -> dict[str, np.ndarray]:
+        bsz, r = len(eps), self.pool.image_res
+        refs = [tuple(e.reference_states(self.reference_setting)) if self.reference_setting
+                else (tuple(e.start),) for e in eps]
+        k = max(len(s) for s in refs)
+        lmax = max(max(len(e.plan_actions) for e in eps), 1)
+        out = {
+            "ref_images": np.empty((bsz, k, r, r, 3), np.uint8),
+            "ref_states": np.empty((bsz, k, 3), np.int64),
+            "ref_poses": np.empty((bsz, k, 3), np.float32),
+            "ref_mask": np.zeros((bsz, k), bool),
+            "plan_actions": np.full((bsz, lmax), -1, np.int64),
+            "plan_len": np.array([len(e.plan_actions) for e in eps], np.int64),
+            "start_pose": np.empty((bsz, 3), np.float32),
+            "goal_pose": np.empty((bsz, 3), np.float32),
+        }
+        for b, (e, s) in enumerate(zip(eps, refs, strict=True)):
+            wd = self.pool[e.building_seed]
+            st = np.array(list(s) + [s[-1]] * (k - len(s)), np.int64)
+            origin = wd.lattice.pose(np.array(e.start))
+            shift = np.array([origin[0], origin[1], 0.0])
+            out["ref_states"][b] = st
+            out["ref_images"][b] = wd.images(st)
+            out["ref_poses"][b] = wd.lattice.pose(st) - shift
+            out["ref_mask"][b, : len(s)] = True
+            out["plan_actions"][b, : len(e.plan_actions)] = e.plan_actions
+            out["start_pose"][b] = wd.lattice.pose(np.array(e.start)) - shift
+            out["goal_pose"][b] = wd.lattice.pose(np.array(e.goal)) - shift
+        return out
+
+    def sample(self, rng: np.random.Generator, it: int = 0) -> dict[str, Any]:
+        pick = rng.integers(len(self.episodes), size=self.batch_size)
+        eps = [self.episodes[i] for i in pick]
+        refs = self.references(eps)
+        if self.policy is not None and hasattr(self.policy, "reset"):
+            self.policy.reset(refs)
+        beta = float(self.beta(it)) if callable(self.beta) else float(self.beta)
+        roll = dagger_rollout(eps, self.policy, rng, self.pool, steps=self.steps, p_fail=self.p_fail,
+                              beta=beta, fresh_noise=self.fresh_noise)
+        return {**roll, **refs, "episode": pick.astype(np.int64)}
+
+    def __call__(self, rng: np.random.Generator, it: int = 0) -> dict[str, Any]:
+        return self.sample(rng, it)
+
+
+__all__ = [
+    "FreeSpaceBatcher", "MapPlanBatcher", "PathFollowBatcher", "WorldData", "WorldPool",
+    "dagger_rollout", "expert_action", "worker_generator",
+]

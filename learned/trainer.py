@@ -1,0 +1,323 @@
+"""A small generic training loop used by every learned model.
+
+``Trainer(model, loss_fn, batch_fn, cfg, out_dir, eval_fn=None)``:
+
+* ``batch_fn(rng, it) -> batch``: draws iteration ``it``'s batch from ``rng``, the
+  trainer's ``np.random.Generator`` (``default_rng(SeedSequence(cfg.seed))``); numpy
+  arrays in the batch (any nesting of dicts, lists, tuples) become tensors on the device
+  (dtypes kept) before ``loss_fn`` sees them.
+* ``loss_fn(batch) -> (loss, scalars)``: a scalar tensor to minimize and a dict of
+  floats/tensors logged to TensorBoard (``loss_fn`` closes over the model).
+* ``eval_fn(model) -> metrics`` (optional): run every ``cfg.eval_every`` iterations and
+  at the end, in ``eval()`` mode, under ``no_grad`` and with forked RNG state (so it
+  never changes the training run); metrics go to TensorBoard and the final card.
+
+Adam with StepLR (``lr_step`` iterations, ``lr_gamma``); TensorBoard scalars under
+``out_dir/tb``; a tqdm bar with ETA; a training checkpoint ``out_dir/last`` every
+``cfg.checkpoint_every`` iterations (model, optimizer, scheduler, iteration, loss
+history and the torch, python and batch-generator RNG states), from which
+``fit(resume=True)`` continues exactly: the next loss and the final weights equal an
+uninterrupted run's (same device and thread count). The final checkpoint + card
+(``out_dir/final``) carries the validation metrics.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import random
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from sim.config import check_choice, check_range, to_dict
+
+from .checkpoint import (
+    capture_rng_state,
+    checkpoint_exists,
+    load_training_state,
+    read_card,
+    save_checkpoint,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainerConfig:
+    """Optimization and bookkeeping settings (the paper: Adam, 60K iterations, LR / 10 every 20K)."""
+
+    iterations: int = 60_000
+    """Total optimizer steps."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    lr_step: int = 20_000
+    """Multiply the learning rate by ``lr_gamma`` every this many iterations (0: never)."""
+    lr_gamma: float = 0.1
+    """Learning-rate drop factor."""
+    weight_decay: float = 0.0
+    """Adam weight decay."""
+    grad_clip: float = 0.0
+    """Clip the global gradient norm to this (0: no clipping)."""
+    batch_size: int = 4
+    """Items per batch (read by the batch function's builder; recorded on the card)."""
+    eval_every: int = 0
+    """Run ``eval_fn`` every this many iterations (0: only at the end)."""
+    checkpoint_every: int = 1000
+    """Write the resumable ``last`` checkpoint every this many iterations (0: never)."""
+    log_every: int = 10
+    """Write TensorBoard scalars every this many iterations."""
+    seed: int = 0
+    """Seeds torch, python ``random`` and the batch generator ``SeedSequence(seed)``."""
+    device: str = "auto"
+    """"auto" (CUDA when present, else CPU), "cpu" or "cuda"."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+
+    def __post_init__(self) -> None:
+        o = "TrainerConfig"
+        check_range(o, "iterations", self.iterations, 1, 10**8, integer=True)
+        check_range(o, "lr", self.lr, 1e-12, 10.0)
+        check_range(o, "lr_step", self.lr_step, 0, 10**8, integer=True)
+        check_range(o, "lr_gamma", self.lr_gamma, 1e-6, 1.0)
+        check_range(o, "weight_decay", self.weight_decay, 0.0, 1.0)
+        check_range(o, "grad_clip", self.grad_clip, 0.0, 1e6)
+        check_range(o, "batch_size", self.batch_size, 1, 1_000_000, integer=True)
+        check_range(o, "eval_every", self.eval_every, 0, 10**8, integer=True)
+        check_range(o, "checkpoint_every", self.checkpoint_every, 0, 10**8, integer=True)
+        check_range(o, "log_every", self.log_every, 1, 10**8, integer=True)
+        check_range(o, "seed", self.seed, 0, 2**63 - 1, integer=True)
+        check_choice(o, "device", self.device, ("auto", "cpu", "cuda"))
+
+
+def resolve_device(name: str) -> torch.device:
+    """``"auto"`` -> CUDA when available, else CPU; ``"cuda"`` without a GPU is refused."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("TrainerConfig.device = 'cuda' but no CUDA device is available")
+    return torch.device(name)
+
+
+def batch_generator(seed: int) -> np.random.Generator:
+    """The trainer's batch generator: ``default_rng(SeedSequence(seed))``."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed)))
+
+
+def to_device(batch: Any, device: torch.device) -> Any:
+    """numpy arrays and tensors (nested in dicts/lists/tuples) -> tensors on ``device``."""
+    if isinstance(batch, torch.Tensor):
+        return batch.to(device, non_blocking=True)
+    if isinstance(batch, np.ndarray):
+        if batch.dtype.kind in "OUS":
+            return batch
+        return torch.from_numpy(np.ascontiguousarray(batch)).to(device, non_blocking=True)
+    if isinstance(batch, Mapping):
+        return {k: to_device(v, device) for k, v in batch.items()}
+    if isinstance(batch, list | tuple) and not hasattr(batch, "_fields"):
+        return type(batch)(to_device(v, device) for v in batch)
+    return batch
+
+
+def _scalar(v: Any) -> float | None:
+    if isinstance(v, torch.Tensor):
+        return float(v.detach().float().mean()) if v.numel() else None
+    if isinstance(v, int | float | np.number | bool):
+        return float(v)
+    return None
+
+
+class Trainer:
+    """Train ``model`` by ``loss_fn(batch_fn(rng, it))``; see the module docstring."""
+
+    def __init__(
+        self,
+        model: nn.Module,
+        loss_fn: Callable[[Any], tuple[torch.Tensor, Mapping[str, Any]]],
+        batch_fn: Callable[[np.random.Generator, int], Any],
+        cfg: TrainerConfig,
+        out_dir: str | Path,
+        eval_fn: Callable[[nn.Module], Mapping[str, float]] | None = None,
+        *,
+        name: str | None = None,
+        model_config: Any = None,
+        seeds: Mapping[str, Any] | None = None,
+        move_batch: bool = True,
+        parameters: Any = None,
+    ) -> None:
+        """``name``: the model name on the card (default: the class name);
+        ``model_config``: the model's config recorded on (and checked against) the card;
+        ``seeds``: train/val data seeds for the card; ``parameters``: what Adam optimizes
+        (default all of ``model.parameters()``)."""
+        self.cfg = cfg
+        self.device = resolve_device(cfg.device)
+        self.model = model.to(self.device)
+        self.loss_fn, self.batch_fn, self.eval_fn = loss_fn, batch_fn, eval_fn
+        self.out_dir = Path(out_dir)
+        self.name = name or type(model).__name__
+        self.model_config = model_config
+        self.seeds = {**dict(seeds or {}), "trainer": cfg.seed}
+        self.move_batch = move_batch
+        params = list(parameters) if parameters is not None else list(self.model.parameters())
+        self.optimizer = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        step = cfg.lr_step if cfg.lr_step > 0 else 10**9
+        self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, step_size=step,
+                                                         gamma=cfg.lr_gamma)
+        self.rng = batch_generator(cfg.seed)
+        self.iteration = 0
+        self.history: list[float] = []
+        self.metrics: dict[str, float] = {}
+        self._wall = 0.0
+        self._seeded = False
+
+    # ------------------------------------------------------------------ paths
+    @property
+    def last_path(self) -> Path:
+        return self.out_dir / "last"
+
+    @property
+    def final_path(self) -> Path:
+        return self.out_dir / "final"
+
+    # ------------------------------------------------------------------ state
+    def _seed_everything(self) -> None:
+        torch.manual_seed(self.cfg.seed)  # also seeds every CUDA device
+        random.seed(self.cfg.seed)
+        self.rng = batch_generator(self.cfg.seed)
+
+    def _card_extra(self) -> dict[str, Any]:
+        return {"trainer": to_dict(self.cfg), "loss_final": self.history[-1] if self.history else None}
+
+    def save(self, stem: Path, metrics: Mapping[str, float] | None = None) -> tuple[Path, Path]:
+        """Write a resumable checkpoint (model, optimizer, scheduler, RNG states) at ``stem``."""
+        return save_checkpoint(
+            stem, self.model, name=self.name, config=self.model_config, iterations=self.iteration,
+            seeds=self.seeds, metrics=metrics if metrics is not None else self.metrics,
+            wall_time_s=self._wall, device=self.device, optimizer=self.optimizer,
+            scheduler=self.scheduler, rng_state=capture_rng_state({"batch": self.rng}),
+            history=self.history, extra=self._card_extra())
+
+    def restore(self, stem: Path) -> None:
+        """Continue from the training checkpoint at ``stem`` (exactly where it stopped)."""
+        it, hist, card = load_training_state(
+            stem, self.model, self.optimizer, self.scheduler, self.model_config, name=self.name,
+            generators={"batch": self.rng})
+        if len(hist) != it:
+            raise ValueError(f"training state {stem}: history has {len(hist)} losses for {it} iterations")
+        self.iteration, self.history = it, hist
+        self.metrics = dict(card.get("metrics") or {})
+        self._wall = float(card.get("wall_time_s", 0.0))
+        self._seeded = True
+        log.info("resumed %s from %s at iteration %d", self.name, stem, it)
+
+    # ------------------------------------------------------------------ eval
+    def evaluate(self) -> dict[str, float]:
+        """``eval_fn(model)`` in eval mode, without gradients, with the RNG state forked."""
+        if self.eval_fn is None:
+            return {}
+        devices = [self.device.index or 0] if self.device.type == "cuda" else []
+        was = self.model.training
+        py, npst = random.getstate(), self.rng.bit_generator.state
+        try:
+            with torch.random.fork_rng(devices=devices), torch.no_grad():
+                self.model.eval()
+                out = self.eval_fn(self.model)
+        finally:
+            self.model.train(was)
+            random.setstate(py)
+            self.rng.bit_generator.state = npst
+        return {str(k): float(v) for k, v in dict(out or {}).items()}
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, resume: bool = True, *, until: int | None = None) -> list[float]:
+        """Train to ``cfg.iterations`` (or stop after iteration ``until``: a time-budget
+        cut that a later ``fit(resume=True)`` continues); returns the loss of every
+        iteration from 0 on (resumed ones included)."""
+        from torch.utils.tensorboard import SummaryWriter
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        if resume and not self._seeded:
+            # the furthest resumable checkpoint that does not overshoot cfg.iterations
+            best, best_it = None, -1
+            for stem in (self.final_path, self.last_path):
+                if checkpoint_exists(stem):
+                    card = read_card(stem)
+                    it = int(card["iterations"])
+                    if card.get("training_state") and best_it < it <= cfg.iterations:
+                        best, best_it = stem, it
+            if best is not None:
+                self.restore(best)
+        if not self._seeded:
+            self._seed_everything()
+            self._seeded = True
+        stop = cfg.iterations if until is None else min(int(until), cfg.iterations)
+        writer = SummaryWriter(str(self.out_dir / "tb"), purge_step=self.iteration or None)
+        bar = tqdm(total=cfg.iterations, initial=self.iteration, desc=f"train {self.name}",
+                   unit="it", disable=not cfg.progress, dynamic_ncols=True)
+        self.model.train()
+        t0 = time.perf_counter()
+        try:
+            while self.iteration < stop:
+                it = self.iteration
+                batch = self.batch_fn(self.rng, it)
+                if self.move_batch:
+                    batch = to_device(batch, self.device)
+                loss, scalars = self.loss_fn(batch)
+                if not torch.is_tensor(loss) or loss.numel() != 1:
+                    raise ValueError(f"loss_fn must return a scalar tensor, got {type(loss).__name__}")
+                lv = float(loss.detach())
+                if not math.isfinite(lv):
+                    raise FloatingPointError(f"{self.name}: loss is {lv} at iteration {it}")
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.grad_clip > 0:
+                    gn = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+                    scalars = {**dict(scalars), "grad_norm": gn}
+                self.optimizer.step()
+                self.scheduler.step()
+                self.history.append(lv)
+                self.iteration = done = it + 1
+                if done % cfg.log_every == 0 or done == stop:
+                    writer.add_scalar("train/loss", lv, done)
+                    writer.add_scalar("train/lr", self.optimizer.param_groups[0]["lr"], done)
+                    for k, v in dict(scalars).items():
+                        s = _scalar(v)
+                        if s is not None:
+                            writer.add_scalar(f"train/{k}", s, done)
+                bar.update(1)
+                bar.set_postfix(loss=f"{lv:.4g}", refresh=False)
+                final = done == cfg.iterations
+                if cfg.eval_every and done % cfg.eval_every == 0 and not final:
+                    self.metrics = self.evaluate()
+                    for k, v in self.metrics.items():
+                        writer.add_scalar(f"val/{k}", v, done)
+                if cfg.checkpoint_every and done % cfg.checkpoint_every == 0 and not final:
+                    self._wall += time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    self.save(self.last_path)
+            self._wall += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            if self.iteration >= cfg.iterations and not (
+                    checkpoint_exists(self.final_path)
+                    and read_card(self.final_path)["iterations"] == self.iteration):
+                self.metrics = self.evaluate()
+                for k, v in self.metrics.items():
+                    writer.add_scalar(f"val/{k}", v, self.iteration)
+                self.save(self.final_path, self.metrics)
+            elif self.iteration < cfg.iterations and cfg.checkpoint_every:
+                self.save(self.last_path)  # stopped early (``until``): keep the place
+        finally:
+            bar.close()
+            writer.close()
+        return list(self.history)
+
+
+__all__ = ["Trainer", "TrainerConfig", "batch_generator", "resolve_device", "to_device"]

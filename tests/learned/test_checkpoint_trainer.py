@@ -1,0 +1,243 @@
+"""Checkpoints (round trip, refusals) and the generic trainer (learning, exact resume, logs)."""
+
+from __future__ import annotations
+
+import json
+import random
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from learned.checkpoint import (
+    CheckpointError,
+    checkpoint_paths,
+    load_checkpoint,
+    read_card,
+    save_checkpoint,
+)
+from learned.encoder import Encoder, EncoderConfig
+from learned.trainer import Trainer, TrainerConfig
+
+TINY = EncoderConfig(resolution=32, channels=(4, 4, 8, 8, 8), feature_dim=16)
+
+
+def _save(tmp_path, model, cfg=TINY, **kw):
+    args = dict(name="encoder", config=cfg, iterations=7, seeds={"train": [1, 2], "val": [3]},
+                metrics={"val_loss": 0.5}, wall_time_s=1.25, device="cpu")
+    args.update(kw)
+    return save_checkpoint(tmp_path / "enc", model, **args)
+
+
+# ----------------------------------------------------------------------------- checkpoints
+def test_checkpoint_round_trip_same_outputs(tmp_path):
+    torch.manual_seed(0)
+    a = Encoder(TINY)
+    wpath, cpath = _save(tmp_path, a)
+    assert wpath.name == "enc.pt" and cpath.name == "enc.json"
+    card = json.loads(cpath.read_text())
+    for k in ("name", "config", "iterations", "seeds", "metrics", "wall_time_s", "device",
+              "git_commit", "versions", "weights"):
+        assert k in card, k
+    assert card["config"]["feature_dim"] == 16 and card["iterations"] == 7
+    assert card["seeds"] == {"train": [1, 2], "val": [3]} and card["metrics"] == {"val_loss": 0.5}
+    assert len(card["weights"]["sha256"]) == 64
+    torch.manual_seed(1)
+    b = Encoder(TINY)
+    x = torch.rand(3, 3, 32, 32)
+    assert not torch.equal(a(x), b(x))
+    for source in (b, lambda: Encoder(TINY)):  # a model or a factory; any of the paths
+        m, card2 = load_checkpoint(tmp_path / "enc.pt", source, TINY, name="encoder")
+        assert torch.equal(m(x), a(x))
+        assert card2["name"] == "encoder"
+    m, _ = load_checkpoint(tmp_path / "enc", Encoder(TINY), TINY)
+    assert torch.equal(m(x), a(x))
+
+
+def test_checkpoint_refusals_name_the_problem(tmp_path):
+    a = Encoder(TINY)
+    wpath, cpath = _save(tmp_path, a)
+    good = wpath.read_bytes()
+
+    with pytest.raises(CheckpointError, match="missing"):
+        load_checkpoint(tmp_path / "nothing", Encoder(TINY), TINY)
+
+    wpath.write_bytes(good[: len(good) // 2])  # truncated
+    with pytest.raises(CheckpointError, match="truncated") as e:
+        load_checkpoint(wpath, Encoder(TINY), TINY)
+    assert "\n" not in str(e.value) and "enc.pt" in str(e.value)
+
+    bad = bytearray(good)
+    bad[len(bad) // 2] ^= 0xFF  # same size, different bytes
+    wpath.write_bytes(bytes(bad))
+    with pytest.raises(CheckpointError, match="sha256"):
+        load_checkpoint(wpath, Encoder(TINY), TINY)
+
+    # a corrupt file whose card was rewritten to match: the unpickler refuses it
+    junk = b"not a torch file at all" * 10
+    wpath.write_bytes(junk)
+    card = json.loads(cpath.read_text())
+    import hashlib
+    card["weights"].update(bytes=len(junk), sha256=hashlib.sha256(junk).hexdigest())
+    cpath.write_text(json.dumps(card))
+    with pytest.raises(CheckpointError, match="cannot be unpickled"):
+        load_checkpoint(wpath, Encoder(TINY), TINY)
+
+    wpath.write_bytes(good)
+    _save(tmp_path, a)  # fresh, intact
+    other = EncoderConfig(resolution=32, channels=(4, 4, 8, 8, 8), feature_dim=32)
+    with pytest.raises(CheckpointError, match=r"feature_dim \(checkpoint 16 vs code 32\)") as e:
+        load_checkpoint(wpath, Encoder(other), other)
+    assert "\n" not in str(e.value)
+    with pytest.raises(CheckpointError, match="'encoder', expected 'mapper'"):
+        load_checkpoint(wpath, Encoder(TINY), TINY, name="mapper")
+    with pytest.raises(CheckpointError, match="holds a learned.encoder.Encoder"):
+        load_checkpoint(wpath, nn.Linear(2, 2), TINY)
+    # same card config, different architecture: the state_dict check names the keys
+    with pytest.raises(CheckpointError, match=r"shape mismatches.*fc.weight \(16, 8\) vs \(32, 8\)"):
+        load_checkpoint(wpath, Encoder(other), TINY)
+
+
+def test_card_is_written_atomically_and_last(tmp_path):
+    a = Encoder(TINY)
+    _save(tmp_path, a)
+    _save(tmp_path, a, iterations=9)
+    assert read_card(tmp_path / "enc")["iterations"] == 9
+    assert not list(tmp_path.glob("*.tmp"))  # no temporary files left behind
+    assert not checkpoint_paths(tmp_path / "enc")[2].exists()  # no optimizer: no training state
+
+
+# ----------------------------------------------------------------------------- trainer
+@dataclass(frozen=True)
+class MLPConfig:
+    hidden: int = 32
+    dropout: float = 0.1
+
+
+class MLP(nn.Module):
+    def __init__(self, cfg: MLPConfig = MLPConfig()) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(8, cfg.hidden), nn.ReLU(), nn.Dropout(cfg.dropout),
+                                 nn.Linear(cfg.hidden, 2))
+
+    def forward(self, x):
+        return self.net(x)
+
+
+W_TRUE = np.random.default_rng(123).normal(size=(8, 2)).astype(np.float32)
+
+
+def _batch(rng: np.random.Generator, it: int):
+    x = rng.normal(size=(16, 8)).astype(np.float32)
+    return {"x": x, "y": np.tanh(x @ W_TRUE)}
+
+
+def _loss_fn(model):
+    def f(batch):
+        pred = model(batch["x"])
+        jitter = 1.0 + 1e-3 * random.random()  # python RNG in the loop: must resume too
+        loss = ((pred - batch["y"]) ** 2).mean() * jitter
+        return loss, {"mse": loss.detach(), "iteration_scalar": 1.0}
+    return f
+
+
+def _trainer(tmp_path, sub, cfg, *, init_seed=0, batch_fn=_batch, eval_fn=None):
+    torch.manual_seed(init_seed)
+    model = MLP()
+    return Trainer(model, _loss_fn(model), batch_fn, cfg, tmp_path / sub, eval_fn=eval_fn,
+                   name="mlp", model_config=MLPConfig(), seeds={"train": [0], "val": [1]})
+
+
+def test_trainer_lowers_loss_and_writes_logs_and_card(tmp_path):
+    cfg = TrainerConfig(iterations=300, lr=1e-2, lr_step=200, lr_gamma=0.3, checkpoint_every=100,
+                        log_every=20, eval_every=150, seed=3, device="cpu", progress=False)
+    val = _batch(np.random.default_rng(99), 0)
+
+    def eval_fn(model):
+        x, y = torch.from_numpy(val["x"]), torch.from_numpy(val["y"])
+        return {"val_mse": float(((model(x) - y) ** 2).mean())}
+
+    tr = _trainer(tmp_path, "run", cfg, eval_fn=eval_fn)
+    hist = tr.fit()
+    assert len(hist) == 300
+    first, last = np.mean(hist[:10]), np.mean(hist[-10:])
+    assert last < first / 5, (first, last)
+    assert tr.optimizer.param_groups[0]["lr"] == pytest.approx(1e-2 * 0.3)
+    assert list((tmp_path / "run" / "tb").glob("events.out.tfevents.*"))
+    card = read_card(tmp_path / "run" / "final")
+    assert card["iterations"] == 300 and card["name"] == "mlp"
+    assert card["metrics"]["val_mse"] < 0.1
+    assert card["trainer"]["lr"] == 1e-2 and card["device"] == "cpu"
+    assert card["seeds"] == {"train": [0], "val": [1], "trainer": 3}
+    m, _ = load_checkpoint(tmp_path / "run" / "final", MLP(), MLPConfig(), name="mlp")
+    m.eval()
+    x = torch.from_numpy(val["x"])
+    assert torch.equal(m(x), tr.model.eval()(x))
+    # the run is complete: fit(resume=True) does not train again
+    again = _trainer(tmp_path, "run", cfg, init_seed=5)
+    assert again.fit() == hist
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_interrupted_then_resumed_training_is_exact(tmp_path):
+    cfg = TrainerConfig(iterations=30, lr=5e-3, lr_step=8, lr_gamma=0.5, checkpoint_every=10,
+                        log_every=5, seed=11, device="cpu", progress=False)
+    ref = _trainer(tmp_path, "ref", cfg)
+    hist_ref = ref.fit()
+
+    def crashing(rng, it):
+        if it == 17:
+            raise Interrupt
+        return _batch(rng, it)
+
+    crashed = _trainer(tmp_path, "run", cfg, batch_fn=crashing)
+    with pytest.raises(Interrupt):
+        crashed.fit()
+    assert read_card(tmp_path / "run" / "last")["iterations"] == 10
+    # a new process: fresh (differently initialised) model, RNGs disturbed
+    torch.manual_seed(999)
+    random.seed(999)
+    resumed = _trainer(tmp_path, "run", cfg, init_seed=42)
+    # stop early at 20 (a time budget), then finish
+    part = resumed.fit(resume=True, until=20)
+    assert len(part) == 20
+    assert part[10] == hist_ref[10]  # the next loss after the resume is exactly the same
+    hist = _trainer(tmp_path, "run", cfg, init_seed=7).fit(resume=True)
+    assert hist == hist_ref
+    a = read_card(tmp_path / "ref" / "final")
+    b = read_card(tmp_path / "run" / "final")
+    assert a["weights"]["sha256"] == b["weights"]["sha256"]  # identical final weights
+    mr, _ = load_checkpoint(tmp_path / "ref" / "final", MLP(), MLPConfig())
+    mb, _ = load_checkpoint(tmp_path / "run" / "final", MLP(), MLPConfig())
+    for (k, v), (_, w) in zip(mr.state_dict().items(), mb.state_dict().items(), strict=True):
+        assert torch.equal(v, w), k
+    # and a run without the resume differs (the test can fail)
+    fresh = _trainer(tmp_path, "fresh", TrainerConfig(**{**cfg.__dict__, "seed": 12}))
+    assert fresh.fit() != hist_ref
+
+
+def test_resume_refuses_a_changed_model_config(tmp_path):
+    cfg = TrainerConfig(iterations=6, checkpoint_every=3, seed=0, device="cpu", progress=False)
+    tr = _trainer(tmp_path, "run", cfg)
+    tr.fit(until=3)
+    torch.manual_seed(0)
+    model = MLP(MLPConfig(hidden=16))
+    other = Trainer(model, _loss_fn(model), _batch, cfg, tmp_path / "run", name="mlp",
+                    model_config=MLPConfig(hidden=16))
+    with pytest.raises(CheckpointError, match=r"hidden \(checkpoint 32 vs code 16\)"):
+        other.fit()
+
+
+def test_extending_a_finished_run_continues_exactly(tmp_path):
+    base = dict(lr=5e-3, lr_step=6, lr_gamma=0.5, checkpoint_every=4, seed=2, device="cpu",
+                progress=False)
+    direct = _trainer(tmp_path, "direct", TrainerConfig(iterations=16, **base)).fit()
+    _trainer(tmp_path, "ext", TrainerConfig(iterations=10, **base)).fit()
+    assert read_card(tmp_path / "ext" / "final")["iterations"] == 10
+    longer = _trainer(tmp_path, "ext", TrainerConfig(iterations=16, **base), init_seed=3).fit()
+    assert longer == direct
