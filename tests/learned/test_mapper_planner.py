@@ -1,0 +1,439 @@
+"""Learned mapper (spatial transformer, fusion) and value-iteration planner."""
+
+from __future__ import annotations
+
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+import torch
+
+from learned.encoder import EncoderConfig, to_tensor
+from learned.mapper import Mapper, MapperConfig, place
+from learned.planner import (
+    DIRS_RC,
+    PlannerConfig,
+    ValueIterationPlanner,
+    blocked_from_grid,
+    lattice_window,
+    multi_hot_nll,
+    optimal_action_mask,
+    read_plan,
+    value_iteration_bfs_check,
+    vi_core,
+)
+from sim.config import ConfigError
+from sim.lattice import UNREACHABLE, Lattice, LatticeConfig
+from sim.types import FORWARD, LEFT, RIGHT, STAY
+
+torch.set_num_threads(1)
+
+SMALL_ENC = EncoderConfig(resolution=32, channels=(8, 8, 8, 8, 8), feature_dim=32)
+
+
+def small_mapper(**kw) -> Mapper:
+    cfg = dict(encoder=SMALL_ENC, ego_size=8, ego_hidden=8, map_size=16, cell_m=0.4, channels=4)
+    cfg.update(kw)
+    torch.manual_seed(0)
+    return Mapper(MapperConfig(**cfg))
+
+
+def small_planner(**kw) -> ValueIterationPlanner:
+    cfg = dict(map_size=16, in_channels=4, hidden=8, iterations=10)
+    cfg.update(kw)
+    torch.manual_seed(0)
+    return ValueIterationPlanner(PlannerConfig(**cfg))
+
+
+# --------------------------------------------------------------------- configs
+
+
+def test_bad_configs_raise():
+    with pytest.raises(ConfigError):
+        MapperConfig(ego_size=10)
+    with pytest.raises(ConfigError):
+        MapperConfig(map_size=41, upsample=2)
+    with pytest.raises(ConfigError):
+        MapperConfig(upsample=3)
+    with pytest.raises(ConfigError):
+        PlannerConfig(iterations=0)
+    with pytest.raises(ConfigError):
+        PlannerConfig(reward_kernel=2)
+
+
+def test_bad_inputs_raise():
+    m = small_mapper()
+    with pytest.raises(ValueError):
+        m(torch.rand(1, 2, 3, 64, 64), torch.zeros(1, 2, 3))
+    with pytest.raises(ValueError):
+        m(torch.rand(1, 2, 3, 32, 32), torch.zeros(1, 3, 3))
+    p = small_planner()
+    with pytest.raises(ValueError):
+        p(torch.rand(1, 4, 16, 16), torch.tensor([[16, 0]]))
+    with pytest.raises(ValueError):
+        p(torch.rand(1, 5, 16, 16), torch.tensor([[1, 0]]))
+
+
+# --------------------------------------------------------------------- shapes
+
+
+@pytest.mark.parametrize("b", [1, 2, 5])
+@pytest.mark.parametrize("n", [1, 3, 7])
+def test_shapes(b, n):
+    m, p = small_mapper(chunk=4), small_planner()
+    im = torch.rand(b, n, 3, 32, 32)
+    po = torch.randn(b, n, 3)
+    out = m(im, po)
+    assert out.shape == (b, 4, 16, 16)
+    assert m.free_space_logits(out).shape == (b, 1, 16, 16)
+    goal = torch.randint(0, 16, (b, 2))
+    lg = p(out, goal)
+    assert lg.shape == (b, 4, 4, 16, 16)
+    assert torch.isfinite(lg).all()
+    mask = torch.rand(b, 4, 4, 16, 16) < 0.3
+    loss = multi_hot_nll(lg, mask)
+    loss.backward()
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    assert all(q.grad is not None for q in m.psi.parameters())
+
+
+def test_free_space_head_off():
+    m = small_mapper(free_space_head=False)
+    with pytest.raises(RuntimeError):
+        m.free_space_logits(torch.zeros(1, 4, 16, 16))
+
+
+# --------------------------------------------------------------------- spatial transformer
+
+
+@pytest.mark.parametrize("theta", [0, 1, 2, 3])
+def test_place_one_hot_lands_on_the_right_cell(theta):
+    m_size, cell, e = 20, 0.4, 8
+    r0, c0 = 11, 13  # robot cell
+    x = (c0 + 0.5) * cell - m_size * cell / 2
+    y = (r0 + 0.5) * cell - m_size * cell / 2
+    ego = torch.zeros(1, 1, e, e, dtype=torch.float64)
+    er, ec = 2, 6  # 2 cells ahead, 2 cells to the right
+    ego[0, 0, er, ec] = 1.0
+    out = place(ego, torch.tensor([[x, y, theta * math.pi / 2]], dtype=torch.float64), m_size, cell)
+    fwd = DIRS_RC[theta]
+    right = DIRS_RC[(theta - 1) % 4]  # right of heading theta = heading theta - 1
+    ahead, side = er, ec - e // 2
+    want = (r0 + ahead * fwd[0] + side * right[0], c0 + ahead * fwd[1] + side * right[1])
+    nz = (out[0, 0] > 1e-6).nonzero().tolist()
+    assert nz == [list(want)]
+    assert out[0, 0, want[0], want[1]].item() == pytest.approx(1.0, abs=1e-9)
+    # the robot's own cell is ego (0, E // 2)
+    ego2 = torch.zeros_like(ego)
+    ego2[0, 0, 0, e // 2] = 1.0
+    out2 = place(ego2, torch.tensor([[x, y, theta * math.pi / 2]], dtype=torch.float64), m_size, cell)
+    assert (out2[0, 0] > 1e-6).nonzero().tolist() == [[r0, c0]]
+
+
+def test_place_gradcheck():
+    torch.manual_seed(1)
+    ego = torch.rand(2, 2, 4, 4, dtype=torch.float64, requires_grad=True)
+    poses = torch.tensor([[0.13, -0.21, 0.3], [-0.37, 0.11, 2.1]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b: place(a, b, 6, 0.5, 0.45), (ego, poses), eps=1e-6, atol=1e-5)
+
+
+# --------------------------------------------------------------------- fusion
+
+
+def test_mapper_is_invariant_to_image_order():
+    m = small_mapper(chunk=3)
+    torch.manual_seed(2)
+    im = torch.rand(2, 7, 3, 32, 32)
+    po = torch.randn(2, 7, 3)
+    with torch.no_grad():
+        a = m(im, po)
+        perm = torch.randperm(7)
+        b = m(im[:, perm], po[:, perm])
+    assert a.abs().max() > 0
+    assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_mapper_valid_mask_equals_dropping_images():
+    m = small_mapper()
+    torch.manual_seed(3)
+    im, po = torch.rand(1, 5, 3, 32, 32), torch.randn(1, 5, 3)
+    valid = torch.tensor([[True, False, True, True, False]])
+    with torch.no_grad():
+        a = m(im, po, valid)
+        b = m(im[:, valid[0]], po[:, valid[0]])
+    assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_fusion_covers_the_view_only():
+    """One camera at the map centre facing +x covers cells ahead of it, none behind; unseen cells are 0."""
+    m = small_mapper(upsample=1)  # 16 cells of 0.4 m; ego 8 x 8 of 0.4 m
+    with torch.no_grad():
+        fused, cnt = m.fuse(torch.rand(1, 1, 3, 32, 32), torch.tensor([[[0.2, 0.2, 0.0]]]))
+    cov = cnt[0, 0] > 1e-3
+    unseen = cnt[0, 0] == 0
+    rows, cols = np.nonzero(cov.numpy())
+    # robot in cell (8, 8); ahead (+x) = cols 8..15; ego cols c = 0..7 are c - 4 cells to the
+    # right (-y), so rows 8 + 4 (left edge) down to 8 - 3 (right edge)
+    assert cols.min() == 8 and cols.max() == 15 and rows.min() == 5 and rows.max() == 12
+    assert unseen.sum() > 16 * 16 - 8 * 8 - 2 * 16 and (fused[0][:, unseen] == 0).all()
+    assert (fused[0][:, cov] != 0).any()
+
+
+# --------------------------------------------------------------------- value iteration
+
+
+def _grid_graph(forward_ok, node_valid):
+    """(theta, row, col) graph with the lattice's moves (independent of learned.planner)."""
+    g = nx.DiGraph()
+    m = node_valid.shape[0]
+    for r in range(m):
+        for c in range(m):
+            if not node_valid[r, c]:
+                continue
+            for t in range(4):
+                g.add_edge((t, r, c), ((t + 1) % 4, r, c))
+                g.add_edge((t, r, c), ((t - 1) % 4, r, c))
+                dr, dc = [(0, 1), (1, 0), (0, -1), (-1, 0)][t]
+                if forward_ok[t, r, c] and 0 <= r + dr < m and 0 <= c + dc < m and node_valid[r + dr, c + dc]:
+                    g.add_edge((t, r, c), (t, r + dr, c + dc))
+    return g
+
+
+def _toy_grid(m=9):
+    valid = np.ones((m, m), bool)
+    valid[2, 1 : m - 2] = False  # a wall with a gap on the right
+    valid[m // 2 + 1, 3:] = False  # a wall with a gap on the left
+    valid[m - 2, m - 2] = False
+    fo = np.ones((4, m, m), bool)
+    return fo, valid
+
+
+def test_vi_equals_bfs_on_toy_grid():
+    fo, valid = _toy_grid()
+    goal = (0, 2)
+    dist, q = value_iteration_bfs_check(fo, valid, goal, iterations=60)
+    g = _grid_graph(fo, valid)
+    rev = g.reverse()
+    lengths: dict = {}
+    for t in range(4):
+        for s, d in nx.single_source_shortest_path_length(rev, (t, *goal)).items():
+            lengths[s] = min(d, lengths.get(s, 10**9))
+    m = valid.shape[0]
+    for t in range(4):
+        for r in range(m):
+            for c in range(m):
+                want = lengths.get((t, r, c), np.inf)
+                assert dist[t, r, c] == want, (t, r, c)
+    assert np.isfinite(dist).sum() == 4 * valid.sum()
+    assert dist.max() > 15  # the walls force a long detour
+
+
+def test_vi_equals_lattice_distances_and_optimal_actions(world):
+    lat = world.lattice
+    ny, nx_ = lat.shape
+    m = max(ny, nx_)
+    fo, valid = lattice_window(lat, (0, 0), m)
+    iy, ix = np.argwhere(lat.node_valid)[len(np.argwhere(lat.node_valid)) // 3]
+    dist_vi, q = value_iteration_bfs_check(fo, valid, (iy, ix), iterations=400)
+    mask, dist = optimal_action_mask(lat, (ix, iy), (0, 0), m)
+    reach = dist < UNREACHABLE
+    assert reach.sum() == lat.num_valid_states
+    assert np.array_equal(dist_vi[reach], dist[reach].astype(float))
+    assert np.isinf(dist_vi[~reach]).all()
+    qn = q[0].numpy()
+    argmax_set = qn >= qn.max(axis=1, keepdims=True) - 1e-9  # (4, 4, M, M)
+    assert np.array_equal(argmax_set.transpose(1, 0, 2, 3)[:, reach], mask.transpose(1, 0, 2, 3)[:, reach])
+
+
+def test_lattice_constructed_by_hand_matches_networkx():
+    """A Lattice built from a toy grid: VI, lattice BFS and networkx agree (one forward blocked)."""
+    fo, valid = _toy_grid(7)
+    fo[0, 3, 1] = False  # one blocked forward into a valid node
+    cfg = LatticeConfig()
+    lat = Lattice("toy", cfg, np.zeros((1, 1), bool), np.zeros((1, 1), bool), valid,
+                  (fo.transpose(1, 2, 0) & valid[..., None]) & _dest_valid(valid), 0)
+    goal_ixy = (6, 6)
+    dist_l = lat.distances(goal_ixy).reshape(7, 7, 4).transpose(2, 0, 1)
+    fo2, v2 = lattice_window(lat, (0, 0), 7)
+    dist_vi, _ = value_iteration_bfs_check(fo2, v2, (6, 6), iterations=80)
+    fin = dist_l < UNREACHABLE
+    assert np.array_equal(dist_vi[fin], dist_l[fin].astype(float)) and np.isinf(dist_vi[~fin]).all()
+    g = _grid_graph(fo2, v2)
+    d_nx = min(nx.shortest_path_length(g, (0, 3, 1), (t, 6, 6)) for t in range(4))
+    assert dist_vi[0, 3, 1] == d_nx
+
+
+def _dest_valid(valid):
+    m = valid.shape[0]
+    out = np.zeros((m, m, 4), bool)
+    for t, (dr, dc) in enumerate(DIRS_RC):
+        for r in range(m):
+            for c in range(m):
+                out[r, c, t] = 0 <= r + dr < m and 0 <= c + dc < m and valid[r + dr, c + dc]
+    return out
+
+
+def test_read_plan_reaches_goal_on_handset_vi():
+    fo, valid = _toy_grid()
+    goal = (0, 2)
+    dist, q = value_iteration_bfs_check(fo, valid, goal, iterations=60)
+    blocked = blocked_from_grid(fo, valid)[0]
+    for start in [(0, 8, 0), (3, 8, 8), (1, 4, 4), (2, 6, 0)]:
+        rp = read_plan(q, start, max_steps=100, forward_blocked=blocked)
+        assert rp.stopped == "stay"
+        assert rp.states[-1][1:] == goal
+        assert len(rp.actions) == dist[start]  # optimal length
+        assert all(valid[s[1], s[2]] for s in rp.states)
+        assert set(rp.actions) <= {LEFT, RIGHT, FORWARD}
+    rp = read_plan(q, (1, *goal), 10)
+    assert rp.actions == () and rp.stopped == "stay"
+
+
+def test_read_plan_dynamics_and_loops():
+    lg = torch.zeros(4, 4, 5, 5)
+    lg[:, FORWARD] = 1.0  # always forward: runs into the border and stays -> loop
+    rp = read_plan(lg, (0, 2, 2), 20)
+    assert rp.states[:3] == ((0, 2, 2), (0, 2, 3), (0, 2, 4)) and rp.stopped == "loop"
+    lg = torch.zeros(4, 4, 5, 5)
+    lg[:, LEFT] = 1.0
+    rp = read_plan(lg, (3, 0, 0), 20)
+    assert [s[0] for s in rp.states] == [3, 0, 1, 2, 3] and rp.stopped == "loop"
+    lg = torch.zeros(1, 4, 4, 5, 5)
+    lg[:, :, STAY] = 1.0
+    lg[0, 1, FORWARD, 0, 0] = 2.0  # facing +y: row + 1
+    rp = read_plan(lg, (1, 0, 0), 20)
+    assert rp.states == ((1, 0, 0), (1, 1, 0)) and rp.stopped == "stay"
+
+
+def _rot(t):
+    """Rotate the grid 90 deg CCW in (x, y) (cell (r, c) -> (c, M - 1 - r)); theta -> theta + 1."""
+    return t.transpose(-2, -1).flip(-1)
+
+
+def test_value_iteration_is_rotation_equivariant():
+    torch.manual_seed(4)
+    m = 7
+    reward = -torch.rand(1, 1, 4, m, m, dtype=torch.float64).expand(1, 4, 4, m, m).clone()  # theta-free
+    reward = reward - 0.1 * torch.rand(1, 1, 1, m, m, dtype=torch.float64)
+    blocked = torch.rand(1, 4, m, m) < 0.2
+    q, v = vi_core(reward, 6, blocked)
+    q2, v2 = vi_core(_rot(reward).roll(1, dims=1), 6, _rot(blocked).roll(1, dims=1))
+    assert torch.allclose(v2, _rot(v).roll(1, dims=1), atol=1e-12)
+    assert torch.allclose(q2, _rot(q).roll(1, dims=1), atol=1e-12)
+    # and the value is not trivially symmetric: rotating without permuting theta differs
+    assert not torch.allclose(v2, _rot(v), atol=1e-6)
+
+
+def test_learned_planner_is_rotation_equivariant_with_cell_local_theta_free_reward():
+    p = small_planner(reward_kernel=1, iterations=5)
+    with torch.no_grad():  # tie the reward across orientations, cell-local (1x1 convs only)
+        p.reward_net[2] = torch.nn.Conv2d(8, 8, 1)
+        last = p.reward_net[4]
+        w = last.weight.view(4, 4, 8, 1, 1)
+        w[:] = w[0:1].clone()
+        b = last.bias.view(4, 4)
+        b[:] = b[0:1].clone()
+    torch.manual_seed(5)
+    fmap = torch.randn(1, 4, 16, 16)
+    goal = torch.tensor([[3, 9]])
+    goal_rot = torch.tensor([[9, 16 - 1 - 3]])  # (r, c) -> (c, M - 1 - r)
+    with torch.no_grad():
+        _, v = p.value(fmap, goal)
+        _, v2 = p.value(_rot(fmap), goal_rot)
+    assert torch.allclose(v2, _rot(v).roll(1, dims=1), atol=1e-4)
+
+
+def test_vi_gradcheck():
+    torch.manual_seed(6)
+    reward = -torch.rand(1, 4, 4, 4, 4, dtype=torch.float64, requires_grad=True)
+    v0 = torch.randn(1, 4, 4, 4, dtype=torch.float64, requires_grad=True)
+    blocked = torch.rand(1, 4, 4, 4) < 0.2
+    assert torch.autograd.gradcheck(lambda r, v: vi_core(r, 3, blocked, v), (reward, v0), eps=1e-6, atol=1e-5)
+
+
+def test_multi_hot_nll_values_and_gradcheck():
+    torch.manual_seed(7)
+    logits = torch.randn(2, 4, 4, 3, 3, dtype=torch.float64, requires_grad=True)
+    mask = torch.rand(2, 4, 4, 3, 3) < 0.4
+    mask[0, 0, :, 0, 0] = False  # a state with no optimal action is ignored
+    assert torch.autograd.gradcheck(lambda x: multi_hot_nll(x, mask), (logits,))
+    loss = multi_hot_nll(logits, mask)
+    p = torch.softmax(logits, dim=2)
+    ok = mask.any(2)
+    want = -(torch.log((p * mask).sum(2))[ok]).mean()
+    assert torch.allclose(loss, want)
+    # all-optimal mask: loss 0; uniform logits with one optimal action: log 4
+    assert multi_hot_nll(logits, torch.ones_like(mask)).item() == pytest.approx(0.0, abs=1e-12)
+    one = torch.zeros_like(mask)
+    one[:, :, 2] = True
+    assert multi_hot_nll(torch.zeros_like(logits), one).item() == pytest.approx(math.log(4))
+
+
+def test_planner_learns_a_toy_grid_quickly():
+    """The learned reward can fit optimal actions from a map showing walls (a few Adam steps)."""
+    fo, valid = _toy_grid(16)
+    goal = (0, 2)
+    dist, q = value_iteration_bfs_check(fo, valid, goal, iterations=60)
+    qn = q[0]
+    mask = (qn >= qn.amax(1, keepdim=True) - 1e-9) & torch.as_tensor(np.isfinite(dist))[:, None]
+    p = small_planner(in_channels=1, iterations=30, hidden=16)
+    fmap = torch.as_tensor(valid, dtype=torch.float32)[None, None]
+    opt = torch.optim.Adam(p.parameters(), lr=0.02)
+    g = torch.tensor([goal])
+    losses = []
+    for _ in range(40):
+        loss = multi_hot_nll(p(fmap, g), mask[None])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0]
+
+
+# --------------------------------------------------------------------- end to end
+
+
+def test_end_to_end_on_a_real_building(world):
+    lat = world.lattice
+    rng = np.random.default_rng(0)
+    states = lat.valid_states()
+    pick = states[rng.choice(len(states), 6, replace=False)]
+    poses_w = lat.pose(pick)
+    rgb = world.renderer.render(poses_w, 32, depth=False).rgb
+    mcfg = MapperConfig(encoder=SMALL_ENC, ego_size=8, ego_hidden=8, map_size=32, channels=4)
+    torch.manual_seed(0)
+    mapper = Mapper(mcfg)
+    planner = ValueIterationPlanner(PlannerConfig(map_size=32, in_channels=4, hidden=8, iterations=20))
+    # local frame: origin on a cell corner half a cell below-left of a lattice node
+    node0 = lat.node_xy(*pick[0][:2])
+    origin = node0 - 0.2
+    local = poses_w.copy()
+    local[:, :2] -= origin
+    im = to_tensor(rgb)[None]
+    fmap = mapper(im, torch.as_tensor(local, dtype=torch.float32)[None])
+    assert fmap.shape == (1, 4, 32, 32) and torch.isfinite(fmap).all()
+    # lattice node -> cell: col = ix - ix0 + 16 where (ix0, iy0) is the origin node
+    ix0, iy0 = int(pick[0][0]) - 16, int(pick[0][1]) - 16
+    goal_node = tuple(int(v) for v in pick[1][:2])
+    mask, dist = optimal_action_mask(lat, goal_node, (ix0, iy0), 32)
+    gr, gc = goal_node[1] - iy0, goal_node[0] - ix0
+    if not (0 <= gr < 32 and 0 <= gc < 32):
+        gr, gc = 16, 16
+    logits = planner(fmap, torch.tensor([[gr, gc]]))
+    loss = multi_hot_nll(logits, torch.as_tensor(mask)[None])
+    loss.backward()
+    assert torch.isfinite(loss) and mapper.psi.convs[0].weight.grad.abs().sum() > 0
+    # the node's centre is the centre of cell (16, 16)
+    x = (16 + 0.5) * 0.4 - 32 * 0.4 / 2
+    assert np.allclose(node0 - origin, [x, x])
+    rp = read_plan(logits, (0, 16, 16), 10)
+    assert len(rp.states) == len(rp.actions) + 1
+    # the Mapper / Planner protocols
+    from sim.types import RegisteredImages
+    reg = RegisteredImages(poses_w, tuple(map(tuple, pick)), {32: rgb}, camera={})
+    out = mapper.build_map(reg, origin=tuple(origin))
+    assert out.ok and out.free_space.shape == (32, 32)
+    plan = planner.plan(out, poses_w[0], poses_w[1], lattice=lat.config)
+    assert plan.ok and len(plan.states) == len(plan.actions) + 1
+    assert tuple(plan.states[0]) == tuple(int(v) for v in pick[0])
