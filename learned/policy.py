@@ -1,0 +1,507 @@
+"""Path signatures and the sequential-pointer policy (paper Sec. "Plan Execution").
+
+A path signature is the sequence ``Xi_j = (a_j, rho_j, f_hat_j)``, ``j = 1..J``: the
+planned action at pose ``rho_j`` (the goal pose gets ``STAY``), the pose (expressed in
+the plan's start frame) and the synthesized feature there (:mod:`learned.synthesizer`).
+:class:`Signature` holds it batched; :func:`signature_from_plan` builds it from a
+:class:`~sim.types.Plan` and :class:`~sim.types.RegisteredImages`.
+
+:class:`PathSignaturePolicy` reads the signature with soft attention centred at a pointer::
+
+    xi_t = sum_j varphi(Xi_j) w_j(eta_t),   w_j = exp(-|eta_t - j|) / sum_k exp(-|eta_t - k|)
+    zeta_{t+1} = GRUCell([xi_t; psi(o_t)], zeta_t)
+    tau_t, eta_inc = head([zeta_{t+1}; xi_t])
+    eta_{t+1} = eta_t + sigmoid(eta_inc),   eta_1 = 1,  zeta_1 = 0
+
+``j`` is 1-based as in the paper; the weights are normalized to sum 1 over the valid
+signature entries (``PolicyConfig.normalize_attention``; False gives the paper's literal
+unnormalized sum). ``attention="uniform"`` is the ablation without sequential pointer
+(every entry weighted ``1 / J``, independent of ``eta``). ``signature="actions"`` is the
+learned action execution baseline: ``varphi`` sees only ``(a_j, rho_j)``; the poses are a
+function of the actions, so it carries no image information.
+
+:class:`LearnedExecutor` adapts any policy here or in :mod:`learned.baselines` to the
+:class:`~sim.types.Executor` protocol.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import nn
+
+from sim.config import ConfigError, check_choice, check_range
+from sim.types import NUM_ACTIONS, STAY, Plan, RegisteredImages
+
+from .encoder import to_tensor
+from .synthesizer import FeatureSynthesizer, encode_images, to_frame
+
+SIGNATURE_POSE_FEATURES = 4
+"""Pose part of ``varphi``'s input: ``x / s, y / s, cos yaw, sin yaw`` (start frame)."""
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Path-signature policy settings (also used by the GRU and nearest-neighbour baselines)."""
+
+    feature_dim: int = 256
+    """Length of ``psi(o_t)`` and of the signature features ``f_hat_j``."""
+    hidden: int = 256
+    """Size of the recurrent state ``zeta``."""
+    value_dim: int = 128
+    """Length of ``varphi(Xi_j)`` (the attended read-out ``xi``)."""
+    attention: str = "pointer"
+    """"pointer" (sequential soft attention, ours) or "uniform" (ablation)."""
+    signature: str = "features+actions"
+    """"features+actions" (ours) or "actions" (learned action execution baseline)."""
+    aux_loss_weight: float = 0.1
+    """Weight of the auxiliary loss between ``f_hat_j`` and the real ``f_j`` at ``rho_j``."""
+    pose_scale_m: float = 4.0
+    """Signature positions are divided by this many metres."""
+    normalize_attention: bool = True
+    """Attention weights sum to 1 over valid entries (False: the paper's raw ``exp(-|eta - j|)``)."""
+
+    def __post_init__(self) -> None:
+        for f in ("feature_dim", "hidden", "value_dim"):
+            check_range("PolicyConfig", f, getattr(self, f), 1, 8192, integer=True)
+        check_choice("PolicyConfig", "attention", self.attention, ("pointer", "uniform"))
+        check_choice("PolicyConfig", "signature", self.signature, ("features+actions", "actions"))
+        check_range("PolicyConfig", "aux_loss_weight", self.aux_loss_weight, 0.0, 1e3)
+        check_range("PolicyConfig", "pose_scale_m", self.pose_scale_m, 1e-3, 1e3)
+        if not isinstance(self.normalize_attention, bool):
+            raise ConfigError(f"PolicyConfig.normalize_attention = {self.normalize_attention!r} "
+                              "must be True or False")
+
+    @property
+    def uses_features(self) -> bool:
+        return self.signature == "features+actions"
+
+
+@dataclass
+class Signature:
+    """A batch of path signatures: ``actions (B, J)`` int64, ``poses (B, J, 3)`` (start
+    frame), ``features (B, J, D)`` or None (actions-only), ``mask (B, J)`` bool or None
+    (True = valid entry; valid entries must come first in each row)."""
+
+    actions: torch.Tensor
+    poses: torch.Tensor
+    features: torch.Tensor | None = None
+    mask: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        a, p = self.actions, self.poses
+        if a.ndim != 2 or a.dtype != torch.int64:
+            raise ValueError(f"Signature.actions must be (B, J) int64, got {tuple(a.shape)} {a.dtype}")
+        if p.shape != (*a.shape, 3):
+            raise ValueError(f"Signature.poses must be {(*a.shape, 3)}, got {tuple(p.shape)}")
+        if a.shape[1] < 1:
+            raise ValueError("Signature needs at least one entry (J >= 1)")
+        if ((a < 0) | (a >= NUM_ACTIONS)).any():
+            raise ValueError("Signature.actions must be in {0, 1, 2, 3}")
+        if self.features is not None and (self.features.ndim != 3 or self.features.shape[:2] != a.shape):
+            raise ValueError(f"Signature.features must be {(*a.shape, 'D')}, "
+                             f"got {tuple(self.features.shape)}")
+        if self.mask is not None and self.mask.shape != a.shape:
+            raise ValueError(f"Signature.mask must be {tuple(a.shape)}, got {tuple(self.mask.shape)}")
+
+    @property
+    def batch(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def length(self) -> int:
+        return int(self.actions.shape[1])
+
+    def to(self, device) -> Signature:
+        def mv(t: torch.Tensor | None) -> torch.Tensor | None:
+            return None if t is None else t.to(device)
+
+        return Signature(self.actions.to(device), self.poses.to(device), mv(self.features), mv(self.mask))
+
+
+class PolicyState(NamedTuple):
+    """Recurrent state: ``zeta (B, H)`` (the nearest-neighbour baseline keeps its feature
+    centre here), pointer ``eta (B,)`` (1-based), the signature memory
+    ``values`` (model-specific: ``varphi(Xi) (B, J, V)`` here), ``mask (B, J)`` or None,
+    ``attention (B, J)`` the weights of the last read-out (None before the first step), and
+    ``actions (B, J)`` the signature actions (used by the nearest-neighbour baseline)."""
+
+    zeta: torch.Tensor
+    eta: torch.Tensor
+    values: torch.Tensor
+    mask: torch.Tensor | None = None
+    attention: torch.Tensor | None = None
+    actions: torch.Tensor | None = None
+
+
+# ----------------------------------------------------------------------------- attention
+
+def attention_weights(eta: torch.Tensor, length: int, mask: torch.Tensor | None = None, *,
+                      uniform: bool = False, normalize: bool = True) -> torch.Tensor:
+    """``eta (B,)`` -> ``(B, J)`` weights ``exp(-|eta - j|)``, ``j = 1..J`` (or all equal when
+    ``uniform``), zero at masked-out entries, normalized to sum 1 over valid entries when
+    ``normalize``."""
+    if eta.ndim != 1:
+        raise ValueError(f"eta must be (B,), got {tuple(eta.shape)}")
+    j = torch.arange(1, length + 1, dtype=eta.dtype, device=eta.device)
+    if uniform:
+        w = torch.ones(eta.shape[0], length, dtype=eta.dtype, device=eta.device)
+    else:
+        w = torch.exp(-(eta[:, None] - j[None, :]).abs())
+    if mask is not None:
+        w = w * mask.to(w.dtype)
+    if normalize:
+        w = w / w.sum(-1, keepdim=True).clamp_min(torch.finfo(w.dtype).tiny)
+    return w
+
+
+def attention_readout(values: torch.Tensor, eta: torch.Tensor, mask: torch.Tensor | None = None, *,
+                      uniform: bool = False, normalize: bool = True) -> torch.Tensor:
+    """``xi = sum_j values_j w_j(eta)``: ``values (B, J, D)``, ``eta (B,)`` -> ``(B, D)``
+    (weights from :func:`attention_weights`)."""
+    if values.ndim != 3 or values.shape[0] != eta.shape[0]:
+        raise ValueError(f"values must be (B, J, D) with B = len(eta), got {tuple(values.shape)}")
+    w = attention_weights(eta, values.shape[1], mask, uniform=uniform, normalize=normalize)
+    return torch.einsum("bj,bjd->bd", w, values)
+
+
+# ----------------------------------------------------------------------------- modules
+
+class SignatureEmbedding(nn.Module):
+    """``varphi``: signature entries -> ``(B, J, value_dim)``; features ignored for
+    ``signature="actions"``."""
+
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        cin = NUM_ACTIONS + SIGNATURE_POSE_FEATURES + (cfg.feature_dim if cfg.uses_features else 0)
+        self.mlp = nn.Sequential(nn.Linear(cin, cfg.value_dim), nn.ReLU(),
+                                 nn.Linear(cfg.value_dim, cfg.value_dim))
+
+    def forward(self, sig: Signature) -> torch.Tensor:
+        dtype = self.mlp[0].weight.dtype
+        p = sig.poses.to(dtype)
+        parts = [nn.functional.one_hot(sig.actions, NUM_ACTIONS).to(dtype),
+                 p[..., :2] / self.cfg.pose_scale_m, torch.cos(p[..., 2:]), torch.sin(p[..., 2:])]
+        if self.cfg.uses_features:
+            if sig.features is None:
+                raise ValueError('PolicyConfig.signature = "features+actions" needs Signature.features')
+            if sig.features.shape[-1] != self.cfg.feature_dim:
+                raise ValueError(f"Signature.features has D = {sig.features.shape[-1]}, "
+                                 f"expected {self.cfg.feature_dim}")
+            parts.append(sig.features.to(dtype))
+        return self.mlp(torch.cat(parts, -1))
+
+
+class _SequencePolicy(nn.Module):
+    """Shared teacher-forced unroll: subclasses define ``init_state`` and ``step``."""
+
+    cfg: PolicyConfig
+    encoder: nn.Module | None
+
+    def _obs_features(self, obs: torch.Tensor) -> torch.Tensor:
+        if obs.ndim == 5:
+            if self.encoder is None:
+                raise ValueError("image observations need the policy to be built with an encoder "
+                                 "(or pass (B, T, D) features)")
+            return encode_images(self.encoder, obs)
+        if obs.ndim != 3 or obs.shape[-1] != self.cfg.feature_dim:
+            raise ValueError(f"obs must be (B, T, 3, H, W) images or (B, T, {self.cfg.feature_dim}) "
+                             f"features, got {tuple(obs.shape)}")
+        return obs
+
+    def init_state(self, signature: Signature) -> PolicyState:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def step(self, obs_feat: torch.Tensor, state: PolicyState) -> tuple[torch.Tensor, PolicyState]:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def forward(self, signature: Signature, obs: torch.Tensor, *, return_attention: bool = False):
+        """Teacher-forced unroll over ``obs`` (``(B, T, 3, H, W)`` images or ``(B, T, D)``
+        features). Returns ``logits (B, T, 4)``, ``etas (B, T)`` (the pointer used at each
+        step; ``etas[:, 0] = 1``) and, if asked, ``attention (B, T, J)``."""
+        feats = self._obs_features(obs)
+        if feats.shape[0] != signature.batch:
+            raise ValueError(f"obs batch {feats.shape[0]} != signature batch {signature.batch}")
+        state = self.init_state(signature)
+        logits, etas, att = [], [], []
+        for t in range(feats.shape[1]):
+            etas.append(state.eta)
+            lg, state = self.step(feats[:, t], state)
+            logits.append(lg)
+            att.append(state.attention)
+        b = signature.batch
+        lg = torch.stack(logits, 1) if logits else feats.new_zeros(b, 0, NUM_ACTIONS)
+        et = torch.stack(etas, 1) if etas else feats.new_zeros(b, 0)
+        if return_attention:
+            a = torch.stack(att, 1) if att else feats.new_zeros(b, 0, signature.length)
+            return lg, et, a
+        return lg, et
+
+
+class PathSignaturePolicy(_SequencePolicy):
+    """The paper's policy ``pi``: GRU state ``zeta``, sequential soft-attention pointer ``eta``.
+
+    ``encoder`` (optional, may be shared with the synthesizer) lets ``forward`` take images.
+    """
+
+    def __init__(self, cfg: PolicyConfig | None = None, encoder: nn.Module | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or PolicyConfig()
+        self.encoder = encoder
+        self.embed = SignatureEmbedding(cfg)
+        self.obs_in = nn.Linear(cfg.feature_dim, cfg.hidden)
+        self.cell = nn.GRUCell(cfg.value_dim + cfg.hidden, cfg.hidden)
+        self.head = nn.Sequential(nn.Linear(cfg.hidden + cfg.value_dim, cfg.hidden), nn.ReLU(),
+                                  nn.Linear(cfg.hidden, NUM_ACTIONS + 1))
+
+    def init_state(self, signature: Signature) -> PolicyState:
+        values = self.embed(signature)
+        b = signature.batch
+        zeta = values.new_zeros(b, self.cfg.hidden)
+        eta = values.new_ones(b)
+        mask = None if signature.mask is None else signature.mask.bool()
+        return PolicyState(zeta, eta, values, mask, None, signature.actions)
+
+    def step(self, obs_feat: torch.Tensor, state: PolicyState) -> tuple[torch.Tensor, PolicyState]:
+        """One step: ``obs_feat (B, D)`` = ``psi(o_t)`` -> ``logits (B, 4)`` and the next state."""
+        if obs_feat.ndim != 2 or obs_feat.shape[-1] != self.cfg.feature_dim:
+            raise ValueError(f"obs_feat must be (B, {self.cfg.feature_dim}), got {tuple(obs_feat.shape)}")
+        w = attention_weights(state.eta, state.values.shape[1], state.mask,
+                              uniform=self.cfg.attention == "uniform",
+                              normalize=self.cfg.normalize_attention)
+        xi = torch.einsum("bj,bjd->bd", w, state.values)
+        o = torch.relu(self.obs_in(obs_feat.to(xi.dtype)))
+        zeta = self.cell(torch.cat([xi, o], -1), state.zeta)
+        out = self.head(torch.cat([zeta, xi], -1))
+        logits, inc = out[:, :NUM_ACTIONS], out[:, NUM_ACTIONS]
+        eta = state.eta + torch.sigmoid(inc)
+        return logits, state._replace(zeta=zeta, eta=eta, attention=w)
+
+
+# ----------------------------------------------------------------------------- losses
+
+def imitation_loss(logits: torch.Tensor, target: torch.Tensor,
+                   step_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """DAgger supervision. ``logits (B, T, 4)``; ``target (B, T)`` int64 actions, or
+    ``(B, T, 4)`` multi-hot optimal actions (loss ``-log sum_{a optimal} p(a)``).
+    Mean over valid steps (``step_mask (B, T)``)."""
+    logp = torch.log_softmax(logits, -1)
+    if target.ndim == logits.ndim:
+        opt = target.bool()
+        nll = -torch.logsumexp(logp.masked_fill(~opt, float("-inf")), -1)
+    else:
+        nll = -logp.gather(-1, target.long()[..., None]).squeeze(-1)
+    if step_mask is None:
+        return nll.mean()
+    m = step_mask.to(nll.dtype)
+    nll = torch.where(m > 0, nll, torch.zeros_like(nll))
+    return (nll * m).sum() / m.sum().clamp_min(1.0)
+
+
+def policy_loss(cfg: PolicyConfig, logits: torch.Tensor, target: torch.Tensor, *,
+                step_mask: torch.Tensor | None = None, f_hat: torch.Tensor | None = None,
+                f_real: torch.Tensor | None = None,
+                signature_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    """``imitation + cfg.aux_loss_weight * |f_hat - f_real|^2`` (the aux term only when both
+    feature tensors are given). Returns the total and its parts as floats."""
+    from .synthesizer import feature_aux_loss
+
+    il = imitation_loss(logits, target, step_mask)
+    total, parts = il, {"imitation": float(il.detach())}
+    if f_hat is not None and f_real is not None:
+        aux = feature_aux_loss(f_hat, f_real, signature_mask)
+        total = total + cfg.aux_loss_weight * aux
+        parts["aux"] = float(aux.detach())
+    parts["total"] = float(total.detach())
+    return total, parts
+
+
+# ----------------------------------------------------------------------------- executor
+
+def plan_signature_inputs(plan: Plan, images: RegisteredImages | None,
+                          resolution: int = 64) -> dict[str, np.ndarray]:
+    """Plan and images as arrays in the plan's start frame: ``actions (J,)`` (``STAY``
+    appended for the goal pose), ``poses (J, 3)``, ``image_poses (N, 3)``, ``images
+    (N, res, res, 3)`` uint8 (when ``images`` is given)."""
+    poses = np.asarray(plan.poses, dtype=np.float64).reshape(-1, 3)
+    if not plan.ok or poses.shape[0] != len(plan.actions) + 1:
+        raise ValueError(f"plan has {len(plan.actions)} actions and {poses.shape[0]} poses "
+                         f"(ok = {plan.ok}); a signature needs K actions and K + 1 poses")
+    origin = torch.as_tensor(poses[0])
+    out = {"actions": np.array(list(plan.actions) + [STAY], dtype=np.int64),
+           "poses": to_frame(torch.as_tensor(poses), origin).numpy()}
+    if images is not None:
+        if resolution not in images.rgb:
+            raise ValueError(f"registered images have resolutions {sorted(images.rgb)}, need {resolution}")
+        out["image_poses"] = to_frame(torch.as_tensor(np.asarray(images.poses, np.float64)), origin).numpy()
+        out["images"] = images.rgb[resolution]
+    return out
+
+
+@torch.no_grad()
+def signature_from_plan(plan: Plan, images: RegisteredImages | None, *, uses_features: bool,
+                        encoder: nn.Module | None = None,
+                        synthesizer: FeatureSynthesizer | None = None,
+                        device: str | torch.device = "cpu") -> tuple[Signature, torch.Tensor | None]:
+    """A batch-1 :class:`Signature` for ``plan`` (poses relative to its start pose), with
+    features synthesized from ``images`` when ``uses_features``. Returns it and the
+    synthesizer's weights ``(1, J, N)`` (None for actions-only)."""
+    res = encoder.cfg.resolution if encoder is not None else 64
+    d = plan_signature_inputs(plan, images if uses_features else None, res)
+    actions = torch.as_tensor(d["actions"], device=device)[None]
+    poses = torch.as_tensor(d["poses"], dtype=torch.float32, device=device)[None]
+    if not uses_features:
+        return Signature(actions, poses), None
+    if encoder is None or synthesizer is None or images is None:
+        raise ValueError("a features+actions signature needs images, an encoder and a synthesizer")
+    ims = to_tensor(d["images"]).to(device)[None]
+    feats = encode_images(encoder, ims)
+    ipose = torch.as_tensor(d["image_poses"], dtype=torch.float32, device=device)[None]
+    f_hat, w = synthesizer(feats, ipose, poses)
+    return Signature(actions, poses, f_hat), w
+
+
+class LearnedExecutor:
+    """:class:`~sim.types.Executor` for a trained policy (:class:`PathSignaturePolicy` or a
+    baseline from :mod:`learned.baselines`): ``reset`` builds the signature from the plan
+    and the registered images (through ``encoder`` and ``synthesizer``), ``act`` encodes
+    ``observation[f"rgb_{res}"]``, steps the policy and returns the argmax action.
+
+    Deterministic (no sampling); runs under ``torch.no_grad()`` and never changes the
+    modules' train/eval mode. A failed or empty plan gives ``STAY`` every step.
+    ``trace`` keeps, per step, the pointer ``eta`` and the attention weights; ``weights``
+    the synthesizer's contribution weights ``(J, N)`` of the last reset.
+    """
+
+    def __init__(self, model: nn.Module, synthesizer: FeatureSynthesizer | None = None,
+                 encoder: nn.Module | None = None, device: str | torch.device = "cpu") -> None:
+        self.model = model
+        self.synthesizer = synthesizer
+        self.encoder = encoder if encoder is not None else getattr(model, "encoder", None)
+        if self.encoder is None:
+            raise ConfigError("LearnedExecutor needs an encoder (psi) for the observations")
+        self.device = torch.device(device)
+        self.uses_features = bool(model.cfg.uses_features)
+        if self.uses_features and synthesizer is None:
+            raise ConfigError('LearnedExecutor: a "features+actions" policy needs a synthesizer')
+        self.resolution = int(self.encoder.cfg.resolution)
+        self._state: PolicyState | None = None
+        self.weights: np.ndarray | None = None
+        self.trace: list[dict[str, np.ndarray | float]] = []
+
+    @torch.no_grad()
+    def reset(self, plan: Plan, images: RegisteredImages, *, seed: int | None = None) -> None:
+        self.trace = []
+        self.weights = None
+        if not plan.ok or len(plan.actions) == 0:
+            self._state = None
+            return
+        sig, w = signature_from_plan(plan, images, uses_features=self.uses_features,
+                                     encoder=self.encoder, synthesizer=self.synthesizer,
+                                     device=self.device)
+        self.weights = None if w is None else w[0].cpu().numpy()
+        self._state = self.model.init_state(sig)
+
+    @torch.no_grad()
+    def act(self, observation: dict[str, np.ndarray]) -> int:
+        if self._state is None:
+            return STAY
+        key = f"rgb_{self.resolution}"
+        if key not in observation:
+            raise KeyError(f"observation has {sorted(observation)}, the encoder needs {key!r}")
+        x = to_tensor(observation[key]).to(self.device)[None]
+        eta = float(self._state.eta[0])
+        logits, self._state = self.model.step(self.encoder(x), self._state)
+        att = self._state.attention
+        self.trace.append({"eta": eta, "attention": None if att is None else att[0].cpu().numpy(),
+                           "logits": logits[0].cpu().numpy()})
+        return int(logits[0].argmax())
+
+
+# ----------------------------------------------------------------------------- batched (training)
+
+def rollout_poses(start_pose: torch.Tensor, actions: torch.Tensor, step_m: float = 0.40) -> torch.Tensor:
+    """Dead-reckoned plan poses: ``start_pose (B, 3)``, ``actions (B, L)`` (negative =
+    padding, treated as ``STAY``) -> ``(B, L + 1, 3)``; forward moves ``step_m`` along the
+    heading, left / right turn by +/- 90 degrees (the lattice's noise-free kinematics)."""
+    if start_pose.ndim != 2 or start_pose.shape[-1] != 3 or actions.shape[:1] != start_pose.shape[:1]:
+        raise ValueError(f"rollout_poses: start_pose (B, 3), actions (B, L); got "
+                         f"{tuple(start_pose.shape)} and {tuple(actions.shape)}")
+    x, y, yaw = start_pose.unbind(-1)
+    out = [start_pose]
+    half = torch.pi / 2
+    for k in range(actions.shape[1]):
+        a = actions[:, k]
+        yaw = yaw + half * (a == 1).to(yaw.dtype) - half * (a == 2).to(yaw.dtype)
+        fwd = (a == 3).to(x.dtype) * step_m
+        x, y = x + fwd * torch.cos(yaw), y + fwd * torch.sin(yaw)
+        out.append(torch.stack([x, y, yaw], -1))
+    return torch.stack(out, 1)
+
+
+def signature_from_batch(batch: dict, *, uses_features: bool, encoder: nn.Module | None = None,
+                         synthesizer: FeatureSynthesizer | None = None,
+                         device: str | torch.device = "cpu", step_m: float = 0.40,
+                         ref_feats: torch.Tensor | None = None) -> tuple[Signature, torch.Tensor | None]:
+    """A batched :class:`Signature` from :class:`learned.data.PathFollowBatcher`'s
+    reference arrays (``plan_actions`` padded with -1, ``plan_len``, ``start_pose``,
+    ``ref_images``, ``ref_poses``, ``ref_mask``): ``J = L + 1`` entries (``STAY`` at the
+    goal, mask ``j <= plan_len``), poses dead-reckoned (:func:`rollout_poses`) and, like the
+    reference poses, expressed in the start frame. ``ref_feats (B, K, D)`` skips encoding.
+    Returns it and the synthesizer weights ``(B, J, K)`` (None for actions-only). Runs with
+    gradients (for end-to-end training); wrap in ``torch.no_grad()`` for rollouts."""
+    pa = torch.as_tensor(np.asarray(batch["plan_actions"]), device=device).long()
+    plen = torch.as_tensor(np.asarray(batch["plan_len"]), device=device).long()
+    start = torch.as_tensor(np.asarray(batch["start_pose"]), device=device).float()
+    b, lmax = pa.shape
+    j = torch.arange(lmax + 1, device=device)
+    mask = j[None, :] <= plen[:, None]
+    actions = torch.cat([pa.clamp_min(0), pa.new_zeros(b, 1)], 1)
+    actions = torch.where(j[None, :] < plen[:, None], actions, torch.full_like(actions, STAY))
+    poses = to_frame(rollout_poses(start, actions[:, :-1], step_m), start[:, None])
+    if not uses_features:
+        return Signature(actions, poses, None, mask), None
+    if synthesizer is None or (encoder is None and ref_feats is None):
+        raise ValueError("a features+actions signature needs a synthesizer and an encoder (or ref_feats)")
+    if ref_feats is None:
+        ref_feats = encode_images(encoder, to_tensor(np.asarray(batch["ref_images"])).to(device))
+    ipose = to_frame(torch.as_tensor(np.asarray(batch["ref_poses"]), device=device).float(), start[:, None])
+    imask = torch.as_tensor(np.asarray(batch["ref_mask"]), device=device).bool()
+    f_hat, w = synthesizer(ref_feats, ipose, poses, image_mask=imask)
+    return Signature(actions, poses, f_hat, mask), w
+
+
+class BatchedPolicy:
+    """The ``policy(obs, t) -> actions`` callable (with ``reset(refs)``) that
+    :func:`learned.data.dagger_rollout` / :class:`learned.data.PathFollowBatcher` drive:
+    ``reset`` builds the batched signature, ``__call__`` encodes ``obs (B, R, R, 3)`` uint8,
+    steps the policy and returns the ``(B,)`` argmax actions. No gradients."""
+
+    def __init__(self, model: nn.Module, synthesizer: FeatureSynthesizer | None = None,
+                 encoder: nn.Module | None = None, device: str | torch.device = "cpu",
+                 step_m: float = 0.40) -> None:
+        self.model, self.synthesizer = model, synthesizer
+        self.encoder = encoder if encoder is not None else getattr(model, "encoder", None)
+        if self.encoder is None:
+            raise ConfigError("BatchedPolicy needs an encoder (psi) for the observations")
+        self.device, self.step_m = torch.device(device), float(step_m)
+        self._state: PolicyState | None = None
+
+    @torch.no_grad()
+    def reset(self, refs: dict) -> None:
+        sig, _ = signature_from_batch(refs, uses_features=bool(self.model.cfg.uses_features),
+                                      encoder=self.encoder, synthesizer=self.synthesizer,
+                                      device=self.device, step_m=self.step_m)
+        self._state = self.model.init_state(sig)
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray, t: int) -> np.ndarray:
+        if self._state is None:
+            raise RuntimeError("BatchedPolicy.reset(refs) must be called before stepping")
+        x = to_tensor(np.asarray(obs)).to(self.device)
+        logits, self._state = self.model.step(self.encoder(x), self._state)
+        return logits.argmax(-1).cpu().numpy().astype(np.int64)

@@ -1,0 +1,427 @@
+"""Feature synthesizer, path-signature policy, baselines and the learned executor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from learned.baselines import NearestNeighbourPolicy, OpenLoopExecutor, VanillaGRUPolicy
+from learned.encoder import Encoder, EncoderConfig, to_tensor
+from learned.policy import (
+    BatchedPolicy,
+    LearnedExecutor,
+    PathSignaturePolicy,
+    PolicyConfig,
+    Signature,
+    attention_readout,
+    attention_weights,
+    imitation_loss,
+    plan_signature_inputs,
+    policy_loss,
+    rollout_poses,
+    signature_from_batch,
+    signature_from_plan,
+)
+from learned.synthesizer import (
+    FeatureSynthesizer,
+    LocalizationHead,
+    SynthesizerConfig,
+    encode_images,
+    mix_features,
+    relative_pose_features,
+    to_frame,
+)
+from sim.config import ConfigError
+
+D = 16  # small feature size keeps the tests fast
+
+
+def _cfg(**kw) -> PolicyConfig:
+    return PolicyConfig(**{"feature_dim": D, "hidden": 32, "value_dim": 24, **kw})
+
+
+def _sig(b: int, j: int, gen: torch.Generator, features: bool = True, d: int = D) -> Signature:
+    return Signature(torch.randint(0, 4, (b, j), generator=gen),
+                     torch.randn(b, j, 3, generator=gen),
+                     torch.randn(b, j, d, generator=gen) if features else None)
+
+
+# ----------------------------------------------------------------------------- configs
+
+@pytest.mark.parametrize("cls,field,value", [
+    (SynthesizerConfig, "weighting", "max"), (SynthesizerConfig, "hidden", 0),
+    (SynthesizerConfig, "pose_scale_m", -1.0), (PolicyConfig, "attention", "hard"),
+    (PolicyConfig, "signature", "images"), (PolicyConfig, "aux_loss_weight", -0.1),
+    (PolicyConfig, "normalize_attention", 1)])
+def test_bad_configs(cls, field, value):
+    with pytest.raises(ConfigError, match=field):
+        cls(**{field: value})
+
+
+def test_nearest_neighbour_needs_features():
+    with pytest.raises(ConfigError):
+        NearestNeighbourPolicy(_cfg(signature="actions"))
+
+
+# ----------------------------------------------------------------------------- synthesizer
+
+def test_relative_pose_features_geometry():
+    img = torch.tensor([[[1.0, 2.0, np.pi / 2]]])  # facing +y
+    tgt = torch.tensor([[[1.0, 3.0, np.pi]]])  # 1 m ahead of it, facing -x
+    f = relative_pose_features(img, tgt, 1.0)[0, 0, 0]
+    assert torch.allclose(f[:2], torch.tensor([1.0, 0.0]), atol=1e-6)  # ahead, not to the side
+    assert torch.allclose(f[2:4], torch.tensor([0.0, 1.0]), atol=1e-6)  # dyaw = +90 deg
+    assert torch.allclose(f[4:6], torch.tensor([0.0, 1.0]), atol=1e-6)  # image on target's left
+    assert f[6] == pytest.approx(1.0)
+    p = to_frame(torch.tensor([3.0, 2.0, 0.0]), torch.tensor([1.0, 2.0, np.pi]))
+    assert torch.allclose(p, torch.tensor([-2.0, 0.0, -np.pi]), atol=1e-6) or \
+        torch.allclose(p, torch.tensor([-2.0, 0.0, np.pi]), atol=1e-6)
+
+
+@pytest.mark.parametrize("weighting", ["softmax", "positive"])
+@pytest.mark.parametrize("b,n,j", [(1, 1, 1), (2, 3, 4), (5, 7, 9)])
+def test_synthesizer_shapes_and_weights_sum_to_one(b, n, j, weighting):
+    g = torch.Generator().manual_seed(0)
+    syn = FeatureSynthesizer(SynthesizerConfig(feature_dim=D, hidden=32, weighting=weighting))
+    f_hat, w = syn(torch.randn(b, n, D, generator=g), torch.randn(b, n, 3, generator=g),
+                   torch.randn(b, j, 3, generator=g))
+    assert f_hat.shape == (b, j, D) and w.shape == (b, j, n)
+    assert (w >= 0).all()
+    assert torch.allclose(w.sum(-1), torch.ones(b, j), atol=1e-5)
+
+
+def test_synthesizer_permutation_invariant_and_masked():
+    g = torch.Generator().manual_seed(1)
+    syn = FeatureSynthesizer(SynthesizerConfig(feature_dim=D, hidden=32))
+    feats, ip, pp = torch.randn(2, 6, D, generator=g), torch.randn(2, 6, 3, generator=g), \
+        torch.randn(2, 5, 3, generator=g)
+    f1, w1 = syn(feats, ip, pp)
+    perm = torch.tensor([3, 0, 5, 1, 4, 2])
+    f2, w2 = syn(feats[:, perm], ip[:, perm], pp)
+    assert torch.allclose(f1, f2, atol=1e-5)
+    assert torch.allclose(w1[..., perm], w2, atol=1e-6)
+    # the weights do depend on the poses (not a plain mean)
+    assert w1.std() > 1e-4
+    # padding images with a mask is the same as not having them
+    pad_f = torch.cat([feats, torch.randn(2, 3, D, generator=g)], 1)
+    pad_p = torch.cat([ip, torch.randn(2, 3, 3, generator=g)], 1)
+    mask = torch.zeros(2, 9, dtype=torch.bool)
+    mask[:, :6] = True
+    f3, w3 = syn(pad_f, pad_p, pp, image_mask=mask)
+    assert torch.allclose(f1, f3, atol=1e-5) and (w3[..., 6:] == 0).all()
+
+
+def test_encode_images_once_per_image_and_localization_head():
+    enc = Encoder(EncoderConfig(feature_dim=D))
+    calls = []
+    enc.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
+    ims = torch.rand(2, 3, 3, 64, 64)
+    f = encode_images(enc, ims)
+    assert f.shape == (2, 3, D) and sum(calls) == 6
+    assert torch.allclose(f[1, 2], enc(ims[1, 2][None])[0], atol=1e-5)
+    head = LocalizationHead(D, 32)
+    assert head(torch.randn(4, 7, D), torch.randn(4, 7, D)).shape == (4, 7)
+    with pytest.raises(ValueError):
+        head(torch.randn(3, D), torch.randn(3, D + 1))
+
+
+def test_mix_features_endpoints():
+    a, b = torch.zeros(3, 5, 2), torch.ones(3, 5, 2)
+    assert torch.equal(mix_features(a, b, 0.0), a) and torch.equal(mix_features(a, b, 1.0), b)
+    m = mix_features(a, b, 0.5, torch.Generator().manual_seed(0))
+    assert 0 < m.mean() < 1 and (m[..., 0] == m[..., 1]).all()  # whole features swapped
+
+
+# ----------------------------------------------------------------------------- attention
+
+def test_attention_readout_gradcheck():
+    g = torch.Generator().manual_seed(2)
+    values = torch.randn(3, 6, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    eta = torch.tensor([1.3, 2.7, 5.45], dtype=torch.float64, requires_grad=True)  # off the kinks
+    assert torch.autograd.gradcheck(lambda v, e: attention_readout(v, e), (values, eta))
+    mask = torch.tensor([[1] * 6, [1] * 4 + [0] * 2, [1] * 5 + [0]], dtype=torch.bool)
+    assert torch.autograd.gradcheck(lambda v, e: attention_readout(v, e, mask), (values, eta))
+    assert torch.autograd.gradcheck(lambda v, e: attention_readout(v, e, normalize=False),
+                                    (values, eta))
+
+
+def test_attention_weights_values():
+    w = attention_weights(torch.tensor([1.0, 3.0]), 5)
+    assert torch.allclose(w.sum(-1), torch.ones(2))
+    assert w[0].argmax() == 0 and w[1].argmax() == 2
+    raw = attention_weights(torch.tensor([2.0]), 3, normalize=False)
+    assert torch.allclose(raw, torch.exp(-torch.tensor([[1.0, 0.0, 1.0]])))
+    # masked entries get nothing
+    m = attention_weights(torch.tensor([5.0]), 5, torch.tensor([[1, 1, 1, 0, 0]], dtype=torch.bool))
+    assert (m[0, 3:] == 0).all() and m[0].argmax() == 2
+
+
+def test_uniform_attention_does_not_depend_on_eta():
+    etas = [torch.tensor([1.0, 1.0]), torch.tensor([4.5, 9.0])]
+    ws = [attention_weights(e, 6, uniform=True) for e in etas]
+    assert torch.equal(ws[0], ws[1]) and torch.allclose(ws[0], torch.full((2, 6), 1 / 6))
+    assert not torch.equal(*[attention_weights(e, 6) for e in etas])
+    # inside the policy: the recorded weights are uniform at every step
+    g = torch.Generator().manual_seed(3)
+    pol = PathSignaturePolicy(_cfg(attention="uniform"))
+    _, etas_t, att = pol(_sig(2, 6, g), torch.randn(2, 5, D, generator=g), return_attention=True)
+    assert torch.allclose(att, torch.full_like(att, 1 / 6)) and (etas_t[:, -1] > 1).all()
+    _, _, att_p = PathSignaturePolicy(_cfg())(_sig(2, 6, g), torch.randn(2, 5, D, generator=g),
+                                              return_attention=True)
+    assert not torch.allclose(att_p[:, 0], att_p[:, -1])
+
+
+# ----------------------------------------------------------------------------- policy
+
+@pytest.mark.parametrize("model", ["ours", "actions", "gru", "nn"])
+@pytest.mark.parametrize("b,j,t", [(1, 1, 3), (2, 4, 1), (5, 9, 6)])
+def test_policy_shapes(model, b, j, t):
+    g = torch.Generator().manual_seed(b * 10 + j)
+    cls = {"ours": PathSignaturePolicy, "actions": PathSignaturePolicy,
+           "gru": VanillaGRUPolicy, "nn": NearestNeighbourPolicy}[model]
+    pol = cls(_cfg(signature="actions" if model == "actions" else "features+actions"))
+    sig = _sig(b, j, g, features=model != "actions")
+    logits, etas = pol(sig, torch.randn(b, t, D, generator=g))
+    assert logits.shape == (b, t, 4) and etas.shape == (b, t)
+    assert torch.isfinite(logits).all()
+    lg, st = pol.step(torch.randn(b, D, generator=g), pol.init_state(sig))
+    assert lg.shape == (b, 4) and st.eta.shape == (b,)
+
+
+def test_policy_takes_images_through_its_encoder():
+    enc = Encoder(EncoderConfig(feature_dim=D))
+    pol = PathSignaturePolicy(_cfg(), encoder=enc)
+    g = torch.Generator().manual_seed(4)
+    ims = torch.rand(2, 3, 3, 64, 64, generator=g)
+    sig = _sig(2, 5, g)
+    a, _ = pol(sig, ims)
+    b, _ = pol(sig, encode_images(enc, ims))
+    assert torch.allclose(a, b, atol=1e-5)
+    with pytest.raises(ValueError):
+        PathSignaturePolicy(_cfg())(sig, ims)  # no encoder
+
+
+def test_eta_starts_at_one_and_increases():
+    g = torch.Generator().manual_seed(5)
+    pol = PathSignaturePolicy(_cfg())
+    _, etas = pol(_sig(5, 8, g), torch.randn(5, 12, D, generator=g) * 3)
+    assert torch.equal(etas[:, 0], torch.ones(5))
+    inc = etas[:, 1:] - etas[:, :-1]
+    assert (inc > 0).all() and (inc < 1).all()
+
+
+def test_actions_only_signature_ignores_images():
+    g = torch.Generator().manual_seed(6)
+    obs = torch.randn(2, 5, D, generator=g)
+    s1 = _sig(2, 6, g)
+    s2 = Signature(s1.actions, s1.poses, torch.randn(2, 6, D, generator=g))
+    for sig_type, same in (("actions", True), ("features+actions", False)):
+        torch.manual_seed(0)
+        pol = PathSignaturePolicy(_cfg(signature=sig_type))
+        a, ea = pol(s1, obs)
+        b, eb = pol(s2, obs)
+        assert torch.equal(a, b) == same and torch.equal(ea, eb) == same
+    # ... but it does follow the actions
+    pol = PathSignaturePolicy(_cfg(signature="actions"))
+    s3 = Signature((s1.actions + 1) % 4, s1.poses)
+    assert not torch.allclose(pol(s1, obs)[0], pol(s3, obs)[0])
+
+
+def test_signature_mask_equals_shorter_signature():
+    g = torch.Generator().manual_seed(7)
+    obs = torch.randn(1, 4, D, generator=g)
+    short = _sig(1, 4, g)
+    pad = Signature(torch.cat([short.actions, torch.tensor([[3, 1]])], 1),
+                    torch.cat([short.poses, torch.randn(1, 2, 3, generator=g)], 1),
+                    torch.cat([short.features, torch.randn(1, 2, D, generator=g)], 1),
+                    torch.tensor([[True] * 4 + [False] * 2]))
+    for cls in (PathSignaturePolicy, VanillaGRUPolicy, NearestNeighbourPolicy):
+        pol = cls(_cfg())
+        assert torch.allclose(pol(short, obs)[0], pol(pad, obs)[0], atol=1e-5), cls.__name__
+
+
+def test_nearest_neighbour_picks_action_of_matching_view():
+    enc = Encoder(EncoderConfig(feature_dim=D))
+    g = torch.Generator().manual_seed(8)
+    views = torch.rand(1, 6, 3, 64, 64, generator=g)
+    feats = encode_images(enc, views).detach()
+    actions = torch.tensor([[3, 3, 1, 3, 2, 0]])
+    sig = Signature(actions, torch.zeros(1, 6, 3), feats)
+    pol = NearestNeighbourPolicy(_cfg())
+    for k in range(6):
+        logits, etas = pol(sig, encode_images(enc, views[:, [k, k]]))  # observe view k twice
+        assert int(logits[0, 0].argmax()) == int(actions[0, k]), k
+        assert float(etas[0, 1].detach()) == pytest.approx(k + 1, abs=0.5)
+
+
+def test_losses():
+    logits = torch.tensor([[[0.0, 0.0, 0.0, 10.0], [10.0, 0.0, 0.0, 0.0]]])
+    assert imitation_loss(logits, torch.tensor([[3, 0]])) < 1e-3
+    assert imitation_loss(logits, torch.tensor([[0, 3]])) > 5
+    multi = torch.tensor([[[1, 0, 0, 1], [0, 1, 1, 0]]], dtype=torch.bool)
+    assert imitation_loss(logits, multi, torch.tensor([[True, False]])) < 1e-3
+    cfg = _cfg(aux_loss_weight=2.0)
+    tot, parts = policy_loss(cfg, logits, torch.tensor([[3, 0]]), f_hat=torch.ones(1, 2, D),
+                             f_real=torch.zeros(1, 2, D))
+    assert parts["aux"] == pytest.approx(1.0) and float(tot) == pytest.approx(parts["imitation"] + 2.0)
+
+
+def test_policy_overfits_a_fixed_sequence():
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(9)
+    target = torch.tensor([[3, 3, 1, 3, 3, 3, 2, 3, 3, 0], [1, 3, 3, 2, 3, 0, 0, 0, 0, 0]])
+    sig = Signature(target, torch.randn(2, 10, 3, generator=g), torch.randn(2, 10, D, generator=g))
+    obs = torch.randn(2, 10, D, generator=g)
+    pol = PathSignaturePolicy(_cfg())
+    opt = torch.optim.Adam(pol.parameters(), lr=3e-3)
+    first = None
+    for _ in range(120):
+        logits, _ = pol(sig, obs)
+        loss = imitation_loss(logits, target)
+        first = loss.item() if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    logits, _ = pol(sig, obs)
+    final = imitation_loss(logits, target).item()
+    assert final < first / 10, (first, final)
+    assert torch.equal(logits.argmax(-1), target)
+
+
+# ----------------------------------------------------------------------------- executor
+
+@pytest.fixture(scope="module")
+def episode_env(world):
+    from sim.env import NavEnv
+    from sim.episodes import EpisodeConfig, make_episode
+    from sim.splits import BuildingRef, building_seed
+    from sim.world import episode_plan, registered_images
+
+    ref = BuildingRef("test", 0, building_seed("test", 0))
+    e = make_episode(world.lattice, ref, "path-following", 0, EpisodeConfig())
+    env = NavEnv([e], world_loader=lambda seed: world, p_fail=0.2)
+    return e, env, episode_plan(world, e), registered_images(world, e.references["5-from-path"], (64,))
+
+
+def _modules(sig_type="features+actions", cls=PathSignaturePolicy):
+    torch.manual_seed(0)
+    enc = Encoder(EncoderConfig(feature_dim=D))
+    syn = FeatureSynthesizer(SynthesizerConfig(feature_dim=D, hidden=32))
+    return cls(_cfg(signature=sig_type)), syn, enc
+
+
+def test_plan_signature_inputs_start_frame(episode_env):
+    _, _, plan, images = episode_env
+    d = plan_signature_inputs(plan, images)
+    assert d["actions"].shape == (len(plan) + 1,) and d["actions"][-1] == 0
+    assert np.allclose(d["poses"][0], 0) and d["poses"].shape == (len(plan) + 1, 3)
+    # distances are preserved by the change of frame
+    assert np.allclose(np.linalg.norm(d["poses"][:, :2], axis=1),
+                       np.linalg.norm(plan.poses[:, :2] - plan.poses[0, :2], axis=1))
+    assert d["image_poses"].shape == (5, 3) and d["images"].shape == (5, 64, 64, 3)
+
+
+@pytest.mark.parametrize("kind", ["ours", "actions", "gru", "nn"])
+def test_learned_executor_passes_contract(episode_env, kind):
+    from sim.executors import check_executor
+
+    _, env, plan, images = episode_env
+    cls = {"gru": VanillaGRUPolicy, "nn": NearestNeighbourPolicy}.get(kind, PathSignaturePolicy)
+    model, syn, enc = _modules("actions" if kind == "actions" else "features+actions", cls)
+    ex = LearnedExecutor(model, syn if kind != "actions" else None, enc)
+    acts = check_executor(ex, env, plan, images, episode=0)
+    assert len(acts) == 20 and all(a in (0, 1, 2, 3) for a in acts)
+    assert len(ex.trace) == 20
+    if kind in ("ours", "actions"):
+        etas = [s["eta"] for s in ex.trace]
+        assert etas[0] == 1.0 and all(b > a for a, b in zip(etas, etas[1:], strict=False))
+    if kind != "actions":
+        assert ex.weights.shape == (len(plan) + 1, 5)
+
+
+def test_learned_executor_actions_only_ignores_registered_images(episode_env):
+    from sim.types import RegisteredImages
+
+    _, env, plan, images = episode_env
+    other = RegisteredImages(images.poses, images.states, {64: 255 - images.rgb[64]}, images.camera)
+    runs = []
+    for ims in (images, other):
+        model, _, enc = _modules("actions")
+        ex = LearnedExecutor(model, None, enc)
+        obs, _ = env.reset(seed=0, options={"episode": 0})
+        ex.reset(plan, ims)
+        runs.append([ex.act(obs) for _ in range(3)])
+    assert runs[0] == runs[1]
+
+
+def test_learned_executor_failed_plan_stays(episode_env):
+    from sim.types import Plan
+
+    _, env, _, images = episode_env
+    model, syn, enc = _modules()
+    ex = LearnedExecutor(model, syn, enc)
+    ex.reset(Plan.failure("no path"), images)
+    obs, _ = env.reset(seed=0, options={"episode": 0})
+    assert ex.act(obs) == 0
+    with pytest.raises(ConfigError):
+        LearnedExecutor(model, None, enc)  # features policy without a synthesizer
+
+
+def test_batched_signature_matches_per_plan_and_drives_rollouts(world):
+    """PathFollowBatcher-style reference arrays (episode frame = world translated to the
+    start; plans padded with -1) give the same signatures and actions as the per-plan path."""
+    from sim.episodes import EpisodeConfig, make_episode
+    from sim.splits import BuildingRef, building_seed
+    from sim.world import episode_plan, registered_images
+
+    ref = BuildingRef("test", 0, building_seed("test", 0))
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in (1, 2)]
+    plans = [episode_plan(world, e) for e in eps]
+    ims = [registered_images(world, e.references["5-from-path"][: 3 + 2 * i], (64,))
+           for i, e in enumerate(eps)]
+    lmax, k = max(len(p) for p in plans), 5
+    refs = {"plan_actions": np.full((2, lmax), -1, np.int64), "plan_len": np.zeros(2, np.int64),
+            "start_pose": np.zeros((2, 3), np.float32), "ref_images": np.zeros((2, k, 64, 64, 3), np.uint8),
+            "ref_poses": np.zeros((2, k, 3), np.float32), "ref_mask": np.zeros((2, k), bool)}
+    for b, (p, im) in enumerate(zip(plans, ims, strict=True)):
+        shift = np.array([p.poses[0, 0], p.poses[0, 1], 0.0])
+        refs["plan_actions"][b, : len(p)] = p.actions
+        refs["plan_len"][b] = len(p)
+        refs["start_pose"][b] = p.poses[0] - shift
+        n = len(im)
+        refs["ref_images"][b, :n] = im.rgb[64]
+        refs["ref_poses"][b, :n] = im.poses - shift
+        refs["ref_mask"][b, :n] = True
+        # dead reckoning reproduces the plan's poses
+        rp = rollout_poses(torch.as_tensor(p.poses[:1]), torch.as_tensor([p.actions]))[0].numpy()
+        assert np.allclose(rp[:, :2], p.poses[:, :2], atol=1e-6)
+        assert np.allclose(np.cos(rp[:, 2] - p.poses[:, 2]), 1.0, atol=1e-6)
+    model, syn, enc = _modules()
+    with torch.no_grad():
+        sig, w = signature_from_batch(refs, uses_features=True, encoder=enc, synthesizer=syn)
+    assert sig.features.shape == (2, lmax + 1, D) and w.shape == (2, lmax + 1, k)
+    for b, (p, im) in enumerate(zip(plans, ims, strict=True)):
+        one, _ = signature_from_plan(p, im, uses_features=True, encoder=enc, synthesizer=syn)
+        j = len(p) + 1
+        assert sig.mask[b].sum() == j
+        assert torch.equal(sig.actions[b, :j], one.actions[0])
+        assert torch.allclose(sig.poses[b, :j], one.poses[0], atol=1e-4)
+        assert torch.allclose(sig.features[b, :j], one.features[0], atol=1e-4)
+    pol = BatchedPolicy(model, syn, enc)
+    pol.reset(refs)
+    exs = [LearnedExecutor(model, syn, enc) for _ in plans]
+    for ex, p, im in zip(exs, plans, ims, strict=True):
+        ex.reset(p, im)
+    for t in range(4):  # same observations to both: registered views as a stand-in
+        obs = np.stack([im.rgb[64][t % len(im)] for im in ims])
+        got = pol(obs, t)
+        assert got.shape == (2,) and got.dtype == np.int64
+        assert list(got) == [ex.act({"rgb_64": o}) for ex, o in zip(exs, obs, strict=True)]
+
+
+def test_open_loop_reexported():
+    from sim.executors import OpenLoopExecutor as Sim
+
+    assert OpenLoopExecutor is Sim
+    assert to_tensor(np.zeros((2, 64, 64, 3), np.uint8)).shape == (2, 3, 64, 64)
