@@ -66,8 +66,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "environment's sanity figures")
     e.add_argument("--p-fail", type=float, default=0.2, help="forward failure rate for --sanity")
 
+    t = sub.add_parser("train", help="train a learned model (resumes an interrupted run in --out)")
+    t.add_argument("model", help="mapper-free-space, mapper-planner, policy-ours, policy-learned-action, "
+                                 "policy-gru, policy-nearest-neighbor")
+    t.add_argument("--preset", default="cpu", help="smoke, cpu or gpu")
+    t.add_argument("--out", type=Path, required=True)
+    t.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
+    t.add_argument("--iterations", type=_positive("--iterations", 1, 10**8), default=None,
+                   help="override the preset's iteration count")
+
     b = sub.add_parser("bench", help="speed benchmarks")
-    b.add_argument("target", choices=["sim", "classical"])
+    b.add_argument("target", choices=["sim", "classical", "learned"])
     b.add_argument("--out", type=Path, default=None, help="write the results here (JSON)")
     b.add_argument("--buildings", type=_positive("--buildings", 1, 100), default=3)
     b.add_argument("--repeats", type=_positive("--repeats", 1, 1000), default=5)
@@ -164,7 +173,25 @@ def cmd_bench(args) -> int:
     return 0
 
 
-COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "bench": cmd_bench}
+def cmd_train(args) -> int:
+    from learned.loops import LOOPS, POLICY_PRESETS, PRESETS
+
+    if args.model not in LOOPS:
+        raise UsageError(f"unknown model {args.model!r}; choose one of {', '.join(LOOPS)}")
+    presets = POLICY_PRESETS if args.model.startswith("policy-") else PRESETS[args.model]
+    if args.preset not in presets:
+        raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(presets)}")
+    if args.out.exists() and any(args.out.iterdir()) and not args.resume:
+        raise UsageError(f"--out {args.out} is not empty; pass --resume to continue that run")
+    history, trainer = LOOPS[args.model](args.preset, args.out, resume=args.resume,
+                                         iterations=args.iterations, cache=Cache(args.cache_dir))
+    k = min(10, len(history))
+    print(f"{args.model} ({args.preset}): {len(history)} iterations, loss {sum(history[:k]) / k:.4f} "
+          f"(first {k}) -> {sum(history[-k:]) / k:.4f} (last {k}); checkpoint in {args.out}")
+    return 0
+
+
+COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "train": cmd_train, "bench": cmd_bench}
 
 
 def main(argv: list[str] | None = None) -> int:

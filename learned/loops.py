@@ -202,3 +202,144 @@ def smoke_losses(history: list[float], k: int = 5) -> tuple[float, float]:
     """Mean of the first and last ``k`` losses of a history."""
     h = np.asarray(history, float)
     return float(h[:k].mean()), float(h[-k:].mean())
+
+
+# ----------------------------------------------------------------------------- policies (DAgger)
+POLICY_KINDS: dict[str, dict[str, str]] = {
+    "ours": {"signature": "features+actions", "attention": "pointer", "class": "path-signature"},
+    "learned-action": {"signature": "actions", "attention": "pointer", "class": "path-signature"},
+    "gru": {"signature": "features+actions", "attention": "pointer", "class": "gru"},
+    "nearest-neighbor": {"signature": "features+actions", "attention": "pointer",
+                         "class": "nearest-neighbor"},
+}
+
+
+@dataclass(frozen=True)
+class PolicyModelConfig:
+    """A path-following policy with its encoder and (when it uses features) synthesizer."""
+
+    kind: str = "ours"
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    policy: Any = None
+    synthesizer: Any = None
+
+
+class PolicyModel(nn.Module):
+    """Encoder psi, feature synthesizer and a policy (ours or a baseline) trained together."""
+
+    def __init__(self, cfg: PolicyModelConfig) -> None:
+        from .baselines import NearestNeighbourPolicy, VanillaGRUPolicy
+        from .encoder import Encoder
+        from .policy import PathSignaturePolicy
+        from .synthesizer import FeatureSynthesizer
+
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = Encoder(cfg.encoder)
+        cls = {"path-signature": PathSignaturePolicy, "gru": VanillaGRUPolicy,
+               "nearest-neighbor": NearestNeighbourPolicy}[POLICY_KINDS[cfg.kind]["class"]]
+        self.policy = cls(cfg.policy, self.encoder)
+        self.synthesizer = FeatureSynthesizer(cfg.synthesizer) if cfg.policy.uses_features else None
+
+
+POLICY_PRESETS: dict[str, LoopPreset] = {
+    "smoke": LoopPreset(_tc(iterations=20, lr=2e-3, lr_step=1000, batch_size=4, checkpoint_every=10,
+                            log_every=5, progress=False), 1, (0, 0), image_res=32,
+                        extra={"episodes": 16, "beta_until": 10}),
+    "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2000, batch_size=16, checkpoint_every=250),
+                      50, (0, 0), extra={"episodes": 20000, "beta_until": 2000}),
+    "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32, checkpoint_every=1000),
+                      200, (0, 0), extra={"episodes": 80000, "beta_until": 20000}),
+}
+
+
+def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
+                 iterations: int | None = None, cache=None, reference_setting: str = "all-from-path",
+                 episodes=None) -> tuple[list[float], Trainer]:
+    """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
+    nearest-neighbor): roll out the current policy mixed with the expert (``beta`` falls
+    linearly from 1 to 0 over ``beta_until`` iterations) under noisy actuation, label every
+    visited TRUE state with the expert's optimal actions, train on the rollout. For
+    features+actions signatures, the auxiliary loss ties synthesized features to real ones
+    at the path poses, and signatures switch slowly from real to synthesized features."""
+    from .data import PathFollowBatcher
+    from .policy import BatchedPolicy, PolicyConfig, imitation_loss, signature_from_batch
+    from .synthesizer import SynthesizerConfig, encode_images, feature_aux_loss, mix_features
+
+    if kind not in POLICY_KINDS:
+        raise ValueError(f"unknown policy {kind!r}; choose one of {', '.join(POLICY_KINDS)}")
+    if name not in POLICY_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
+    p = POLICY_PRESETS[name]
+    tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
+    seeds = _train_seeds(p, buildings)
+    k = POLICY_KINDS[kind]
+    enc = EncoderConfig(resolution=p.image_res)
+    cfg = PolicyModelConfig(kind=kind, encoder=enc,
+                            policy=PolicyConfig(feature_dim=enc.feature_dim, signature=k["signature"],
+                                                attention=k["attention"]),
+                            synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim))
+    model = PolicyModel(cfg)
+    dev = _device(tc)
+    if episodes is None:
+        from sim.episodes import episode_set
+
+        split = "train" if buildings is None else f"seeds:{min(seeds)}-{max(seeds)}"
+        episodes = episode_set(split, "path-following", int(p.extra["episodes"]), num_buildings=len(seeds),
+                               cache=cache, progress=False).episodes
+    until = max(int(p.extra["beta_until"]), 1)
+    batched = BatchedPolicy(model.policy, model.synthesizer, model.encoder, device=dev)
+    batcher = PathFollowBatcher(episodes, seeds, policy=batched, beta=lambda it: max(0.0, 1.0 - it / until),
+                                batch_size=tc.batch_size, reference_setting=reference_setting,
+                                image_res=p.image_res, cache=cache)
+    uses = cfg.policy.uses_features
+    aux_ok = reference_setting == "all-from-path"  # references are the path states themselves
+
+    def batch_fn(rng, it):
+        model.eval()  # rollouts run the current policy without dropout/grad
+        try:
+            b = batcher(rng, it)
+        finally:
+            model.train()
+        b["_p_synth"] = min(1.0, it / until)
+        return b
+
+    def loss_fn(batch):
+        sig, _ = signature_from_batch(batch, uses_features=uses, encoder=model.encoder,
+                                      synthesizer=model.synthesizer, device=dev)
+        parts: dict[str, float] = {}
+        loss_aux = None
+        if uses and aux_ok:
+            ref = torch.as_tensor(batch["ref_images"]).to(dev).movedim(-1, -3).float().div_(255.0)
+            f_real = encode_images(model.encoder, ref)[:, : sig.features.shape[1]]
+            mask = sig.mask if sig.mask is not None else None
+            loss_aux = feature_aux_loss(sig.features, f_real.detach(), mask)
+            mixed = mix_features(f_real, sig.features, float(batch["_p_synth"]))
+            sig = replace(sig, features=mixed)
+            parts["aux"] = float(loss_aux.detach())
+        obs = torch.as_tensor(batch["obs"]).to(dev).movedim(-1, -3).float().div_(255.0)  # (B, T, 3, R, R)
+        logits, _ = model.policy(sig, obs)
+        loss = imitation_loss(logits, torch.as_tensor(batch["optimal"]).to(dev))
+        parts["imitation"] = float(loss.detach())
+        if loss_aux is not None:
+            loss = loss + cfg.policy.aux_loss_weight * loss_aux
+        parts["expert_share"] = float(np.mean(batch["expert_used"]))
+        parts["final_distance"] = float(np.mean(batch["distance"][:, -1]))
+        return loss, parts
+
+    trainer = Trainer(model, loss_fn, batch_fn, tc, out_dir, name=f"policy-{kind}", model_config=cfg,
+                      seeds={"train_buildings": seeds, "reference_setting": reference_setting},
+                      move_batch=False)
+    return trainer.fit(resume=resume), trainer
+
+
+def _policy_loop(kind: str):
+    def run(name, out_dir, **kw):
+        return train_policy(kind, name, out_dir, **kw)
+
+    run.__doc__ = f"DAgger training of the {kind} path-following policy."
+    return run
+
+
+LOOPS.update({f"policy-{k}": _policy_loop(k) for k in POLICY_KINDS})
+MODELS = tuple(LOOPS)

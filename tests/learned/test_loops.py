@@ -1,0 +1,81 @@
+"""Every training loop on its smoke preset learns on one tiny building (an overfit test),
+and `compare train` drives them."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from learned.loops import (
+    POLICY_PRESETS,
+    PRESETS,
+    smoke_losses,
+    train_mapper_free_space,
+    train_mapper_planner,
+    train_policy,
+)
+from sim.episodes import EpisodeConfig, make_episode
+from sim.splits import BuildingRef
+
+
+@pytest.fixture(autouse=True)
+def _threads():
+    n = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("loop", [train_mapper_free_space, train_mapper_planner])
+def test_mapper_loops_lower_their_loss(loop, world, tmp_path):
+    hist, trainer = loop("smoke", tmp_path / "run", resume=False, buildings=[world.building.seed],
+                         iterations=60)
+    first, last = smoke_losses(hist)
+    assert last < 0.8 * first, (first, last)
+    card = json.loads((tmp_path / "run" / "final.json").read_text())
+    assert card["iterations"] == 60 and card["config"]
+
+
+@pytest.mark.slow
+def test_policy_dagger_loop_overfits_two_episodes(world, tmp_path):
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
+    hist, _ = train_policy("ours", "smoke", tmp_path / "pol", resume=False, buildings=[world.building.seed],
+                           iterations=60, episodes=eps)
+    first, last = smoke_losses(hist)
+    assert last < 0.7 * first, (first, last)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["learned-action", "gru", "nearest-neighbor"])
+def test_policy_baselines_train(kind, world, tmp_path):
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
+    hist, _ = train_policy(kind, "smoke", tmp_path / kind, resume=False, buildings=[world.building.seed],
+                           iterations=6, episodes=eps)
+    assert len(hist) == 6 and all(h == h for h in hist)  # finite
+
+
+def test_presets_exist_and_bad_names_refused(tmp_path):
+    for model, presets in PRESETS.items():
+        assert {"smoke", "cpu", "gpu"} <= set(presets), model
+    assert {"smoke", "cpu", "gpu"} <= set(POLICY_PRESETS)
+    with pytest.raises(ValueError, match="preset"):
+        train_mapper_planner("huge", tmp_path)
+    with pytest.raises(ValueError, match="policy"):
+        train_policy("transformer", "smoke", tmp_path)
+
+
+def test_compare_train_bad_input(tmp_path, capsys):
+    from compare.cli import main
+
+    assert main(["train", "mapper-dreamer", "--out", str(tmp_path / "x")]) == 2
+    assert "mapper-dreamer" in capsys.readouterr().err
+    assert main(["train", "mapper-planner", "--preset", "huge", "--out", str(tmp_path / "x")]) == 2
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "f").write_text("x")
+    assert main(["train", "mapper-planner", "--preset", "smoke", "--out", str(tmp_path / "busy")]) == 2
+    assert "--resume" in capsys.readouterr().err
