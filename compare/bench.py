@@ -147,3 +147,92 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None) -> dic
     }
     out.update(provenance())
     return out
+
+
+def bench_learned(*, dagger_iters: int = 4, eval_episodes: int = 64, repeats: int = 10) -> dict[str, Any]:
+    """Learned-side speed on this machine (untrained weights; speed does not depend on them):
+
+    * ``dagger_iters_per_second``: DAgger iterations of the path-signature policy with a
+      batch of 16 episodes x 20 steps at 64x64 (rollout of the current policy with
+      observations read from the cached renders of every lattice state, labels, signature
+      synthesis, forward, backward, Adam step), after one warm-up iteration;
+    * ``eval_episodes_per_second``: path-following episodes evaluated per second by the
+      batched policy (rollouts of 16 episodes x 20 steps, no expert);
+    * ``mapper_planner_ms_40``: mapper + planner inference for one episode with 40 images
+      at 64x64 (M = 40, K = 40), median of ``repeats``.
+    """
+    import tempfile
+
+    import torch
+
+    from learned.data import WorldPool, dagger_rollout
+    from learned.encoder import EncoderConfig
+    from learned.loops import MapPlanConfig, MapPlanModel, PolicyModel, PolicyModelConfig, train_policy
+    from learned.mapper import MapperConfig
+    from learned.planner import PlannerConfig
+    from learned.policy import BatchedPolicy, PolicyConfig
+    from learned.synthesizer import SynthesizerConfig
+    from sim.episodes import EpisodeConfig, make_episode
+    from sim.world import load_world, state_renders
+
+    torch.set_num_threads(2)
+    ref = resolve_buildings("test", 1)[0]
+    world = load_world(ref.seed)
+    t0 = time.perf_counter()
+    state_renders(world, 64)
+    render_all_s = time.perf_counter() - t0
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(64)]
+    out: dict[str, Any] = {"render_all_states_64_seconds": render_all_s, "building": ref.seed}
+
+    # DAgger: time iterations 2..n of a run (iteration 1 warms up)
+    with tempfile.TemporaryDirectory() as d:
+        t = {}
+
+        def timed(n):
+            s = time.perf_counter()
+            train_policy("ours", "cpu", f"{d}/{n}", resume=False, buildings=[ref.seed], iterations=n,
+                         episodes=eps)
+            t[n] = time.perf_counter() - s
+
+        timed(1)
+        timed(1 + dagger_iters)
+    out["dagger_iters_per_second"] = dagger_iters / max(t[1 + dagger_iters] - t[1], 1e-9)
+
+    # batched evaluation of the policy
+    enc = EncoderConfig()
+    cfg = PolicyModelConfig(kind="ours", encoder=enc, policy=PolicyConfig(feature_dim=enc.feature_dim),
+                            synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim))
+    model = PolicyModel(cfg).eval()
+    pool = WorldPool([world], image_res=64)
+    from learned.data import PathFollowBatcher
+
+    refs_of = PathFollowBatcher(eps, pool, batch_size=16)
+    policy = BatchedPolicy(model.policy, model.synthesizer, model.encoder)
+    rng = np.random.default_rng(0)
+    s = time.perf_counter()
+    done = 0
+    for b in range(0, eval_episodes, 16):
+        chunk = eps[b : b + 16]
+        policy.reset(refs_of.references(chunk))
+        dagger_rollout(chunk, policy, rng, pool, steps=20, beta=0.0)
+        done += len(chunk)
+    out["eval_episodes_per_second"] = done / (time.perf_counter() - s)
+
+    # mapper + planner inference, 40 images
+    mp = MapPlanModel(MapPlanConfig(mapper=MapperConfig(map_size=40, cell_m=0.4),
+                                    planner=PlannerConfig(map_size=40, cell_m=0.4, iterations=40))).eval()
+    images = torch.rand(1, 40, 3, 64, 64)
+    poses = torch.rand(1, 40, 3) * 6 - 3
+    goal = torch.zeros(1, 1, 40, 40)
+    goal[0, 0, 20, 20] = 1
+    times = []
+    with torch.no_grad():
+        for _ in range(repeats + 1):
+            s = time.perf_counter()
+            mp(images, poses, goal)
+            times.append(1000 * (time.perf_counter() - s))
+    out["mapper_planner_ms_40"] = statistics.median(times[1:])
+    out["config"] = {"dagger_batch": 16, "steps": 20, "resolution": 64, "eval_episodes": done,
+                     "torch_threads": torch.get_num_threads()}
+    out.update(provenance())
+    return out

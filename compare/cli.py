@@ -153,9 +153,13 @@ def cmd_episodes(args) -> int:
 def cmd_bench(args) -> int:
     from sim.cache import atomic_write_bytes
 
-    from .bench import bench_classical, bench_sim
+    from .bench import bench_classical, bench_learned, bench_sim
 
-    if args.target == "classical":
+    if args.target == "learned":
+        res = bench_learned()
+        keys = ["dagger_iters_per_second", "eval_episodes_per_second", "mapper_planner_ms_40",
+                "render_all_states_64_seconds"]
+    elif args.target == "classical":
         res = bench_classical(episodes=args.episodes or 5)
         keys = ["map_build_seconds_40", "map_build_seconds_40_max", "closed_loop_step_ms",
                 "closed_loop_step_ms_p90", "ompl_query_ms", "ompl_query_ms_failed", "points_40_median"]
