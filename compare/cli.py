@@ -67,8 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--p-fail", type=float, default=0.2, help="forward failure rate for --sanity")
 
     t = sub.add_parser("train", help="train a learned model (resumes an interrupted run in --out)")
-    t.add_argument("model", help="mapper-free-space, mapper-planner, policy-ours, policy-learned-action, "
-                                 "policy-gru, policy-nearest-neighbor")
+    t.add_argument("model", help="mapper-free-space, mapper-planner, synthesizer-localization, policy-ours, "
+                                 "policy-learned-action, policy-gru, policy-nearest-neighbor")
     t.add_argument("--preset", default="cpu", help="smoke, cpu or gpu")
     t.add_argument("--out", type=Path, required=True)
     t.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
@@ -178,11 +178,12 @@ def cmd_bench(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from learned.loops import LOOPS, POLICY_PRESETS, PRESETS
+    from learned.loops import LOCALIZATION_PRESETS, LOOPS, POLICY_PRESETS, PRESETS
 
     if args.model not in LOOPS:
         raise UsageError(f"unknown model {args.model!r}; choose one of {', '.join(LOOPS)}")
-    presets = POLICY_PRESETS if args.model.startswith("policy-") else PRESETS[args.model]
+    presets = (POLICY_PRESETS if args.model.startswith("policy-") else LOCALIZATION_PRESETS
+               if args.model == "synthesizer-localization" else PRESETS[args.model])
     if args.preset not in presets:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(presets)}")
     if args.out.exists() and any(args.out.iterdir()) and not args.resume:

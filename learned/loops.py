@@ -6,7 +6,7 @@ the model and its on-the-fly simulator data (:mod:`learned.data`), trains with
 writes ``out_dir/final.pt`` with its JSON card. Presets are plain data (no registry);
 ``smoke`` is for tests (tiny images, a few iterations, one building).
 
-Models so far: ``mapper-free-space`` (the mapper alone predicting free space over a
+Models: ``mapper-free-space`` (the mapper alone predicting free space over a
 32 m area) and ``mapper-planner`` (mapper + value iteration trained jointly on the
 optimal actions at every cell and orientation of a 16 m area).
 """
@@ -342,4 +342,133 @@ def _policy_loop(kind: str):
 
 
 LOOPS.update({f"policy-{k}": _policy_loop(k) for k in POLICY_KINDS})
+MODELS = tuple(LOOPS)
+
+
+# ----------------------------------------------------------------------------- synthesizer (localization)
+@dataclass(frozen=True)
+class LocalizationModelConfig:
+    """Encoder + feature synthesizer + the near/far classification head."""
+
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    synthesizer: Any = None
+    head_hidden: int = 256
+
+
+class LocalizationModel(nn.Module):
+    """``logit = head(f_hat(theta | reference images), psi(image at phi))``."""
+
+    def __init__(self, cfg: LocalizationModelConfig) -> None:
+        from .encoder import Encoder
+        from .synthesizer import FeatureSynthesizer, LocalizationHead
+
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = Encoder(cfg.encoder)
+        self.synthesizer = FeatureSynthesizer(cfg.synthesizer)
+        self.head = LocalizationHead(cfg.encoder.feature_dim, cfg.head_hidden)
+
+    def forward(self, ref_images, ref_poses, theta_poses, phi_images):
+        """``ref_images (B, N, 3, H, W)``, ``ref_poses (B, N, 3)``, ``theta_poses (B, P, 3)``,
+        ``phi_images (B, P, 3, H, W)`` -> logits ``(B, P)`` and synthesizer weights ``(B, P, N)``."""
+        from .synthesizer import encode_images
+
+        feats = encode_images(self.encoder, ref_images)
+        f_hat, weights = self.synthesizer(feats, ref_poses, theta_poses)
+        f_phi = encode_images(self.encoder, phi_images)
+        return self.head(f_hat, f_phi), weights
+
+
+class LocalizationBatcher:
+    """Localization pairs from ``localization`` episodes: per item, ``n_images`` of the
+    episode's reference images (poses in the area frame), and ``pairs`` (theta, phi, near)
+    queries: theta as a pose, phi as its image. Arrays: ``ref_images (B, N, R, R, 3)``
+    uint8, ``ref_poses (B, N, 3)``, ``theta_poses (B, P, 3)``, ``phi_images (B, P, R, R, 3)``,
+    ``near (B, P)`` float32."""
+
+    def __init__(self, episodes, pool, *, n_images: tuple[int, int], pairs: int, batch_size: int) -> None:
+        if not episodes:
+            raise ValueError("LocalizationBatcher needs at least one localization episode")
+        self.episodes, self.pool = list(episodes), pool
+        self.n_images, self.pairs, self.batch_size = n_images, int(pairs), int(batch_size)
+
+    def __call__(self, rng: np.random.Generator, it: int) -> dict[str, np.ndarray]:
+        n = int(rng.integers(self.n_images[0], self.n_images[1] + 1))
+        keys = ("ref_images", "ref_poses", "theta_poses", "phi_images", "near")
+        out: dict[str, list] = {k: [] for k in keys}
+        for _ in range(self.batch_size):
+            e = self.episodes[int(rng.integers(len(self.episodes)))]
+            wd = self.pool[e.building_seed]
+            refs = np.array(e.references["area"])
+            refs = refs[rng.choice(len(refs), size=min(n, len(refs)), replace=len(refs) < n)]
+            if len(refs) < n:
+                refs = np.concatenate([refs, refs[rng.integers(len(refs), size=n - len(refs))]])
+            pick = rng.choice(len(e.pairs), size=self.pairs, replace=len(e.pairs) < self.pairs)
+            th = np.array([e.pairs[i][0] for i in pick])
+            ph = np.array([e.pairs[i][1] for i in pick])
+            x0, y0, x1, y1 = e.area
+            shift = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+            out["ref_images"].append(wd.images(refs))
+            out["ref_poses"].append((wd.lattice.pose(refs) - shift).astype(np.float32))
+            out["theta_poses"].append((wd.lattice.pose(th) - shift).astype(np.float32))
+            out["phi_images"].append(wd.images(ph))
+            out["near"].append(np.array([e.pairs[i][2] for i in pick], np.float32))
+        return {k: np.stack(v) for k, v in out.items()}
+
+
+LOCALIZATION_PRESETS: dict[str, LoopPreset] = {
+    "smoke": LoopPreset(_tc(iterations=30, lr=2e-3, lr_step=1000, batch_size=2, checkpoint_every=10,
+                            log_every=5, progress=False), 1, (5, 10), image_res=32,
+                        extra={"episodes": 8, "pairs": 16}),
+    "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8, checkpoint_every=250),
+                      50, (5, 80), extra={"episodes": 2000, "pairs": 32}),
+    "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32, checkpoint_every=1000),
+                      200, (5, 80), extra={"episodes": 10000, "pairs": 64}),
+}
+
+
+def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
+                                   iterations: int | None = None, cache=None,
+                                   episodes=None) -> tuple[list[float], Trainer]:
+    """The paper's feature-synthesis experiment, trained discriminatively: an MLP on
+    ``[f_hat_theta; f_phi]`` predicts whether theta and phi are near (same orientation,
+    within ``EpisodeConfig.near_m``), with 5-80 reference images of a 32 m area."""
+    from .data import WorldPool
+    from .synthesizer import SynthesizerConfig
+
+    if name not in LOCALIZATION_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(LOCALIZATION_PRESETS)}")
+    p = LOCALIZATION_PRESETS[name]
+    tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
+    seeds = _train_seeds(p, buildings)
+    enc = EncoderConfig(resolution=p.image_res)
+    cfg = LocalizationModelConfig(encoder=enc, synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim))
+    model = LocalizationModel(cfg)
+    dev = _device(tc)
+    if episodes is None:
+        from sim.episodes import episode_set
+
+        split = "train" if buildings is None else f"seeds:{min(seeds)}-{max(seeds)}"
+        episodes = episode_set(split, "localization", int(p.extra["episodes"]), num_buildings=len(seeds),
+                               cache=cache, progress=False).episodes
+    pool = WorldPool(seeds, image_res=p.image_res, cache=cache)
+    batcher = LocalizationBatcher(episodes, pool, n_images=p.n_images, pairs=int(p.extra["pairs"]),
+                                  batch_size=tc.batch_size)
+
+    def img(x):
+        return torch.as_tensor(x).to(dev).movedim(-1, -3).float().div_(255.0)
+
+    def loss_fn(batch):
+        logits, _ = model(img(batch["ref_images"]), _to(batch["ref_poses"], dev),
+                          _to(batch["theta_poses"], dev), img(batch["phi_images"]))
+        target = _to(batch["near"], dev)
+        loss = F.binary_cross_entropy_with_logits(logits, target)
+        return loss, {"accuracy": float(((logits > 0).float() == target).float().mean())}
+
+    trainer = Trainer(model, loss_fn, batcher, tc, out_dir, name="synthesizer-localization", model_config=cfg,
+                      seeds={"train_buildings": seeds}, move_batch=False)
+    return trainer.fit(resume=resume), trainer
+
+
+LOOPS["synthesizer-localization"] = train_synthesizer_localization
 MODELS = tuple(LOOPS)

@@ -79,3 +79,15 @@ def test_compare_train_bad_input(tmp_path, capsys):
     (tmp_path / "busy" / "f").write_text("x")
     assert main(["train", "mapper-planner", "--preset", "smoke", "--out", str(tmp_path / "busy")]) == 2
     assert "--resume" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_synthesizer_localization_loop_overfits_one_area(world, tmp_path):
+    from learned.loops import train_synthesizer_localization
+
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "localization", 0, EpisodeConfig())]
+    hist, _ = train_synthesizer_localization("smoke", tmp_path / "loc", resume=False,
+                                             buildings=[world.building.seed], iterations=300, episodes=eps)
+    first, last = smoke_losses(hist, k=20)
+    assert last < 0.5 * first, (first, last)
