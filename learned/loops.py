@@ -133,6 +133,12 @@ def _device(tc: TrainerConfig) -> torch.device:
     return torch.device("cpu")
 
 
+def _seed_model_init(tc: TrainerConfig) -> None:
+    """Seed torch before a model is built: same preset and seed, same initial weights
+    (whatever ran before in the process)."""
+    torch.manual_seed(int(tc.seed))
+
+
 def _train_seeds(p: LoopPreset, buildings) -> list[int]:
     if buildings is not None:
         return list(buildings)
@@ -148,6 +154,7 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
     cell = 32.0 / p.map_cells
     mcfg = MapperConfig(encoder=EncoderConfig(resolution=p.image_res), map_size=p.map_cells, cell_m=cell,
                         ego_cell_m=cell)
+    _seed_model_init(tc)
     model = FreeSpaceModel(mcfg)
     batcher = FreeSpaceBatcher(seeds, area_m=32.0, map_cells=p.map_cells, n_images=p.n_images,
                                image_res=p.image_res, batch_size=tc.batch_size, cache=cache)
@@ -176,6 +183,7 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     cfg = MapPlanConfig(
         mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res), map_size=m, cell_m=16.0 / m),
         planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi))
+    _seed_model_init(tc)
     model = MapPlanModel(cfg)
     batcher = MapPlanBatcher(seeds, area_m=16.0, map_cells=m, n_images=p.n_images, image_res=p.image_res,
                              batch_size=tc.batch_size, cache=cache)
@@ -279,6 +287,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                             policy=PolicyConfig(feature_dim=enc.feature_dim, signature=k["signature"],
                                                 attention=k["attention"]),
                             synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim))
+    _seed_model_init(tc)
     model = PolicyModel(cfg)
     dev = _device(tc)
     if episodes is None:
@@ -417,9 +426,9 @@ class LocalizationBatcher:
 
 
 LOCALIZATION_PRESETS: dict[str, LoopPreset] = {
-    "smoke": LoopPreset(_tc(iterations=30, lr=2e-3, lr_step=1000, batch_size=2, checkpoint_every=10,
+    "smoke": LoopPreset(_tc(iterations=30, lr=5e-4, lr_step=1000, batch_size=2, checkpoint_every=10,
                             log_every=5, progress=False), 1, (5, 10), image_res=32,
-                        extra={"episodes": 8, "pairs": 16}),
+                        extra={"episodes": 8, "pairs": 64}),
     "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8, checkpoint_every=250),
                       50, (5, 80), extra={"episodes": 2000, "pairs": 32}),
     "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32, checkpoint_every=1000),
@@ -443,6 +452,7 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
     seeds = _train_seeds(p, buildings)
     enc = EncoderConfig(resolution=p.image_res)
     cfg = LocalizationModelConfig(encoder=enc, synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim))
+    _seed_model_init(tc)
     model = LocalizationModel(cfg)
     dev = _device(tc)
     if episodes is None:

@@ -88,6 +88,6 @@ def test_synthesizer_localization_loop_overfits_one_area(world, tmp_path):
     ref = BuildingRef("test", 0, world.building.seed)
     eps = [make_episode(world.lattice, ref, "localization", 0, EpisodeConfig())]
     hist, _ = train_synthesizer_localization("smoke", tmp_path / "loc", resume=False,
-                                             buildings=[world.building.seed], iterations=300, episodes=eps)
+                                             buildings=[world.building.seed], iterations=150, episodes=eps)
     first, last = smoke_losses(hist, k=20)
     assert last < 0.5 * first, (first, last)
