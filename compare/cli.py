@@ -74,6 +74,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
     t.add_argument("--iterations", type=_positive("--iterations", 1, 10**8), default=None,
                    help="override the preset's iteration count")
+    t.add_argument("--attention", choices=["pointer", "uniform"], default=None,
+                   help="policies: soft pointer attention (default) or the uniform ablation")
+    t.add_argument("--no-aux-loss", action="store_true", help="policies: ablate the auxiliary feature loss")
+    t.add_argument("--encoder", choices=["shallow", "resnet"], default="shallow",
+                   help="policies: the paper's shallow CNN or the ResNet-style ablation")
+    t.add_argument("--references", default="all-from-path",
+                   help="policies: reference images during training (5-from-path, 10-from-path, "
+                        "all-from-path, 40-from-env)")
 
     b = sub.add_parser("bench", help="speed benchmarks")
     b.add_argument("target", choices=["sim", "classical", "learned"])
@@ -188,8 +196,21 @@ def cmd_train(args) -> int:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(presets)}")
     if args.out.exists() and any(args.out.iterdir()) and not args.resume:
         raise UsageError(f"--out {args.out} is not empty; pass --resume to continue that run")
+    kw = {}
+    if args.model.startswith("policy-"):
+        from sim.episodes import PATH_SETTINGS
+
+        allowed = (*PATH_SETTINGS, "40-from-env")
+        if args.references not in allowed:
+            raise UsageError(f"--references {args.references!r} is not one of {', '.join(allowed)}")
+        kw = dict(attention=args.attention, aux_loss=not args.no_aux_loss, encoder_kind=args.encoder,
+                  reference_setting=args.references)
+    elif (args.attention or args.no_aux_loss or args.encoder != "shallow"
+          or args.references != "all-from-path"):
+        raise UsageError("--attention, --no-aux-loss, --encoder and --references apply to policy-* "
+                         "models only")
     history, trainer = LOOPS[args.model](args.preset, args.out, resume=args.resume,
-                                         iterations=args.iterations, cache=Cache(args.cache_dir))
+                                         iterations=args.iterations, cache=Cache(args.cache_dir), **kw)
     k = min(10, len(history))
     print(f"{args.model} ({args.preset}): {len(history)} iterations, loss {sum(history[:k]) / k:.4f} "
           f"(first {k}) -> {sum(history[-k:]) / k:.4f} (last {k}); checkpoint in {args.out}")

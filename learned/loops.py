@@ -263,13 +263,17 @@ POLICY_PRESETS: dict[str, LoopPreset] = {
 
 def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                  iterations: int | None = None, cache=None, reference_setting: str = "all-from-path",
-                 episodes=None) -> tuple[list[float], Trainer]:
+                 episodes=None, attention: str | None = None, aux_loss: bool = True,
+                 encoder_kind: str = "shallow") -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
     nearest-neighbor): roll out the current policy mixed with the expert (``beta`` falls
     linearly from 1 to 0 over ``beta_until`` iterations) under noisy actuation, label every
     visited TRUE state with the expert's optimal actions, train on the rollout. For
     features+actions signatures, the auxiliary loss ties synthesized features to real ones
-    at the path poses, and signatures switch slowly from real to synthesized features."""
+    at the path poses, and signatures switch slowly from real to synthesized features.
+
+    Ablations: ``attention="uniform"`` (no sequential pointer), ``aux_loss=False``,
+    ``encoder_kind="resnet"``; all recorded in the model config on the card."""
     from .data import PathFollowBatcher
     from .policy import BatchedPolicy, PolicyConfig, imitation_loss, signature_from_batch
     from .synthesizer import SynthesizerConfig, encode_images, feature_aux_loss, mix_features
@@ -282,10 +286,12 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
     k = POLICY_KINDS[kind]
-    enc = EncoderConfig(resolution=p.image_res)
-    cfg = PolicyModelConfig(kind=kind, encoder=enc,
-                            policy=PolicyConfig(feature_dim=enc.feature_dim, signature=k["signature"],
-                                                attention=k["attention"]),
+    enc = EncoderConfig(kind=encoder_kind, resolution=p.image_res)
+    pcfg = PolicyConfig(feature_dim=enc.feature_dim, signature=k["signature"],
+                        attention=attention or k["attention"])
+    if not aux_loss:
+        pcfg = replace(pcfg, aux_loss_weight=0.0)
+    cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
                             synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim))
     _seed_model_init(tc)
     model = PolicyModel(cfg)
@@ -302,7 +308,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                                 batch_size=tc.batch_size, reference_setting=reference_setting,
                                 image_res=p.image_res, cache=cache)
     uses = cfg.policy.uses_features
-    aux_ok = reference_setting == "all-from-path"  # references are the path states themselves
+    # the aux loss needs real features at the path poses: the references are the path states
+    aux_ok = reference_setting == "all-from-path" and cfg.policy.aux_loss_weight > 0
 
     def batch_fn(rng, it):
         model.eval()  # rollouts run the current policy without dropout/grad

@@ -91,3 +91,15 @@ def test_synthesizer_localization_loop_overfits_one_area(world, tmp_path):
                                              buildings=[world.building.seed], iterations=150, episodes=eps)
     first, last = smoke_losses(hist, k=20)
     assert last < 0.5 * first, (first, last)
+
+
+@pytest.mark.slow
+def test_policy_ablations_recorded_on_the_card(world, tmp_path):
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", 0, EpisodeConfig())]
+    train_policy("ours", "smoke", tmp_path / "abl", resume=False, buildings=[world.building.seed],
+                 iterations=3, episodes=eps, attention="uniform", aux_loss=False, encoder_kind="resnet")
+    card = json.loads((tmp_path / "abl" / "final.json").read_text())
+    c = card["config"]
+    assert c["policy"]["attention"] == "uniform" and c["policy"]["aux_loss_weight"] == 0.0
+    assert c["encoder"]["kind"] == "resnet"
