@@ -58,19 +58,22 @@ PRESETS: dict[str, dict[str, LoopPreset]] = {
     "mapper-free-space": {
         "smoke": LoopPreset(_tc(iterations=30, lr=2e-3, lr_step=1000, batch_size=2, checkpoint_every=10,
                                 log_every=5, progress=False), 1, (4, 6), image_res=32, map_cells=32),
-        "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8, checkpoint_every=250),
+        "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
+                              checkpoint_every=250, eval_every=500),
                           50, (10, 20)),
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
-                              checkpoint_every=1000), 200, (10, 20)),
+                              checkpoint_every=1000, eval_every=2000), 200, (10, 20)),
     },
     "mapper-planner": {
         "smoke": LoopPreset(_tc(iterations=30, lr=2e-3, lr_step=1000, batch_size=2, checkpoint_every=10,
                                 log_every=5, progress=False), 1, (6, 8), image_res=32, map_cells=40,
                             iterations_vi=20),
-        "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8, checkpoint_every=250),
+        "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
+                              checkpoint_every=250, eval_every=500),
                           50, (20, 40), map_cells=40, iterations_vi=40),
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
-                              checkpoint_every=1000), 200, (20, 40), map_cells=40, iterations_vi=40),
+                              checkpoint_every=1000, eval_every=2000), 200, (20, 40), map_cells=40,
+                          iterations_vi=40),
     },
 }
 MODELS: tuple[str, ...] = tuple(PRESETS)
@@ -139,6 +142,13 @@ def _seed_model_init(tc: TrainerConfig) -> None:
     torch.manual_seed(int(tc.seed))
 
 
+def _val_seeds(buildings) -> list[int]:
+    """Validation buildings: the val split's first two, or the given buildings (smoke runs)."""
+    if buildings is not None:
+        return list(buildings)
+    return [r.seed for r in resolve_buildings("val", 2)]
+
+
 def _train_seeds(p: LoopPreset, buildings) -> list[int]:
     if buildings is not None:
         return list(buildings)
@@ -167,8 +177,20 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
         acc = ((logits > 0) == (target > 0.5)).float().mean()
         return loss, {"accuracy": float(acc)}
 
-    trainer = Trainer(model, loss_fn, batcher, tc, out_dir, name="mapper-free-space", model_config=mcfg,
-                      seeds={"train_buildings": seeds}, move_batch=False)
+    vseeds = _val_seeds(buildings)
+    val = FreeSpaceBatcher(vseeds, area_m=32.0, map_cells=p.map_cells, n_images=p.n_images,
+                           image_res=p.image_res, batch_size=4, cache=cache)
+
+    def eval_fn(m):
+        from sim.metrics import average_precision
+
+        b = val(np.random.default_rng(12345), 0)
+        logits = m(_images(b, dev), _to(b["poses"], dev).float())
+        return {"val_free_space_ap": average_precision(logits.cpu().numpy(), b["free"] > 0.5)}
+
+    trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="mapper-free-space",
+                      model_config=mcfg, seeds={"train_buildings": seeds, "val_buildings": vseeds},
+                      move_batch=False)
     return trainer.fit(resume=resume), trainer
 
 
@@ -198,8 +220,16 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
         valid = _to(batch["valid"], dev)
         return loss, {"greedy_optimal": float(opt[valid].float().mean())}
 
-    trainer = Trainer(model, loss_fn, batcher, tc, out_dir, name="mapper-planner", model_config=cfg,
-                      seeds={"train_buildings": seeds}, move_batch=False)
+    vseeds = _val_seeds(buildings)
+    val = MapPlanBatcher(vseeds, area_m=16.0, map_cells=m, n_images=p.n_images, image_res=p.image_res,
+                         batch_size=4, cache=cache)
+
+    def eval_fn(_m):
+        _, parts = loss_fn(val(np.random.default_rng(12345), 0))
+        return {"val_greedy_optimal": parts["greedy_optimal"]}
+
+    trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="mapper-planner", model_config=cfg,
+                      seeds={"train_buildings": seeds, "val_buildings": vseeds}, move_batch=False)
     return trainer.fit(resume=resume), trainer
 
 
@@ -254,9 +284,11 @@ POLICY_PRESETS: dict[str, LoopPreset] = {
     "smoke": LoopPreset(_tc(iterations=20, lr=2e-3, lr_step=1000, batch_size=4, checkpoint_every=10,
                             log_every=5, progress=False), 1, (0, 0), image_res=32,
                         extra={"episodes": 16, "beta_until": 10}),
-    "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2000, batch_size=16, checkpoint_every=250),
+    "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2000, batch_size=16,
+                              checkpoint_every=250, eval_every=500),
                       50, (0, 0), extra={"episodes": 20000, "beta_until": 2000}),
-    "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32, checkpoint_every=1000),
+    "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
+                              checkpoint_every=1000, eval_every=2000),
                       200, (0, 0), extra={"episodes": 80000, "beta_until": 20000}),
 }
 
@@ -343,9 +375,32 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         parts["final_distance"] = float(np.mean(batch["distance"][:, -1]))
         return loss, parts
 
-    trainer = Trainer(model, loss_fn, batch_fn, tc, out_dir, name=f"policy-{kind}", model_config=cfg,
-                      seeds={"train_buildings": seeds, "reference_setting": reference_setting},
-                      move_batch=False)
+    vseeds = _val_seeds(buildings)
+    if buildings is not None:
+        val_eps = list(episodes)[:16]
+    else:
+        from sim.episodes import episode_set
+
+        val_eps = list(episode_set("val", "path-following", 32, num_buildings=len(vseeds), cache=cache,
+                                   progress=False).episodes)
+    val_batcher = PathFollowBatcher(val_eps, vseeds, batch_size=len(val_eps),
+                                    reference_setting=reference_setting, image_res=p.image_res, cache=cache)
+
+    def eval_fn(_m):
+        from sim.metrics import success
+
+        from .data import dagger_rollout
+
+        val_policy = BatchedPolicy(model.policy, model.synthesizer, model.encoder, device=dev)
+        val_policy.reset(val_batcher.references(val_eps))
+        r = dagger_rollout(val_eps, val_policy, np.random.default_rng(12345), val_batcher.pool, beta=0.0,
+                           fresh_noise=False)
+        d = r["distance"][:, -1]
+        return {"val_success": float(success(d).mean()), "val_mean_distance": float(d.mean())}
+
+    trainer = Trainer(model, loss_fn, batch_fn, tc, out_dir, eval_fn, name=f"policy-{kind}", model_config=cfg,
+                      seeds={"train_buildings": seeds, "val_buildings": vseeds,
+                             "reference_setting": reference_setting}, move_batch=False)
     return trainer.fit(resume=resume), trainer
 
 
@@ -436,9 +491,11 @@ LOCALIZATION_PRESETS: dict[str, LoopPreset] = {
     "smoke": LoopPreset(_tc(iterations=30, lr=5e-4, lr_step=1000, batch_size=2, checkpoint_every=10,
                             log_every=5, progress=False), 1, (5, 10), image_res=32,
                         extra={"episodes": 8, "pairs": 64}),
-    "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8, checkpoint_every=250),
+    "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
+                              checkpoint_every=250, eval_every=500),
                       50, (5, 80), extra={"episodes": 2000, "pairs": 32}),
-    "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32, checkpoint_every=1000),
+    "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
+                              checkpoint_every=1000, eval_every=2000),
                       200, (5, 80), extra={"episodes": 10000, "pairs": 64}),
 }
 
@@ -482,8 +539,28 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
         loss = F.binary_cross_entropy_with_logits(logits, target)
         return loss, {"accuracy": float(((logits > 0).float() == target).float().mean())}
 
-    trainer = Trainer(model, loss_fn, batcher, tc, out_dir, name="synthesizer-localization", model_config=cfg,
-                      seeds={"train_buildings": seeds}, move_batch=False)
+    vseeds = _val_seeds(buildings)
+    if buildings is not None:
+        val_eps = list(episodes)
+    else:
+        from sim.episodes import episode_set
+
+        val_eps = list(episode_set("val", "localization", 16, num_buildings=len(vseeds), cache=cache,
+                                   progress=False).episodes)
+    val = LocalizationBatcher(val_eps, WorldPool(vseeds, image_res=p.image_res, cache=cache),
+                              n_images=p.n_images, pairs=int(p.extra["pairs"]), batch_size=4)
+
+    def eval_fn(m):
+        from sim.metrics import average_precision
+
+        b = val(np.random.default_rng(12345), 0)
+        logits, _ = m(img(b["ref_images"]), _to(b["ref_poses"], dev), _to(b["theta_poses"], dev),
+                      img(b["phi_images"]))
+        return {"val_localization_ap": average_precision(logits.cpu().numpy(), b["near"] > 0.5)}
+
+    trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="synthesizer-localization",
+                      model_config=cfg, seeds={"train_buildings": seeds, "val_buildings": vseeds},
+                      move_batch=False)
     return trainer.fit(resume=resume), trainer
 
 

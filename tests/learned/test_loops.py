@@ -37,6 +37,9 @@ def test_mapper_loops_lower_their_loss(loop, world, tmp_path):
     assert last < 0.8 * first, (first, last)
     card = json.loads((tmp_path / "run" / "final.json").read_text())
     assert card["iterations"] == 60 and card["config"]
+    key = {"train_mapper_free_space": "val_free_space_ap", "train_mapper_planner": "val_greedy_optimal"}
+    v = card["metrics"][key[loop.__name__]]
+    assert 0.0 <= v <= 1.0
 
 
 @pytest.mark.slow
@@ -47,6 +50,8 @@ def test_policy_dagger_loop_overfits_two_episodes(world, tmp_path):
                            iterations=60, episodes=eps)
     first, last = smoke_losses(hist)
     assert last < 0.7 * first, (first, last)
+    card = json.loads((tmp_path / "pol" / "final.json").read_text())
+    assert 0.0 <= card["metrics"]["val_success"] <= 1.0 and card["metrics"]["val_mean_distance"] >= 0
 
 
 @pytest.mark.slow
@@ -91,6 +96,8 @@ def test_synthesizer_localization_loop_overfits_one_area(world, tmp_path):
                                              buildings=[world.building.seed], iterations=150, episodes=eps)
     first, last = smoke_losses(hist, k=20)
     assert last < 0.5 * first, (first, last)
+    card = json.loads((tmp_path / "loc" / "final.json").read_text())
+    assert card["metrics"]["val_localization_ap"] > 0.9  # overfit on the one area it validates on
 
 
 @pytest.mark.slow
