@@ -333,7 +333,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
         split = "train" if buildings is None else f"seeds:{min(seeds)}-{max(seeds)}"
         episodes = episode_set(split, "path-following", int(p.extra["episodes"]), num_buildings=len(seeds),
-                               cache=cache, progress=False).episodes
+                               cache=cache, progress=tc.progress).episodes
     until = max(int(p.extra["beta_until"]), 1)
     batched = BatchedPolicy(model.policy, model.synthesizer, model.encoder, device=dev)
     batcher = PathFollowBatcher(episodes, seeds, policy=batched, beta=lambda it: max(0.0, 1.0 - it / until),
@@ -524,7 +524,7 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
 
         split = "train" if buildings is None else f"seeds:{min(seeds)}-{max(seeds)}"
         episodes = episode_set(split, "localization", int(p.extra["episodes"]), num_buildings=len(seeds),
-                               cache=cache, progress=False).episodes
+                               cache=cache, progress=tc.progress).episodes
     pool = WorldPool(seeds, image_res=p.image_res, cache=cache)
     batcher = LocalizationBatcher(episodes, pool, n_images=p.n_images, pairs=int(p.extra["pairs"]),
                                   batch_size=tc.batch_size)
