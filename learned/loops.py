@@ -38,7 +38,9 @@ class LoopPreset:
     trainer: TrainerConfig
     """Iterations, learning rate and its drops, batch size, intervals, seed, device."""
     buildings: int
-    """Number of train buildings (the first of the train split)."""
+    """Number of train buildings (the first of the train split). Every one stays loaded
+    (its lattice and the renders of all its states, about 0.3 GB), so cpu uses 8 and gpu 24;
+    the paper trained on 3 scanned areas."""
     n_images: tuple[int, int]
     """Registered images per item (inclusive range)."""
     image_res: int = 64
@@ -60,9 +62,9 @@ PRESETS: dict[str, dict[str, LoopPreset]] = {
                                 log_every=5, progress=False), 1, (4, 6), image_res=32, map_cells=32),
         "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
                               checkpoint_every=250, eval_every=500),
-                          50, (10, 20)),
+                          8, (10, 20)),
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
-                              checkpoint_every=1000, eval_every=2000), 200, (10, 20)),
+                              checkpoint_every=1000, eval_every=2000), 24, (10, 20)),
     },
     "mapper-planner": {
         "smoke": LoopPreset(_tc(iterations=30, lr=2e-3, lr_step=1000, batch_size=2, checkpoint_every=10,
@@ -70,9 +72,9 @@ PRESETS: dict[str, dict[str, LoopPreset]] = {
                             iterations_vi=20),
         "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
                               checkpoint_every=250, eval_every=500),
-                          50, (20, 40), map_cells=40, iterations_vi=40),
+                          8, (20, 40), map_cells=40, iterations_vi=40),
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
-                              checkpoint_every=1000, eval_every=2000), 200, (20, 40), map_cells=40,
+                              checkpoint_every=1000, eval_every=2000), 24, (20, 40), map_cells=40,
                           iterations_vi=40),
     },
 }
@@ -167,7 +169,8 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
     _seed_model_init(tc)
     model = FreeSpaceModel(mcfg)
     batcher = FreeSpaceBatcher(seeds, area_m=32.0, map_cells=p.map_cells, n_images=p.n_images,
-                               image_res=p.image_res, batch_size=tc.batch_size, cache=cache)
+                               image_res=p.image_res, batch_size=tc.batch_size, cache=cache,
+                               max_worlds=len(seeds))
     dev = _device(tc)
 
     def loss_fn(batch):
@@ -208,7 +211,7 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     _seed_model_init(tc)
     model = MapPlanModel(cfg)
     batcher = MapPlanBatcher(seeds, area_m=16.0, map_cells=m, n_images=p.n_images, image_res=p.image_res,
-                             batch_size=tc.batch_size, cache=cache)
+                             batch_size=tc.batch_size, cache=cache, max_worlds=len(seeds))
     dev = _device(tc)
 
     def loss_fn(batch):
@@ -286,10 +289,10 @@ POLICY_PRESETS: dict[str, LoopPreset] = {
                         extra={"episodes": 16, "beta_until": 10}),
     "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2000, batch_size=16,
                               checkpoint_every=250, eval_every=500),
-                      50, (0, 0), extra={"episodes": 20000, "beta_until": 2000}),
+                      8, (0, 0), extra={"episodes": 20000, "beta_until": 2000}),
     "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
-                              checkpoint_every=1000, eval_every=2000),
-                      200, (0, 0), extra={"episodes": 80000, "beta_until": 20000}),
+                              checkpoint_every=1000, eval_every=2000), 24, (0, 0),
+                      extra={"episodes": 80000, "beta_until": 20000}),
 }
 
 
@@ -338,7 +341,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     batched = BatchedPolicy(model.policy, model.synthesizer, model.encoder, device=dev)
     batcher = PathFollowBatcher(episodes, seeds, policy=batched, beta=lambda it: max(0.0, 1.0 - it / until),
                                 batch_size=tc.batch_size, reference_setting=reference_setting,
-                                image_res=p.image_res, cache=cache)
+                                image_res=p.image_res, cache=cache, max_worlds=len(seeds))
     uses = cfg.policy.uses_features
     # the aux loss needs real features at the path poses: the references are the path states
     aux_ok = reference_setting == "all-from-path" and cfg.policy.aux_loss_weight > 0
@@ -493,10 +496,10 @@ LOCALIZATION_PRESETS: dict[str, LoopPreset] = {
                         extra={"episodes": 8, "pairs": 64}),
     "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
                               checkpoint_every=250, eval_every=500),
-                      50, (5, 80), extra={"episodes": 2000, "pairs": 32}),
+                      8, (5, 80), extra={"episodes": 2000, "pairs": 32}),
     "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
-                              checkpoint_every=1000, eval_every=2000),
-                      200, (5, 80), extra={"episodes": 10000, "pairs": 64}),
+                              checkpoint_every=1000, eval_every=2000), 24, (5, 80),
+                      extra={"episodes": 10000, "pairs": 64}),
 }
 
 
@@ -525,7 +528,7 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
         split = "train" if buildings is None else f"seeds:{min(seeds)}-{max(seeds)}"
         episodes = episode_set(split, "localization", int(p.extra["episodes"]), num_buildings=len(seeds),
                                cache=cache, progress=tc.progress).episodes
-    pool = WorldPool(seeds, image_res=p.image_res, cache=cache)
+    pool = WorldPool(seeds, image_res=p.image_res, cache=cache, max_worlds=len(seeds))
     batcher = LocalizationBatcher(episodes, pool, n_images=p.n_images, pairs=int(p.extra["pairs"]),
                                   batch_size=tc.batch_size)
 
