@@ -407,24 +407,13 @@ def planning_grid(grid: OccupancyGrid, mode: str = "pessimistic") -> np.ndarray:
 
 
 def average_precision(scores: np.ndarray, labels: np.ndarray) -> float:
-    """Average precision of ``scores`` ranking the True ``labels`` first (ties grouped,
-    as ``sklearn.metrics.average_precision_score``)."""
-    s = np.asarray(scores, np.float64).reshape(-1)
-    y = np.asarray(labels, bool).reshape(-1)
-    if s.shape != y.shape:
-        raise ValueError(f"scores {s.shape} and labels {y.shape} differ in size")
-    npos = int(y.sum())
-    if npos == 0:
+    """:func:`sim.metrics.average_precision` (ties grouped, as sklearn's), refusing
+    labels without a positive."""
+    from sim.metrics import average_precision as ap
+
+    if not np.asarray(labels, bool).any():
         raise ValueError("labels has no positive: average precision is undefined")
-    order = np.argsort(-s, kind="stable")
-    s, y = s[order], y[order]
-    tp = np.cumsum(y)
-    last = np.r_[np.flatnonzero(np.diff(s) != 0), len(s) - 1]  # end of each tie group
-    tp_t = tp[last].astype(np.float64)
-    prec = tp_t / (last + 1)
-    rec = tp_t / npos
-    drec = np.diff(np.r_[0.0, rec])
-    return float((drec * prec).sum())
+    return ap(scores, labels)
 
 
 def free_space_ap(grid: OccupancyGrid, gt_free: np.ndarray, mask: np.ndarray | None = None) -> float:

@@ -9,20 +9,25 @@ SUCCESS_ACTIONS = 3
 
 
 def average_precision(scores, labels) -> float:
-    """Average precision of ``scores`` ranking the positive ``labels`` first:
-    ``AP = (1 / P) * sum_k precision@k * [label_k]`` over the ranking by decreasing score
-    (ties in input order, a stable sort). NaN when there is no positive."""
-    s = np.asarray(scores, np.float64).ravel()
-    y = np.asarray(labels).astype(bool).ravel()
+    """Average precision of ``scores`` ranking the True ``labels`` first, with tied scores
+    grouped (as ``sklearn.metrics.average_precision_score``): ``sum_k (R_k - R_{k-1}) P_k``
+    over the distinct score thresholds. NaN when there is no positive."""
+    s = np.asarray(scores, np.float64).reshape(-1)
+    y = np.asarray(labels, bool).reshape(-1)
     if s.shape != y.shape:
-        raise ValueError(f"scores {s.shape} and labels {y.shape} differ")
+        raise ValueError(f"scores {s.shape} and labels {y.shape} differ in size")
     npos = int(y.sum())
     if npos == 0:
         return float("nan")
     order = np.argsort(-s, kind="stable")
-    hits = y[order]
-    prec = np.cumsum(hits) / np.arange(1, len(hits) + 1)
-    return float(prec[hits].sum() / npos)
+    s, y = s[order], y[order]
+    tp = np.cumsum(y)
+    last = np.r_[np.flatnonzero(np.diff(s) != 0), len(s) - 1]  # end of each tie group
+    tp_t = tp[last].astype(np.float64)
+    prec = tp_t / (last + 1)
+    rec = tp_t / npos
+    drec = np.diff(np.r_[0.0, rec])
+    return float((drec * prec).sum())
 
 
 def success(final_distance) -> np.ndarray:

@@ -14,3 +14,9 @@ def test_average_precision_known_values():
 
 def test_success_rule():
     assert success([0, 3, 4]).tolist() == [True, True, False]
+
+
+def test_average_precision_groups_ties():
+    # one tie group holding everything: AP is the positive rate, whatever the input order
+    assert average_precision([0.5] * 4, [1, 0, 0, 1]) == pytest.approx(0.5)
+    assert average_precision([0.5] * 4, [0, 0, 1, 1]) == pytest.approx(0.5)
