@@ -29,11 +29,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	@touch $(STAMP)
 
-# `compare run` (the comparison, issue 5) does not exist yet: until it lands, `make run`
-# generates and pictures three test buildings, which is what the suite can do today.
+# The comparison on the default setting (path-following rows that need no trained model;
+# learned rows join when checkpoints ship). --resume continues an interrupted run.
 run: setup
-	@echo "make run: 'compare run --setting 40-from-env' is not built yet; running 'compare scenes' instead"
-	$(BIN)/compare scenes --split test --count 3 --out runs/scenes
+	$(BIN)/compare run --setting 40-from-env --out runs/40-from-env --resume
 
 test: setup
 	$(BIN)/python -m pytest -q

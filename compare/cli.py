@@ -55,6 +55,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--texture-richness", type=float, default=None)
     s.add_argument("--texture-repetition", type=float, default=None)
 
+    r = sub.add_parser("run", help="every method on the same episodes, images and noise draws")
+    r.add_argument("--setting", required=True,
+                   help="5-from-path, 10-from-path, all-from-path or 40-from-env")
+    r.add_argument("--task", default="path-following", help="path-following (full-system: not yet)")
+    r.add_argument("--methods", default=None,
+                   help="comma-separated: initial, oracle, open-loop, classical, classical-oracle-loc, "
+                        "or pkg.module:factory (default: all)")
+    r.add_argument("--episodes", type=_positive("--episodes", 1, 100_000), default=50)
+    r.add_argument("--split", default="test", help="val, test or seeds:A-B (not overlapping train)")
+    r.add_argument("--p-fail", type=float, default=0.2)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", type=Path, default=None, help="default: runs/<setting>")
+    r.add_argument("--resume", action="store_true")
+
     e = sub.add_parser("episodes", help="generate (or read from the cache) an episode set")
     e.add_argument("--split", default="test")
     e.add_argument("--task", default="path-following")
@@ -185,6 +199,21 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    from .run import RunConfig, RunError, resolve_methods, run, table
+
+    try:
+        cfg = RunConfig(setting=args.setting, task=args.task, methods=tuple(resolve_methods(args.methods)),
+                        episodes=args.episodes, split=args.split, p_fail=args.p_fail, seed=args.seed)
+        out = args.out or Path("runs") / args.setting
+        summary = run(cfg, out, resume=args.resume, cache=Cache(args.cache_dir))
+    except RunError as e:
+        raise UsageError(str(e)) from None
+    print(table(summary))
+    print(f"wrote {out}/episodes.parquet, summary.json, config.json")
+    return 0
+
+
 def cmd_train(args) -> int:
     from learned.loops import LOCALIZATION_PRESETS, LOOPS, POLICY_PRESETS, PRESETS
 
@@ -217,7 +246,8 @@ def cmd_train(args) -> int:
     return 0
 
 
-COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "train": cmd_train, "bench": cmd_bench}
+COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "run": cmd_run, "train": cmd_train,
+            "bench": cmd_bench}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,74 @@
+"""`compare run`: files, paired noise, resume, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from compare.cli import main
+from compare.run import RunConfig, RunError, run
+
+
+def _cfg(**kw):
+    base = dict(setting="10-from-path", methods=("initial", "oracle", "open-loop"), episodes=3)
+    base.update(kw)
+    return RunConfig(**base)
+
+
+@pytest.mark.slow
+def test_run_writes_files_and_is_deterministic(tmp_path, world):
+    s1 = run(_cfg(), tmp_path / "a", progress=False)
+    s2 = run(_cfg(), tmp_path / "b", progress=False)
+    for name in ("episodes.parquet", "summary.json", "config.json"):
+        assert (tmp_path / "a" / name).exists()
+    assert _strip_wall(s1) == _strip_wall(s2)  # same seed, same numbers (wall time aside)
+    df = pd.read_parquet(tmp_path / "a" / "episodes.parquet")
+    assert len(df) == 9 and set(df["method"]) == {"initial", "oracle", "open-loop"}
+    ol = df[df["method"] == "open-loop"].sort_values("episode_id")
+    df2 = pd.read_parquet(tmp_path / "b" / "episodes.parquet")
+    ol2 = df2[df2["method"] == "open-loop"].sort_values("episode_id")
+    assert ol["final_distance"].tolist() == ol2["final_distance"].tolist()
+    assert ol["forward_failures"].tolist() == ol2["forward_failures"].tolist()
+    s = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert {"setting", "task", "split", "episodes", "config", "versions", "methods"} <= set(s)
+    assert s["methods"]["initial"]["success_rate"] == 0.0
+    assert s["methods"]["oracle"]["mean_distance"] <= s["methods"]["open-loop"]["mean_distance"]
+
+
+def _strip_wall(summary):
+    methods = summary["methods"].items()
+    return {m: {k: v for k, v in d.items() if not k.startswith("wall")} for m, d in methods}
+
+
+@pytest.mark.slow
+def test_resume_after_a_crash_equals_uninterrupted(tmp_path, world):
+    full = run(_cfg(), tmp_path / "full", progress=False)
+    part = tmp_path / "part"
+    run(_cfg(), part, progress=False)
+    lines = (part / "episodes.jsonl").read_text().splitlines()
+    (part / "episodes.jsonl").write_text("\n".join(lines[:4]) + "\n" + lines[4][:10])  # killed mid-write
+    (part / "summary.json").unlink()
+    with pytest.raises(RunError, match="--resume"):
+        run(_cfg(), part, progress=False)
+    resumed = run(_cfg(), part, resume=True, progress=False)
+    assert _strip_wall(resumed) == _strip_wall(full)
+    assert len((part / "episodes.jsonl").read_text().splitlines()) == 9  # nothing lost or doubled
+    with pytest.raises(RunError, match="another run"):
+        run(_cfg(episodes=2), part, resume=True, progress=False)
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["run", "--setting", "7-from-nowhere"], "7-from-nowhere"),
+    (["run", "--setting", "40-from-env", "--methods", "teleport"], "teleport"),
+    (["run", "--setting", "40-from-env", "--episodes", "0"], "--episodes"),
+    (["run", "--setting", "40-from-env", "--split", "train"], "train"),
+    (["run", "--setting", "40-from-env", "--p-fail", "2"], "--p-fail"),
+])
+def test_bad_run_input(argv, needle, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and needle in err
+    assert not out.exists()
