@@ -29,7 +29,7 @@ import numpy as np
 from classical.occupancy import MODES, cell_offset, planning_grid
 from classical.types import OccupancyGrid
 from sim.config import check_choice, check_range
-from sim.lattice import DIRS, LatticeConfig
+from sim.lattice import DIRS, LatticeConfig, swept_free
 from sim.types import FORWARD, LEFT, RIGHT, MapOutput, Plan
 
 PLANNERS = ("rrtconnect", "prmstar", "rrtstar")
@@ -108,24 +108,8 @@ class _LatticeOnGrid:
         rows = off + s * (self.iy0 + np.arange(self.ny)) - r0
         free = ~blocked
         self.node = free[np.ix_(rows, cols)]
-        fx = np.zeros((h, w + 1), np.int32)
-        fx[:, 1:] = np.cumsum(free, axis=1)
-        fy = np.zeros((h + 1, w), np.int32)
-        fy[1:, :] = np.cumsum(free, axis=0)
-        R, C = np.meshgrid(rows, cols, indexing="ij")
-        fwd = np.zeros((self.ny, self.nx, 4), bool)
-        for th, (dx, dy) in enumerate(DIRS):
-            c2, r2 = C + dx * s, R + dy * s
-            inside = (c2 >= 0) & (c2 < w) & (r2 >= 0) & (r2 < h)
-            c2c, r2c = np.clip(c2, 0, w - 1), np.clip(r2, 0, h - 1)
-            if dx:
-                a, b = np.minimum(C, c2c), np.maximum(C, c2c)
-                cnt = fx[R, b + 1] - fx[R, a]
-            else:
-                a, b = np.minimum(R, r2c), np.maximum(R, r2c)
-                cnt = fy[b + 1, C] - fy[a, C]
-            # leaving the grid is only allowed when outside counts as free (optimistic)
-            fwd[:, :, th] = self.node & (cnt == s + 1) & inside
+        # leaving the grid is never a valid forward (outside is unknown)
+        fwd = swept_free(free, rows, cols, s) & self.node[:, :, None]
         self.fwd = fwd
         self.outside_blocked = outside_blocked
 

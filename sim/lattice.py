@@ -133,6 +133,32 @@ def rasterize_obstacles(
     return obstacle.astype(bool), floor.astype(bool)
 
 
+def swept_free(free: np.ndarray, rows: np.ndarray, cols: np.ndarray, step: int) -> np.ndarray:
+    """(len(rows), len(cols), 4) bool: for lattice nodes at grid cells ``(rows[j],
+    cols[i])``, whether all ``step + 1`` cells of the forward segment in each orientation
+    are ``free`` and inside the grid (windowed counts via cumulative sums). Shared by the
+    simulator's lattice and any planner that converts paths to lattice moves."""
+    h, w = free.shape
+    fx = np.zeros((h, w + 1), np.int32)
+    fx[:, 1:] = np.cumsum(free, axis=1)
+    fy = np.zeros((h + 1, w), np.int32)
+    fy[1:, :] = np.cumsum(free, axis=0)
+    out = np.zeros((len(rows), len(cols), 4), bool)
+    R, C = np.meshgrid(rows, cols, indexing="ij")
+    for th, (dx, dy) in enumerate(DIRS):
+        c2, r2 = C + dx * step, R + dy * step
+        inside = (c2 >= 0) & (c2 < w) & (r2 >= 0) & (r2 < h)
+        c2c, r2c = np.clip(c2, 0, w - 1), np.clip(r2, 0, h - 1)
+        if dx:
+            a, b = np.minimum(C, c2c), np.maximum(C, c2c)
+            cnt = fx[R, b + 1] - fx[R, a]
+        else:
+            a, b = np.minimum(R, r2c), np.maximum(R, r2c)
+            cnt = fy[b + 1, C] - fy[a, C]
+        out[:, :, th] = inside & (cnt == step + 1)
+    return out
+
+
 def _disk(radius_cells: float) -> np.ndarray:
     r = int(np.floor(radius_cells))
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
@@ -174,24 +200,7 @@ class Lattice:
         rows = off + s * np.arange(ny)
         cols = off + s * np.arange(nx)
         node = free[np.ix_(rows, cols)]
-        # All s + 1 cells of a segment free: windowed count via cumulative sums.
-        fx = np.zeros((h, w + 1), np.int32)
-        fx[:, 1:] = np.cumsum(free, axis=1)
-        fy = np.zeros((h + 1, w), np.int32)
-        fy[1:, :] = np.cumsum(free, axis=0)
-        fwd = np.zeros((ny, nx, 4), bool)
-        R, C = np.meshgrid(rows, cols, indexing="ij")
-        for th, (dx, dy) in enumerate(DIRS):
-            c2, r2 = C + dx * s, R + dy * s
-            inside = (c2 >= 0) & (c2 < w) & (r2 >= 0) & (r2 < h)
-            c2c, r2c = np.clip(c2, 0, w - 1), np.clip(r2, 0, h - 1)
-            if dx:
-                a, b = np.minimum(C, c2c), np.maximum(C, c2c)
-                cnt = fx[R, b + 1] - fx[R, a]
-            else:
-                a, b = np.minimum(R, r2c), np.maximum(R, r2c)
-                cnt = fy[b + 1, C] - fy[a, C]
-            fwd[:, :, th] = inside & node & (cnt == s + 1)
+        fwd = swept_free(free, rows, cols, s) & node[:, :, None]
         # Largest strongly connected set of nodes (moves are reversible, so weak == strong).
         lat = cls(building.building_id, cfg, obstacle, free, node, fwd, off)
         ncomp, labels = connected_components(lat._graph(), directed=True, connection="strong")
@@ -400,5 +409,5 @@ def forward_fail_draws(noise_seed: int, steps: int) -> np.ndarray:
 
 __all__ = [
     "DIRS", "LATTICE_VERSION", "Lattice", "LatticeConfig", "UNREACHABLE",
-    "forward_fail_draws", "rasterize_obstacles",
+    "forward_fail_draws", "rasterize_obstacles", "swept_free",
 ]
