@@ -57,15 +57,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="every method on the same episodes, images and noise draws")
     r.add_argument("--setting", required=True,
-                   help="5-from-path, 10-from-path, all-from-path or 40-from-env")
-    r.add_argument("--task", default="path-following", help="path-following (full-system: not yet)")
+                   help="5-from-path, 10-from-path, all-from-path, 40-from-env (or N-from-env)")
+    r.add_argument("--task", default=None,
+                   help="path-following, full-system, long or all (default: path-following, plus "
+                        "full-system for env settings)")
     r.add_argument("--methods", default=None,
-                   help="comma-separated: initial, oracle, open-loop, classical, classical-oracle-loc, "
-                        "or pkg.module:factory (default: all)")
+                   help="comma-separated names (see README) or pkg.module:factory (default: every "
+                        "method of the task whose checkpoints exist)")
     r.add_argument("--episodes", type=_positive("--episodes", 1, 100_000), default=50)
     r.add_argument("--split", default="test", help="val, test or seeds:A-B (not overlapping train)")
     r.add_argument("--p-fail", type=float, default=0.2)
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--workers", type=_positive("--workers", 1, 64), default=1,
+                   help="processes (episodes are sharded; the results do not depend on it)")
+    r.add_argument("--checkpoints", type=Path, default=None,
+                   help="checkpoint directory (default: $NAVCOMPARE_CHECKPOINTS or checkpoints/)")
     r.add_argument("--out", type=Path, default=None, help="default: runs/<setting>")
     r.add_argument("--resume", action="store_true")
 
@@ -200,17 +206,37 @@ def cmd_bench(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .run import RunConfig, RunError, resolve_methods, run, table
+    from .run import RunConfig, RunError, default_tasks, resolve_methods, run, split_methods, table
 
+    out = args.out or Path("runs") / args.setting
     try:
-        cfg = RunConfig(setting=args.setting, task=args.task, methods=tuple(resolve_methods(args.methods)),
-                        episodes=args.episodes, split=args.split, p_fail=args.p_fail, seed=args.seed)
-        out = args.out or Path("runs") / args.setting
-        summary = run(cfg, out, resume=args.resume, cache=Cache(args.cache_dir))
+        tasks = default_tasks(args.setting, args.task)
+        cfgs = []
+        ck = None if args.checkpoints is None else str(args.checkpoints)
+        for task in tasks:  # validate every task's config before anything is printed or run
+            RunConfig(setting=args.setting, task=task, methods=("initial",), episodes=args.episodes,
+                      split=args.split, p_fail=args.p_fail, seed=args.seed, checkpoints=ck)
+        specs = split_methods(args.methods, tasks)
+        tasks = tuple(specs)
+        for task in tasks:
+            methods = resolve_methods(specs[task], task, args.setting, args.checkpoints,
+                                      warn=lambda m: print(m, file=sys.stderr))
+            if not methods:
+                raise RunError(f"{task}: no method can run (every one needs a missing checkpoint)")
+            cfgs.append(RunConfig(setting=args.setting, task=task, methods=tuple(methods),
+                                  episodes=args.episodes, split=args.split, p_fail=args.p_fail,
+                                  seed=args.seed, checkpoints=ck))
+        dirs = [out if len(cfgs) == 1 else out / c.task for c in cfgs]
+        if out.exists() and any(out.iterdir()) and not args.resume:
+            raise RunError(f"--out {out} already holds files; pass --resume to continue that run "
+                           f"or choose an empty directory")
+        summaries = [run(c, d, resume=args.resume, cache=Cache(args.cache_dir), workers=args.workers)
+                     for c, d in zip(cfgs, dirs, strict=True)]
     except RunError as e:
         raise UsageError(str(e)) from None
-    print(table(summary))
-    print(f"wrote {out}/episodes.parquet, summary.json, config.json")
+    for s, d in zip(summaries, dirs, strict=True):
+        print(table(s))
+        print(f"wrote {d}/episodes.parquet, summary.json, config.json")
     return 0
 
 

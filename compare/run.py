@@ -1,23 +1,29 @@
 """``compare run``: every method on the same episodes, registered images and noise draws.
 
-Path-following rows so far: ``initial``, ``oracle`` (the expert acting from the true
-state: the upper bound under this noise), ``open-loop``, ``classical``
-(relocalize-and-replan) and ``classical-oracle-loc``; researchers add their own with
-``--methods mypkg.mod:make_executor`` (a factory returning a :class:`sim.types.Executor`).
-Learned rows join when trained checkpoints exist (issue 6).
+Tasks: ``path-following`` and ``long`` (the optimal plan is given; rows ``initial``,
+``oracle``, ``open-loop``, ``learned-action``, ``gru``, ``nearest-neighbor``, ``ours``,
+``classical``, ``classical-oracle-loc``) and ``full-system`` (the plan comes from a
+planning stack given the registered images: ``PLANNER+EXECUTOR`` with planners
+``learned``, ``classical``, ``classical-rgbd``, ``gt-map`` and executors ``open-loop``,
+``ours``, ``classical``, plus ``learned+open-loop-no-noise``); see
+:mod:`compare.methods`. Researchers add an executor with ``--methods
+mypkg.mod:make_executor`` (a zero-argument factory returning a
+:class:`sim.types.Executor`; it follows the given plan, or in full system the
+``gt-map`` plan).
 
-Results are appended to ``DIR/episodes.jsonl`` as each episode finishes (a crash loses
-only the episode in flight); ``--resume`` skips the (method, episode) pairs already there.
-At the end ``episodes.parquet``, ``summary.json`` and ``config.json`` are written
-atomically.
+Episodes are sharded over ``workers`` processes (one episode, all its methods, per
+task); rows are appended to ``DIR/episodes.jsonl`` as each episode finishes (a crash
+loses only the episodes in flight) and ``--resume`` skips the (method, episode) pairs
+already there. At the end ``episodes.parquet``, ``summary.json`` and ``config.json`` are
+written atomically; results do not depend on the number of workers.
 """
 
 from __future__ import annotations
 
 import importlib
 import json
+import re
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,85 +33,117 @@ from tqdm import tqdm
 
 from sim.cache import Cache, atomic_write_bytes
 from sim.config import json_safe, to_dict
-from sim.env import NavEnv
-from sim.episodes import PATH_SETTINGS, episode_set
-from sim.executors import OpenLoopExecutor
+from sim.env import NavEnv, PerturbObservation
+from sim.episodes import PATH_SETTINGS, env_reference_states, episode_set
 from sim.metrics import SUCCESS_ACTIONS
 from sim.splits import resolve_buildings
-from sim.types import FORWARD, STAY
+from sim.types import STAY
 from sim.world import WorldConfig, episode_plan, load_world, registered_images
 
+from . import methods as M
 from .metrics import paired_difference, summarize
 from .provenance import provenance
 
 SETTINGS: tuple[str, ...] = (*PATH_SETTINGS, "40-from-env")
-RUN_VERSION = "1"
+"""The paper's memory settings; ``N-from-env`` for any N in 1..400 is accepted too."""
+RUN_TASKS: tuple[str, ...] = ("path-following", "full-system", "long")
+RUN_VERSION = "2"
+ENV_SETTING = re.compile(r"^(\d+)-from-env$")
+EXTRA_METHODS = ("ours-perturbed",)
+"""Opt-in rows: ``ours-perturbed`` runs ours on perturbed observations (colour changes,
+small affine warps; the signature images stay fixed)."""
+CLASSICAL_RES = 224
 
 
 class RunError(ValueError):
     """Bad input to ``compare run`` (one line, names the value and what is allowed)."""
 
 
-class ExpertExecutor:
-    """The oracle row: the expert's optimal action from the TRUE state (needs
-    ``observation["state"]``; the environment exposes it for this method only)."""
-
-    needs_state = True
-
-    def __init__(self, lattice) -> None:
-        self.lattice = lattice
-
-    def reset(self, plan, images, *, seed=None) -> None:
-        goal = plan.states[-1] if plan.states else None
-        self.dist = None if goal is None else self.lattice.distances(goal[:2])
-        self.opt = None if self.dist is None else self.lattice.optimal_actions(self.dist)
-
-    def act(self, observation) -> int:
-        if self.opt is None:
-            return STAY
-        i = int(self.lattice.index(tuple(int(v) for v in observation["state"])))
-        if self.dist[i] == 0:
-            return STAY
-        return next(a for a in (FORWARD, 1, 2, STAY) if self.opt[i, a])
+def env_images(setting: str) -> int | None:
+    """N of an ``N-from-env`` setting, else None."""
+    m = ENV_SETTING.match(setting)
+    return int(m.group(1)) if m else None
 
 
-def _classical(variant: str):
-    def make(world, cache):
-        from classical.pipeline import ClassicalPathFollower
-
-        return ClassicalPathFollower(variant=variant, cache=cache)
-
-    return make
-
-
-#: The named methods (no import-time registry): name -> factory(world, cache) -> Executor.
-METHODS: dict[str, Callable[..., Any] | None] = {
-    "initial": None,  # no action at all: the start distance
-    "oracle": lambda world, cache: ExpertExecutor(world.lattice),
-    "open-loop": lambda world, cache: OpenLoopExecutor(),
-    "classical": _classical("relocalize-replan"),
-    "classical-oracle-loc": _classical("oracle-loc"),
-}
-NEEDS_STATE = {"oracle", "classical-oracle-loc"}
+def check_setting(setting: str, task: str) -> None:
+    n = env_images(setting)
+    if setting not in SETTINGS and not (n is not None and 1 <= n <= 400):
+        raise RunError(f"unknown setting {setting!r}; choose one of {', '.join(SETTINGS)} "
+                       f"(or N-from-env with N in 1..400)")
+    if task == "full-system" and n is None:
+        raise RunError(f"--task full-system plans from environment images; setting {setting!r} is a "
+                       f"path setting (use N-from-env, e.g. 40-from-env)")
+    if task == "long" and setting in ("5-from-path", "10-from-path"):
+        raise RunError(f"--task long has no {setting!r} references; use all-from-path or N-from-env")
 
 
-def resolve_methods(spec: str | None) -> list[str]:
-    """Method names from ``--methods`` (comma-separated names or ``pkg.mod:factory``)."""
+def default_tasks(setting: str, task: str | None) -> tuple[str, ...]:
+    """``--task`` -> the tasks to run: default path following, plus full system for env
+    settings; ``all`` = every task that applies to the setting."""
+    env = env_images(setting) is not None
+    if task is None:
+        return ("path-following", "full-system") if env else ("path-following",)
+    if task == "all":
+        return ("path-following", "full-system", "long") if env else ("path-following", "long")
+    if task not in RUN_TASKS:
+        raise RunError(f"unknown task {task!r}; choose one of {', '.join(RUN_TASKS)} or all")
+    return (task,)
+
+
+def resolve_methods(spec: str | None, task: str = "path-following", setting: str = "40-from-env",
+                    checkpoints: Path | None = None, *, warn=print) -> list[str]:
+    """Method names from ``--methods`` (comma-separated names or ``pkg.mod:factory``).
+    Default: every named method of the task whose checkpoints exist (the others are named
+    in one ``warn`` line); a method asked for by name whose checkpoint is missing is an
+    error."""
+    named = M.methods_for(task)
+    allowed = (*named, *EXTRA_METHODS) if task != "full-system" else named
     if not spec:
-        return list(METHODS)
+        missing = M.missing_checkpoints(named, task, setting, checkpoints)
+        if missing:
+            stems = sorted({str(p) for p in missing.values()})
+            warn(f"{task}: skipping {', '.join(missing)} (no checkpoint {', '.join(stems)}; "
+                 f"run `make checkpoints`)")
+        return [m for m in named if m not in missing]
     out = []
     for m in (s.strip() for s in spec.split(",")):
         if not m:
             continue
-        if m not in METHODS and ":" not in m:
-            raise RunError(f"unknown method {m!r}; choose from {', '.join(METHODS)} "
+        if m not in allowed and ":" not in m:
+            raise RunError(f"unknown method {m!r} for {task}; choose from {', '.join(allowed)} "
                            f"or give a factory as pkg.module:function")
         if ":" in m:
             _load_factory(m)
         out.append(m)
     if not out:
         raise RunError("--methods is empty")
+    missing = M.missing_checkpoints([m if m != "ours-perturbed" else "ours" for m in out], task, setting,
+                                    checkpoints)
+    if missing:
+        m, stem = next(iter(missing.items()))
+        raise RunError(f"method {m!r} needs checkpoint {stem} (.pt and .json), which is missing; "
+                       f"run `make checkpoints` or set NAVCOMPARE_CHECKPOINTS")
     return out
+
+
+def split_methods(spec: str | None, tasks: tuple[str, ...]) -> dict[str, str | None]:
+    """``--methods`` over several tasks: each name goes to the task it belongs to
+    (full-system names to full-system, the others to the plan-given tasks); tasks left
+    without a name are dropped. ``None`` (all methods) for every task."""
+    if spec is None or len(tasks) == 1:
+        return {t: spec for t in tasks}
+    names = [m.strip() for m in spec.split(",") if m.strip()]
+    out: dict[str, list[str]] = {t: [] for t in tasks}
+    for m in names:
+        full = m in M.FULL_METHODS
+        if not full and m not in M.PATH_METHODS and m not in EXTRA_METHODS and ":" not in m:
+            allowed = ", ".join((*M.PATH_METHODS, *EXTRA_METHODS, *M.FULL_METHODS))
+            raise RunError(f"unknown method {m!r}; choose from {allowed} or give a factory as "
+                           f"pkg.module:function")
+        for t in tasks:
+            if (t == "full-system") == full:
+                out[t].append(m)
+    return {t: ",".join(v) for t, v in out.items() if v}
 
 
 def _load_factory(spec: str):
@@ -118,26 +156,29 @@ def _load_factory(spec: str):
 
 @dataclass(frozen=True)
 class RunConfig:
-    """One ``compare run``."""
+    """One ``compare run`` of one task."""
 
     setting: str = "40-from-env"
     task: str = "path-following"
-    methods: tuple[str, ...] = tuple(METHODS)
+    methods: tuple[str, ...] = ("initial", "oracle", "open-loop", "classical", "classical-oracle-loc")
     episodes: int = 50
     split: str = "test"
     p_fail: float = 0.2
     seed: int = 0
     world: WorldConfig = field(default_factory=WorldConfig)
+    checkpoints: str | None = None
+    """Checkpoint directory (None: ``$NAVCOMPARE_CHECKPOINTS`` or ``checkpoints/``)."""
 
     def __post_init__(self) -> None:
-        if self.setting not in SETTINGS:
-            raise RunError(f"unknown setting {self.setting!r}; choose one of {', '.join(SETTINGS)}")
-        if self.task != "path-following":
-            raise RunError(f"task {self.task!r} is not available yet; choose path-following")
+        if self.task not in RUN_TASKS:
+            raise RunError(f"unknown task {self.task!r}; choose one of {', '.join(RUN_TASKS)}")
+        check_setting(self.setting, self.task)
         if not 1 <= self.episodes <= 100_000:
             raise RunError(f"--episodes {self.episodes} is out of range [1, 100000]")
         if not 0.0 <= self.p_fail <= 1.0:
             raise RunError(f"--p-fail {self.p_fail} is out of range [0, 1]")
+        if not self.methods:
+            raise RunError("no method to run")
         resolve_buildings(self.split, 1, for_eval=True)
 
 
@@ -147,11 +188,166 @@ def _config_doc(cfg: RunConfig) -> dict:
     return d
 
 
+def _checkpoint_cards(cfg: RunConfig) -> dict:
+    """Name, iterations and SHA-256 of every checkpoint the run loads (provenance)."""
+    from learned.checkpoint import read_card
+
+    out = {}
+    ck = None if cfg.checkpoints is None else Path(cfg.checkpoints)
+    for m in cfg.methods:
+        for stem in M.checkpoints_needed(m if m != "ours-perturbed" else "ours", cfg.task, cfg.setting, ck):
+            c = read_card(stem)
+            out[stem.name] = {"path": str(stem), "iterations": c.get("iterations"),
+                              "sha256": c.get("weights", {}).get("sha256"), "metrics": c.get("metrics")}
+    return out
+
+
+# ----------------------------------------------------------------------------- one episode
+class _Worker:
+    """Per-process state: the loaded world (one building at a time) and the cache."""
+
+    def __init__(self, cfg: RunConfig, cache_root: str | None, torch_threads: int | None = None) -> None:
+        self.cfg = cfg
+        self.cache = Cache(cache_root)
+        self.world = None
+        self.ckpt = None if cfg.checkpoints is None else Path(cfg.checkpoints)
+        if torch_threads:
+            import torch
+
+            torch.set_num_threads(int(torch_threads))
+        self.res = sorted({64, CLASSICAL_RES} | M.model_resolutions(
+            [m if m != "ours-perturbed" else "ours" for m in cfg.methods], cfg.task, cfg.setting, self.ckpt))
+
+    def load(self, seed: int, render_threads: int = 0):
+        if self.world is None or self.world.building.seed != seed:
+            self.world = None
+            self.world = load_world(seed, self.cfg.world, cache=self.cache, render_threads=render_threads)
+        return self.world
+
+    def references(self, world, e):
+        s = self.cfg.setting
+        if s in e.references:
+            return e.references[s]
+        if s == "all-from-path":
+            return e.plan_states
+        n = env_images(s)
+        area = 12.0 if e.task == "long" else 8.0
+        return env_reference_states(world.lattice, e, n, area_m=area)
+
+    def episode(self, e, methods) -> list[dict]:
+        cfg = self.cfg
+        world = self.load(e.building_seed)
+        ctx = M.Context(world, self.cache, cfg.setting, self.ckpt)
+        depth = cfg.task == "full-system" and any(m.startswith("classical-rgbd+") for m in methods)
+        images = registered_images(world, self.references(world, e), self.res, depth=depth)
+        rows = []
+        if cfg.task == "full-system":
+            plans: dict[str, Any] = {}
+            for m in methods:
+                p, ex, noisy = M.split_full(m) if m in M.FULL_METHODS else ("gt-map", None, True)
+                if p not in plans:
+                    t0 = time.perf_counter()
+                    try:
+                        plans[p] = (M.PLANNERS[p](ctx, e, images), time.perf_counter() - t0)
+                    except Exception as err:  # a planning stack's failure is data
+                        from sim.types import Plan
+
+                        plans[p] = (Plan.failure(f"{type(err).__name__}: {err}"), time.perf_counter() - t0)
+                plan, plan_s = plans[p]
+                factory = M.EXECUTORS[ex] if ex is not None else _load_factory(m)
+                row = self._run_one(m, factory, ctx, e, plan, images, p_fail=cfg.p_fail if noisy else 0.0,
+                                    user=ex is None)
+                row.update(planner=p, executor=ex or m, plan_ok=bool(plan.ok), plan_reason=plan.reason,
+                           plan_length=len(plan.actions), plan_s=plan_s,
+                           plan_info=json.dumps(json_safe(plan.info)))
+                rows.append(row)
+            return rows
+        plan = episode_plan(world, e)
+        for m in methods:
+            if m == "ours-perturbed":
+                factory = M.PATH_METHODS["ours"]
+            else:
+                factory = M.PATH_METHODS[m] if m in M.PATH_METHODS else _load_factory(m)
+            rows.append(self._run_one(m, factory, ctx, e, plan, images, p_fail=cfg.p_fail,
+                                      user=m not in M.PATH_METHODS and m not in EXTRA_METHODS,
+                                      perturb=m == "ours-perturbed"))
+        return rows
+
+    def _run_one(self, method, factory, ctx, e, plan, images, *, p_fail: float, user: bool,
+                 perturb: bool = False) -> dict:
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        row: dict[str, Any] = {"method": method, "episode_id": e.episode_id, "building_seed": e.building_seed,
+                               "start_distance": e.start_distance, "setting": cfg.setting, "task": cfg.task}
+        if factory is None:  # initial
+            row.update(final_distance=e.start_distance, actions_taken=0, collisions=0, forward_failures=0,
+                       wall_s=0.0, status="ok", reason=None, trajectory=None)
+            return row
+        world = ctx.world
+        needs_state = method in M.NEEDS_STATE or getattr(factory, "needs_state", False)
+        env = NavEnv([e], resolutions=tuple(self.res), p_fail=p_fail, world_loader=lambda s: world,
+                     expose_state=needs_state)
+        if perturb:
+            env = PerturbObservation(env, seed=e.noise_seed)
+        traj: dict[str, Any] = {"states": [list(e.start)], "actions": [], "forward_failed": [],
+                                "collided": [], "distance": [], "plan_states": [list(s) for s in plan.states],
+                                "plan_ok": bool(plan.ok), "eta": None}
+        info: dict[str, Any] = {"distance": e.start_distance}
+        try:
+            ex = factory() if user else factory(ctx)
+            obs, info = env.reset(options={"episode": 0})
+            traj["distance"].append(int(info["distance"]))
+            ex.reset(plan, images, seed=cfg.seed)
+            taken = fails = 0
+            for _ in range(e.steps):
+                a = int(ex.act(obs))
+                obs, _, _, _, info = env.step(a)
+                taken += int(a != STAY)
+                fails += int(info["forward_failed"])
+                traj["actions"].append(a)
+                traj["forward_failed"].append(bool(info["forward_failed"]))
+                traj["collided"].append(bool(info["collision"]))
+                traj["states"].append([int(v) for v in info["state"]])
+                traj["distance"].append(int(info["distance"]))
+            tr = getattr(ex, "trace", None)
+            if isinstance(tr, list) and tr and isinstance(tr[0], dict) and "eta" in tr[0]:
+                traj["eta"] = [float(t["eta"]) for t in tr]
+            row.update(final_distance=int(info["distance"]), actions_taken=taken,
+                       collisions=env.unwrapped.collisions, forward_failures=fails, status="ok", reason=None)
+        except Exception as err:  # a method's failure on a hard scene is data, never a crash
+            row.update(final_distance=int(info["distance"]), actions_taken=0, collisions=0,
+                       forward_failures=0, status="error", reason=f"{type(err).__name__}: {err}")
+            ex = locals().get("ex")
+        diag = getattr(ex, "diagnostics", None) if ex is not None else None
+        if isinstance(diag, dict):
+            row["diagnostics"] = json.dumps(json_safe(diag))
+        row["trajectory"] = json.dumps(traj)
+        row["wall_s"] = time.perf_counter() - t0
+        return row
+
+
+_WORKER: _Worker | None = None
+
+
+def _init_worker(cfg: RunConfig, cache_root: str | None) -> None:
+    global _WORKER
+    _WORKER = _Worker(cfg, cache_root, torch_threads=1)
+
+
+def _work(args) -> list[dict]:
+    e, methods = args
+    assert _WORKER is not None
+    return _WORKER.episode(e, methods)
+
+
+# ----------------------------------------------------------------------------- the run
 def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None = None,
-        progress: bool = True) -> dict:
-    """Run ``cfg`` into ``out``; returns the summary."""
+        progress: bool = True, workers: int = 1) -> dict:
+    """Run ``cfg`` into ``out`` with ``workers`` processes; returns the summary."""
     out = Path(out)
     cache = cache or Cache()
+    if not 1 <= int(workers) <= 64:
+        raise RunError(f"--workers {workers} is out of range [1, 64]")
     rows_path = out / "episodes.jsonl"
     conf_path = out / "config.json"
     doc = _config_doc(cfg)
@@ -162,14 +358,18 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
         if not conf_path.exists() or json.loads(conf_path.read_text())["config"] != json_safe(doc):
             raise RunError(f"--out {out} holds another run (its config.json differs); choose another "
                            f"directory")
+    try:
+        cards = _checkpoint_cards(cfg)
+    except Exception as e:  # a corrupt card
+        raise RunError(str(e).splitlines()[0]) from None
     out.mkdir(parents=True, exist_ok=True)
-    prov = provenance()
-    atomic_write_bytes(conf_path, (json.dumps({"config": json_safe(doc), **prov}, indent=2) + "\n").encode())
+    prov = {**provenance(), "checkpoints": cards}
+    atomic_write_bytes(conf_path, (json.dumps({"config": json_safe(doc), **json_safe(prov)}, indent=2)
+                                   + "\n").encode())
     done: set[tuple[str, str]] = set()
     if rows_path.exists():
-        lines = rows_path.read_text().splitlines()
         good = []
-        for line in lines:
+        for line in rows_path.read_text().splitlines():
             try:
                 r = json.loads(line)
                 good.append(line)
@@ -179,62 +379,36 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
         rows_path.write_text("".join(x + "\n" for x in good))
     es = episode_set(cfg.split, cfg.task, cfg.episodes, world_config=cfg.world, cache=cache,
                      progress=progress).episodes
-    factories = {m: (METHODS[m] if m in METHODS else _load_factory(m)) for m in cfg.methods}
-    todo = [(e, m) for e in es for m in cfg.methods if (m, e.episode_id) not in done]
-    bar = tqdm(total=len(todo), desc=f"run {cfg.setting}", unit="ep", disable=not progress)
-    worlds: dict[int, Any] = {}
+    todo = [(e, [m for m in cfg.methods if (m, e.episode_id) not in done]) for e in es]
+    todo = [(e, ms) for e, ms in todo if ms]
+    bar = tqdm(total=sum(len(ms) for _, ms in todo), desc=f"run {cfg.task} {cfg.setting}", unit="ep",
+               disable=not progress)
     with open(rows_path, "a") as f:
-        for e in es:
-            pending = [m for m in cfg.methods if (m, e.episode_id) not in done]
-            if not pending:
-                continue
-            if e.building_seed not in worlds:
-                worlds.clear()
-                worlds[e.building_seed] = load_world(e.building_seed, cfg.world, cache=cache)
-            world = worlds[e.building_seed]
-            images = registered_images(world, e.reference_states(cfg.setting), (64, 224))
-            plan = episode_plan(world, e)
-            for m in pending:
-                row = _run_one(m, factories[m], world, e, plan, images, cfg, cache)
+        def write(rows):
+            for row in rows:
                 f.write(json.dumps(json_safe(row)) + "\n")
-                f.flush()
-                bar.update(1)
+            f.flush()
+            bar.update(len(rows))
+
+        if workers == 1 or len(todo) <= 1:
+            w = _Worker(cfg, str(cache.root))
+            for item in todo:
+                write(w.episode(*item))
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(int(workers), initializer=_init_worker, initargs=(cfg, str(cache.root))) as pool:
+                for rows in pool.imap_unordered(_work, todo, chunksize=1):
+                    write(rows)
     bar.close()
     rows = [json.loads(x) for x in rows_path.read_text().splitlines()]
     return _finish(rows, cfg, out, prov)
 
 
-def _run_one(method, factory, world, e, plan, images, cfg: RunConfig, cache) -> dict:
-    t0 = time.perf_counter()
-    row: dict[str, Any] = {"method": method, "episode_id": e.episode_id, "building_seed": e.building_seed,
-                           "start_distance": e.start_distance, "setting": cfg.setting}
-    if factory is None:  # initial
-        row.update(final_distance=e.start_distance, actions_taken=0, collisions=0, forward_failures=0,
-                   wall_s=0.0, status="ok", reason=None)
-        return row
-    env = NavEnv([e], resolutions=(64, 224), p_fail=cfg.p_fail, world_loader=lambda s: world,
-                 expose_state=method in NEEDS_STATE or getattr(factory, "needs_state", False))
-    ex = factory(world, cache) if method in METHODS else factory()
-    try:
-        obs, info = env.reset(options={"episode": 0})
-        ex.reset(plan, images, seed=cfg.seed)
-        taken = fails = 0
-        for _ in range(e.steps):
-            a = int(ex.act(obs))
-            obs, _, _, trunc, info = env.step(a)
-            taken += int(a != STAY)
-            fails += int(info["forward_failed"])
-        row.update(final_distance=info["distance"], actions_taken=taken, collisions=env.collisions,
-                   forward_failures=fails, status="ok", reason=None)
-    except Exception as err:  # a method's failure on a hard scene is data, never a crash
-        row.update(final_distance=info["distance"] if "info" in locals() else e.start_distance,
-                   actions_taken=0, collisions=0, forward_failures=0, status="error",
-                   reason=f"{type(err).__name__}: {err}")
-    diag = getattr(ex, "diagnostics", None)
-    if isinstance(diag, dict):
-        row["diagnostics"] = json.dumps(json_safe(diag))
-    row["wall_s"] = time.perf_counter() - t0
-    return row
+REFERENCE = {"path-following": ("open-loop",), "long": ("open-loop",),
+             "full-system": ("learned+open-loop", "gt-map+open-loop")}
+"""The method each row's paired difference is taken against (the first present)."""
 
 
 def _finish(rows: list[dict], cfg: RunConfig, out: Path, prov: dict) -> dict:
@@ -252,15 +426,17 @@ def _finish(rows: list[dict], cfg: RunConfig, out: Path, prov: dict) -> dict:
             methods[m] = summarize(d["final_distance"], d["start_distance"], d["actions_taken"],
                                    d["collisions"], d["wall_s"], seed=cfg.seed)
             methods[m]["errors"] = int((d["status"] != "ok").sum())
-    ref = "open-loop" if "open-loop" in methods else None
+            if "plan_ok" in d and d["plan_ok"].notna().all():
+                methods[m]["plan_failures"] = int((~d["plan_ok"].astype(bool)).sum())
+    ref = next((r for r in REFERENCE[cfg.task] if r in methods), None)
     if ref:
         a = df[df["method"] == ref].set_index("episode_id")["success"]
         for m in methods:
             if m != ref:
                 b = df[df["method"] == m].set_index("episode_id")["success"].reindex(a.index)
                 if b.notna().all():
-                    methods[m]["vs_open_loop"] = paired_difference(b.astype(float), a.astype(float),
-                                                                   seed=cfg.seed)
+                    methods[m]["vs_reference"] = {"reference": ref, **paired_difference(
+                        b.astype(float), a.astype(float), seed=cfg.seed)}
     summary = {"setting": cfg.setting, "task": cfg.task, "split": cfg.split,
                "episodes": int(df["episode_id"].nunique()), "config": json_safe(_config_doc(cfg)),
                "versions": prov["versions"], "git_commit": prov["git_commit"], "methods": methods}
@@ -271,10 +447,10 @@ def _finish(rows: list[dict], cfg: RunConfig, out: Path, prov: dict) -> dict:
 def table(summary: dict) -> str:
     """The terminal table of a summary."""
     lines = [f"{summary['task']} / {summary['setting']} / {summary['split']}: {summary['episodes']} episodes",
-             f"{'method':<22} {'mean':>6} {'p75':>5} {'success':>8} {'95% CI':>15} {'SPL':>6} {'coll':>5}"]
+             f"{'method':<28} {'mean':>6} {'p75':>5} {'success':>8} {'95% CI':>15} {'SPL':>6} {'coll':>5}"]
     for m, s in summary["methods"].items():
         lo, hi = s["success_ci95"]
-        lines.append(f"{m:<22} {s['mean_distance']:6.2f} {s['p75_distance']:5.1f} "
+        lines.append(f"{m:<28} {s['mean_distance']:6.2f} {s['p75_distance']:5.1f} "
                      f"{100 * s['success_rate']:7.1f}% [{100 * lo:5.1f}, {100 * hi:5.1f}] "
                      f"{s['spl']:6.3f} {s['collisions']:5.2f}")
     return "\n".join(lines)

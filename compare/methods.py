@@ -1,0 +1,248 @@
+"""The named methods of ``compare run``: an explicit table, no import-time registry.
+
+Path following (the plan is given): a method is an executor factory
+``factory(ctx) -> sim.types.Executor``. Full system: ``PLANNER+EXECUTOR``, where a
+planner turns the registered images, the start and the goal into a
+:class:`sim.types.Plan` (its failure is data) and an executor follows it.
+
+Learned methods load the shipped checkpoints (:mod:`learned.pretrained`); a missing
+checkpoint is reported by :func:`missing_checkpoints` before anything runs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.executors import OpenLoopExecutor
+from sim.types import FORWARD, STAY, Plan
+
+
+@dataclass
+class Context:
+    """What a factory gets: the episode's world, the cache, the memory setting and the
+    checkpoint directory."""
+
+    world: Any
+    cache: Any
+    setting: str
+    checkpoints: Path | None = None
+
+
+class ExpertExecutor:
+    """The oracle row: the expert's optimal action from the TRUE state (needs
+    ``observation["state"]``; the environment exposes it for this method only)."""
+
+    needs_state = True
+
+    def __init__(self, lattice) -> None:
+        self.lattice = lattice
+
+    def reset(self, plan, images, *, seed=None) -> None:
+        goal = plan.states[-1] if plan.states else None
+        self.dist = None if goal is None else self.lattice.distances(goal[:2])
+        self.opt = None if self.dist is None else self.lattice.optimal_actions(self.dist)
+
+    def act(self, observation) -> int:
+        if self.opt is None:
+            return STAY
+        i = int(self.lattice.index(tuple(int(v) for v in observation["state"])))
+        if self.dist[i] == 0:
+            return STAY
+        return next(a for a in (FORWARD, 1, 2, STAY) if self.opt[i, a])
+
+
+# ----------------------------------------------------------------------------- learned models
+_MODELS: dict[tuple[str, float], tuple[Any, dict]] = {}
+
+
+def load_cached(stem: Path, name: str | None = None):
+    """``learned.pretrained.load_model`` once per process and file version."""
+    from learned.checkpoint import checkpoint_paths
+    from learned.pretrained import load_model
+
+    w, c, _ = checkpoint_paths(stem)
+    key = (str(stem), c.stat().st_mtime if c.exists() else -1.0)
+    if key not in _MODELS:
+        _MODELS[key] = load_model(stem, name=name)
+    return _MODELS[key]
+
+
+POLICY_OF = {"ours": "ours", "learned-action": "learned-action", "gru": "gru",
+             "nearest-neighbor": "nearest-neighbor"}
+"""Method name -> policy kind (checkpoint ``policy-KIND``)."""
+
+
+def policy_stem(kind: str, setting: str, checkpoints: Path | None) -> Path:
+    from learned.pretrained import policy_checkpoint
+
+    return policy_checkpoint(kind, setting, checkpoints)
+
+
+def learned_executor(kind: str):
+    def make(ctx: Context):
+        from learned.policy import LearnedExecutor
+
+        model, _ = load_cached(policy_stem(kind, ctx.setting, ctx.checkpoints), f"policy-{kind}")
+        return LearnedExecutor(model.policy, model.synthesizer, model.encoder)
+
+    make.kind = kind
+    return make
+
+
+def _classical(variant: str):
+    def make(ctx: Context):
+        from classical.pipeline import ClassicalPathFollower
+
+        return ClassicalPathFollower(variant=variant, cache=ctx.cache)
+
+    return make
+
+
+#: Path-following rows: name -> factory(ctx) -> Executor (None: "initial", no action at all).
+PATH_METHODS: dict[str, Callable[[Context], Any] | None] = {
+    "initial": None,
+    "oracle": lambda ctx: ExpertExecutor(ctx.world.lattice),
+    "open-loop": lambda ctx: OpenLoopExecutor(),
+    "learned-action": learned_executor("learned-action"),
+    "gru": learned_executor("gru"),
+    "nearest-neighbor": learned_executor("nearest-neighbor"),
+    "ours": learned_executor("ours"),
+    "classical": _classical("relocalize-replan"),
+    "classical-oracle-loc": _classical("oracle-loc"),
+}
+NEEDS_STATE = {"oracle", "classical-oracle-loc"}
+
+
+# ----------------------------------------------------------------------------- planners (full system)
+def plan_gt_map(ctx: Context, episode, images) -> Plan:
+    """Ground-truth map + BFS: the lattice's optimal plan (the episode's own)."""
+    from sim.world import episode_plan
+
+    p = episode_plan(ctx.world, episode)
+    return Plan(p.actions, p.states, p.poses, info={"source": "gt-map"})
+
+
+def _classical_planner(source: str):
+    def plan(ctx: Context, episode, images) -> Plan:
+        from classical.pipeline import ClassicalConfig, ClassicalMapper
+        from classical.planning import OmplGridPlanner
+
+        cfg = ClassicalConfig(source=source)
+        m = ClassicalMapper(cfg, cache=ctx.cache).build_map(images)
+        if not m.ok:
+            return Plan.failure(f"map: {m.reason}", points=m.info.get("points"))
+        lat = ctx.world.lattice
+        start, goal = lat.pose(np.array(episode.start)), lat.pose(np.array(episode.goal))
+        p = OmplGridPlanner(cfg.planner, cfg.lattice).plan(m, start, goal)
+        info = {**p.info, "points": m.info.get("points"), "coverage": m.info.get("coverage")}
+        return Plan(p.actions, p.states, p.poses, ok=p.ok, reason=p.reason, info=info)
+
+    return plan
+
+
+def plan_learned(ctx: Context, episode, images) -> Plan:
+    """Learned mapper + value-iteration planner: the map window is aligned with the lattice
+    (one planner cell per node, as in training) and centred between start and goal."""
+    from learned.pretrained import checkpoint_path
+
+    model, _ = load_cached(checkpoint_path("mapper-planner", ctx.checkpoints), "mapper-planner")
+    lat = ctx.world.lattice
+    m = model.planner.cfg.map_size
+    cell = model.planner.cfg.cell_m
+    step = lat.config.step_m
+    if abs(cell - step) > 1e-6:
+        return Plan.failure(f"planner cell {cell} m is not the lattice step {step} m")
+    ix0 = (episode.start[0] + episode.goal[0]) // 2 - m // 2
+    iy0 = (episode.start[1] + episode.goal[1]) // 2 - m // 2
+    x0, y0 = (float(v) - step / 2 for v in lat.node_xy(ix0, iy0))
+    origin = (x0 + m * cell / 2, y0 + m * cell / 2)
+    wmap = model.mapper.build_map(images, origin=origin)
+    start, goal = lat.pose(np.array(episode.start)), lat.pose(np.array(episode.goal))
+    p = model.planner.plan(wmap, start, goal, lattice=lat.config, max_steps=4 * episode.steps)
+    if p.ok and not p.info.get("reached_goal", False):
+        info = {**p.info, "ended": p.info.get("stopped")}
+        return Plan(p.actions, p.states, p.poses, ok=True, reason=None, info=info)
+    return p
+
+
+PLANNERS: dict[str, Callable[[Context, Any, Any], Plan]] = {
+    "learned": plan_learned,
+    "classical": _classical_planner("sfm"),
+    "classical-rgbd": _classical_planner("rgbd"),
+    "gt-map": plan_gt_map,
+}
+EXECUTORS: dict[str, Callable[[Context], Any]] = {
+    "open-loop": lambda ctx: OpenLoopExecutor(),
+    "ours": learned_executor("ours"),
+    "classical": _classical("relocalize-replan"),
+}
+NO_NOISE = "learned+open-loop-no-noise"
+FULL_METHODS: tuple[str, ...] = (*(f"{p}+{e}" for p in PLANNERS for e in EXECUTORS), NO_NOISE)
+
+
+def split_full(name: str) -> tuple[str, str, bool]:
+    """``PLANNER+EXECUTOR`` -> ``(planner, executor, noisy)``."""
+    if name == NO_NOISE:
+        return "learned", "open-loop", False
+    p, _, e = name.partition("+")
+    return p, e, True
+
+
+def methods_for(task: str) -> tuple[str, ...]:
+    return tuple(PATH_METHODS) if task in ("path-following", "long") else FULL_METHODS
+
+
+# ----------------------------------------------------------------------------- checkpoints needed
+def checkpoints_needed(method: str, task: str, setting: str, checkpoints: Path | None) -> list[Path]:
+    """The checkpoint stems a named method loads."""
+    from learned.pretrained import checkpoint_path
+
+    out = []
+    if task in ("path-following", "long"):
+        f = PATH_METHODS.get(method)
+        if f is not None and hasattr(f, "kind"):
+            out.append(policy_stem(f.kind, setting, checkpoints))
+    elif method in FULL_METHODS:
+        p, e, _ = split_full(method)
+        if p == "learned":
+            out.append(checkpoint_path("mapper-planner", checkpoints))
+        if e == "ours":
+            out.append(policy_stem("ours", setting, checkpoints))
+    return out
+
+
+def missing_checkpoints(methods, task: str, setting: str, checkpoints: Path | None) -> dict[str, Path]:
+    """``{method: missing stem}`` for the named methods whose checkpoint is absent."""
+    from learned.checkpoint import checkpoint_exists
+
+    out = {}
+    for m in methods:
+        for stem in checkpoints_needed(m, task, setting, checkpoints):
+            if not checkpoint_exists(stem):
+                out[m] = stem
+                break
+    return out
+
+
+def model_resolutions(methods, task: str, setting: str, checkpoints: Path | None) -> set[int]:
+    """Image resolutions the learned methods' encoders take (loads their checkpoints)."""
+    res = set()
+    for m in methods:
+        for stem in checkpoints_needed(m, task, setting, checkpoints):
+            model, _ = load_cached(stem)
+            enc = getattr(model, "encoder", None)
+            if enc is None and hasattr(model, "mapper"):
+                enc = model.mapper.psi
+            if enc is not None:
+                res.add(int(enc.cfg.resolution))
+    return res
+
+
+def _finite(x) -> bool:
+    return x is not None and math.isfinite(float(x))

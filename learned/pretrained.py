@@ -1,0 +1,209 @@
+"""The shipped checkpoints: where they live and how a model is rebuilt from its card.
+
+Checkpoints live in ``checkpoints/`` at the repository root (``NAVCOMPARE_CHECKPOINTS``
+or an explicit ``directory`` overrides it) as ``NAME.pt`` + ``NAME.json`` (see
+:mod:`learned.checkpoint`). Names: the ``compare train`` model names
+(``mapper-planner``, ``mapper-free-space``, ``synthesizer-localization``,
+``policy-ours``, ``policy-learned-action``, ``policy-gru``, ``policy-nearest-neighbor``),
+and optionally a per-memory-setting policy ``policy-ours@10-from-path`` that
+:func:`policy_checkpoint` prefers over the generic one for that setting.
+
+A model is rebuilt from the config on its card (so ablations a researcher trained load
+too); :func:`learned.checkpoint.load_checkpoint` then verifies the files' sizes and
+hashes, the model class and the state-dict keys and shapes, and refuses anything else
+with a one-line :class:`~learned.checkpoint.CheckpointError`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+
+from .checkpoint import CheckpointError, checkpoint_exists, checkpoint_paths, load_checkpoint, read_card
+
+#: Every model the comparison uses, by checkpoint name.
+SHIPPED: tuple[str, ...] = (
+    "mapper-planner", "mapper-free-space", "synthesizer-localization",
+    "policy-ours", "policy-learned-action", "policy-gru", "policy-nearest-neighbor",
+)
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def checkpoint_dir(directory: str | Path | None = None) -> Path:
+    """The checkpoint directory: ``directory``, else ``$NAVCOMPARE_CHECKPOINTS``, else
+    ``checkpoints/`` in the repository."""
+    if directory is not None:
+        return Path(directory)
+    env = os.environ.get("NAVCOMPARE_CHECKPOINTS")
+    return Path(env) if env else REPO_ROOT / "checkpoints"
+
+
+def checkpoint_path(name: str, directory: str | Path | None = None) -> Path:
+    """The stem of checkpoint ``name`` (no check that it exists)."""
+    return checkpoint_dir(directory) / name
+
+
+def available(directory: str | Path | None = None) -> dict[str, Path]:
+    """``{name: stem}`` of the checkpoints present in the directory."""
+    d = checkpoint_dir(directory)
+    if not d.is_dir():
+        return {}
+    return {p.stem: d / p.stem for p in sorted(d.glob("*.json")) if checkpoint_exists(d / p.stem)}
+
+
+def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Path | None = None) -> Path:
+    """The policy checkpoint for ``kind`` (ours, gru, ...): ``policy-KIND@SETTING`` when that
+    exists, else ``policy-KIND``."""
+    if setting is not None:
+        p = checkpoint_path(f"policy-{kind}@{setting}", directory)
+        if checkpoint_exists(p):
+            return p
+    return checkpoint_path(f"policy-{kind}", directory)
+
+
+# ----------------------------------------------------------------------------- configs from cards
+def _tuples(v: Any) -> Any:
+    if isinstance(v, list):
+        return tuple(_tuples(x) for x in v)
+    if isinstance(v, dict):
+        return {k: _tuples(x) for k, x in v.items()}
+    return v
+
+
+def _build(cls, d: dict, nested: dict[str, Any] | None = None):
+    """``cls(**d)`` with nested dataclass fields built by ``nested[name]`` (a class or a
+    callable on the dict) and lists as tuples; unknown or missing keys -> ValueError."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{cls.__name__}: expected an object, got {type(d).__name__}")
+    names = {f.name for f in fields(cls)}
+    extra = set(d) - names
+    if extra:
+        raise ValueError(f"{cls.__name__} has no field(s) {', '.join(sorted(extra))}")
+    kw = {}
+    for k, v in d.items():
+        sub = (nested or {}).get(k)
+        if sub is not None and v is not None:
+            kw[k] = sub(v) if not (isinstance(sub, type) and is_dataclass(sub)) else _build(sub, v)
+        else:
+            kw[k] = _tuples(v)
+    return cls(**kw)
+
+
+def config_from_card(name: str, config: dict) -> tuple[Any, Any]:
+    """``(model_config, model_factory)`` of model ``name`` from its card's ``config``."""
+    from .encoder import EncoderConfig
+    from .mapper import MapperConfig
+    from .planner import PlannerConfig
+    from .synthesizer import SynthesizerConfig
+
+    def mapper(d):
+        return _build(MapperConfig, d, {"encoder": EncoderConfig})
+
+    if name == "mapper-free-space":
+        from .loops import FreeSpaceModel
+
+        cfg = mapper(config)
+        return cfg, lambda: FreeSpaceModel(cfg)
+    if name == "mapper-planner":
+        from .loops import MapPlanConfig, MapPlanModel
+
+        cfg = _build(MapPlanConfig, config, {"mapper": mapper, "planner": PlannerConfig})
+        return cfg, lambda: MapPlanModel(cfg)
+    if name == "synthesizer-localization":
+        from .loops import LocalizationModel, LocalizationModelConfig
+
+        cfg = _build(LocalizationModelConfig, config, {"encoder": EncoderConfig,
+                                                        "synthesizer": SynthesizerConfig})
+        return cfg, lambda: LocalizationModel(cfg)
+    if name.startswith("policy-"):
+        from .loops import PolicyModel, PolicyModelConfig
+        from .policy import PolicyConfig
+
+        cfg = _build(PolicyModelConfig, config, {"encoder": EncoderConfig, "policy": PolicyConfig,
+                                                  "synthesizer": SynthesizerConfig})
+        return cfg, lambda: PolicyModel(cfg)
+    raise CheckpointError(f"unknown model {name!r} on the card; known: {', '.join(SHIPPED)}")
+
+
+def load_model(path: str | Path, *, name: str | None = None, device: str = "cpu") -> tuple[nn.Module, dict]:
+    """Load the checkpoint at ``path`` (a stem, ``.pt`` or ``.json``) into the model its card
+    describes, in eval mode; ``name``: the expected model name (a policy name matches
+    ``policy-KIND``). Returns ``(model, card)``; one-line CheckpointError otherwise."""
+    wpath, cpath, _ = checkpoint_paths(path)
+    if not cpath.is_file() or not wpath.is_file():
+        raise CheckpointError(f"checkpoint {wpath} is missing (its card {cpath.name} and weights "
+                              f"{wpath.name} are both needed); train it with `make checkpoints`")
+    card = read_card(path)
+    cname = str(card.get("name"))
+    if name is not None and cname != name:
+        raise CheckpointError(f"checkpoint {wpath} is model {cname!r}, expected {name!r}")
+    try:
+        cfg, factory = config_from_card(cname, card.get("config") or {})
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {wpath}: its config does not fit the code ({e})") from None
+    model, card = load_checkpoint(path, factory, cfg, name=cname)
+    return model.to(device).eval(), card
+
+
+# ----------------------------------------------------------------------------- make checkpoints
+def ship(run_dir: str | Path, name: str, directory: str | Path | None = None) -> Path:
+    """Copy a finished run's ``final.pt`` + ``final.json`` to ``DIR/NAME.{pt,json}`` (no
+    training state), rewriting the card's file entry; the card is written last."""
+    import json
+
+    from sim.cache import atomic_write_bytes
+
+    src_w, src_c, _ = checkpoint_paths(Path(run_dir) / "final")
+    if not (src_w.is_file() and src_c.is_file()):
+        raise CheckpointError(f"{run_dir} has no finished run (final.pt and final.json)")
+    dst = checkpoint_path(name, directory)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    w, c, _ = checkpoint_paths(dst)
+    data = src_w.read_bytes()
+    card = json.loads(src_c.read_text())
+    card["weights"] = {**card["weights"], "path": w.name}
+    card["training_state"] = None
+    card["shipped_from"] = str(run_dir)
+    atomic_write_bytes(w, data)
+    atomic_write_bytes(c, (json.dumps(card, indent=2) + "\n").encode())
+    load_model(dst)  # verify what was written
+    return dst
+
+
+def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: str | Path = "runs/train",
+                  models: tuple[str, ...] = SHIPPED, buildings=None, episodes: int | None = None,
+                  cache=None, iterations: int | None = None) -> dict[str, Path]:
+    """Train (resuming any interrupted run in ``workdir/MODEL``) and ship every model in
+    ``models``: what ``make checkpoints`` runs. ``buildings``/``episodes``: a reduced data set
+    (smoke tests: one building, a few episodes per task)."""
+    from sim.episodes import EpisodeConfig, make_episode
+    from sim.splits import BuildingRef
+
+    from .loops import LOOPS
+
+    unknown = [m for m in models if m not in LOOPS]
+    if unknown:
+        raise ValueError(f"unknown model(s) {', '.join(unknown)}; choose from {', '.join(LOOPS)}")
+    out: dict[str, Path] = {}
+    for m in models:
+        kw: dict[str, Any] = {"cache": cache, "iterations": iterations}
+        if buildings is not None:
+            kw["buildings"] = list(buildings)
+            if episodes is not None and (m.startswith("policy-") or m == "synthesizer-localization"):
+                from sim.world import load_world
+
+                task = "localization" if m == "synthesizer-localization" else "path-following"
+                eps = []
+                for s in buildings:
+                    lat = load_world(int(s), cache=cache).lattice
+                    ref = BuildingRef("seeds", 0, int(s))
+                    eps += [make_episode(lat, ref, task, i, EpisodeConfig()) for i in range(int(episodes))]
+                kw["episodes"] = eps
+        run_dir = Path(workdir) / m
+        LOOPS[m](preset, run_dir, resume=True, **kw)
+        out[m] = ship(run_dir, m, directory)
+    return out
