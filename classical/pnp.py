@@ -84,6 +84,9 @@ def _flann(desc: np.ndarray):
     for d, idx in _INDEX_CACHE:
         if d is desc:
             return idx
+    # the randomized k-d trees draw from OpenCV's global RNG: seed it, or the index (and every
+    # match, fix and replan after it) depends on what ran before in the process
+    cv2.setRNGSeed(0)
     idx = cv2.flann_Index(np.ascontiguousarray(desc, np.float32), dict(algorithm=1, trees=4))
     _INDEX_CACHE.append((desc, idx))
     del _INDEX_CACHE[:-_INDEX_CACHE_SIZE]
@@ -153,6 +156,7 @@ def _solve(p2: np.ndarray, p3: np.ndarray, K: np.ndarray, res: int, cfg: PnPConf
         T = np.eye(4)
         T[:3, :] = np.asarray(out["cam_from_world"].matrix())
         return T, np.asarray(out["inlier_mask"], bool)
+    cv2.setRNGSeed(0)  # RANSAC draws from OpenCV's global RNG
     ok, rvec, tvec, inl = cv2.solvePnPRansac(
         p3.astype(np.float64), (p2 - 0.5).astype(np.float64), K, None,
         reprojectionError=cfg.max_error_px, confidence=0.9999, iterationsCount=2000,

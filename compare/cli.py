@@ -103,6 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policies: reference images during training (5-from-path, 10-from-path, "
                         "all-from-path, 40-from-env)")
 
+    from . import report as report_mod
+
+    rp = sub.add_parser("report", help="paper-ready tables, figures, report.md and report.html from run "
+                                       "and sweep directories")
+    report_mod.add_arguments(rp)
+
     b = sub.add_parser("bench", help="speed benchmarks")
     b.add_argument("target", choices=["sim", "classical", "learned"])
     b.add_argument("--out", type=Path, default=None, help="write the results here (JSON)")
@@ -272,8 +278,14 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from . import report as report_mod
+
+    return report_mod.cmd(args)
+
+
 COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "run": cmd_run, "train": cmd_train,
-            "bench": cmd_bench}
+            "bench": cmd_bench, "report": cmd_report}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -49,11 +49,11 @@ from sim.metrics import SUCCESS_ACTIONS
 
 REPORT_VERSION = "1"
 TASK_ORDER: tuple[str, ...] = ("path-following", "full-system", "long")
-SETTING_ORDER: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
+PATH_SETTING_ORDER: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path")
 
 #: Path-following (and long-path) rows: the paper's Table 1 order, then our extra rows.
 PATH_METHODS: tuple[str, ...] = ("initial", "open-loop", "learned-action", "gru", "nearest-neighbor",
-                                 "ours", "oracle", "classical", "classical-oracle-loc")
+                                 "ours", "ours-perturbed", "oracle", "classical", "classical-oracle-loc")
 PATH_LABELS = {
     "initial": "Initial",
     "open-loop": "Open loop action execution",
@@ -61,6 +61,7 @@ PATH_LABELS = {
     "gru": "GRU",
     "nearest-neighbor": "Nearest neighbour",
     "ours": "Ours",
+    "ours-perturbed": "Ours, perturbed observations",
     "oracle": "Oracle (expert from the true state)",
     "classical": "Classical (SfM + PnP + GTSAM + OMPL)",
     "classical-oracle-loc": "Classical, oracle localization",
@@ -139,6 +140,8 @@ class SweepDir:
 
 @dataclass
 class Inputs:
+    """Every input directory of one report, runs and sweeps in command-line order."""
+
     runs: list[RunDir] = field(default_factory=list)
     sweeps: list[SweepDir] = field(default_factory=list)
 
@@ -414,9 +417,16 @@ def _same_numbers(stats: list[dict]) -> bool:
     return all(all(s.get(k) == stats[0].get(k) for k in keys) for s in stats[1:])
 
 
+def _setting_key(setting: str) -> tuple:
+    """Path settings in the paper's order, then ``N-from-env`` by N, then anything else."""
+    if setting in PATH_SETTING_ORDER:
+        return (0, PATH_SETTING_ORDER.index(setting), "")
+    m = re.fullmatch(r"(\d+)-from-env", setting)
+    return (1, int(m.group(1)), "") if m else (2, 0, setting)
+
+
 def _by_setting(runs: list[RunDir]) -> list[RunDir]:
-    return sorted(runs, key=lambda r: (SETTING_ORDER.index(r.setting) if r.setting in SETTING_ORDER else 99,
-                                       r.label))
+    return sorted(runs, key=lambda r: (_setting_key(r.setting), r.label))
 
 
 def path_rows(runs: list[RunDir]) -> list[Row]:
@@ -450,27 +460,29 @@ def full_rows(runs: list[RunDir]) -> list[Row]:
     return rows
 
 
-def _vs_open_loop(s: dict) -> str:
-    v = s.get("vs_open_loop")
+def _paired(s: dict) -> str:
+    """The paired success difference to the run's reference row (``vs_reference``, or the
+    older ``vs_open_loop``), in percentage points with its 95% interval."""
+    v = s.get("vs_reference") or s.get("vs_open_loop")
     if not isinstance(v, dict) or not _finite(v.get("difference")):
         return ""
-    d = 100 * v["difference"]
-    return f"{d:+.1f} {_ci(v.get('ci95'))}".strip()
+    ref = v.get("reference", "open-loop" if "vs_open_loop" in s else None)
+    return (f"{100 * v['difference']:+.1f} {_ci(v.get('ci95'))}".strip() + (f" vs {ref}" if ref else ""))
 
 
 MD_HEADER = ["Method", "Mean", "75th", "Success % [95% CI]", "SPL", "Collisions", "Errors",
-             "Success vs open loop (pts)"]
+             "Paired success difference (pts)"]
 
 
 def md_rows(rows: list[Row]) -> list[list[str]]:
     """Markdown/HTML cells of a table: the paper's columns plus SPL, collisions, errors and the
-    paired success difference to open loop."""
+    paired success difference to the run's reference row."""
     out = []
     for r in rows:
         s = r.stats
         out.append([r.label, _num(s.get("mean_distance")), _num(s.get("p75_distance"), 1),
                     f"{_pct(s.get('success_rate'))} {_ci(s.get('success_ci95'))}".strip(),
-                    _num(s.get("spl"), 3), _num(s.get("collisions")), _g(s.get("errors")), _vs_open_loop(s)])
+                    _num(s.get("spl"), 3), _num(s.get("collisions")), _g(s.get("errors")), _paired(s)])
     return out
 
 
@@ -496,7 +508,7 @@ def _caption(runs: list[RunDir], what: str) -> str:
                      f"{_setting_label(r.setting) or 'setting unknown'}"
                      + (f", p_fail {p_fail}" if _is_num(p_fail) else ""))
     return (f"{what}. Final distance to the goal in actions (mean, 75th percentile) and success "
-            f"(final distance <= {SUCCESS_ACTIONS}) with its 95% bootstrap interval. "
+            f"(final distance of at most {SUCCESS_ACTIONS} actions) with its 95% bootstrap interval. "
             + "; ".join(parts) + ".")
 
 
@@ -775,7 +787,7 @@ def long_distance_figure(run: RunDir, figdir: Path) -> Figure:
     for m, c in zip(methods, colors, strict=True):
         d = np.sort(df.loc[df["method"] == m, "final_distance"].to_numpy(float))
         ah.hist(d, bins=bins, histtype="step", color=c, label=m, linewidth=1.4)
-        ae.step(d, np.arange(1, d.size + 1) / d.size, where="post", color=c, label=m)
+        ae.ecdf(d, color=c, label=m)
     for ax in (ah, ae):
         ax.axvline(SUCCESS_ACTIONS + 0.5, color="k", ls=":", lw=1)
         ax.set_xlabel("final distance to goal (actions)")
@@ -795,7 +807,8 @@ def long_distance_figure(run: RunDir, figdir: Path) -> Figure:
 
 
 def parse_trajectory(s: Any) -> dict | None:
-    """A row's ``trajectory`` JSON as a dict with at least one state, else None."""
+    """A row's ``trajectory`` JSON as a dict with at least one ``[ix, iy, theta]`` state, else
+    None (a missing or malformed trajectory is left out of the pictures)."""
     if not isinstance(s, str):
         return None
     try:
@@ -803,6 +816,8 @@ def parse_trajectory(s: Any) -> dict | None:
     except json.JSONDecodeError:
         return None
     if not isinstance(t, dict) or not isinstance(t.get("states"), list) or not t["states"]:
+        return None
+    if not all(isinstance(x, list) and len(x) == 3 and all(_is_num(v) for v in x) for x in t["states"]):
         return None
     return t
 
@@ -858,17 +873,28 @@ def actions_between(states: list) -> list[int]:
 
 
 class TopViews:
-    """Top-down pictures of buildings (textured, no shadows), one per building, made once."""
+    """Top views of buildings, made once per building: the first surface seen from above
+    coloured by semantic class (:data:`compare.scenes.CLASS_COLORS`), traversable space tinted
+    green; (H, W, 3) floats in [0, 1], row ``j`` at ``y = (j + 0.5) * cell``."""
 
     def __init__(self) -> None:
         self._img: dict[int, np.ndarray] = {}
 
     def image(self, world) -> np.ndarray:
-        from sim.render import topdown_rgb
+        from sim.render import topdown_semantic
+        from sim.scene import SEMANTIC_CLASSES
+
+        from .scenes import CLASS_COLORS
 
         seed = int(world.building.seed)
         if seed not in self._img:
-            self._img[seed] = topdown_rgb(world.building, world.lattice.config.cell_m, shadows=False)
+            sem = topdown_semantic(world.building, world.lattice.config.cell_m)
+            img = np.array([CLASS_COLORS[n] for n in SEMANTIC_CLASSES])[sem]
+            free = world.lattice.traversable
+            h, w = min(img.shape[0], free.shape[0]), min(img.shape[1], free.shape[1])
+            sub = img[:h, :w]
+            sub[free[:h, :w]] = sub[free[:h, :w]] * 0.6 + np.array([0.62, 0.86, 0.62]) * 0.4
+            self._img[seed] = img
         return self._img[seed]
 
     def draw(self, ax, world, xy: np.ndarray, margin_m: float = 1.2) -> None:
@@ -1006,13 +1032,26 @@ def _event_steps(t: dict, *, states: bool = True) -> tuple[list[int], list[int]]
 # --------------------------------------------------------------------------- figure (5): GIFs
 
 
+def _gif_writer(fps: int):
+    """A :class:`matplotlib.animation.PillowWriter` whose frames are quantized to an adaptive
+    64-colour palette without dithering: much smaller GIFs, and no dither noise flickering
+    between frames."""
+    from matplotlib.animation import PillowWriter
+    from PIL import Image
+
+    class Writer(PillowWriter):
+        def grab_frame(self, **savefig_kwargs):
+            super().grab_frame(**savefig_kwargs)
+            self._frames[-1] = self._frames[-1].convert("RGB").quantize(64, dither=Image.Dither.NONE)
+
+    return Writer(fps=fps)
+
+
 def episode_gif(run: RunDir, episode_id: str, world, tops: TopViews, path: Path, *,
-                resolution: int = 96, max_frames: int = 31) -> Figure | None:
+                resolution: int = 96, max_frames: int = 21) -> Figure | None:
     """An animated GIF: the top view with the paths so far beside the first-person views of up
     to two methods (the contrast pair when present), rendered at the true states. Kept under
     :data:`GIF_MAX_BYTES` by dropping frames and resolution. None when nothing moved."""
-    from matplotlib.animation import PillowWriter
-
     plt = _plt()
     trajs = [x for x in _episode_trajectories(run, episode_id) if len(x[1]["states"]) > 1]
     if not trajs:
@@ -1029,7 +1068,8 @@ def episode_gif(run: RunDir, episode_id: str, world, tops: TopViews, path: Path,
     for shrink in (1, 2, 3):
         stride = max(1, math.ceil(n / max_frames)) * shrink
         frames = list(range(0, n, stride)) + ([n - 1] if (n - 1) % stride else [])
-        fig, axes = plt.subplots(1, 1 + len(trajs), figsize=(2.7 * (1 + len(trajs)), 2.9))
+        fig, axes = plt.subplots(1, 1 + len(trajs), figsize=(3.4 + 2.3 * len(trajs), 2.7),
+                                 gridspec_kw={"width_ratios": [1.5] + [1.0] * len(trajs)})
         top = axes[0]
         xy = {m: _xy(world, s) for m, s in states.items()}
         tops.draw(top, world, np.concatenate(list(xy.values()) + [_xy(world, p) for p, _ in plans]))
@@ -1045,8 +1085,8 @@ def episode_gif(run: RunDir, episode_id: str, world, tops: TopViews, path: Path,
             ims.append(ax.imshow(views[m][0]))
             ax.set_axis_off()
         fig.tight_layout()
-        writer = PillowWriter(fps=4)
-        with writer.saving(fig, str(path), dpi=64 if shrink == 1 else 52):
+        writer = _gif_writer(fps=4)
+        with writer.saving(fig, str(path), dpi=72 if shrink == 1 else 56):
             for f in frames:
                 for k, (m, t, _) in enumerate(trajs):
                     i = min(f, len(xy[m]) - 1)
@@ -1055,8 +1095,8 @@ def episode_gif(run: RunDir, episode_id: str, world, tops: TopViews, path: Path,
                     ims[k].set_data(views[m][i])
                     a = (t.get("actions") or [])
                     act = ACTION_NAMES[int(a[i])] if i < len(a) and 0 <= int(a[i]) < 4 else "end"
-                    axes[k + 1].set_title(f"{m}  t={i}  {act}", fontsize=7, color=colors[k])
-                top.set_title(f"episode {episode_id}", fontsize=7)
+                    axes[k + 1].set_title(f"{m}  t={i}  {act}", fontsize=8, color=colors[k])
+                top.set_title(f"episode {episode_id}", fontsize=8)
                 writer.grab_frame()
         plt.close(fig)
         if path.stat().st_size <= GIF_MAX_BYTES:
@@ -1109,7 +1149,7 @@ def localization_figures(sw: SweepDir, figdir: Path, max_refs: int = 8) -> list[
 
     if q is not None:
         k = q.shape[0]
-        fig, axes = plt.subplots(1, k, figsize=(3.4 * k, 3.4), squeeze=False)
+        fig, axes = plt.subplots(1, k, figsize=(3.2 * k + 1, 3.0), squeeze=False, layout="constrained")
         vmin, vmax = float(np.nanmin(q)), float(np.nanmax(q))
         for i, ax in enumerate(axes[0]):
             im = ax.imshow(q[i], origin="lower", extent=extent, vmin=vmin, vmax=vmax, cmap="viridis")
@@ -1221,6 +1261,7 @@ def plan_breaks(run: RunDir) -> list[str]:
     df = run.episodes
     if "plan_ok" not in df.columns or "planner" not in df.columns:
         return []
+    df = df[(df["method"] != "initial") & df["plan_ok"].notna()]
     out = []
     present = set(df["planner"].dropna())
     planners = [p for p in PLANNERS if p in present] + sorted(present - set(PLANNERS))

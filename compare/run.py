@@ -168,6 +168,11 @@ class RunConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
     checkpoints: str | None = None
     """Checkpoint directory (None: ``$NAVCOMPARE_CHECKPOINTS`` or ``checkpoints/``)."""
+    batched: bool = True
+    """Evaluate the learned path-following rows in batches of episodes (the same lattice,
+    noise draws and images as the environment; ``tests/compare`` checks they match the
+    one-episode-at-a-time :class:`learned.policy.LearnedExecutor`)."""
+    batch_size: int = 64
 
     def __post_init__(self) -> None:
         if self.task not in RUN_TASKS:
@@ -197,6 +202,7 @@ def _checkpoint_cards(cfg: RunConfig) -> dict:
     for m in cfg.methods:
         for stem in M.checkpoints_needed(m if m != "ours-perturbed" else "ours", cfg.task, cfg.setting, ck):
             c = read_card(stem)
+            M.load_cached(stem)  # verifies sizes, hashes, class and config before anything is written
             out[stem.name] = {"path": str(stem), "iterations": c.get("iterations"),
                               "sha256": c.get("weights", {}).get("sha256"), "metrics": c.get("metrics")}
     return out
@@ -326,6 +332,62 @@ class _Worker:
         return row
 
 
+    def batch(self, method: str, eps) -> list[dict]:
+        """A learned path-following row for a batch of episodes at once: the policy steps
+        all of them together on the lattice (:func:`learned.data.dagger_rollout` with the
+        episodes' own noise draws, no expert)."""
+        import dataclasses
+
+        import numpy as np
+
+        from learned.data import PathFollowBatcher, WorldPool, dagger_rollout
+        from learned.policy import BatchedPolicy
+
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        kind = M.PATH_METHODS[method].kind
+        model, _ = M.load_cached(M.policy_stem(kind, cfg.setting, self.ckpt), f"policy-{kind}")
+        res = int(model.encoder.cfg.resolution)
+        seeds = sorted({e.building_seed for e in eps})
+        pool = WorldPool(seeds, image_res=res, cache=self.cache, world_config=cfg.world,
+                         max_worlds=len(seeds))
+        key = f"_run:{cfg.setting}"
+        eps = [dataclasses.replace(e, references={
+            **e.references, key: tuple(self.references(pool[e.building_seed].world, e))}) for e in eps]
+        batcher = PathFollowBatcher(eps, pool, reference_setting=key, image_res=res, p_fail=cfg.p_fail,
+                                    fresh_noise=False)
+        policy = BatchedPolicy(model.policy, model.synthesizer, model.encoder)
+        policy.reset(batcher.references(eps))
+        r = dagger_rollout(eps, policy, np.random.default_rng(0), pool, p_fail=cfg.p_fail, beta=0.0,
+                           fresh_noise=False)
+        wall = (time.perf_counter() - t0) / len(eps)
+        eta = np.stack(policy.eta, 1) if policy.eta else None  # (B, T)
+        rows = []
+        for b, e in enumerate(eps):
+            t = e.steps
+            acts = r["actions"][b, :t]
+            traj = {"states": r["states"][b, : t + 1].tolist(), "actions": acts.tolist(),
+                    "forward_failed": r["forward_failed"][b, :t].tolist(),
+                    "collided": r["collided"][b, :t].tolist(), "distance": r["distance"][b, : t + 1].tolist(),
+                    "plan_states": [list(x) for x in e.plan_states], "plan_ok": True,
+                    "eta": None if eta is None else [float(x) for x in eta[b, :t]]}
+            rows.append({"method": method, "episode_id": e.episode_id, "building_seed": e.building_seed,
+                         "start_distance": e.start_distance, "setting": cfg.setting, "task": cfg.task,
+                         "final_distance": int(r["distance"][b, t]),
+                         "actions_taken": int((acts != STAY).sum()),
+                         "collisions": int(r["collided"][b, :t].sum()),
+                         "forward_failures": int(r["forward_failed"][b, :t].sum()), "status": "ok",
+                         "reason": None, "trajectory": json.dumps(traj), "wall_s": wall})
+        return rows
+
+
+def batched_methods(cfg: RunConfig) -> set[str]:
+    """The rows ``run`` evaluates in batches (learned policies on a given plan)."""
+    if not cfg.batched or cfg.task not in ("path-following", "long"):
+        return set()
+    return {m for m in cfg.methods if hasattr(M.PATH_METHODS.get(m), "kind")}
+
+
 _WORKER: _Worker | None = None
 
 
@@ -379,10 +441,15 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
         rows_path.write_text("".join(x + "\n" for x in good))
     es = episode_set(cfg.split, cfg.task, cfg.episodes, world_config=cfg.world, cache=cache,
                      progress=progress).episodes
-    todo = [(e, [m for m in cfg.methods if (m, e.episode_id) not in done]) for e in es]
+    batched = batched_methods(cfg)
+    todo = [(e, [m for m in cfg.methods if (m, e.episode_id) not in done and m not in batched]) for e in es]
     todo = [(e, ms) for e, ms in todo if ms]
-    bar = tqdm(total=sum(len(ms) for _, ms in todo), desc=f"run {cfg.task} {cfg.setting}", unit="ep",
-               disable=not progress)
+    chunks = []
+    for m in sorted(batched):
+        left = [e for e in es if (m, e.episode_id) not in done]
+        chunks += [(m, left[i: i + cfg.batch_size]) for i in range(0, len(left), cfg.batch_size)]
+    total = sum(len(ms) for _, ms in todo) + sum(len(c) for _, c in chunks)
+    bar = tqdm(total=total, desc=f"run {cfg.task} {cfg.setting}", unit="ep", disable=not progress)
     with open(rows_path, "a") as f:
         def write(rows):
             for row in rows:
@@ -390,8 +457,10 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
             f.flush()
             bar.update(len(rows))
 
+        w = _Worker(cfg, str(cache.root)) if chunks or workers == 1 or len(todo) <= 1 else None
+        for m, c in chunks:
+            write(w.batch(m, c))
         if workers == 1 or len(todo) <= 1:
-            w = _Worker(cfg, str(cache.root))
             for item in todo:
                 write(w.episode(*item))
         else:

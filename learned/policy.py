@@ -490,6 +490,8 @@ class BatchedPolicy:
             raise ConfigError("BatchedPolicy needs an encoder (psi) for the observations")
         self.device, self.step_m = torch.device(device), float(step_m)
         self._state: PolicyState | None = None
+        self.eta: list[np.ndarray] = []
+        """Per step since the last reset: the pointer ``eta`` (B,) before the step."""
 
     @torch.no_grad()
     def reset(self, refs: dict) -> None:
@@ -497,11 +499,15 @@ class BatchedPolicy:
                                       encoder=self.encoder, synthesizer=self.synthesizer,
                                       device=self.device, step_m=self.step_m)
         self._state = self.model.init_state(sig)
+        self.eta = []
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray, t: int) -> np.ndarray:
         if self._state is None:
             raise RuntimeError("BatchedPolicy.reset(refs) must be called before stepping")
         x = to_tensor(np.asarray(obs)).to(self.device)
+        eta = getattr(self._state, "eta", None)
+        if eta is not None:
+            self.eta.append(eta.detach().cpu().numpy().reshape(-1).copy())
         logits, self._state = self.model.step(self.encoder(x), self._state)
         return logits.argmax(-1).cpu().numpy().astype(np.int64)

@@ -1,0 +1,94 @@
+"""`compare run` with every method (smoke checkpoints): the end-to-end files, batched learned
+evaluation equal to the one-episode executor, workers, and missing or corrupt checkpoints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from compare.cli import main
+from compare.methods import FULL_METHODS, PATH_METHODS
+from compare.run import RunConfig, run
+
+TEST0 = "seeds:200000-200000"
+
+
+def _rows(path):
+    df = pd.read_parquet(path / "episodes.parquet")
+    return df.drop(columns=[c for c in df.columns if c.startswith(("wall", "plan_s"))])
+
+
+@pytest.mark.slow
+def test_batched_learned_rows_equal_the_one_episode_executor(tmp_path, world, use_smoke_checkpoints):
+    kw = dict(setting="10-from-path", methods=("ours", "gru", "learned-action", "nearest-neighbor"),
+              episodes=4, split=TEST0)
+    run(RunConfig(**kw), tmp_path / "batched", progress=False)
+    run(RunConfig(**kw, batched=False), tmp_path / "single", progress=False)
+    a, b = _rows(tmp_path / "batched"), _rows(tmp_path / "single")
+    for col in ("method", "episode_id", "final_distance", "actions_taken", "collisions", "forward_failures"):
+        assert a[col].tolist() == b[col].tolist(), col
+    for ta, tb in zip(a["trajectory"], b["trajectory"], strict=True):
+        ta, tb = json.loads(ta), json.loads(tb)
+        for k in ("states", "actions", "forward_failed", "collided", "distance"):
+            assert ta[k] == tb[k], k
+        np.testing.assert_allclose(ta["eta"], tb["eta"], atol=1e-4)
+
+
+@pytest.mark.slow
+def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkpoints, capsys):
+    out = tmp_path / "run"
+    argv = ["run", "--setting", "40-from-env", "--task", "all", "--episodes", "2",
+            "--split", "seeds:200000-200001", "--workers", "2", "--out", str(out)]
+    assert main(argv) == 0
+    for task, names in (("path-following", PATH_METHODS), ("full-system", FULL_METHODS),
+                        ("long", PATH_METHODS)):
+        d = out / task
+        for f in ("episodes.parquet", "summary.json", "config.json"):
+            assert (d / f).stat().st_size > 0, (task, f)
+        s = json.loads((d / "summary.json").read_text())
+        assert s["task"] == task and s["episodes"] == 2
+        assert set(s["methods"]) == set(names)
+        df = pd.read_parquet(d / "episodes.parquet")
+        assert set(df["building_seed"]) == {200000, 200001}
+        assert df["trajectory"].notna().sum() == len(df) - (2 if "initial" in names else 0)
+        if task == "full-system":
+            assert {"planner", "executor", "plan_ok", "plan_reason"} <= set(df.columns)
+            gt = df[df["method"] == "gt-map+open-loop"]
+            assert gt["plan_ok"].all()
+        conf = json.loads((d / "config.json").read_text())
+        assert "policy-ours" in conf["checkpoints"] and conf["checkpoints"]["policy-ours"]["sha256"]
+    printed = capsys.readouterr().out
+    assert "learned+open-loop-no-noise" in printed and "classical-oracle-loc" in printed
+
+
+@pytest.mark.slow
+def test_one_and_two_workers_give_the_same_rows(tmp_path, world, use_smoke_checkpoints):
+    kw = dict(setting="40-from-env", methods=("open-loop", "ours", "classical"), episodes=3, split=TEST0,
+              batched=False)
+    run(RunConfig(**kw), tmp_path / "w1", progress=False, workers=1)
+    run(RunConfig(**kw), tmp_path / "w2", progress=False, workers=2)
+    a, b = _rows(tmp_path / "w1"), _rows(tmp_path / "w2")
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_missing_or_corrupt_checkpoint_is_a_one_line_error(tmp_path, capsys, smoke_checkpoints):
+    import shutil
+
+    ck = tmp_path / "ck"
+    shutil.copytree(smoke_checkpoints, ck)
+    (ck / "policy-gru.pt").unlink()
+    out = tmp_path / "o"
+    argv = ["run", "--setting", "10-from-path", "--episodes", "1", "--split", TEST0, "--checkpoints", str(ck)]
+    assert main([*argv, "--methods", "gru", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "policy-gru" in err and "make checkpoints" in err
+    assert not out.exists()
+    w = ck / "policy-ours.pt"
+    w.write_bytes(w.read_bytes()[:100])  # truncated weights
+    assert main([*argv, "--methods", "ours", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "policy-ours" in err
+    assert not out.exists()
