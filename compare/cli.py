@@ -104,6 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "all-from-path, 40-from-env)")
 
     from . import report as report_mod
+    from . import sweep as sweep_mod
+
+    sw = sub.add_parser("sweep", help="factored sweeps (mapping, planning, localization, path-following) "
+                                      "against the number of images, the noise or the texture richness")
+    sweep_mod.add_arguments(sw)
 
     rp = sub.add_parser("report", help="paper-ready tables, figures, report.md and report.html from run "
                                        "and sweep directories")
@@ -284,8 +289,14 @@ def cmd_report(args) -> int:
     return report_mod.cmd(args)
 
 
+def cmd_sweep(args) -> int:
+    from . import sweep as sweep_mod
+
+    return sweep_mod.cmd(args)
+
+
 COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "run": cmd_run, "train": cmd_train,
-            "bench": cmd_bench, "report": cmd_report}
+            "bench": cmd_bench, "report": cmd_report, "sweep": cmd_sweep}
 
 
 def main(argv: list[str] | None = None) -> int:
