@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-stamp
 APT_PACKAGES := libusb-1.0-0 libgl1 libegl1 libgomp1 mesa-vulkan-drivers libvulkan1
 
-.PHONY: setup apt run test bench clean-cache lint
+.PHONY: setup apt run test bench checkpoints clean-cache lint
 
 setup: $(STAMP)
 
@@ -33,6 +33,14 @@ $(STAMP): pyproject.toml
 # learned rows join when checkpoints ship). --resume continues an interrupted run.
 run: setup
 	$(BIN)/compare run --setting 40-from-env --out runs/40-from-env --resume
+
+# Retrain (resuming any interrupted run in $(TRAIN_DIR)) and ship every checkpoint; curves to docs/.
+PRESET ?= cpu
+CHECKPOINTS_DIR ?= checkpoints
+TRAIN_DIR ?= runs/train
+CURVES ?= docs/training-curves.png
+checkpoints: setup
+	$(BIN)/compare checkpoints --preset $(PRESET) --out $(CHECKPOINTS_DIR) --workdir $(TRAIN_DIR) --curves $(CURVES)
 
 test: setup
 	$(BIN)/python -m pytest -q

@@ -8,6 +8,7 @@ from __future__ import annotations
 import statistics
 import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -236,3 +237,50 @@ def bench_learned(*, dagger_iters: int = 4, eval_episodes: int = 64, repeats: in
                      "torch_threads": torch.get_num_threads()}
     out.update(provenance())
     return out
+
+
+def bench_compare(*, episodes: int = 50, learned_episodes: int = 8000, workers: int = 1,
+                  checkpoints=None, out_dir=None, cache=None) -> dict[str, Any]:
+    """``compare bench compare``: wall time of the default ``compare run --setting 40-from-env``
+    (path following and full system, every method whose checkpoint exists, ``episodes``
+    each) into a fresh directory (the episode sets and buildings come from the cache, as
+    for a user's second run), and the learned path-following rows' evaluation speed on
+    ``learned_episodes`` test episodes (batched; ``0`` skips it). Per-task and per-method
+    wall times come from the rows."""
+    import pandas as pd
+
+    from .run import RunConfig, default_tasks, resolve_methods, run
+
+    cache = cache or Cache()
+    ck = None if checkpoints is None else str(checkpoints)
+    root = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="bench-compare-"))
+    res: dict[str, Any] = {"episodes": episodes, "workers": workers, "tasks": {}, "per_method_s": {},
+                           "skipped": []}
+    t_all = time.perf_counter()
+    for task in default_tasks("40-from-env", None):
+        methods = resolve_methods(None, task, "40-from-env", checkpoints, warn=res["skipped"].append)
+        cfg = RunConfig(setting="40-from-env", task=task, methods=tuple(methods), episodes=episodes,
+                        checkpoints=ck)
+        episode_set(cfg.split, task, episodes, world_config=cfg.world, cache=cache, progress=False)
+        t0 = time.perf_counter()
+        run(cfg, root / "default" / task, cache=cache, progress=True, workers=workers)
+        res["tasks"][task] = {"seconds": time.perf_counter() - t0, "methods": list(methods)}
+        df = pd.read_parquet(root / "default" / task / "episodes.parquet")
+        for m, g in df.groupby("method"):
+            res["per_method_s"][f"{task}/{m}"] = float(g["wall_s"].sum())
+    res["default_run_seconds"] = time.perf_counter() - t_all
+    if learned_episodes:
+        have = resolve_methods(None, "path-following", "40-from-env", checkpoints, warn=lambda m: None)
+        learned = [m for m in ("learned-action", "gru", "nearest-neighbor", "ours") if m in have]
+        if learned:
+            cfg = RunConfig(setting="40-from-env", task="path-following", methods=tuple(learned),
+                            episodes=learned_episodes, checkpoints=ck)
+            episode_set(cfg.split, cfg.task, learned_episodes, world_config=cfg.world, cache=cache,
+                        progress=True)
+            t0 = time.perf_counter()
+            run(cfg, root / "learned", cache=cache, progress=True)
+            dt = time.perf_counter() - t0
+            res["learned_eval"] = {"episodes": learned_episodes, "methods": learned, "seconds": dt,
+                                   "episodes_per_second": learned_episodes * len(learned) / dt}
+    res["provenance"] = provenance()
+    return res

@@ -103,6 +103,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policies: reference images during training (5-from-path, 10-from-path, "
                         "all-from-path, 40-from-env)")
 
+    ck = sub.add_parser("checkpoints", help="train (resuming) and ship every model the comparison loads: "
+                                            "what `make checkpoints` runs")
+    ck.add_argument("--preset", default="cpu", help="smoke, cpu or gpu")
+    ck.add_argument("--models", default=None, help="comma-separated subset (default: all shipped models)")
+    ck.add_argument("--out", type=Path, default=Path("checkpoints"), help="where NAME.pt/.json go")
+    ck.add_argument("--workdir", type=Path, default=Path("runs/train"),
+                    help="training runs (resumable) go to WORKDIR/MODEL")
+    ck.add_argument("--curves", type=Path, default=None, help="also plot the training curves here (PNG)")
+
     from . import report as report_mod
     from . import sweep as sweep_mod
 
@@ -115,7 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
     report_mod.add_arguments(rp)
 
     b = sub.add_parser("bench", help="speed benchmarks")
-    b.add_argument("target", choices=["sim", "classical", "learned"])
+    b.add_argument("target", choices=["sim", "classical", "learned", "compare"])
+    b.add_argument("--learned-episodes", type=_positive("--learned-episodes", 0, 10**6), default=8000,
+                   help="compare: learned rows' evaluation on this many episodes (0 skips it)")
+    b.add_argument("--workers", type=_positive("--workers", 1, 64), default=1, help="compare: run workers")
     b.add_argument("--out", type=Path, default=None, help="write the results here (JSON)")
     b.add_argument("--buildings", type=_positive("--buildings", 1, 100), default=3)
     b.add_argument("--repeats", type=_positive("--repeats", 1, 1000), default=5)
@@ -192,9 +204,20 @@ def cmd_episodes(args) -> int:
 def cmd_bench(args) -> int:
     from sim.cache import atomic_write_bytes
 
-    from .bench import bench_classical, bench_learned, bench_sim
+    from .bench import bench_classical, bench_compare, bench_learned, bench_sim
 
-    if args.target == "learned":
+    if args.target == "compare":
+        res = bench_compare(episodes=args.episodes or 50, learned_episodes=args.learned_episodes,
+                            workers=args.workers, cache=Cache(args.cache_dir))
+        keys = ["default_run_seconds"] + (["learned_eval_seconds", "learned_eval_eps_per_s"]
+                                          if "learned_eval" in res else [])
+        if "learned_eval" in res:
+            res["learned_eval_seconds"] = res["learned_eval"]["seconds"]
+            res["learned_eval_eps_per_s"] = res["learned_eval"]["episodes_per_second"]
+        for t, v in res["tasks"].items():
+            res[f"{t}_seconds"] = v["seconds"]
+            keys.append(f"{t}_seconds")
+    elif args.target == "learned":
         res = bench_learned()
         keys = ["dagger_iters_per_second", "eval_episodes_per_second", "mapper_planner_ms_40",
                 "render_all_states_64_seconds"]
@@ -283,6 +306,29 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_checkpoints(args) -> int:
+    from learned.checkpoint import CheckpointError
+    from learned.loops import LOCALIZATION_PRESETS, POLICY_PRESETS
+    from learned.pretrained import SHIPPED, plot_curves, train_shipped
+
+    models = tuple(m.strip() for m in args.models.split(",")) if args.models else SHIPPED
+    bad = [m for m in models if m not in SHIPPED]
+    if bad:
+        raise UsageError(f"unknown model {bad[0]!r}; choose from {', '.join(SHIPPED)}")
+    if args.preset not in POLICY_PRESETS or args.preset not in LOCALIZATION_PRESETS:
+        raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(POLICY_PRESETS)}")
+    try:
+        shipped = train_shipped(args.preset, args.out, workdir=args.workdir, models=models,
+                                cache=Cache(args.cache_dir))
+    except CheckpointError as e:
+        raise UsageError(str(e)) from None
+    for m, p in shipped.items():
+        print(f"{m}: {p}.pt")
+    if args.curves:
+        print(f"wrote {plot_curves({m: args.workdir / m for m in models}, args.curves)}")
+    return 0
+
+
 def cmd_report(args) -> int:
     from . import report as report_mod
 
@@ -296,7 +342,7 @@ def cmd_sweep(args) -> int:
 
 
 COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "run": cmd_run, "train": cmd_train,
-            "bench": cmd_bench, "report": cmd_report, "sweep": cmd_sweep}
+            "bench": cmd_bench, "report": cmd_report, "sweep": cmd_sweep, "checkpoints": cmd_checkpoints}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -128,8 +128,19 @@ def plan_gt_map(ctx: Context, episode, images) -> Plan:
     return Plan(p.actions, p.states, p.poses, info={"source": "gt-map"})
 
 
+FULL_SYSTEM_PLANNER_MODE = "optimistic"
+"""The classical planning stage plans through unknown space (then executes, relocalizes and
+replans pessimistically): measured on 12 test full-system episodes with 40 env images,
+optimistic found 12 plans (7 reach the goal without noise), pessimistic 5 (4), the rest
+"approximate solution only" / "goal blocked" because sparse SfM leaves most floor unknown.
+The executor's replanning stays pessimistic: optimistic replanning lowered the classical
+path follower's success with dense views (``tests/classical/test_pipeline.py``)."""
+
+
 def _classical_planner(source: str):
     def plan(ctx: Context, episode, images) -> Plan:
+        from dataclasses import replace
+
         from classical.pipeline import ClassicalConfig, ClassicalMapper
         from classical.planning import OmplGridPlanner
 
@@ -139,7 +150,8 @@ def _classical_planner(source: str):
             return Plan.failure(f"map: {m.reason}", points=m.info.get("points"))
         lat = ctx.world.lattice
         start, goal = lat.pose(np.array(episode.start)), lat.pose(np.array(episode.goal))
-        p = OmplGridPlanner(cfg.planner, cfg.lattice).plan(m, start, goal)
+        planner = OmplGridPlanner(replace(cfg.planner, mode=FULL_SYSTEM_PLANNER_MODE), cfg.lattice)
+        p = planner.plan(m, start, goal)
         info = {**p.info, "points": m.info.get("points"), "coverage": m.info.get("coverage")}
         return Plan(p.actions, p.states, p.poses, ok=p.ok, reason=p.reason, info=info)
 

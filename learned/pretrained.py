@@ -207,3 +207,61 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
         LOOPS[m](preset, run_dir, resume=True, **kw)
         out[m] = ship(run_dir, m, directory)
     return out
+
+
+# ----------------------------------------------------------------------------- training curves
+def read_curves(run_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
+    """``{tag: [(step, value), ...]}`` of a training run's TensorBoard scalars (train/loss,
+    val/...), the last value per step (a resumed run rewrites the steps after its checkpoint)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tb = Path(run_dir) / "tb"
+    out: dict[str, dict[int, float]] = {}
+    for f in sorted(tb.glob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in acc.Tags().get("scalars", []):
+            d = out.setdefault(tag, {})
+            for ev in acc.Scalars(tag):
+                d[int(ev.step)] = float(ev.value)
+    return {t: sorted(d.items()) for t, d in out.items()}
+
+
+def plot_curves(run_dirs: dict[str, str | Path], out_png: str | Path) -> Path:
+    """One figure of every run's training loss (smoothed) and validation metrics."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    runs = {n: read_curves(d) for n, d in run_dirs.items()}
+    runs = {n: c for n, c in runs.items() if c}
+    if not runs:
+        raise ValueError("no TensorBoard scalars in any of the run directories")
+    fig, axes = plt.subplots(2, len(runs), figsize=(3.6 * len(runs), 5.6), squeeze=False)
+    for k, (name, c) in enumerate(runs.items()):
+        ax = axes[0, k]
+        if "train/loss" in c:
+            s, v = map(np.asarray, zip(*c["train/loss"], strict=True))
+            w = max(1, len(v) // 50)
+            sm = np.convolve(v, np.ones(w) / w, mode="valid")
+            ax.plot(s, v, color="0.8", lw=0.5)
+            ax.plot(s[w - 1:], sm, color="C0")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("train loss")
+        ax = axes[1, k]
+        for j, tag in enumerate(t for t in c if t.startswith("val/")):
+            s, v = zip(*c[tag], strict=True)
+            ax.plot(s, v, "o-", ms=3, color=f"C{j + 1}", label=tag[4:])
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("validation")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    return out

@@ -62,6 +62,11 @@ def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkp
         assert "policy-ours" in conf["checkpoints"] and conf["checkpoints"]["policy-ours"]["sha256"]
     printed = capsys.readouterr().out
     assert "learned+open-loop-no-noise" in printed and "classical-oracle-loc" in printed
+    rep = tmp_path / "report"
+    assert main(["report", str(out), "--out", str(rep), "--episodes-per-figure", "1", "--no-gif"]) == 0
+    for f in ("report.md", "report.html", "tables.tex"):
+        assert (rep / f).stat().st_size > 0, f
+    assert list((rep / "figures").glob("*.png")) and list((rep / "figures").glob("*.pdf"))
 
 
 @pytest.mark.slow
