@@ -41,12 +41,14 @@ class PlannerConfig:
 
     planner: str = "rrtconnect"
     """"rrtconnect" (stops at the first solution), "prmstar" or "rrtstar" (use the whole budget)."""
-    time_limit_s: float = 0.1
-    """OMPL solve budget (seconds)."""
+    max_checks: int = 20000
+    """OMPL solve budget in state-validity checks: the solve stops after this many, so the
+    same seed gives the same plan however busy the machine is (a time budget does not)."""
+    time_limit_s: float = 1.0
+    """Safety cap on the solve's wall time (seconds); the check budget normally ends it first."""
     simplify: bool = True
-    """Shortcut/smooth the OMPL path before the lattice conversion."""
-    simplify_time_s: float = 0.02
-    """Budget of the path simplification (seconds)."""
+    """Simplify the OMPL path (``PathSimplifier.simplifyMax``: vertex reduction, collapsing,
+    smoothing until nothing improves; deterministic) before the lattice conversion."""
     mode: str = "pessimistic"
     """Unknown cells are blocked ("pessimistic") or free ("optimistic")."""
     corridor_m: float = 0.6
@@ -62,7 +64,7 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         check_choice("PlannerConfig", "planner", self.planner, PLANNERS)
         check_range("PlannerConfig", "time_limit_s", self.time_limit_s, 1e-4, 60.0)
-        check_range("PlannerConfig", "simplify_time_s", self.simplify_time_s, 0.0, 60.0)
+        check_range("PlannerConfig", "max_checks", self.max_checks, 100, 10**8, integer=True)
         check_choice("PlannerConfig", "mode", self.mode, MODES)
         check_range("PlannerConfig", "corridor_m", self.corridor_m, 0.0, 100.0)
         check_range("PlannerConfig", "seed", self.seed, 0, 2**31 - 1, integer=True)
@@ -168,8 +170,10 @@ class OmplGridPlanner:
         space.setBounds(bounds)
         ss = og.SimpleSetup(space)
         bl = blocked  # closure
+        checks = [0]
 
         def valid(state) -> bool:
+            checks[0] += 1
             c = int((state[0] - x0) / cell)
             r = int((state[1] - y0) / cell)
             if c < 0 or r < 0 or c >= w or r >= h:
@@ -187,17 +191,23 @@ class OmplGridPlanner:
             self.cfg.planner](si)
         ss.setPlanner(planner)
         t0 = time.perf_counter()
-        status = ss.solve(float(self.cfg.time_limit_s))
+        budget = int(self.cfg.max_checks)
+        ptc = ob.plannerOrTerminationCondition(
+            ob.PlannerTerminationCondition(lambda: checks[0] >= budget),
+            ob.timedPlannerTerminationCondition(float(self.cfg.time_limit_s)))
+        status = ss.solve(ptc)
         solve_ms = 1000.0 * (time.perf_counter() - t0)
         info = {"ompl_status": status.asString(), "ompl_solve_ms": solve_ms,
-                "ompl_exact": bool(ss.haveExactSolutionPath())}
+                "ompl_exact": bool(ss.haveExactSolutionPath()), "ompl_checks": int(checks[0]),
+                "ompl_budget_hit": "checks" if checks[0] >= budget else
+                ("time" if solve_ms >= 1000.0 * self.cfg.time_limit_s else None)}
         if not ss.haveSolutionPath():
             return None, info
+        path = ss.getSolutionPath()
         if ss.haveExactSolutionPath() and self.cfg.simplify:
             t1 = time.perf_counter()
-            ss.simplifySolution(float(self.cfg.simplify_time_s))
+            og.PathSimplifier(si).simplifyMax(path)
             info["ompl_simplify_ms"] = 1000.0 * (time.perf_counter() - t1)
-        path = ss.getSolutionPath()
         xy = np.array([[path.getState(i)[0], path.getState(i)[1]] for i in range(path.getStateCount())])
         info["path_length_m"] = float(path.length())
         info["path_states"] = int(len(xy))

@@ -72,3 +72,16 @@ def test_bad_run_input(argv, needle, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and needle in err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_open_loop_rows_do_not_depend_on_the_other_methods(tmp_path, world):
+    """The noise draws are the episode's own: open loop alone equals open loop run beside
+    other methods (and the oracle, which needs the true state)."""
+    run(_cfg(methods=("open-loop",)), tmp_path / "alone", progress=False)
+    run(_cfg(methods=("oracle", "open-loop", "initial")), tmp_path / "mixed", progress=False)
+    cols = ["episode_id", "final_distance", "forward_failures", "collisions", "actions_taken", "trajectory"]
+    a = pd.read_parquet(tmp_path / "alone" / "episodes.parquet")[cols]
+    b = pd.read_parquet(tmp_path / "mixed" / "episodes.parquet")
+    b = b[b["method"] == "open-loop"][cols].reset_index(drop=True)
+    pd.testing.assert_frame_equal(a, b)
