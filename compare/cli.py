@@ -68,8 +68,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--split", default="test", help="val, test or seeds:A-B (not overlapping train)")
     r.add_argument("--p-fail", type=float, default=0.2)
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--workers", type=_positive("--workers", 1, 64), default=1,
-                   help="processes (episodes are sharded; the results do not depend on it)")
+    r.add_argument("--workers", type=_positive("--workers", 1, 64), default=None,
+                   help="worker processes (episodes are sharded; the results do not depend on it; "
+                        "default: one per core; 1 runs in this process)")
+    r.add_argument("--executor", choices=["inprocess", "local", "ray"], default="local",
+                   help="where the shards run: this process, a local process pool (default) or Ray "
+                        "(needs pip install -e .[ray])")
+    r.add_argument("--address", default=None,
+                   help="ray: a running cluster, auto or HOST:PORT (default: start a local Ray instance)")
     r.add_argument("--checkpoints", type=Path, default=None,
                    help="checkpoint directory (default: $NAVCOMPARE_CHECKPOINTS or checkpoints/)")
     r.add_argument("--out", type=Path, default=None, help="default: runs/<setting>")
@@ -124,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     report_mod.add_arguments(rp)
 
     b = sub.add_parser("bench", help="speed benchmarks")
-    b.add_argument("target", choices=["sim", "classical", "learned", "compare"])
+    b.add_argument("target", choices=["sim", "classical", "learned", "compare", "scale"])
     b.add_argument("--learned-episodes", type=_positive("--learned-episodes", 0, 10**6), default=8000,
                    help="compare: learned rows' evaluation on this many episodes (0 skips it)")
     b.add_argument("--workers", type=_positive("--workers", 1, 64), default=1, help="compare: run workers")
@@ -206,7 +212,12 @@ def cmd_bench(args) -> int:
 
     from .bench import bench_classical, bench_compare, bench_learned, bench_sim
 
-    if args.target == "compare":
+    if args.target == "scale":
+        from .bench_scale import bench_scale, scale_keys
+
+        res = bench_scale(episodes=args.episodes or 8, cache=Cache(args.cache_dir))
+        keys = scale_keys(res)
+    elif args.target == "compare":
         res = bench_compare(episodes=args.episodes or 50, learned_episodes=args.learned_episodes,
                             workers=args.workers, cache=Cache(args.cache_dir))
         keys = ["default_run_seconds"] + (["learned_eval_seconds", "learned_eval_eps_per_s"]
@@ -240,9 +251,17 @@ def cmd_bench(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from .executors import check_executor, default_workers
     from .run import RunConfig, RunError, default_tasks, resolve_methods, run, split_methods, table
 
     out = args.out or Path("runs") / args.setting
+    try:
+        check_executor(args.executor)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if args.address is not None and args.executor != "ray":
+        raise UsageError(f"--address {args.address!r} is for --executor ray only")
+    workers = args.workers if args.workers is not None else default_workers()
     try:
         tasks = default_tasks(args.setting, args.task)
         cfgs = []
@@ -264,7 +283,8 @@ def cmd_run(args) -> int:
         if out.exists() and any(out.iterdir()) and not args.resume:
             raise RunError(f"--out {out} already holds files; pass --resume to continue that run "
                            f"or choose an empty directory")
-        summaries = [run(c, d, resume=args.resume, cache=Cache(args.cache_dir), workers=args.workers)
+        summaries = [run(c, d, resume=args.resume, cache=Cache(args.cache_dir), workers=workers,
+                         executor=args.executor, address=args.address)
                      for c, d in zip(cfgs, dirs, strict=True)]
     except RunError as e:
         raise UsageError(str(e)) from None

@@ -404,8 +404,12 @@ def _work(args) -> list[dict]:
 
 # ----------------------------------------------------------------------------- the run
 def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None = None,
-        progress: bool = True, workers: int = 1) -> dict:
-    """Run ``cfg`` into ``out`` with ``workers`` processes; returns the summary."""
+        progress: bool = True, workers: int = 1, executor: str = "local",
+        address: str | None = None) -> dict:
+    """Run ``cfg`` into ``out`` with ``workers`` processes; returns the summary.
+    ``executor``: ``inprocess``, ``local`` (a process pool; one worker runs in this
+    process) or ``ray`` (``address``: None for a local Ray instance, ``auto`` or
+    ``HOST:PORT`` for a cluster); see :mod:`compare.executors`."""
     out = Path(out)
     cache = cache or Cache()
     if not 1 <= int(workers) <= 64:
@@ -457,19 +461,23 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
             f.flush()
             bar.update(len(rows))
 
-        w = _Worker(cfg, str(cache.root)) if chunks or workers == 1 or len(todo) <= 1 else None
+        # -- dispatch: batched learned rows here, then the per-episode shards on the executor
+        # (compare/executors.py: inprocess, local pool, ray); rows are written as each finishes
+        w = _Worker(cfg, str(cache.root)) if chunks else None
         for m, c in chunks:
             write(w.batch(m, c))
-        if workers == 1 or len(todo) <= 1:
-            for item in todo:
-                write(w.episode(*item))
-        else:
-            import multiprocessing as mp
+        if todo:
+            from .executors import make_executor
 
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(int(workers), initializer=_init_worker, initargs=(cfg, str(cache.root))) as pool:
-                for rows in pool.imap_unordered(_work, todo, chunksize=1):
+            n = 1 if executor == "local" and len(todo) <= 1 else int(workers)
+            try:
+                ex = make_executor(executor, cfg, str(cache.root), workers=n, address=address, worker=w)
+            except ValueError as err:
+                raise RunError(str(err)) from None
+            with ex:
+                for rows in ex.map(todo):
                     write(rows)
+        # -- end dispatch
     bar.close()
     rows = [json.loads(x) for x in rows_path.read_text().splitlines()]
     return _finish(rows, cfg, out, prov)

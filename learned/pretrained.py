@@ -150,16 +150,18 @@ def load_model(path: str | Path, *, name: str | None = None, device: str = "cpu"
 
 
 # ----------------------------------------------------------------------------- make checkpoints
-def ship(run_dir: str | Path, name: str, directory: str | Path | None = None) -> Path:
-    """Copy a finished run's ``final.pt`` + ``final.json`` to ``DIR/NAME.{pt,json}`` (no
-    training state), rewriting the card's file entry; the card is written last."""
+def ship(run_dir: str | Path, name: str, directory: str | Path | None = None, *, stem: str = "final") -> Path:
+    """Copy a finished run's ``final.pt`` + ``final.json`` (``stem="last"``: the latest
+    checkpoint of an unfinished run; its card says how many iterations it has) to
+    ``DIR/NAME.{pt,json}`` (no training state), rewriting the card's file entry; the card
+    is written last."""
     import json
 
     from sim.cache import atomic_write_bytes
 
-    src_w, src_c, _ = checkpoint_paths(Path(run_dir) / "final")
+    src_w, src_c, _ = checkpoint_paths(Path(run_dir) / stem)
     if not (src_w.is_file() and src_c.is_file()):
-        raise CheckpointError(f"{run_dir} has no finished run (final.pt and final.json)")
+        raise CheckpointError(f"{run_dir} has no {stem} checkpoint ({stem}.pt and {stem}.json)")
     dst = checkpoint_path(name, directory)
     dst.parent.mkdir(parents=True, exist_ok=True)
     w, c, _ = checkpoint_paths(dst)
@@ -167,7 +169,8 @@ def ship(run_dir: str | Path, name: str, directory: str | Path | None = None) ->
     card = json.loads(src_c.read_text())
     card["weights"] = {**card["weights"], "path": w.name}
     card["training_state"] = None
-    card["shipped_from"] = str(run_dir)
+    card["shipped_from"] = f"{run_dir}/{stem}"
+    card["finished"] = stem == "final"
     atomic_write_bytes(w, data)
     atomic_write_bytes(c, (json.dumps(card, indent=2) + "\n").encode())
     load_model(dst)  # verify what was written

@@ -19,6 +19,14 @@ history and the torch, python and batch-generator RNG states), from which
 ``fit(resume=True)`` continues exactly: the next loss and the final weights equal an
 uninterrupted run's (same device and thread count). The final checkpoint + card
 (``out_dir/final``) carries the validation metrics.
+
+Under ``torchrun`` (``WORLD_SIZE`` > 1) the trainer is data-parallel
+(:mod:`learned.distributed`): gloo on CPU, NCCL on GPU; each rank draws its own batches
+(``SeedSequence(seed, spawn_key=(rank,))``, ``batch_size`` per rank), gradients are
+averaged over the ranks after each backward pass, the logged loss is the ranks' mean,
+and only rank 0 evaluates and writes TensorBoard and checkpoints (which hold every
+rank's batch-generator state; resume with the same number of ranks). One process, the
+default, is unchanged.
 """
 
 from __future__ import annotations
@@ -39,11 +47,22 @@ from torch import nn
 from sim.config import check_choice, check_range, to_dict
 
 from .checkpoint import (
+    CheckpointError,
     capture_rng_state,
     checkpoint_exists,
+    checkpoint_paths,
     load_training_state,
     read_card,
     save_checkpoint,
+)
+from .distributed import (
+    GradientAllReduce,
+    barrier,
+    broadcast_object,
+    gather_objects,
+    generator_key,
+    init_from_env,
+    rank_generator,
 )
 
 log = logging.getLogger(__name__)
@@ -156,6 +175,7 @@ class Trainer:
         ``seeds``: train/val data seeds for the card; ``parameters``: what Adam optimizes
         (default all of ``model.parameters()``)."""
         self.cfg = cfg
+        self.dist = init_from_env(cfg.device)  # None: one process (the default)
         self.device = resolve_device(cfg.device)
         self.model = model.to(self.device)
         self.loss_fn, self.batch_fn, self.eval_fn = loss_fn, batch_fn, eval_fn
@@ -165,11 +185,12 @@ class Trainer:
         self.seeds = {**dict(seeds or {}), "trainer": cfg.seed}
         self.move_batch = move_batch
         params = list(parameters) if parameters is not None else list(self.model.parameters())
+        self._sync = GradientAllReduce(self.model, params, self.dist) if self.dist is not None else None
         self.optimizer = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         step = cfg.lr_step if cfg.lr_step > 0 else 10**9
         self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, step_size=step,
                                                          gamma=cfg.lr_gamma)
-        self.rng = batch_generator(cfg.seed)
+        self.rng = self._new_generator()
         self.iteration = 0
         self.history: list[float] = []
         self.metrics: dict[str, float] = {}
@@ -186,28 +207,63 @@ class Trainer:
         return self.out_dir / "final"
 
     # ------------------------------------------------------------------ state
+    @property
+    def is_main(self) -> bool:
+        """True for one process and for rank 0 (the rank that writes)."""
+        return self.dist is None or self.dist.is_main
+
+    @property
+    def world_size(self) -> int:
+        return 1 if self.dist is None else self.dist.world_size
+
+    def _new_generator(self) -> np.random.Generator:
+        if self.dist is None:
+            return batch_generator(self.cfg.seed)
+        return rank_generator(self.cfg.seed, self.dist.rank, self.dist.world_size)
+
     def _seed_everything(self) -> None:
         torch.manual_seed(self.cfg.seed)  # also seeds every CUDA device
         random.seed(self.cfg.seed)
-        self.rng = batch_generator(self.cfg.seed)
+        self.rng = self._new_generator()
 
     def _card_extra(self) -> dict[str, Any]:
-        return {"trainer": to_dict(self.cfg), "loss_final": self.history[-1] if self.history else None}
+        extra = {"trainer": to_dict(self.cfg), "loss_final": self.history[-1] if self.history else None}
+        if self.dist is not None:
+            extra["distributed"] = {"world_size": self.dist.world_size, "backend": self.dist.backend,
+                                    "global_batch_size": self.cfg.batch_size * self.dist.world_size}
+        return extra
 
     def save(self, stem: Path, metrics: Mapping[str, float] | None = None) -> tuple[Path, Path]:
-        """Write a resumable checkpoint (model, optimizer, scheduler, RNG states) at ``stem``."""
+        """Write a resumable checkpoint (model, optimizer, scheduler, RNG states) at ``stem``.
+        Under torchrun every rank calls it (it gathers the ranks' generator states) and
+        rank 0 writes."""
+        gens = {"batch": self.rng}
+        if self.dist is not None:
+            states = gather_objects(self.dist, self.rng.bit_generator.state)
+            gens = {}
+            for r, st in enumerate(states):
+                g = np.random.default_rng()
+                g.bit_generator.state = st
+                gens["batch" if r == 0 else f"batch.rank{r}"] = g
+            if not self.is_main:
+                w, c, _ = checkpoint_paths(stem)
+                return w, c
         return save_checkpoint(
             stem, self.model, name=self.name, config=self.model_config, iterations=self.iteration,
             seeds=self.seeds, metrics=metrics if metrics is not None else self.metrics,
             wall_time_s=self._wall, device=self.device, optimizer=self.optimizer,
-            scheduler=self.scheduler, rng_state=capture_rng_state({"batch": self.rng}),
+            scheduler=self.scheduler, rng_state=capture_rng_state(gens),
             history=self.history, extra=self._card_extra())
 
     def restore(self, stem: Path) -> None:
         """Continue from the training checkpoint at ``stem`` (exactly where it stopped)."""
+        ranks = int((read_card(stem).get("distributed") or {}).get("world_size", 1))
+        if ranks != self.world_size:
+            raise CheckpointError(f"training state {stem} was written by {ranks} rank(s); resume it with "
+                                  f"{ranks} (this run has {self.world_size})")
         it, hist, card = load_training_state(
             stem, self.model, self.optimizer, self.scheduler, self.model_config, name=self.name,
-            generators={"batch": self.rng})
+            generators={generator_key(self.dist): self.rng})
         if len(hist) != it:
             raise ValueError(f"training state {stem}: history has {len(hist)} losses for {it} iterations")
         self.iteration, self.history = it, hist
@@ -235,6 +291,28 @@ class Trainer:
         return {str(k): float(v) for k, v in dict(out or {}).items()}
 
     # ------------------------------------------------------------------ fit
+    def _resume_point(self) -> Path | None:
+        """The furthest resumable checkpoint that does not overshoot ``cfg.iterations``
+        (rank 0 reads the files, every rank gets its choice)."""
+        best = None
+        if self.is_main:
+            best_it = -1
+            for stem in (self.final_path, self.last_path):
+                if checkpoint_exists(stem):
+                    card = read_card(stem)
+                    it = int(card["iterations"])
+                    if card.get("training_state") and best_it < it <= self.cfg.iterations:
+                        best, best_it = stem, it
+        return broadcast_object(self.dist, best)
+
+    def _have_final(self) -> bool:
+        """Whether ``final`` already holds this iteration (rank 0 reads, every rank agrees)."""
+        have = None
+        if self.is_main:
+            have = checkpoint_exists(self.final_path) and read_card(self.final_path)["iterations"] == \
+                self.iteration
+        return bool(broadcast_object(self.dist, have))
+
     def fit(self, resume: bool = True, *, until: int | None = None) -> list[float]:
         """Train to ``cfg.iterations`` (or stop after iteration ``until``: a time-budget
         cut that a later ``fit(resume=True)`` continues); returns the loss of every
@@ -245,28 +323,24 @@ class Trainer:
         cfg = self.cfg
         self.out_dir.mkdir(parents=True, exist_ok=True)
         if resume and not self._seeded:
-            # the furthest resumable checkpoint that does not overshoot cfg.iterations
-            best, best_it = None, -1
-            for stem in (self.final_path, self.last_path):
-                if checkpoint_exists(stem):
-                    card = read_card(stem)
-                    it = int(card["iterations"])
-                    if card.get("training_state") and best_it < it <= cfg.iterations:
-                        best, best_it = stem, it
+            best = self._resume_point()
             if best is not None:
                 self.restore(best)
         if not self._seeded:
             self._seed_everything()
             self._seeded = True
         stop = cfg.iterations if until is None else min(int(until), cfg.iterations)
-        writer = SummaryWriter(str(self.out_dir / "tb"), purge_step=self.iteration or None)
+        writer = SummaryWriter(str(self.out_dir / "tb"), purge_step=self.iteration or None) \
+            if self.is_main else _NoWriter()
         bar = tqdm(total=cfg.iterations, initial=self.iteration, desc=f"train {self.name}",
-                   unit="it", disable=not cfg.progress, dynamic_ncols=True)
+                   unit="it", disable=not (cfg.progress and self.is_main), dynamic_ncols=True)
         self.model.train()
         t0 = time.perf_counter()
         try:
             while self.iteration < stop:
                 it = self.iteration
+                if self._sync is not None:
+                    self._sync.sync_buffers()
                 batch = self.batch_fn(self.rng, it)
                 if self.move_batch:
                     batch = to_device(batch, self.device)
@@ -274,10 +348,15 @@ class Trainer:
                 if not torch.is_tensor(loss) or loss.numel() != 1:
                     raise ValueError(f"loss_fn must return a scalar tensor, got {type(loss).__name__}")
                 lv = float(loss.detach())
-                if not math.isfinite(lv):
+                if self._sync is None and not math.isfinite(lv):
                     raise FloatingPointError(f"{self.name}: loss is {lv} at iteration {it}")
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
+                if self._sync is not None:  # average gradients and loss over the ranks
+                    lv = self._sync.all_reduce(lv)
+                    if not math.isfinite(lv):
+                        raise FloatingPointError(f"{self.name}: mean loss over the ranks is {lv} at "
+                                                 f"iteration {it}")
                 if cfg.grad_clip > 0:
                     gn = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
                     scalars = {**dict(scalars), "grad_norm": gn}
@@ -295,7 +374,7 @@ class Trainer:
                 bar.update(1)
                 bar.set_postfix(loss=f"{lv:.4g}", refresh=False)
                 final = done == cfg.iterations
-                if cfg.eval_every and done % cfg.eval_every == 0 and not final:
+                if cfg.eval_every and done % cfg.eval_every == 0 and not final and self.is_main:
                     self.metrics = self.evaluate()
                     for k, v in self.metrics.items():
                         writer.add_scalar(f"val/{k}", v, done)
@@ -305,10 +384,9 @@ class Trainer:
                     self.save(self.last_path)
             self._wall += time.perf_counter() - t0
             t0 = time.perf_counter()
-            if self.iteration >= cfg.iterations and not (
-                    checkpoint_exists(self.final_path)
-                    and read_card(self.final_path)["iterations"] == self.iteration):
-                self.metrics = self.evaluate()
+            if self.iteration >= cfg.iterations and not self._have_final():
+                if self.is_main:
+                    self.metrics = self.evaluate()
                 for k, v in self.metrics.items():
                     writer.add_scalar(f"val/{k}", v, self.iteration)
                 self.save(self.final_path, self.metrics)
@@ -317,7 +395,18 @@ class Trainer:
         finally:
             bar.close()
             writer.close()
+        barrier(self.dist)  # rank 0's files are complete when any rank returns
         return list(self.history)
+
+
+class _NoWriter:
+    """TensorBoard stand-in on the ranks that do not write."""
+
+    def add_scalar(self, *a, **k) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 __all__ = ["Trainer", "TrainerConfig", "batch_generator", "resolve_device", "to_device"]
