@@ -388,18 +388,6 @@ def batched_methods(cfg: RunConfig) -> set[str]:
     return {m for m in cfg.methods if hasattr(M.PATH_METHODS.get(m), "kind")}
 
 
-_WORKER: _Worker | None = None
-
-
-def _init_worker(cfg: RunConfig, cache_root: str | None) -> None:
-    global _WORKER
-    _WORKER = _Worker(cfg, cache_root, torch_threads=1)
-
-
-def _work(args) -> list[dict]:
-    e, methods = args
-    assert _WORKER is not None
-    return _WORKER.episode(e, methods)
 
 
 # ----------------------------------------------------------------------------- the run
