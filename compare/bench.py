@@ -257,7 +257,7 @@ def bench_compare(*, episodes: int = 50, learned_episodes: int = 8000, workers: 
     res: dict[str, Any] = {"episodes": episodes, "workers": workers, "tasks": {}, "per_method_s": {},
                            "skipped": []}
     t_all = time.perf_counter()
-    for task in default_tasks("40-from-env", None):
+    for task in default_tasks("40-from-env", None) if episodes else ():
         methods = resolve_methods(None, task, "40-from-env", checkpoints, warn=res["skipped"].append)
         cfg = RunConfig(setting="40-from-env", task=task, methods=tuple(methods), episodes=episodes,
                         checkpoints=ck)
@@ -268,7 +268,8 @@ def bench_compare(*, episodes: int = 50, learned_episodes: int = 8000, workers: 
         df = pd.read_parquet(root / "default" / task / "episodes.parquet")
         for m, g in df.groupby("method"):
             res["per_method_s"][f"{task}/{m}"] = float(g["wall_s"].sum())
-    res["default_run_seconds"] = time.perf_counter() - t_all
+    if episodes:
+        res["default_run_seconds"] = time.perf_counter() - t_all
     if learned_episodes:
         have = resolve_methods(None, "path-following", "40-from-env", checkpoints, warn=lambda m: None)
         learned = [m for m in ("learned-action", "gru", "nearest-neighbor", "ours") if m in have]

@@ -172,7 +172,7 @@ class RunConfig:
     """Evaluate the learned path-following rows in batches of episodes (the same lattice,
     noise draws and images as the environment; ``tests/compare`` checks they match the
     one-episode-at-a-time :class:`learned.policy.LearnedExecutor`)."""
-    batch_size: int = 64
+    batch_size: int = 256
 
     def __post_init__(self) -> None:
         if self.task not in RUN_TASKS:
@@ -216,6 +216,7 @@ class _Worker:
         self.cfg = cfg
         self.cache = Cache(cache_root)
         self.world = None
+        self._pools: dict[int, Any] = {}
         self.ckpt = None if cfg.checkpoints is None else Path(cfg.checkpoints)
         if torch_threads:
             import torch
@@ -349,8 +350,14 @@ class _Worker:
         model, _ = M.load_cached(M.policy_stem(kind, cfg.setting, self.ckpt), f"policy-{kind}")
         res = int(model.encoder.cfg.resolution)
         seeds = sorted({e.building_seed for e in eps})
-        pool = WorldPool(seeds, image_res=res, cache=self.cache, world_config=cfg.world,
-                         max_worlds=len(seeds))
+        pool = self._pools.get(res)
+        if pool is None or not set(seeds) <= set(pool.seeds):
+            # one pool per resolution for the whole run: worlds and their cached renders of
+            # every state are loaded once, not once per batch
+            known = set(pool.seeds) if pool is not None else set()
+            pool = WorldPool(sorted(known | set(seeds)), image_res=res, cache=self.cache,
+                             world_config=cfg.world, max_worlds=64)
+            self._pools[res] = pool
         key = f"_run:{cfg.setting}"
         eps = [dataclasses.replace(e, references={
             **e.references, key: tuple(self.references(pool[e.building_seed].world, e))}) for e in eps]
