@@ -29,8 +29,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev,ray]'
 	@touch $(STAMP)
 
-# The comparison on the default setting (path-following rows that need no trained model;
-# learned rows join when checkpoints ship). --resume continues an interrupted run.
+# The comparison on the default setting: path following and the full-system grid, every
+# method whose checkpoint is in checkpoints/ (the others are named). --resume continues.
 run: setup
 	$(BIN)/compare run --setting 40-from-env --out runs/40-from-env --resume
 
