@@ -39,8 +39,10 @@ PRESET ?= cpu
 CHECKPOINTS_DIR ?= checkpoints
 TRAIN_DIR ?= runs/train
 CURVES ?= docs/training-curves.png
+JOBS ?= $(shell nproc)
 checkpoints: setup
-	$(BIN)/compare checkpoints --preset $(PRESET) --out $(CHECKPOINTS_DIR) --workdir $(TRAIN_DIR) --curves $(CURVES)
+	$(BIN)/compare checkpoints --preset $(PRESET) --out $(CHECKPOINTS_DIR) --workdir $(TRAIN_DIR) \
+		--curves $(CURVES) --jobs $(JOBS)
 
 test: setup
 	$(BIN)/python -m pytest -q

@@ -117,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("--workdir", type=Path, default=Path("runs/train"),
                     help="training runs (resumable) go to WORKDIR/MODEL")
     ck.add_argument("--curves", type=Path, default=None, help="also plot the training curves here (PNG)")
+    ck.add_argument("--jobs", type=_positive("--jobs", 1, 64), default=1,
+                    help="train this many models at once, each in its own process with one torch "
+                         "thread and its log in WORKDIR/MODEL.log (default 1: in this process)")
 
     from . import report as report_mod
     from . import sweep as sweep_mod
@@ -337,7 +340,10 @@ def cmd_checkpoints(args) -> int:
         raise UsageError(f"unknown model {bad[0]!r}; choose from {', '.join(SHIPPED)}")
     if args.preset not in POLICY_PRESETS or args.preset not in LOCALIZATION_PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(POLICY_PRESETS)}")
+    if args.jobs > 1:
+        _train_in_processes(models, args)
     try:
+        # with --jobs the runs are finished: this resumes each (no training left) and ships it
         shipped = train_shipped(args.preset, args.out, workdir=args.workdir, models=models,
                                 cache=Cache(args.cache_dir))
     except CheckpointError as e:
@@ -347,6 +353,52 @@ def cmd_checkpoints(args) -> int:
     if args.curves:
         print(f"wrote {plot_curves({m: args.workdir / m for m in models}, args.curves)}")
     return 0
+
+
+# the slowest first, so that the last job to start is a short one
+_TRAINING_ORDER = ("policy-ours", "policy-learned-action", "policy-gru", "policy-nearest-neighbor",
+                   "synthesizer-localization", "mapper-planner", "mapper-free-space")
+
+
+def _train_in_processes(models: tuple[str, ...], args) -> None:
+    """Run ``compare train MODEL --resume`` for every model, ``args.jobs`` at a time, each
+    with one torch thread (more threads per process oversubscribe the cores); a bar counts
+    the finished models and each run's own progress goes to ``WORKDIR/MODEL.log``."""
+    import os
+    import subprocess
+    import time
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    from tqdm import tqdm
+
+    order = sorted(models, key=lambda m: _TRAINING_ORDER.index(m) if m in _TRAINING_ORDER else -1)
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+    def one(m: str) -> tuple[str, int, float, Path]:
+        cmd = [sys.executable, "-m", "compare.cli"]
+        if args.cache_dir is not None:
+            cmd += ["--cache-dir", str(args.cache_dir)]
+        cmd += ["train", m, "--preset", args.preset, "--out", str(args.workdir / m), "--resume"]
+        log = args.workdir / f"{m}.log"
+        t0 = time.perf_counter()
+        with open(log, "a") as f:
+            rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+        return m, rc, time.perf_counter() - t0, log
+
+    failed = []
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
+            tqdm(total=len(order), desc=f"train {len(order)} models, {args.jobs} at a time",
+                 unit="model") as bar:
+        futures = [pool.submit(one, m) for m in order]
+        for fut in as_completed(futures):
+            m, rc, dt, log = fut.result()
+            bar.write(f"{m}: {'done' if rc == 0 else f'FAILED (exit {rc})'} in {dt / 60:.1f} min; log {log}")
+            bar.update()
+            if rc != 0:
+                failed.append(f"{m} (see {log})")
+    if failed:
+        raise UsageError(f"training failed for {', '.join(failed)}; rerun to resume")
 
 
 def cmd_report(args) -> int:
