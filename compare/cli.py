@@ -121,6 +121,24 @@ def build_parser() -> argparse.ArgumentParser:
                     help="train this many models at once, each in its own process with one torch "
                          "thread and its log in WORKDIR/MODEL.log (default 1: in this process)")
 
+    tg = sub.add_parser("targets", help="run the rows and sweeps the paper's bars need (1,000 episodes "
+                                        "per row) and check each bar: targets.json, targets.md")
+    tg.add_argument("--split", default="test", help="test, val or seeds:A-B (buildings nobody tuned to)")
+    tg.add_argument("--episodes", type=_positive("--episodes", 1, 100_000), default=1000,
+                    help="episodes per row (default 1000)")
+    tg.add_argument("--parts", default=",".join(("path-following", "full-system", "localization", "mapping")),
+                    help="comma-separated subset of path-following, full-system, localization, mapping")
+    tg.add_argument("--sweep-episodes", type=_positive("--sweep-episodes", 1, 10_000), default=None,
+                    help="episodes per image count in the sweeps (default: compare sweep's)")
+    tg.add_argument("--out", type=Path, default=None, help="default runs/targets-SPLIT")
+    tg.add_argument("--resume", action="store_true",
+                    help="add to --out: rows already run with the current weights are kept")
+    tg.add_argument("--checkpoints", type=Path, default=None)
+    tg.add_argument("--seed", type=int, default=0)
+    tg.add_argument("--workers", type=_positive("--workers", 1, 64), default=None,
+                    help="worker processes for the per-episode rows (default: one per core)")
+    tg.add_argument("--executor", default="local", help="inprocess, local or ray")
+
     from . import report as report_mod
     from . import sweep as sweep_mod
 
@@ -401,6 +419,30 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
         raise UsageError(f"training failed for {', '.join(failed)}; rerun to resume")
 
 
+def cmd_targets(args) -> int:
+    from .executors import check_executor, default_workers
+    from .run import RunError
+    from .targets import TargetsError, markdown, targets
+
+    try:
+        check_executor(args.executor)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    out = args.out or Path("runs") / f"targets-{args.split.replace(':', '-')}"
+    parts = tuple(p.strip() for p in args.parts.split(",") if p.strip())
+    try:
+        doc = targets(split=args.split, episodes=args.episodes, out=out, parts=parts,
+                      checkpoints=args.checkpoints, seed=args.seed,
+                      workers=args.workers or default_workers(), executor=args.executor,
+                      resume=args.resume, sweep_episodes=args.sweep_episodes, cache=Cache(args.cache_dir),
+                      log=lambda m: print(m, file=sys.stderr))
+    except (TargetsError, RunError) as e:
+        raise UsageError(str(e)) from None
+    print(markdown(doc["targets"], f"targets on {args.split}, {args.episodes} episodes per row"))
+    print(f"wrote {out}/targets.json, targets.md")
+    return 0
+
+
 def cmd_report(args) -> int:
     from . import report as report_mod
 
@@ -414,7 +456,8 @@ def cmd_sweep(args) -> int:
 
 
 COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "run": cmd_run, "train": cmd_train,
-            "bench": cmd_bench, "report": cmd_report, "sweep": cmd_sweep, "checkpoints": cmd_checkpoints}
+            "bench": cmd_bench, "report": cmd_report, "sweep": cmd_sweep, "checkpoints": cmd_checkpoints,
+            "targets": cmd_targets}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -208,6 +208,14 @@ def _checkpoint_cards(cfg: RunConfig) -> dict:
     return out
 
 
+def stale_checkpoints(old_config: dict, cards: dict) -> list[str]:
+    """Names of the checkpoints whose SHA-256 in a run's ``config.json`` differs from ``cards``
+    (what the run would load now)."""
+    before = old_config.get("checkpoints") or {}
+    return sorted(n for n in set(before) | set(cards)
+                  if (before.get(n) or {}).get("sha256") != (cards.get(n) or {}).get("sha256"))
+
+
 # ----------------------------------------------------------------------------- one episode
 class _Worker:
     """Per-process state: the loaded world (one building at a time) and the cache."""
@@ -412,17 +420,22 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
     rows_path = out / "episodes.jsonl"
     conf_path = out / "config.json"
     doc = _config_doc(cfg)
-    if out.exists() and any(out.iterdir()):
-        if not resume:
-            raise RunError(f"--out {out} already holds files; pass --resume to continue that run "
-                           f"or choose an empty directory")
-        if not conf_path.exists() or json.loads(conf_path.read_text())["config"] != json_safe(doc):
-            raise RunError(f"--out {out} holds another run (its config.json differs); choose another "
-                           f"directory")
     try:
         cards = _checkpoint_cards(cfg)
     except Exception as e:  # a corrupt card
         raise RunError(str(e).splitlines()[0]) from None
+    if out.exists() and any(out.iterdir()):
+        if not resume:
+            raise RunError(f"--out {out} already holds files; pass --resume to continue that run "
+                           f"or choose an empty directory")
+        old = json.loads(conf_path.read_text()) if conf_path.exists() else None
+        if old is None or old["config"] != json_safe(doc):
+            raise RunError(f"--out {out} holds another run (its config.json differs); choose another "
+                           f"directory")
+        changed = stale_checkpoints(old, cards)
+        if changed:
+            raise RunError(f"--out {out} was run with other weights of {', '.join(changed)} (SHA-256 "
+                           f"differs); choose another directory")
     out.mkdir(parents=True, exist_ok=True)
     prov = {**provenance(), "checkpoints": cards}
     atomic_write_bytes(conf_path, (json.dumps({"config": json_safe(doc), **json_safe(prov)}, indent=2)

@@ -283,6 +283,9 @@ class PolicyModel(nn.Module):
         self.synthesizer = FeatureSynthesizer(cfg.synthesizer) if cfg.policy.uses_features else None
 
 
+AUX_LOSS_WEIGHT = 0.5
+"""Weight of the (standardized) auxiliary feature loss in the policy loops."""
+
 POLICY_PRESETS: dict[str, LoopPreset] = {
     "smoke": LoopPreset(_tc(iterations=20, lr=2e-3, lr_step=1000, batch_size=4, checkpoint_every=10,
                             log_every=5, progress=False), 1, (0, 0), image_res=32,
@@ -322,12 +325,16 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     seeds = _train_seeds(p, buildings)
     k = POLICY_KINDS[kind]
     enc = EncoderConfig(kind=encoder_kind, resolution=p.image_res)
+    # standardized aux loss and layer-normalized synthesizer input: with the plain MSE the
+    # synthesizer learned one mean feature (variance 3e-6 against 1.6e-3 for real features)
+    # and the policy ignored the signature's features (docs: "Training notes" in README)
     pcfg = PolicyConfig(feature_dim=enc.feature_dim, signature=k["signature"],
-                        attention=attention or k["attention"])
+                        attention=attention or k["attention"], aux_loss="standardized",
+                        aux_loss_weight=AUX_LOSS_WEIGHT)
     if not aux_loss:
         pcfg = replace(pcfg, aux_loss_weight=0.0)
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
-                            synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim))
+                            synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True))
     _seed_model_init(tc)
     model = PolicyModel(cfg)
     dev = _device(tc)
@@ -364,7 +371,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
             ref = torch.as_tensor(batch["ref_images"]).to(dev).movedim(-1, -3).float().div_(255.0)
             f_real = encode_images(model.encoder, ref)[:, : sig.features.shape[1]]
             mask = sig.mask if sig.mask is not None else None
-            loss_aux = feature_aux_loss(sig.features, f_real.detach(), mask)
+            loss_aux = feature_aux_loss(sig.features, f_real.detach(), mask,
+                                        standardized=cfg.policy.aux_loss == "standardized")
             mixed = mix_features(f_real, sig.features, float(batch["_p_synth"]))
             sig = replace(sig, features=mixed)
             parts["aux"] = float(loss_aux.detach())
@@ -518,7 +526,8 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
     enc = EncoderConfig(resolution=p.image_res)
-    cfg = LocalizationModelConfig(encoder=enc, synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim))
+    cfg = LocalizationModelConfig(encoder=enc, synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim,
+                                                                              input_norm=True))
     _seed_model_init(tc)
     model = LocalizationModel(cfg)
     dev = _device(tc)

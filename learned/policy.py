@@ -59,6 +59,10 @@ class PolicyConfig:
     """"features+actions" (ours) or "actions" (learned action execution baseline)."""
     aux_loss_weight: float = 0.1
     """Weight of the auxiliary loss between ``f_hat_j`` and the real ``f_j`` at ``rho_j``."""
+    aux_loss: str = "mse"
+    """"mse" (plain squared error) or "standardized" (each feature's error divided by its
+    variance over the batch's real features: a synthesizer that outputs the mean feature
+    scores 1 whatever the features' scale; see :func:`learned.synthesizer.feature_aux_loss`)."""
     pose_scale_m: float = 4.0
     """Signature positions are divided by this many metres."""
     normalize_attention: bool = True
@@ -70,6 +74,7 @@ class PolicyConfig:
         check_choice("PolicyConfig", "attention", self.attention, ("pointer", "uniform"))
         check_choice("PolicyConfig", "signature", self.signature, ("features+actions", "actions"))
         check_range("PolicyConfig", "aux_loss_weight", self.aux_loss_weight, 0.0, 1e3)
+        check_choice("PolicyConfig", "aux_loss", self.aux_loss, ("mse", "standardized"))
         check_range("PolicyConfig", "pose_scale_m", self.pose_scale_m, 1e-3, 1e3)
         if not isinstance(self.normalize_attention, bool):
             raise ConfigError(f"PolicyConfig.normalize_attention = {self.normalize_attention!r} "
@@ -313,7 +318,7 @@ def policy_loss(cfg: PolicyConfig, logits: torch.Tensor, target: torch.Tensor, *
     il = imitation_loss(logits, target, step_mask)
     total, parts = il, {"imitation": float(il.detach())}
     if f_hat is not None and f_real is not None:
-        aux = feature_aux_loss(f_hat, f_real, signature_mask)
+        aux = feature_aux_loss(f_hat, f_real, signature_mask, standardized=cfg.aux_loss == "standardized")
         total = total + cfg.aux_loss_weight * aux
         parts["aux"] = float(aux.detach())
     parts["total"] = float(total.detach())

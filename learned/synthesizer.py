@@ -49,6 +49,11 @@ class SynthesizerConfig:
     logits) or "positive" (softplus weights divided by their sum)."""
     pose_scale_m: float = 4.0
     """Relative positions are divided by this many metres before entering ``Omega``."""
+    input_norm: bool = False
+    """Layer-normalize ``psi(I_i)`` before ``Omega`` fuses it with the relative pose. The
+    shallow encoder's features are small (about 0.06 per entry, varying by about 0.02
+    across images) next to the pose features (about 1), and without it ``Omega`` learned
+    to ignore the image and output one mean feature for every pose."""
 
     def __post_init__(self) -> None:
         check_range("SynthesizerConfig", "feature_dim", self.feature_dim, 1, 8192, integer=True)
@@ -56,6 +61,7 @@ class SynthesizerConfig:
         check_range("SynthesizerConfig", "layers", self.layers, 0, 8, integer=True)
         check_choice("SynthesizerConfig", "weighting", self.weighting, ("softmax", "positive"))
         check_range("SynthesizerConfig", "pose_scale_m", self.pose_scale_m, 1e-3, 1e3)
+        check_choice("SynthesizerConfig", "input_norm", self.input_norm, (False, True))
 
 
 def _check_poses(name: str, poses: torch.Tensor) -> None:
@@ -132,7 +138,8 @@ class FeatureSynthesizer(nn.Module):
         super().__init__()
         self.cfg = cfg = cfg or SynthesizerConfig()
         h = cfg.hidden
-        self.feat_in = nn.Linear(cfg.feature_dim, h)
+        self.feat_in = (nn.Sequential(nn.LayerNorm(cfg.feature_dim), nn.Linear(cfg.feature_dim, h))
+                        if cfg.input_norm else nn.Linear(cfg.feature_dim, h))
         self.pose_in = nn.Sequential(nn.Linear(POSE_FEATURES, h), nn.ReLU(), nn.Linear(h, h))
         body: list[nn.Module] = []
         for _ in range(cfg.layers):
@@ -183,12 +190,24 @@ def mix_features(real: torch.Tensor, synth: torch.Tensor, p_synth: float,
 
 
 def feature_aux_loss(f_hat: torch.Tensor, f_real: torch.Tensor,
-                     mask: torch.Tensor | None = None) -> torch.Tensor:
+                     mask: torch.Tensor | None = None, *, standardized: bool = False) -> torch.Tensor:
     """The auxiliary loss between synthesized ``f_hat (B, J, D)`` and real features at the
-    same poses: mean squared error over valid ``(b, j)`` entries (``mask (B, J)``)."""
+    same poses: mean squared error over valid ``(b, j)`` entries (``mask (B, J)``).
+
+    ``standardized``: each feature's squared error is divided by that feature's variance
+    over the valid real features of the batch (no gradient through the variance), so that
+    predicting the batch mean scores 1 and the loss does not vanish with the features'
+    scale."""
     if f_hat.shape != f_real.shape:
         raise ValueError(f"f_hat {tuple(f_hat.shape)} and f_real {tuple(f_real.shape)} differ")
-    err = (f_hat - f_real).pow(2).mean(-1)
+    sq = (f_hat - f_real).pow(2)
+    if standardized:
+        valid = f_real.reshape(-1, f_real.shape[-1])
+        if mask is not None:
+            valid = valid[mask.reshape(-1).bool()]
+        var = valid.detach().var(0, unbiased=False) if len(valid) > 1 else torch.ones_like(sq[0, 0])
+        sq = sq / (var + 1e-6)
+    err = sq.mean(-1)
     if mask is None:
         return err.mean()
     m = mask.to(err.dtype)

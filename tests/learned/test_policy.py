@@ -425,3 +425,35 @@ def test_open_loop_reexported():
 
     assert OpenLoopExecutor is Sim
     assert to_tensor(np.zeros((2, 64, 64, 3), np.uint8)).shape == (2, 3, 64, 64)
+
+
+def test_standardized_aux_loss_scores_the_mean_predictor_one_whatever_the_scale():
+    from learned.synthesizer import feature_aux_loss
+
+    g = torch.Generator().manual_seed(0)
+    real = 0.05 + 0.02 * torch.randn(4, 6, 16, generator=g)
+    mean = real.reshape(-1, 16).mean(0).expand_as(real)
+    assert feature_aux_loss(mean, real).item() < 1e-3  # plain MSE: the mean looks almost perfect
+    assert feature_aux_loss(mean, real, standardized=True).item() == pytest.approx(1.0, abs=5e-3)
+    assert feature_aux_loss(real, real, standardized=True).item() == 0.0
+    noisy = real + 0.01 * torch.randn(real.shape, generator=g)
+    a = feature_aux_loss(noisy, real, standardized=True)
+    scaled = feature_aux_loss(10 * noisy, 10 * real, standardized=True)
+    assert scaled.item() == pytest.approx(a.item(), rel=1e-2)  # up to the 1e-6 in the variance
+    mask = torch.ones(4, 6, dtype=torch.bool)
+    mask[:, 3:] = False
+    bad = torch.where(mask[..., None], noisy, torch.full_like(noisy, 1e3))
+    assert feature_aux_loss(bad, real, mask, standardized=True).item() < 1.0
+
+
+def test_synthesizer_input_norm_is_a_recorded_choice():
+    from sim.config import ConfigError
+
+    syn = FeatureSynthesizer(SynthesizerConfig(feature_dim=8, hidden=16, input_norm=True))
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in syn.modules())
+    assert not any(isinstance(m, torch.nn.LayerNorm)
+                   for m in FeatureSynthesizer(SynthesizerConfig(feature_dim=8, hidden=16)).modules())
+    with pytest.raises(ConfigError, match="input_norm"):
+        SynthesizerConfig(input_norm="yes")
+    with pytest.raises(ConfigError, match="aux_loss"):
+        PolicyConfig(aux_loss="l1")

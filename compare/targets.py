@@ -1,0 +1,315 @@
+"""``compare targets``: the shipped models against the paper's bars.
+
+    compare targets [--split test|seeds:A-B] [--episodes 1000] [--parts ...] --out DIR [--resume]
+
+Runs what the bars need on one split, every row on the same episodes, and checks each bar:
+
+* **path following** (optimal plan given, the paper's Table 1): ``open-loop`` once, and
+  ``ours``, ``gru``, ``learned-action``, ``nearest-neighbor`` for every memory setting
+  (5/10/all from path, 40 from env), plus ``ours-perturbed`` on all from path;
+* **full system** (the paper's Table 2): ``learned+open-loop``, ``learned+ours`` and
+  ``learned+open-loop-no-noise``, plans from 40 env images;
+* **localization** and **mapping** sweeps (:func:`compare.sweep.sweep`) over 5-80 images.
+
+Each row is its own :func:`compare.run.run` directory (``DIR/path-following/SETTING/METHOD``,
+``DIR/full-system/METHOD``), so rows whose checkpoint arrives later are added by a rerun
+with ``--resume`` and finished rows are not run again. A row whose checkpoint is missing is
+skipped and its bars say ``missing``. Paired differences (bootstrap over the same
+episodes) are computed here from the rows' ``episodes.parquet``.
+
+Output: ``DIR/targets.json`` (each bar: measured value, its 95% interval, the threshold,
+``pass``/``fail``/``missing``, and the run directories behind it; the checkpoint cards
+and versions) and ``DIR/targets.md`` (the same as a table). Same seed, same bytes.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sim.cache import Cache, atomic_write_bytes
+from sim.config import json_safe
+from sim.metrics import SUCCESS_ACTIONS
+
+from . import methods as M
+from .metrics import paired_difference
+from .provenance import provenance
+
+SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
+POLICIES: tuple[str, ...] = ("ours", "gru", "learned-action", "nearest-neighbor")
+FULL: tuple[str, ...] = ("learned+open-loop", "learned+ours", M.NO_NOISE)
+PARTS: tuple[str, ...] = ("path-following", "full-system", "localization", "mapping")
+SWEEP_IMAGES = "5,10,20,40,80"
+#: the paper's success bars for Ours (path following), per memory setting
+OURS_BARS: dict[str, float] = {"all-from-path": 0.80, "10-from-path": 0.52, "5-from-path": 0.44,
+                               "40-from-env": 0.37}
+PERTURBED_MAX_DROP = 0.10
+NO_NOISE_BAR = 0.70
+FULL_OURS_BAR = 0.27
+
+
+class TargetsError(ValueError):
+    """Bad input to ``compare targets``; the message names the value and what is allowed."""
+
+
+def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints) -> list[tuple[str, Any]]:
+    """``[(relative run dir, RunConfig)]`` of every row whose checkpoints exist, and the
+    skipped ones as ``(dir, reason)``."""
+    from .run import RunConfig
+
+    ck = None if checkpoints is None else str(checkpoints)
+    out = []
+    common = dict(split=split, episodes=episodes, seed=seed, checkpoints=ck, **cfg_kw)
+    if cfg_kw.get("task") == "path-following":
+        out.append(("path-following/all-from-path/open-loop", ("all-from-path", "open-loop")))
+        for s in SETTINGS:
+            for m in POLICIES:
+                out.append((f"path-following/{s}/{m}", (s, m)))
+        out.append(("path-following/all-from-path/ours-perturbed", ("all-from-path", "ours-perturbed")))
+    else:
+        for m in FULL:
+            out.append((f"full-system/{m}", ("40-from-env", m)))
+    rows = []
+    task = cfg_kw["task"]
+    for d, (s, m) in out:
+        need = "ours" if m == "ours-perturbed" else m
+        miss = M.missing_checkpoints([need], task, s, checkpoints)
+        if miss:
+            rows.append((d, f"no checkpoint {miss[need]}"))
+        else:
+            rows.append((d, RunConfig(setting=s, methods=(m,), **common)))
+    return rows
+
+
+def _drop_if_stale(run_dir: Path, cfg, log) -> None:
+    """A row run with other weights than the checkpoints now shipped is run again."""
+    import shutil
+
+    from .run import _checkpoint_cards, stale_checkpoints
+
+    conf = run_dir / "config.json"
+    if not conf.exists():
+        return
+    changed = stale_checkpoints(json.loads(conf.read_text()), _checkpoint_cards(cfg))
+    if changed:
+        log(f"targets: {run_dir} was run with other weights of {', '.join(changed)}; running it again")
+        shutil.rmtree(run_dir)
+
+
+def _success(run_dir: Path) -> pd.Series | None:
+    f = run_dir / "episodes.parquet"
+    if not f.exists():
+        return None
+    df = pd.read_parquet(f, columns=["episode_id", "final_distance"])
+    return (df.set_index("episode_id")["final_distance"] <= SUCCESS_ACTIONS).astype(float).sort_index()
+
+
+def _summary(run_dir: Path) -> dict | None:
+    f = run_dir / "summary.json"
+    if not f.exists():
+        return None
+    s = json.loads(f.read_text())
+    return next(iter(s["methods"].values()))
+
+
+def _bar(name: str, kind: str, threshold: float | None, dirs: list[str], value=None, ci=None,
+         ok: bool | None = None, why: str | None = None, **extra) -> dict:
+    status = "missing" if ok is None else ("pass" if ok else "fail")
+    return {"target": name, "kind": kind, "value": value, "ci95": ci, "threshold": threshold,
+            "status": status, "runs": dirs, **({"why": why} if why else {}), **extra}
+
+
+def evaluate(out: Path, seed: int = 0) -> list[dict]:
+    """Every bar from the run and sweep directories under ``out`` (missing ones say so)."""
+    out = Path(out)
+    bars: list[dict] = []
+
+    def rate(d: str) -> tuple[float | None, list | None]:
+        s = _summary(out / d)
+        return (None, None) if s is None else (s["success_rate"], s["success_ci95"])
+
+    def paired(a: str, b: str) -> dict | None:
+        sa, sb = _success(out / a), _success(out / b)
+        if sa is None or sb is None:
+            return None
+        common = sa.index.intersection(sb.index)
+        if len(common) == 0:
+            return None
+        return paired_difference(sa[common].to_numpy(), sb[common].to_numpy(), seed=seed) | {
+            "episodes": int(len(common))}
+
+    def beats(name: str, a: str, b: str) -> None:
+        p = paired(a, b)
+        if p is None:
+            bars.append(_bar(name, "paired difference > 0 (95% CI excludes 0)", 0.0, [a, b],
+                             why="a row is missing"))
+            return
+        bars.append(_bar(name, "paired difference > 0 (95% CI excludes 0)", 0.0, [a, b], p["difference"],
+                         p["ci95"], bool(p["ci95"][0] > 0), episodes=p["episodes"]))
+
+    pf = "path-following"
+    for s, thr in OURS_BARS.items():
+        d = f"{pf}/{s}/ours"
+        v, ci = rate(d)
+        bars.append(_bar(f"Ours ({s}) success >= {thr:.0%}", "success rate", thr, [d], v, ci,
+                         None if v is None else bool(v >= thr)))
+    for s in SETTINGS:
+        beats(f"Ours beats GRU ({s})", f"{pf}/{s}/ours", f"{pf}/{s}/gru")
+    beats("Learned action execution beats open-loop replay", f"{pf}/all-from-path/learned-action",
+          f"{pf}/all-from-path/open-loop")
+    a, b = f"{pf}/all-from-path/ours", f"{pf}/all-from-path/ours-perturbed"
+    p = paired(a, b)
+    bars.append(_bar(f"Ours (all-from-path) loses at most {PERTURBED_MAX_DROP:.0%} under perturbed "
+                     "observations", "success drop (clean - perturbed)", PERTURBED_MAX_DROP, [a, b],
+                     None if p is None else p["difference"], None if p is None else p["ci95"],
+                     None if p is None else bool(p["difference"] <= PERTURBED_MAX_DROP)))
+    d = f"full-system/{M.NO_NOISE}"
+    v, ci = rate(d)
+    bars.append(_bar(f"mapper+planner open-loop plans without noise succeed >= {NO_NOISE_BAR:.0%}",
+                     "success rate", NO_NOISE_BAR, [d], v, ci,
+                     None if v is None else bool(v >= NO_NOISE_BAR)))
+    d = "full-system/learned+ours"
+    v, ci = rate(d)
+    bars.append(_bar(f"Full system: Ours >= {FULL_OURS_BAR:.0%} with noise", "success rate", FULL_OURS_BAR,
+                     [d], v, ci, None if v is None else bool(v >= FULL_OURS_BAR)))
+    beats("Full system: Ours ahead of open-loop plan execution", d, "full-system/learned+open-loop")
+    bars += _sweep_bars(out)
+    return bars
+
+
+def _sweep_doc(out: Path, kind: str) -> dict | None:
+    f = out / f"sweep-{kind}" / "sweep.json"
+    return json.loads(f.read_text()) if f.exists() else None
+
+
+def _sweep_bars(out: Path) -> list[dict]:
+    bars = []
+    doc = _sweep_doc(out, "localization")
+    d = ["sweep-localization"]
+    name = "Synthesizer localization AP above SIFT at every image count"
+    if doc is None or any(v is None for v in doc["methods"].get("learned", [None])):
+        bars.append(_bar(name, "AP(learned) - AP(sift) > 0 at each count", 0.0, d,
+                         why="sweep or synthesizer-localization checkpoint missing"))
+    else:
+        ln, sf = np.array(doc["methods"]["learned"], float), np.array(doc["methods"]["sift"], float)
+        bars.append(_bar(name, "AP(learned) - AP(sift) > 0 at each count", 0.0, d,
+                         [round(float(x), 6) for x in ln - sf], None, bool(np.all(ln > sf)),
+                         images=doc["values"], learned=doc["methods"]["learned"],
+                         sift=doc["methods"]["sift"]))
+    doc = _sweep_doc(out, "mapping")
+    d = ["sweep-mapping"]
+    name = "Mapper free-space AP increases with the number of images"
+    if doc is None or any(v is None for v in doc["methods"].get("learned", [None])):
+        bars.append(_bar(name, "AP non-decreasing over counts, last > first", None, d,
+                         why="sweep or mapper-free-space checkpoint missing"))
+    else:
+        ln = np.array(doc["methods"]["learned"], float)
+        ok = bool(np.all(np.diff(ln) >= 0) and ln[-1] > ln[0])
+        bars.append(_bar(name, "AP non-decreasing over counts, last > first", None, d,
+                         doc["methods"]["learned"], None, ok, images=doc["values"],
+                         **{m: doc["methods"][m] for m in doc["methods"] if m != "learned"}))
+    return bars
+
+
+def _fmt(x, pct: bool) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, list):
+        return ", ".join(_fmt(v, pct) for v in x)
+    return f"{100 * x:.1f}%" if pct else f"{x:.3f}"
+
+
+def markdown(bars: list[dict], header: str) -> str:
+    lines = [header, "", "| target | measured | 95% CI | bar | status |", "|---|---|---|---|---|"]
+    for b in bars:
+        pct = b["kind"] != "AP non-decreasing over counts, last > first" and not b["kind"].startswith("AP(")
+        ci = "-" if b["ci95"] is None else f"[{_fmt(b['ci95'][0], pct)}, {_fmt(b['ci95'][1], pct)}]"
+        thr = "-" if b["threshold"] is None else _fmt(b["threshold"], pct)
+        status = b["status"] + (f" ({b['why']})" if b.get("why") else "")
+        lines.append(f"| {b['target']} | {_fmt(b['value'], pct)} | {ci} | {thr} | {status} |")
+    return "\n".join(lines) + "\n"
+
+
+def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS, checkpoints=None,
+            seed: int = 0, workers: int = 1, executor: str = "local", resume: bool = False,
+            sweep_episodes: int | None = None, cache: Cache | None = None, progress: bool = True,
+            log: Callable[[str], None] = print) -> dict:
+    """Run every row and sweep of ``parts`` into ``out`` and write ``targets.json`` /
+    ``targets.md``; returns the targets document."""
+    from learned.checkpoint import checkpoint_exists
+    from learned.pretrained import SHIPPED, checkpoint_path
+
+    from .run import RunError, run
+    from .sweep import sweep
+
+    out = Path(out)
+    bad = [p for p in parts if p not in PARTS]
+    if bad:
+        raise TargetsError(f"unknown part {bad[0]!r}; choose from {', '.join(PARTS)}")
+    if not 1 <= int(episodes) <= 100_000:
+        raise TargetsError(f"--episodes {episodes} is out of range [1, 100000]")
+    if out.exists() and any(out.iterdir()) and not resume:
+        raise TargetsError(f"--out {out} already holds files; pass --resume to add to it or choose an "
+                           f"empty directory")
+    cache = cache or Cache()
+    try:  # validate every config before anything runs
+        plans = []
+        for task in ("path-following", "full-system"):
+            if task in parts:
+                plans += _rows({"task": task}, split, int(episodes), seed, checkpoints)
+    except RunError as e:
+        raise TargetsError(str(e)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    skipped = {}
+    for d, cfg in plans:
+        if isinstance(cfg, str):
+            skipped[d] = cfg
+            log(f"targets: skipping {d} ({cfg})")
+            continue
+        _drop_if_stale(out / d, cfg, log)
+        run(cfg, out / d, resume=True, cache=cache, progress=progress, workers=workers, executor=executor)
+    for kind in ("localization", "mapping"):
+        if kind not in parts:
+            continue
+        from .sweep import CHECKPOINT
+
+        d = out / f"sweep-{kind}"
+        stem = checkpoint_path(CHECKPOINT[(kind, "learned")], checkpoints)
+        if not checkpoint_exists(stem):
+            skipped[d.name] = f"no checkpoint {stem}"
+            log(f"targets: skipping {d.name} ({skipped[d.name]})")
+            continue
+        if (d / "config.json").exists():
+            was = ((json.loads((d / "config.json").read_text())["config"].get("checkpoints") or {})
+                   .get("learned") or {}).get("sha256")
+            if was != json.loads(stem.with_suffix(".json").read_text())["weights"]["sha256"]:
+                import shutil
+
+                log(f"targets: {d} was run with other weights of {stem.name}; running it again")
+                shutil.rmtree(d)
+        if (d / "sweep.json").exists():
+            continue
+        sweep(kind, images=SWEEP_IMAGES, split=split, episodes=sweep_episodes, seed=seed, out=d, cache=cache,
+              checkpoints=checkpoints, progress=progress)
+    bars = evaluate(out, seed=seed)
+    prov = provenance()
+    cards = {}
+    for name in SHIPPED:
+        c = checkpoint_path(name, checkpoints).with_suffix(".json")
+        if c.exists():
+            card = json.loads(c.read_text())
+            cards[name] = {"sha256": card.get("weights", {}).get("sha256"),
+                           "iterations": card.get("iterations"), "finished": card.get("finished")}
+    doc = json_safe({"split": split, "episodes": int(episodes), "seed": seed, "parts": list(parts),
+                     "targets": bars, "skipped": skipped, "checkpoints": cards,
+                     "versions": prov["versions"], "git_commit": prov["git_commit"]})
+    header = (f"# Targets on split `{split}` ({episodes} episodes per row, seed {seed})\n\n"
+              f"Produced by `compare targets --split {split} --episodes {episodes} --out {out}`.")
+    atomic_write_bytes(out / "targets.md", markdown(bars, header).encode())
+    atomic_write_bytes(out / "targets.json", (json.dumps(doc, indent=2) + "\n").encode())
+    return doc

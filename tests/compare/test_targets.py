@@ -1,0 +1,80 @@
+"""`compare targets`: every bar of issue 6 from per-row run directories (smoke checkpoints)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from compare.cli import main
+from compare.targets import PARTS, TargetsError, evaluate, markdown, targets
+
+TEST0 = "seeds:200000-200000"
+
+
+@pytest.mark.slow
+def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, use_smoke_checkpoints):
+    out = tmp_path / "t"
+    doc = targets(split=TEST0, episodes=3, out=out, parts=("path-following", "full-system"), progress=False,
+                  log=lambda m: None)
+    bars = {b["target"]: b for b in doc["targets"]}
+    assert len(bars) == 15
+    assert all(b["status"] in ("pass", "fail", "missing") for b in bars.values())
+    # a success bar is the run's own summary, and its status follows the threshold
+    b = bars["Ours (all-from-path) success >= 80%"]
+    s = json.loads((out / "path-following/all-from-path/ours/summary.json").read_text())["methods"]["ours"]
+    assert b["value"] == s["success_rate"] and b["status"] == ("pass" if s["success_rate"] >= 0.8 else "fail")
+    # a paired bar is over the same episodes
+    g = bars["Ours beats GRU (5-from-path)"]
+    assert g["episodes"] == 3 and g["status"] == ("pass" if g["ci95"][0] > 0 else "fail")
+    # the sweeps were not asked for: their bars say missing, with a reason
+    assert bars["Mapper free-space AP increases with the number of images"]["status"] == "missing"
+    assert (out / "targets.md").read_text().count("\n|") == 16
+    # a rerun keeps finished rows (same bytes) and a row run with other weights is run again
+    before = (out / "targets.json").read_bytes()
+    mtime = (out / "path-following/5-from-path/gru/episodes.parquet").stat().st_mtime_ns
+    conf = out / "path-following/5-from-path/ours/config.json"
+    c = json.loads(conf.read_text())
+    next(iter(c["checkpoints"].values()))["sha256"] = "0" * 64
+    conf.write_text(json.dumps(c))
+    again = targets(split=TEST0, episodes=3, out=out, parts=("path-following", "full-system"), resume=True,
+                    progress=False, log=lambda m: None)
+    assert (out / "path-following/5-from-path/gru/episodes.parquet").stat().st_mtime_ns == mtime
+    assert json.loads(conf.read_text())["checkpoints"] != c["checkpoints"]
+    assert (out / "targets.json").read_bytes() == before
+    assert again["targets"] == doc["targets"]
+
+
+def test_missing_rows_make_missing_bars_not_errors(tmp_path):
+    bars = evaluate(tmp_path)
+    assert {b["status"] for b in bars} == {"missing"}
+    assert "missing" in markdown(bars, "# t")
+
+
+def test_bad_input_is_refused_before_anything_is_written(tmp_path, capsys):
+    with pytest.raises(TargetsError, match="unknown part 'maps'"):
+        targets(out=tmp_path / "a", parts=("maps",))
+    with pytest.raises(TargetsError, match="--episodes 0"):
+        targets(out=tmp_path / "a", episodes=0, parts=PARTS)
+    assert not (tmp_path / "a").exists()
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "x").write_text("")
+    with pytest.raises(TargetsError, match="--resume"):
+        targets(out=tmp_path / "b", parts=PARTS)
+    assert main(["targets", "--parts", "maps", "--out", str(tmp_path / "c")]) == 2
+    assert "unknown part 'maps'" in capsys.readouterr().err
+    assert main(["targets", "--split", "nowhere", "--out", str(tmp_path / "d")]) == 2
+    assert not (tmp_path / "c").exists() and not (tmp_path / "d").exists()
+
+
+def test_a_sweep_bar_reads_the_sweep_document(tmp_path):
+    d = tmp_path / "sweep-localization"
+    d.mkdir()
+    doc = {"values": [5, 10], "methods": {"learned": [0.7, 0.8], "sift": [0.6, 0.85]}}
+    (d / "sweep.json").write_text(json.dumps(doc))
+    b = next(b for b in evaluate(tmp_path) if b["target"].startswith("Synthesizer"))
+    assert b["status"] == "fail" and b["value"] == pytest.approx([0.1, -0.05])
+    doc["methods"]["sift"] = [0.6, 0.7]
+    (d / "sweep.json").write_text(json.dumps(doc))
+    b = next(b for b in evaluate(tmp_path) if b["target"].startswith("Synthesizer"))
+    assert b["status"] == "pass"
