@@ -93,11 +93,16 @@ def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix or "<config>": d}
 
 
-def config_diff(card: Any, code: Any) -> list[str]:
-    """Dotted keys where two plain configs differ (missing on either side included)."""
+def config_diff(card: Any, code: Any, *, new_fields_ok: bool = False) -> list[str]:
+    """Dotted keys where two plain configs differ (missing on either side included).
+    ``new_fields_ok``: a key the card lacks is no difference (a field added to the code
+    after the checkpoint was written; the caller built ``code`` from the card, so the
+    field has its default, the behaviour the checkpoint was trained with)."""
     a, b = _flatten(plain_config(card)), _flatten(plain_config(code))
     diffs = []
     for k in sorted(set(a) | set(b)):
+        if k not in a and new_fields_ok:
+            continue
         if k not in a:
             diffs.append(f"{k} (missing in checkpoint, code has {b[k]!r})")
         elif k not in b:
@@ -286,8 +291,10 @@ def load_checkpoint(
     *,
     name: str | None = None,
     check_class: bool = True,
+    new_fields_ok: bool = False,
 ) -> tuple[nn.Module, dict[str, Any]]:
     """Load a checkpoint into a model; returns ``(model, card)``.
+    ``new_fields_ok``: see :func:`config_diff` (for a config rebuilt from the card).
 
     ``model_factory_or_model``: the model to fill, or a zero-argument callable making it.
     ``expected_config``: the config the code would use (dataclass or plain data); any
@@ -306,7 +313,7 @@ def load_checkpoint(
     if check_class and card.get("model_class") != cls:
         raise CheckpointError(f"checkpoint {wpath} holds a {card.get('model_class')}, "
                               f"the code builds a {cls}")
-    diffs = config_diff(card.get("config"), expected_config)
+    diffs = config_diff(card.get("config"), expected_config, new_fields_ok=new_fields_ok)
     if diffs:
         more = f" and {len(diffs) - 6} more" if len(diffs) > 6 else ""
         raise CheckpointError(f"checkpoint {wpath} config differs from the code's at "

@@ -23,9 +23,16 @@ class EncoderConfig:
     """Output channels of the 5 stages (each halves the resolution)."""
     feature_dim: int = 256
     """Length of the feature vector ``psi(I)``."""
+    norm: str = "none"
+    """Shallow encoder: "none" (plain conv + ReLU) or "group" (images centred to [-1, 1],
+    GroupNorm after every convolution and before the output ReLU). Without it the
+    freshly initialized encoder gives nearly the same feature for every image (standard
+    deviation across images 3.5e-4 of a norm of 0.47 on 64x64 views), and the policy
+    loops never made it image-dependent enough for the signature to matter."""
 
     def __post_init__(self) -> None:
         check_choice("EncoderConfig", "kind", self.kind, ("shallow", "resnet"))
+        check_choice("EncoderConfig", "norm", self.norm, ("none", "group"))
         check_range("EncoderConfig", "resolution", self.resolution, 32, 512, integer=True)
         check_range("EncoderConfig", "feature_dim", self.feature_dim, 8, 8192, integer=True)
         if len(self.channels) != 5 or not all(isinstance(c, int) and c > 0 for c in self.channels):
@@ -63,7 +70,10 @@ class Encoder(nn.Module):
         cin = 3
         for c in cfg.channels:
             if cfg.kind == "shallow":
-                layers += [nn.Conv2d(cin, c, 3, stride=2, padding=1), nn.ReLU(inplace=True)]
+                layers.append(nn.Conv2d(cin, c, 3, stride=2, padding=1))
+                if cfg.norm == "group":
+                    layers.append(nn.GroupNorm(8 if c % 8 == 0 else 1, c))
+                layers.append(nn.ReLU(inplace=True))
             else:
                 layers.append(_Res(cin, c))
             cin = c
@@ -72,12 +82,18 @@ class Encoder(nn.Module):
         self.out_channels = cin
         self.out_side = max(side, 1)
         self.fc = nn.Linear(cin * self.out_side * self.out_side, cfg.feature_dim)
+        self.out_norm = nn.LayerNorm(cfg.feature_dim) if cfg.norm == "group" else None
 
     def spatial(self, x: torch.Tensor) -> torch.Tensor:
         r = self.cfg.resolution
         if x.ndim != 4 or x.shape[1:] != (3, r, r):
             raise ValueError(f"Encoder expects (B, 3, {r}, {r}), got {tuple(x.shape)}")
+        if self.cfg.norm == "group":
+            x = x * 2.0 - 1.0
         return self.convs(x)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.relu(self.fc(self.spatial(x).flatten(1)))
+        y = self.fc(self.spatial(x).flatten(1))
+        if self.out_norm is not None:
+            y = self.out_norm(y)
+        return torch.relu(y)

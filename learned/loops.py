@@ -324,7 +324,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
     k = POLICY_KINDS[kind]
-    enc = EncoderConfig(kind=encoder_kind, resolution=p.image_res)
+    enc = EncoderConfig(kind=encoder_kind, resolution=p.image_res,
+                        norm="group" if encoder_kind == "shallow" else "none")
     # standardized aux loss and layer-normalized synthesizer input: with the plain MSE the
     # synthesizer learned one mean feature (variance 3e-6 against 1.6e-3 for real features)
     # and the policy ignored the signature's features (docs: "Training notes" in README)
@@ -525,7 +526,7 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
     p = LOCALIZATION_PRESETS[name]
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
-    enc = EncoderConfig(resolution=p.image_res)
+    enc = EncoderConfig(resolution=p.image_res, norm="group")
     cfg = LocalizationModelConfig(encoder=enc, synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim,
                                                                               input_norm=True))
     _seed_model_init(tc)

@@ -145,7 +145,7 @@ def load_model(path: str | Path, *, name: str | None = None, device: str = "cpu"
         cfg, factory = config_from_card(cname, card.get("config") or {})
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint {wpath}: its config does not fit the code ({e})") from None
-    model, card = load_checkpoint(path, factory, cfg, name=cname)
+    model, card = load_checkpoint(path, factory, cfg, name=cname, new_fields_ok=True)
     return model.to(device).eval(), card
 
 

@@ -29,7 +29,7 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     assert g["episodes"] == 3 and g["status"] == ("pass" if g["ci95"][0] > 0 else "fail")
     # the sweeps were not asked for: their bars say missing, with a reason
     assert bars["Mapper free-space AP increases with the number of images"]["status"] == "missing"
-    assert (out / "targets.md").read_text().count("\n|") == 16
+    assert (out / "targets.md").read_text().count("\n|") == 17
     # a rerun keeps finished rows (same bytes) and a row run with other weights is run again
     before = (out / "targets.json").read_bytes()
     mtime = (out / "path-following/5-from-path/gru/episodes.parquet").stat().st_mtime_ns

@@ -241,3 +241,17 @@ def test_extending_a_finished_run_continues_exactly(tmp_path):
     assert read_card(tmp_path / "ext" / "final")["iterations"] == 10
     longer = _trainer(tmp_path, "ext", TrainerConfig(iterations=16, **base), init_seed=3).fit()
     assert longer == direct
+
+
+def test_a_card_from_before_a_new_config_field_still_matches():
+    from learned.checkpoint import config_diff
+
+    card = {"encoder": {"kind": "shallow", "resolution": 64}}
+    code = {"encoder": {"kind": "shallow", "resolution": 64, "norm": "none"}}
+    assert config_diff(card, code) == ["encoder.norm (missing in checkpoint, code has 'none')"]
+    assert config_diff(card, code, new_fields_ok=True) == []
+    # a value that differs, or a key the code does not know, is still a difference
+    assert config_diff({"encoder": {"kind": "resnet"}}, code, new_fields_ok=True) == [
+        "encoder.kind (checkpoint 'resnet' vs code 'shallow')"]
+    assert config_diff({**card, "extra": 1}, card, new_fields_ok=True) == [
+        "extra (checkpoint has 1, missing in code)"]

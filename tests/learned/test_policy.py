@@ -457,3 +457,18 @@ def test_synthesizer_input_norm_is_a_recorded_choice():
         SynthesizerConfig(input_norm="yes")
     with pytest.raises(ConfigError, match="aux_loss"):
         PolicyConfig(aux_loss="l1")
+
+
+def test_group_norm_encoder_is_image_dependent_from_the_start():
+    """The plain shallow encoder starts nearly image-independent; the normalized one does not."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(16, 3, 64, 64, generator=g)
+    x[8:] *= 0.3  # darker images
+    torch.manual_seed(0)
+    plain = Encoder(EncoderConfig(resolution=64))(x).detach()
+    torch.manual_seed(0)
+    normed = Encoder(EncoderConfig(resolution=64, norm="group"))(x).detach()
+    spread = lambda f: (f.std(0).mean() / f.abs().mean()).item()  # noqa: E731
+    assert spread(normed) > 10 * spread(plain)
+    with pytest.raises(Exception, match="norm"):
+        EncoderConfig(norm="batch")
