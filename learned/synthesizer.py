@@ -194,10 +194,11 @@ def feature_aux_loss(f_hat: torch.Tensor, f_real: torch.Tensor,
     """The auxiliary loss between synthesized ``f_hat (B, J, D)`` and real features at the
     same poses: mean squared error over valid ``(b, j)`` entries (``mask (B, J)``).
 
-    ``standardized``: each feature's squared error is divided by that feature's variance
-    over the valid real features of the batch (no gradient through the variance), so that
-    predicting the batch mean scores 1 and the loss does not vanish with the features'
-    scale."""
+    ``standardized``: the squared error is divided by the real features' variance over the
+    batch's valid entries, averaged over the feature dimensions (no gradient through it),
+    so that predicting the batch mean scores 1 and the loss neither vanishes with the
+    features' scale nor explodes on a feature that is constant over the batch (a per-dimension
+    division did: 43 -> 200 over the first 235 iterations)."""
     if f_hat.shape != f_real.shape:
         raise ValueError(f"f_hat {tuple(f_hat.shape)} and f_real {tuple(f_real.shape)} differ")
     sq = (f_hat - f_real).pow(2)
@@ -205,8 +206,8 @@ def feature_aux_loss(f_hat: torch.Tensor, f_real: torch.Tensor,
         valid = f_real.reshape(-1, f_real.shape[-1])
         if mask is not None:
             valid = valid[mask.reshape(-1).bool()]
-        var = valid.detach().var(0, unbiased=False) if len(valid) > 1 else torch.ones_like(sq[0, 0])
-        sq = sq / (var + 1e-6)
+        var = valid.detach().var(0, unbiased=False).mean() if len(valid) > 1 else sq.new_ones(())
+        sq = sq / (var + 1e-12)
     err = sq.mean(-1)
     if mask is None:
         return err.mean()

@@ -434,12 +434,12 @@ def test_standardized_aux_loss_scores_the_mean_predictor_one_whatever_the_scale(
     real = 0.05 + 0.02 * torch.randn(4, 6, 16, generator=g)
     mean = real.reshape(-1, 16).mean(0).expand_as(real)
     assert feature_aux_loss(mean, real).item() < 1e-3  # plain MSE: the mean looks almost perfect
-    assert feature_aux_loss(mean, real, standardized=True).item() == pytest.approx(1.0, abs=5e-3)
+    assert feature_aux_loss(mean, real, standardized=True).item() == pytest.approx(1.0, abs=1e-4)
     assert feature_aux_loss(real, real, standardized=True).item() == 0.0
     noisy = real + 0.01 * torch.randn(real.shape, generator=g)
     a = feature_aux_loss(noisy, real, standardized=True)
     scaled = feature_aux_loss(10 * noisy, 10 * real, standardized=True)
-    assert scaled.item() == pytest.approx(a.item(), rel=1e-2)  # up to the 1e-6 in the variance
+    assert scaled.item() == pytest.approx(a.item(), rel=1e-4)
     mask = torch.ones(4, 6, dtype=torch.bool)
     mask[:, 3:] = False
     bad = torch.where(mask[..., None], noisy, torch.full_like(noisy, 1e3))
