@@ -284,7 +284,7 @@ class PolicyModel(nn.Module):
 
 
 AUX_LOSS_WEIGHT = 0.5
-"""Weight of the (standardized) auxiliary feature loss in the policy loops."""
+"""Weight of the (contrastive) auxiliary feature loss in the policy loops."""
 
 POLICY_PRESETS: dict[str, LoopPreset] = {
     "smoke": LoopPreset(_tc(iterations=20, lr=2e-3, lr_step=1000, batch_size=4, checkpoint_every=10,
@@ -314,7 +314,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     ``encoder_kind="resnet"``; all recorded in the model config on the card."""
     from .data import PathFollowBatcher
     from .policy import BatchedPolicy, PolicyConfig, imitation_loss, signature_from_batch
-    from .synthesizer import SynthesizerConfig, encode_images, feature_aux_loss, mix_features
+    from .policy import aux_loss as aux_loss_fn
+    from .synthesizer import SynthesizerConfig, encode_images, mix_features
 
     if kind not in POLICY_KINDS:
         raise ValueError(f"unknown policy {kind!r}; choose one of {', '.join(POLICY_KINDS)}")
@@ -326,11 +327,11 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     k = POLICY_KINDS[kind]
     enc = EncoderConfig(kind=encoder_kind, resolution=p.image_res,
                         norm="group" if encoder_kind == "shallow" else "none")
-    # standardized aux loss and layer-normalized synthesizer input: with the plain MSE the
+    # contrastive aux loss, normalized encoder and synthesizer input: with the plain MSE the
     # synthesizer learned one mean feature (variance 3e-6 against 1.6e-3 for real features)
-    # and the policy ignored the signature's features (docs: "Training notes" in README)
+    # and the policy ignored the signature's features (README: "Training notes")
     pcfg = PolicyConfig(feature_dim=enc.feature_dim, signature=k["signature"],
-                        attention=attention or k["attention"], aux_loss="standardized",
+                        attention=attention or k["attention"], aux_loss="contrastive",
                         aux_loss_weight=AUX_LOSS_WEIGHT)
     if not aux_loss:
         pcfg = replace(pcfg, aux_loss_weight=0.0)
@@ -372,8 +373,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
             ref = torch.as_tensor(batch["ref_images"]).to(dev).movedim(-1, -3).float().div_(255.0)
             f_real = encode_images(model.encoder, ref)[:, : sig.features.shape[1]]
             mask = sig.mask if sig.mask is not None else None
-            loss_aux = feature_aux_loss(sig.features, f_real.detach(), mask,
-                                        standardized=cfg.policy.aux_loss == "standardized")
+            real = f_real if cfg.policy.aux_loss == "contrastive" else f_real.detach()
+            loss_aux = aux_loss_fn(cfg.policy, sig.features, real, mask)
             mixed = mix_features(f_real, sig.features, float(batch["_p_synth"]))
             sig = replace(sig, features=mixed)
             parts["aux"] = float(loss_aux.detach())

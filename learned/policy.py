@@ -60,9 +60,10 @@ class PolicyConfig:
     aux_loss_weight: float = 0.1
     """Weight of the auxiliary loss between ``f_hat_j`` and the real ``f_j`` at ``rho_j``."""
     aux_loss: str = "mse"
-    """"mse" (plain squared error) or "standardized" (each feature's error divided by its
-    variance over the batch's real features: a synthesizer that outputs the mean feature
-    scores 1 whatever the features' scale; see :func:`learned.synthesizer.feature_aux_loss`)."""
+    """"mse" (plain squared error), "standardized" (the error divided by the real features'
+    variance over the batch: see :func:`learned.synthesizer.feature_aux_loss`) or
+    "contrastive" (InfoNCE, :func:`learned.synthesizer.contrastive_aux_loss`; the real
+    features are not detached, so the encoder learns to tell the path's places apart)."""
     pose_scale_m: float = 4.0
     """Signature positions are divided by this many metres."""
     normalize_attention: bool = True
@@ -74,7 +75,7 @@ class PolicyConfig:
         check_choice("PolicyConfig", "attention", self.attention, ("pointer", "uniform"))
         check_choice("PolicyConfig", "signature", self.signature, ("features+actions", "actions"))
         check_range("PolicyConfig", "aux_loss_weight", self.aux_loss_weight, 0.0, 1e3)
-        check_choice("PolicyConfig", "aux_loss", self.aux_loss, ("mse", "standardized"))
+        check_choice("PolicyConfig", "aux_loss", self.aux_loss, AUX_LOSSES)
         check_range("PolicyConfig", "pose_scale_m", self.pose_scale_m, 1e-3, 1e3)
         if not isinstance(self.normalize_attention, bool):
             raise ConfigError(f"PolicyConfig.normalize_attention = {self.normalize_attention!r} "
@@ -307,18 +308,29 @@ def imitation_loss(logits: torch.Tensor, target: torch.Tensor,
     return (nll * m).sum() / m.sum().clamp_min(1.0)
 
 
+AUX_LOSSES: tuple[str, ...] = ("mse", "standardized", "contrastive")
+
+
+def aux_loss(cfg: PolicyConfig, f_hat: torch.Tensor, f_real: torch.Tensor,
+             mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The auxiliary feature loss ``cfg.aux_loss`` between synthesized and real features."""
+    from .synthesizer import contrastive_aux_loss, feature_aux_loss
+
+    if cfg.aux_loss == "contrastive":
+        return contrastive_aux_loss(f_hat, f_real, mask)
+    return feature_aux_loss(f_hat, f_real, mask, standardized=cfg.aux_loss == "standardized")
+
+
 def policy_loss(cfg: PolicyConfig, logits: torch.Tensor, target: torch.Tensor, *,
                 step_mask: torch.Tensor | None = None, f_hat: torch.Tensor | None = None,
                 f_real: torch.Tensor | None = None,
                 signature_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """``imitation + cfg.aux_loss_weight * |f_hat - f_real|^2`` (the aux term only when both
     feature tensors are given). Returns the total and its parts as floats."""
-    from .synthesizer import feature_aux_loss
-
     il = imitation_loss(logits, target, step_mask)
     total, parts = il, {"imitation": float(il.detach())}
     if f_hat is not None and f_real is not None:
-        aux = feature_aux_loss(f_hat, f_real, signature_mask, standardized=cfg.aux_loss == "standardized")
+        aux = aux_loss(cfg, f_hat, f_real, signature_mask)
         total = total + cfg.aux_loss_weight * aux
         parts["aux"] = float(aux.detach())
     parts["total"] = float(total.detach())

@@ -189,6 +189,26 @@ def mix_features(real: torch.Tensor, synth: torch.Tensor, p_synth: float,
     return torch.where(pick[..., None], synth, real)
 
 
+def contrastive_aux_loss(f_hat: torch.Tensor, f_real: torch.Tensor, mask: torch.Tensor | None = None,
+                         temperature: float = 0.1) -> torch.Tensor:
+    """InfoNCE between synthesized and real features: every valid ``f_hat[b, j]`` must pick
+    its own ``f_real[b, j]`` out of all the batch's valid real features (cosine
+    similarity / ``temperature``), and every real feature its synthesized one. Unlike a
+    squared error it cannot be lowered by making features alike, so the encoder (which
+    receives its gradient through both sides) keeps the path's places apart."""
+    if f_hat.shape != f_real.shape:
+        raise ValueError(f"f_hat {tuple(f_hat.shape)} and f_real {tuple(f_real.shape)} differ")
+    a, b = f_hat.reshape(-1, f_hat.shape[-1]), f_real.reshape(-1, f_real.shape[-1])
+    if mask is not None:
+        keep = mask.reshape(-1).bool()
+        a, b = a[keep], b[keep]
+    if len(a) < 2:
+        return f_hat.sum() * 0.0
+    logits = nn.functional.normalize(a, dim=-1) @ nn.functional.normalize(b, dim=-1).T / temperature
+    target = torch.arange(len(a), device=a.device)
+    return 0.5 * (nn.functional.cross_entropy(logits, target) + nn.functional.cross_entropy(logits.T, target))
+
+
 def feature_aux_loss(f_hat: torch.Tensor, f_real: torch.Tensor,
                      mask: torch.Tensor | None = None, *, standardized: bool = False) -> torch.Tensor:
     """The auxiliary loss between synthesized ``f_hat (B, J, D)`` and real features at the

@@ -32,14 +32,14 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     assert (out / "targets.md").read_text().count("\n|") == 17
     # a rerun keeps finished rows (same bytes) and a row run with other weights is run again
     before = (out / "targets.json").read_bytes()
-    mtime = (out / "path-following/5-from-path/gru/episodes.parquet").stat().st_mtime_ns
+    rows = (out / "path-following/5-from-path/gru/episodes.jsonl").read_bytes()  # wall times in it
     conf = out / "path-following/5-from-path/ours/config.json"
     c = json.loads(conf.read_text())
     next(iter(c["checkpoints"].values()))["sha256"] = "0" * 64
     conf.write_text(json.dumps(c))
     again = targets(split=TEST0, episodes=3, out=out, parts=("path-following", "full-system"), resume=True,
                     progress=False, log=lambda m: None)
-    assert (out / "path-following/5-from-path/gru/episodes.parquet").stat().st_mtime_ns == mtime
+    assert (out / "path-following/5-from-path/gru/episodes.jsonl").read_bytes() == rows
     assert json.loads(conf.read_text())["checkpoints"] != c["checkpoints"]
     assert (out / "targets.json").read_bytes() == before
     assert again["targets"] == doc["targets"]

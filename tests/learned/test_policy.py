@@ -472,3 +472,24 @@ def test_group_norm_encoder_is_image_dependent_from_the_start():
     assert spread(normed) > 10 * spread(plain)
     with pytest.raises(Exception, match="norm"):
         EncoderConfig(norm="batch")
+
+
+def test_contrastive_aux_loss_rewards_telling_places_apart_not_collapse():
+    import math
+
+    from learned.synthesizer import contrastive_aux_loss
+
+    g = torch.Generator().manual_seed(0)
+    real = torch.randn(2, 5, 16, generator=g)
+    good = contrastive_aux_loss(real + 0.05 * torch.randn(real.shape, generator=g), real)
+    collapsed = contrastive_aux_loss(torch.ones_like(real), torch.ones_like(real))
+    shuffled = contrastive_aux_loss(real.flip(1), real)
+    assert good.item() < 0.01 < shuffled.item()
+    assert collapsed.item() == pytest.approx(math.log(10), rel=1e-4)  # chance over the 10 entries
+    mask = torch.ones(2, 5, dtype=torch.bool)
+    mask[1, 2:] = False
+    masked = contrastive_aux_loss(real, real, mask)
+    assert masked.item() < contrastive_aux_loss(real.flip(1), real, mask).item()
+    real.requires_grad_(True)
+    contrastive_aux_loss(real * 2, real).backward()
+    assert real.grad is not None and torch.isfinite(real.grad).all()
