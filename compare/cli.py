@@ -121,6 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="train this many models at once, each in its own process with one torch "
                          "thread and its log in WORKDIR/MODEL.log (default 1: in this process)")
 
+    pb = sub.add_parser("probe", help="does a policy checkpoint use its signature? feature spread, "
+                                      "synthesis quality and logit changes on held-out episodes (JSON)")
+    pb.add_argument("checkpoint", type=Path, help="a policy checkpoint stem, .pt or .json")
+    pb.add_argument("--episodes", type=_positive("--episodes", 2, 4096), default=32)
+    pb.add_argument("--split", default="test")
+
     tg = sub.add_parser("targets", help="run the rows and sweeps the paper's bars need (1,000 episodes "
                                         "per row) and check each bar: targets.json, targets.md")
     tg.add_argument("--split", default="test", help="test, val or seeds:A-B (buildings nobody tuned to)")
@@ -419,6 +425,19 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
         raise UsageError(f"training failed for {', '.join(failed)}; rerun to resume")
 
 
+def cmd_probe(args) -> int:
+    from learned.checkpoint import CheckpointError
+    from learned.probe import probe_policy
+
+    try:
+        doc = probe_policy(args.checkpoint, episodes=args.episodes, split=args.split,
+                           cache=Cache(args.cache_dir))
+    except (CheckpointError, ValueError) as e:
+        raise UsageError(str(e).splitlines()[0]) from None
+    print(json.dumps(doc, indent=2))
+    return 0
+
+
 def cmd_targets(args) -> int:
     from .executors import check_executor, default_workers
     from .run import RunError
@@ -457,7 +476,7 @@ def cmd_sweep(args) -> int:
 
 COMMANDS = {"scenes": cmd_scenes, "episodes": cmd_episodes, "run": cmd_run, "train": cmd_train,
             "bench": cmd_bench, "report": cmd_report, "sweep": cmd_sweep, "checkpoints": cmd_checkpoints,
-            "targets": cmd_targets}
+            "targets": cmd_targets, "probe": cmd_probe}
 
 
 def main(argv: list[str] | None = None) -> int:

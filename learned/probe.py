@@ -1,0 +1,81 @@
+"""Does a path-following policy use its signature? Probes of a checkpoint on held-out episodes.
+
+``probe_policy(stem)`` builds the batched signatures of ``episodes`` path-following episodes
+(all images from the path) and measures, without any rollout:
+
+* ``feature_std``: the encoder's feature standard deviation across the reference views
+  (mean over dimensions), and ``feature_norm``: the mean feature norm;
+* for policies that synthesize features, ``synth_var`` / ``real_var``: the variance of
+  the synthesized and the real features at the path poses, and ``synth_cos`` /
+  ``synth_cos_other``: the cosine (each side centred on its own batch mean) of each
+  synthesized feature with the real one at its own pose and at a random other pose;
+* ``logit_change_refs_reversed``: the largest change of the first step's logits when the
+  episodes' reference images are handed to other episodes (the batch reversed): zero
+  means the policy ignores the signature's images;
+* ``logit_change_obs_shuffled``: the same for the observation.
+
+``compare probe CHECKPOINT`` prints them (README: "Training notes").
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+
+@torch.no_grad()
+def probe_policy(stem, *, episodes: int = 32, split: str = "test", cache=None,
+                 seed: int = 0) -> dict[str, Any]:
+    from sim.episodes import episode_set
+
+    from .data import PathFollowBatcher, WorldPool
+    from .encoder import to_tensor
+    from .policy import BatchedPolicy, signature_from_batch
+    from .pretrained import load_model
+    from .synthesizer import encode_images
+
+    model, card = load_model(stem)
+    if not str(card.get("name", "")).startswith("policy-"):
+        raise ValueError(f"{stem} is {card.get('name')!r}, not a path-following policy")
+    res = int(model.encoder.cfg.resolution)
+    eps = list(episode_set(split, "path-following", int(episodes), cache=cache, progress=False).episodes)
+    pool = WorldPool(sorted({e.building_seed for e in eps}), image_res=res, cache=cache, max_worlds=64)
+    batcher = PathFollowBatcher(eps, pool, reference_setting="all-from-path", image_res=res,
+                                fresh_noise=False)
+    refs = batcher.references(eps)
+    out: dict[str, Any] = {"checkpoint": str(stem), "iterations": card.get("iterations"),
+                           "episodes": len(eps), "split": split}
+    mask = torch.as_tensor(refs["ref_mask"])
+    ref = torch.as_tensor(refs["ref_images"]).movedim(-1, -3).float().div_(255.0)
+    f_real = encode_images(model.encoder, ref)
+    valid = f_real[mask]
+    out["feature_norm"] = float(valid.norm(dim=-1).mean())
+    out["feature_std"] = float(valid.std(0).mean())
+    uses = bool(model.policy.cfg.uses_features)
+    if uses and model.synthesizer is not None:
+        sig, _ = signature_from_batch(refs, uses_features=True, encoder=model.encoder,
+                                      synthesizer=model.synthesizer, device="cpu")
+        j = sig.features.shape[1]
+        m = sig.mask if sig.mask is not None else torch.ones(sig.features.shape[:2], dtype=torch.bool)
+        fh, fr = sig.features[m], f_real[:, :j][m]
+        a, b = fh - fh.mean(0), fr - fr.mean(0)  # each centred on its own batch mean
+        cos = torch.nn.functional.cosine_similarity(a, b, dim=-1)
+        perm = torch.as_tensor(np.random.default_rng(seed).permutation(len(fr)))
+        other = torch.nn.functional.cosine_similarity(a, b[perm], dim=-1)
+        out.update(synth_var=float(fh.var(0).mean()), real_var=float(fr.var(0).mean()),
+                   synth_cos=float(cos.mean()), synth_cos_other=float(other.mean()))
+    obs = to_tensor(refs["ref_images"][:, 0])
+    f_obs = model.encoder(obs)
+    pol = BatchedPolicy(model.policy, model.synthesizer, model.encoder)
+    pol.reset(refs)
+    base, _ = model.policy.step(f_obs, pol._state)
+    rev = {k: (v[::-1].copy() if k == "ref_images" else v) for k, v in refs.items()}
+    pol2 = BatchedPolicy(model.policy, model.synthesizer, model.encoder)
+    pol2.reset(rev)
+    swapped, _ = model.policy.step(f_obs, pol2._state)
+    shuffled, _ = model.policy.step(f_obs.flip(0), pol._state)
+    out["logit_change_refs_reversed"] = float((base - swapped).abs().max())
+    out["logit_change_obs_shuffled"] = float((base - shuffled).abs().max())
+    return out

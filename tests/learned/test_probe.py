@@ -1,0 +1,30 @@
+"""`compare probe`: the signature-use probes of a policy checkpoint."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from compare.cli import main
+
+
+@pytest.mark.slow
+def test_probe_reports_feature_spread_synthesis_and_signature_use(use_smoke_checkpoints, capsys):
+    from learned.probe import probe_policy
+
+    ck = use_smoke_checkpoints
+    doc = probe_policy(ck / "policy-ours", episodes=4, split="seeds:200000-200000")
+    assert doc["episodes"] == 4 and doc["feature_std"] >= 0
+    for k in ("synth_var", "real_var", "synth_cos", "synth_cos_other", "logit_change_refs_reversed"):
+        assert k in doc and doc[k] == doc[k], k  # present, not NaN
+    la = probe_policy(ck / "policy-learned-action", episodes=4, split="seeds:200000-200000")
+    assert "synth_cos" not in la  # no features in an actions-only signature
+    assert la["logit_change_refs_reversed"] == 0.0  # ... so its images cannot matter
+    assert main(["probe", str(ck / "policy-ours"), "--episodes", "4", "--split", "seeds:200000-200000"]) == 0
+    assert json.loads(capsys.readouterr().out)["iterations"] == doc["iterations"]
+
+
+def test_probe_refuses_what_is_not_a_policy(tmp_path, capsys):
+    assert main(["probe", str(tmp_path / "nothing")]) == 2
+    assert "missing" in capsys.readouterr().err
