@@ -255,13 +255,20 @@ def plot_curves(run_dirs: dict[str, str | Path], out_png: str | Path) -> Path:
         ax.set_xlabel("iteration")
         ax.set_ylabel("train loss")
         ax = axes[1, k]
-        for j, tag in enumerate(t for t in c if t.startswith("val/")):
+        # rates (success, greedy-optimal share) on the left axis, distances on a right one
+        tags = [t for t in c if t.startswith("val/")]
+        right = ax.twinx() if any("distance" in t for t in tags) else None
+        lines = []
+        for j, tag in enumerate(tags):
             s, v = zip(*c[tag], strict=True)
-            ax.plot(s, v, "o-", ms=3, color=f"C{j + 1}", label=tag[4:])
+            on = right if right is not None and "distance" in tag else ax
+            lines += on.plot(s, v, "o-", ms=3, color=f"C{j + 1}", label=tag[4:])
         ax.set_xlabel("iteration")
-        ax.set_ylabel("validation")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+        ax.set_ylabel("validation rate")
+        if right is not None:
+            right.set_ylabel("validation mean distance (actions)")
+        if lines:
+            ax.legend(lines, [ln.get_label() for ln in lines], fontsize=7)
     fig.tight_layout()
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
