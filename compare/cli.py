@@ -120,6 +120,10 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("--jobs", type=_positive("--jobs", 1, 64), default=1,
                     help="train this many models at once, each in its own process with one torch "
                          "thread and its log in WORKDIR/MODEL.log (default 1: in this process)")
+    ck.add_argument("--ship-only", action="store_true",
+                    help="train nothing: ship what WORKDIR holds now (finished runs, and unfinished "
+                         "ones with their training state, so that a later `compare checkpoints` on "
+                         "any machine continues them exactly)")
 
     pb = sub.add_parser("probe", help="does a policy checkpoint use its signature? feature spread, "
                                       "synthesis quality and logit changes on held-out episodes (JSON)")
@@ -356,7 +360,7 @@ def cmd_train(args) -> int:
 def cmd_checkpoints(args) -> int:
     from learned.checkpoint import CheckpointError
     from learned.loops import LOCALIZATION_PRESETS, POLICY_PRESETS
-    from learned.pretrained import SHIPPED, plot_curves, train_shipped
+    from learned.pretrained import SHIPPED, plot_curves, seed_run, ship_current, train_shipped
 
     models = tuple(m.strip() for m in args.models.split(",")) if args.models else SHIPPED
     bad = [m for m in models if m not in SHIPPED]
@@ -364,18 +368,36 @@ def cmd_checkpoints(args) -> int:
         raise UsageError(f"unknown model {bad[0]!r}; choose from {', '.join(SHIPPED)}")
     if args.preset not in POLICY_PRESETS or args.preset not in LOCALIZATION_PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(POLICY_PRESETS)}")
-    if args.jobs > 1:
-        _train_in_processes(models, args)
     try:
-        # with --jobs the runs are finished: this resumes each (no training left) and ships it
-        shipped = train_shipped(args.preset, args.out, workdir=args.workdir, models=models,
-                                cache=Cache(args.cache_dir))
+        if args.ship_only:
+            got = ship_current(args.workdir, models, args.out)
+            for m in models:
+                if m in got:
+                    stem, done = got[m]
+                    print(f"{m}: {stem}.pt ({'finished' if done else 'unfinished, with its training state'})")
+                else:
+                    print(f"{m}: no run in {args.workdir / m}; left as it is")
+        else:
+            if args.jobs > 1:
+                for m in models:  # continue unfinished shipped runs (the processes then resume)
+                    seed_run(m, args.workdir / m, args.out, preset=args.preset)
+                _train_in_processes(models, args)
+            # with --jobs the runs are finished: this resumes each (no training left) and ships it
+            shipped = train_shipped(args.preset, args.out, workdir=args.workdir, models=models,
+                                    cache=Cache(args.cache_dir))
+            for m, p in shipped.items():
+                print(f"{m}: {p}.pt")
     except CheckpointError as e:
         raise UsageError(str(e)) from None
-    for m, p in shipped.items():
-        print(f"{m}: {p}.pt")
     if args.curves:
-        print(f"wrote {plot_curves({m: args.workdir / m for m in models}, args.curves)}")
+        from learned.pretrained import checkpoint_path
+
+        runs = {m: args.workdir / m if (args.workdir / m / "tb").is_dir() else checkpoint_path(m, args.out)
+                for m in models}
+        try:
+            print(f"wrote {plot_curves(runs, args.curves)}")
+        except ValueError as e:
+            raise UsageError(f"--curves {args.curves}: {e}") from None
     return 0
 
 

@@ -150,37 +150,159 @@ def load_model(path: str | Path, *, name: str | None = None, device: str = "cpu"
 
 
 # ----------------------------------------------------------------------------- make checkpoints
+def preset_trainer(model: str, preset: str, iterations: int | None = None) -> dict[str, Any]:
+    """The trainer config (plain data, as on a card) that ``compare train MODEL --preset
+    PRESET`` trains with; ``iterations`` overrides the preset's."""
+    from dataclasses import replace
+
+    from sim.config import to_dict
+
+    from .loops import LOCALIZATION_PRESETS, POLICY_PRESETS, PRESETS
+
+    presets = (POLICY_PRESETS if model.startswith("policy-") else LOCALIZATION_PRESETS
+               if model == "synthesizer-localization" else PRESETS[model])
+    if preset not in presets:
+        raise ValueError(f"unknown preset {preset!r} for {model}; choose one of {', '.join(presets)}")
+    tc = presets[preset].trainer
+    return to_dict(tc if iterations is None else replace(tc, iterations=int(iterations)))
+
+
+#: trainer fields that do not change what a run computes (a resumed run may differ in them)
+_RUN_INDEPENDENT = ("device", "progress")
+
+
+def summarize_curves(curves: dict[str, list[tuple[int, float]]], points: int = 200) -> dict[str, list]:
+    """Curves small enough for a card: ``train/*`` tags averaged over windows to at most
+    ``points`` points (the last step of each window), everything else (``val/*``) kept."""
+    import numpy as np
+
+    out: dict[str, list] = {}
+    for tag, pts in curves.items():
+        if tag.startswith("train/") and len(pts) > points:
+            steps = np.array([s for s, _ in pts])
+            vals = np.array([v for _, v in pts], dtype=float)
+            chunks = np.array_split(np.arange(len(pts)), points)
+            pts = [(int(steps[c[-1]]), float(vals[c].mean())) for c in chunks if len(c)]
+        out[tag] = [[int(s), float(v)] for s, v in pts]
+    return out
+
+
 def ship(run_dir: str | Path, name: str, directory: str | Path | None = None, *, stem: str = "final") -> Path:
-    """Copy a finished run's ``final.pt`` + ``final.json`` (``stem="last"``: the latest
-    checkpoint of an unfinished run; its card says how many iterations it has) to
-    ``DIR/NAME.{pt,json}`` (no training state), rewriting the card's file entry; the card
-    is written last."""
+    """Copy a finished run's ``final`` checkpoint to ``DIR/NAME.{pt,json}``, rewriting the
+    card's file entries, with the run's curves (:func:`summarize_curves`) on the card.
+
+    ``stem="last"``: the latest checkpoint of an unfinished run, shipped *with* its training
+    state (``DIR/NAME.state.pt``, card ``finished: false``) so that :func:`seed_run` lets
+    ``compare checkpoints`` on another machine continue it exactly where it stopped. A
+    finished model ships without training state (a stale one is removed). The card is
+    written last."""
     import json
 
     from sim.cache import atomic_write_bytes
 
-    src_w, src_c, _ = checkpoint_paths(Path(run_dir) / stem)
+    src_w, src_c, src_s = checkpoint_paths(Path(run_dir) / stem)
     if not (src_w.is_file() and src_c.is_file()):
         raise CheckpointError(f"{run_dir} has no {stem} checkpoint ({stem}.pt and {stem}.json)")
+    finished = stem == "final"
     dst = checkpoint_path(name, directory)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    w, c, _ = checkpoint_paths(dst)
+    w, c, st = checkpoint_paths(dst)
     data = src_w.read_bytes()
     card = json.loads(src_c.read_text())
-    card["weights"] = {**card["weights"], "path": w.name}
-    card["training_state"] = None
+    card["weights"] = {**card["weights"], "file": w.name}
+    state = None
+    if not finished and card.get("training_state"):
+        state = src_s.read_bytes()
+        card["training_state"] = {**card["training_state"], "file": st.name}
+    else:
+        card["training_state"] = None
     card["shipped_from"] = f"{run_dir}/{stem}"
-    card["finished"] = stem == "final"
+    card["finished"] = finished
+    if (Path(run_dir) / "tb").is_dir():
+        card["curves"] = summarize_curves(read_curves(run_dir))
     atomic_write_bytes(w, data)
+    if state is not None:
+        atomic_write_bytes(st, state)
+    elif st.exists():
+        st.unlink()
     atomic_write_bytes(c, (json.dumps(card, indent=2) + "\n").encode())
     load_model(dst)  # verify what was written
     return dst
 
 
+def seed_run(name: str, run_dir: str | Path, directory: str | Path | None = None, *, preset: str,
+             iterations: int | None = None) -> bool:
+    """Start ``run_dir`` from the shipped unfinished checkpoint ``DIR/NAME`` (weights, training
+    state and curves), so that training resumes where the shipping machine stopped: the
+    same bytes as one uninterrupted run. Nothing happens (False) when ``run_dir`` already
+    holds a checkpoint, when nothing unfinished is shipped, or when the shipped run used
+    another trainer config than ``preset`` (a one-line reason is logged)."""
+    import json
+    import logging
+    import shutil
+
+    from sim.cache import atomic_write_bytes
+
+    log = logging.getLogger(__name__)
+    run_dir = Path(run_dir)
+    if any(checkpoint_exists(run_dir / s) for s in ("final", "last")):
+        return False
+    src = checkpoint_path(name, directory)
+    if not checkpoint_exists(src):
+        return False
+    card = read_card(src)
+    if card.get("finished", True) or not card.get("training_state"):
+        return False
+    want = preset_trainer(name, preset, iterations)
+    got = dict(card.get("trainer") or {})
+    diff = sorted(k for k in set(want) | set(got) if k not in _RUN_INDEPENDENT and want.get(k) != got.get(k))
+    if diff:
+        log.warning("not resuming %s from %s: it was trained with another %s (%s)", name, src,
+                    "trainer config" if len(diff) > 1 else "setting", ", ".join(diff))
+        return False
+    sw, _, ss = checkpoint_paths(src)
+    dw, dc, ds = checkpoint_paths(run_dir / "last")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    card["weights"] = {**card["weights"], "file": dw.name}
+    card["training_state"] = {**card["training_state"], "file": ds.name}
+    curves = card.pop("curves", None) or {}
+    for k in ("shipped_from", "finished"):
+        card.pop(k, None)
+    shutil.copyfile(sw, dw)
+    shutil.copyfile(ss, ds)
+    atomic_write_bytes(dc, (json.dumps(card, indent=2) + "\n").encode())
+    if curves:  # the shipped curves, so that the resumed run's TensorBoard starts at step 0
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(run_dir / "tb"))
+        for tag, pts in curves.items():
+            for s, v in pts:
+                writer.add_scalar(tag, float(v), int(s))
+        writer.close()
+    log.info("%s: resuming from the shipped checkpoint %s (iteration %d)", name, src, card["iterations"])
+    return True
+
+
+def ship_current(workdir: str | Path, models: tuple[str, ...], directory: str | Path | None = None
+                 ) -> dict[str, tuple[Path, bool]]:
+    """Ship what ``workdir`` holds now, without training: each model's ``final`` checkpoint,
+    else its ``last`` one with its training state (to be continued). ``{name: (stem,
+    finished)}``; models without a run are left out (whatever is shipped for them stays)."""
+    out: dict[str, tuple[Path, bool]] = {}
+    for m in models:
+        run_dir = Path(workdir) / m
+        for stem in ("final", "last"):
+            if checkpoint_exists(run_dir / stem):
+                out[m] = (ship(run_dir, m, directory, stem=stem), stem == "final")
+                break
+    return out
+
+
 def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: str | Path = "runs/train",
                   models: tuple[str, ...] = SHIPPED, buildings=None, episodes: int | None = None,
                   cache=None, iterations: int | None = None) -> dict[str, Path]:
-    """Train (resuming any interrupted run in ``workdir/MODEL``) and ship every model in
+    """Train (resuming any interrupted run in ``workdir/MODEL``, or an unfinished shipped one:
+    :func:`seed_run`) and ship every model in
     ``models``: what ``make checkpoints`` runs. ``buildings``/``episodes``: a reduced data set
     (smoke tests: one building, a few episodes per task)."""
     from sim.episodes import EpisodeConfig, make_episode
@@ -207,6 +329,7 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
                     eps += [make_episode(lat, ref, task, i, EpisodeConfig()) for i in range(int(episodes))]
                 kw["episodes"] = eps
         run_dir = Path(workdir) / m
+        seed_run(m, run_dir, directory, preset=preset, iterations=iterations)
         LOOPS[m](preset, run_dir, resume=True, **kw)
         out[m] = ship(run_dir, m, directory)
     return out
@@ -215,10 +338,14 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
 # ----------------------------------------------------------------------------- training curves
 def read_curves(run_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
     """``{tag: [(step, value), ...]}`` of a training run's TensorBoard scalars (train/loss,
-    val/...), the last value per step (a resumed run rewrites the steps after its checkpoint)."""
+    val/...), the last value per step (a resumed run rewrites the steps after its checkpoint).
+    ``run_dir`` may also be a shipped checkpoint's stem: the curves on its card."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     tb = Path(run_dir) / "tb"
+    if not tb.is_dir() and checkpoint_exists(run_dir):
+        return {t: [(int(s), float(v)) for s, v in pts]
+                for t, pts in (read_card(run_dir).get("curves") or {}).items()}
     out: dict[str, dict[int, float]] = {}
     for f in sorted(tb.glob("events.out.tfevents.*")):
         acc = EventAccumulator(str(f), size_guidance={"scalars": 0})

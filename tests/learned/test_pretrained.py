@@ -72,3 +72,53 @@ def test_make_checkpoints_on_the_smoke_preset(tmp_path, cache_dir):
     # a second run resumes every finished run instead of training again
     r2 = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert r2.returncode == 0
+
+
+def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_one(world, cache_dir,
+                                                                                  tmp_path, capsys, caplog):
+    """Ship a run stopped at iteration 20 of 30 (``--ship-only``: weights + training state),
+    then ``compare checkpoints`` with an empty workdir continues it from the shipped state:
+    the final weights equal those of one uninterrupted run, and the curves cover 0..30."""
+    import shutil
+
+    from compare.cli import main
+    from learned.checkpoint import checkpoint_paths, read_card
+    from learned.loops import LOOPS
+    from learned.pretrained import read_curves, seed_run, train_shipped
+    from sim.cache import Cache
+
+    m, b = "mapper-free-space", [world.building.seed]
+    whole = tmp_path / "whole"
+    LOOPS[m]("smoke", whole, buildings=b, cache=Cache(cache_dir))
+    assert read_card(whole / "final")["iterations"] == 30 and read_card(whole / "last")["iterations"] == 20
+
+    stopped = tmp_path / "runs" / m  # the same run, cut after its checkpoint at 20
+    stopped.mkdir(parents=True)
+    for f in checkpoint_paths(whole / "last"):
+        shutil.copy(f, stopped / f.name)
+    shutil.copytree(whole / "tb", stopped / "tb")
+    ck = tmp_path / "ck"
+    assert main(["checkpoints", "--ship-only", "--models", f"{m},policy-gru", "--workdir",
+                 str(tmp_path / "runs"), "--out", str(ck), "--preset", "smoke"]) == 0
+    out = capsys.readouterr().out
+    assert "unfinished, with its training state" in out and "policy-gru: no run" in out
+    card = read_card(ck / m)
+    assert card["finished"] is False and card["iterations"] == 20 and (ck / f"{m}.state.pt").is_file()
+    load_model(ck / m)  # an unfinished checkpoint still loads for evaluation
+
+    # another trainer config (here: another iteration count) is not continued
+    assert not seed_run(m, tmp_path / "other", ck, preset="smoke", iterations=4)
+    assert not (tmp_path / "other").exists()
+
+    import logging
+
+    fresh = tmp_path / "fresh-machine"
+    caplog.set_level(logging.INFO, logger="learned")
+    train_shipped("smoke", ck, workdir=fresh, models=(m,), buildings=b, cache=Cache(cache_dir))
+    assert "at iteration 20" in caplog.text  # it continued, it did not start again
+    card = read_card(ck / m)
+    assert card["finished"] is True and card["iterations"] == 30 and card["training_state"] is None
+    assert not (ck / f"{m}.state.pt").exists()
+    assert card["weights"]["sha256"] == read_card(whole / "final")["weights"]["sha256"]
+    steps = [s for s, _ in read_curves(ck / m)["train/loss"]]
+    assert steps[0] <= 5 and steps[-1] == 30
