@@ -28,8 +28,11 @@ def test_every_shipped_checkpoint_loads_through_its_card_and_acts(world, tmp_pat
         model, card = load_model(stem)
         assert card["name"] == name.split("@")[0] and card["iterations"] > 0
         assert stem.with_suffix(".pt").stat().st_size <= 10 * 2**20
-    total = sum(p.stat().st_size for p in SHIPPED_DIR.iterdir())
-    assert total <= 60 * 2**20
+        if not card.get("finished", True):  # shipped to be continued: with its training state
+            assert card["training_state"] and stem.with_name(f"{stem.name}.state.pt").is_file(), name
+    sizes = {p.name: p.stat().st_size for p in SHIPPED_DIR.iterdir()}
+    assert max(sizes.values()) <= 10_000_000, sizes  # 10 MB a file (states included)
+    assert sum(sizes.values()) <= 60 * 2**20, sizes
     policies = [n.removeprefix("policy-") for n in got if n.startswith("policy-") and "@" not in n]
     if policies:
         s = run(RunConfig(setting="all-from-path", methods=tuple(policies), episodes=2,
