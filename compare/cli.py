@@ -125,10 +125,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "ones with their training state, so that a later `compare checkpoints` on "
                          "any machine continues them exactly)")
 
-    pb = sub.add_parser("probe", help="does a policy checkpoint use its signature? feature spread, "
-                                      "synthesis quality and logit changes on held-out episodes (JSON)")
-    pb.add_argument("checkpoint", type=Path, help="a policy checkpoint stem, .pt or .json")
-    pb.add_argument("--episodes", type=_positive("--episodes", 2, 4096), default=32)
+    pb = sub.add_parser("probe", help="does a policy checkpoint use its signature (feature spread, "
+                                      "synthesis quality, logit changes), does a mapper use its images "
+                                      "(metric with real, gray, shuffled images)? on held-out data (JSON)")
+    pb.add_argument("checkpoint", type=Path, help="a policy or mapper checkpoint stem, .pt or .json")
+    pb.add_argument("--episodes", type=_positive("--episodes", 2, 4096), default=32,
+                    help="policies: episodes; mappers: items (in batches of 8)")
     pb.add_argument("--split", default="test")
 
     tg = sub.add_parser("targets", help="run the rows and sweeps the paper's bars need (1,000 episodes "
@@ -449,11 +451,16 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
 
 def cmd_probe(args) -> int:
     from learned.checkpoint import CheckpointError
-    from learned.probe import probe_policy
+    from learned.checkpoint import read_card
+    from learned.probe import probe_mapper, probe_policy
 
     try:
-        doc = probe_policy(args.checkpoint, episodes=args.episodes, split=args.split,
-                           cache=Cache(args.cache_dir))
+        if str(read_card(args.checkpoint).get("name", "")).startswith("mapper-"):
+            doc = probe_mapper(args.checkpoint, batches=max(1, args.episodes // 8), split=args.split,
+                               cache=Cache(args.cache_dir))
+        else:
+            doc = probe_policy(args.checkpoint, episodes=args.episodes, split=args.split,
+                               cache=Cache(args.cache_dir))
     except (CheckpointError, ValueError) as e:
         raise UsageError(str(e).splitlines()[0]) from None
     print(json.dumps(doc, indent=2))

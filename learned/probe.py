@@ -14,6 +14,9 @@
   means the policy ignores the signature's images;
 * ``logit_change_obs_shuffled``: the same for the observation.
 
+``probe_mapper(stem)`` asks the same of a mapper: its validation metric with real, gray and
+shuffled images (:func:`probe_mapper`).
+
 ``compare probe CHECKPOINT`` prints them (README: "Training notes").
 """
 
@@ -78,4 +81,57 @@ def probe_policy(stem, *, episodes: int = 32, split: str = "test", cache=None,
     shuffled, _ = model.policy.step(f_obs.flip(0), pol._state)
     out["logit_change_refs_reversed"] = float((base - swapped).abs().max())
     out["logit_change_obs_shuffled"] = float((base - shuffled).abs().max())
+    return out
+
+
+@torch.no_grad()
+def probe_mapper(stem, *, batches: int = 6, batch_size: int = 8, split: str = "test", buildings: int = 2,
+                 cache=None, seed: int = 0) -> dict[str, Any]:
+    """Does a mapper use its images, or only where they were taken? The metric the mapper
+    was validated on (``mapper-planner``: share of states whose greedy action is optimal;
+    ``mapper-free-space``: free-space average precision) on ``batches`` held-out batches,
+    with the real images, with every image gray (poses kept: what the camera positions
+    alone give), and with each item's images handed to another item (``shuffled``).
+    ``image_gain`` = real - gray."""
+    from sim.metrics import average_precision
+    from sim.splits import resolve_buildings
+
+    from .data import FreeSpaceBatcher, MapPlanBatcher
+    from .pretrained import load_model
+
+    model, card = load_model(stem)
+    name = str(card.get("name", ""))
+    if name not in ("mapper-planner", "mapper-free-space"):
+        raise ValueError(f"{stem} is {name!r}, not a mapper (mapper-planner, mapper-free-space)")
+    seeds = [r.seed for r in resolve_buildings(split, int(buildings), for_eval=True)]
+    mcfg = model.cfg.mapper if name == "mapper-planner" else model.cfg
+    res, m = int(mcfg.encoder.resolution), int(mcfg.map_size)
+    if name == "mapper-planner":
+        batcher = MapPlanBatcher(seeds, area_m=16.0, map_cells=m, n_images=(20, 40), image_res=res,
+                                 batch_size=batch_size, cache=cache)
+    else:
+        batcher = FreeSpaceBatcher(seeds, area_m=32.0, map_cells=m, n_images=(10, 20), image_res=res,
+                                   batch_size=batch_size, cache=cache)
+
+    def metric(b, images) -> float:
+        poses = torch.as_tensor(b["poses"]).float()
+        if name == "mapper-free-space":
+            return average_precision(model(images, poses).numpy(), b["free"] > 0.5)
+        logits = model(images, poses, torch.as_tensor(b["goal"]).float()[:, None])
+        opt = torch.as_tensor(b["optimal"]).gather(2, logits.argmax(2)[:, :, None]).squeeze(2)
+        return float(opt[torch.as_tensor(b["valid"])].float().mean())
+
+    rows: dict[str, list[float]] = {"real": [], "gray": [], "shuffled": []}
+    for k in range(int(batches)):
+        b = batcher(np.random.default_rng([seed, k]), 0)
+        im = torch.as_tensor(b["images"]).movedim(-1, -3).float().div_(255.0)
+        rows["real"].append(metric(b, im))
+        rows["gray"].append(metric(b, torch.full_like(im, 0.5)))
+        rows["shuffled"].append(metric(b, im.roll(1, dims=0)))
+    out: dict[str, Any] = {"checkpoint": str(stem), "model": name, "iterations": card.get("iterations"),
+                           "split": split, "buildings": seeds, "batches": int(batches),
+                           "batch_size": int(batch_size),
+                           "metric": "greedy_optimal" if name == "mapper-planner" else "free_space_ap"}
+    out.update({k: float(np.mean(v)) for k, v in rows.items()})
+    out["image_gain"] = out["real"] - out["gray"]
     return out

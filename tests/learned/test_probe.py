@@ -25,6 +25,24 @@ def test_probe_reports_feature_spread_synthesis_and_signature_use(use_smoke_chec
     assert json.loads(capsys.readouterr().out)["iterations"] == doc["iterations"]
 
 
+@pytest.mark.slow
+def test_probe_asks_a_mapper_whether_it_uses_its_images(use_smoke_checkpoints, capsys):
+    from learned.probe import probe_mapper
+
+    ck = use_smoke_checkpoints
+    for name, metric in (("mapper-planner", "greedy_optimal"), ("mapper-free-space", "free_space_ap")):
+        doc = probe_mapper(ck / name, batches=1, batch_size=2, split="seeds:200000-200000", buildings=1)
+        assert doc["model"] == name and doc["metric"] == metric
+        for k in ("real", "gray", "shuffled"):
+            assert 0.0 <= doc[k] <= 1.0, (name, k, doc[k])
+        assert doc["image_gain"] == pytest.approx(doc["real"] - doc["gray"])
+    with pytest.raises(ValueError, match="not a mapper"):
+        probe_mapper(ck / "policy-ours", batches=1, split="seeds:200000-200000", buildings=1)
+    assert main(["probe", str(ck / "mapper-free-space"), "--episodes", "8",
+                 "--split", "seeds:200000-200000"]) == 0
+    assert json.loads(capsys.readouterr().out)["model"] == "mapper-free-space"
+
+
 def test_probe_refuses_what_is_not_a_policy(tmp_path, capsys):
     assert main(["probe", str(tmp_path / "nothing")]) == 2
     assert "missing" in capsys.readouterr().err
