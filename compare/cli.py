@@ -450,8 +450,7 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
 
 
 def cmd_probe(args) -> int:
-    from learned.checkpoint import CheckpointError
-    from learned.checkpoint import read_card
+    from learned.checkpoint import CheckpointError, read_card
     from learned.probe import probe_mapper, probe_policy
 
     try:
