@@ -34,7 +34,8 @@ $(STAMP): pyproject.toml
 run: setup
 	$(BIN)/compare run --setting 40-from-env --out runs/40-from-env --resume
 
-# Retrain (resuming any interrupted run in $(TRAIN_DIR)) and ship every checkpoint; curves to docs/.
+# Retrain (resuming any interrupted run in $(TRAIN_DIR), or an unfinished shipped one) and ship
+# every checkpoint; curves to docs/. `make checkpoints ARGS=--unfinished`: only what is not finished.
 PRESET ?= cpu
 CHECKPOINTS_DIR ?= checkpoints
 TRAIN_DIR ?= runs/train
@@ -42,7 +43,7 @@ CURVES ?= docs/training-curves.png
 JOBS ?= $(shell nproc)
 checkpoints: setup
 	$(BIN)/compare checkpoints --preset $(PRESET) --out $(CHECKPOINTS_DIR) --workdir $(TRAIN_DIR) \
-		--curves $(CURVES) --jobs $(JOBS)
+		--curves $(CURVES) --jobs $(JOBS) $(ARGS)
 
 test: setup
 	$(BIN)/python -m pytest -q

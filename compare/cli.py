@@ -120,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("--jobs", type=_positive("--jobs", 1, 64), default=1,
                     help="train this many models at once, each in its own process with one torch "
                          "thread and its log in WORKDIR/MODEL.log (default 1: in this process)")
+    ck.add_argument("--unfinished", action="store_true",
+                    help="only the models whose checkpoint in --out is missing or unfinished (the "
+                         "finished ones stay as shipped); unfinished ones continue from their state")
     ck.add_argument("--ship-only", action="store_true",
                     help="train nothing: ship what WORKDIR holds now (finished runs, and unfinished "
                          "ones with their training state, so that a later `compare checkpoints` on "
@@ -370,6 +373,15 @@ def cmd_checkpoints(args) -> int:
         raise UsageError(f"unknown model {bad[0]!r}; choose from {', '.join(SHIPPED)}")
     if args.preset not in POLICY_PRESETS or args.preset not in LOCALIZATION_PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(POLICY_PRESETS)}")
+    if args.unfinished:
+        from learned.pretrained import checkpoint_path, is_finished
+
+        done = [m for m in models if is_finished(checkpoint_path(m, args.out), args.preset)]
+        for m in done:
+            print(f"{m}: finished in {args.out}; left as it is")
+        models = tuple(m for m in models if m not in done)
+        if not models:
+            return 0
     try:
         if args.ship_only:
             got = ship_current(args.workdir, models, args.out)

@@ -283,6 +283,23 @@ def seed_run(name: str, run_dir: str | Path, directory: str | Path | None = None
     return True
 
 
+def is_finished(stem: str | Path, preset: str) -> bool:
+    """Whether the checkpoint at ``stem`` exists, finished training and was trained with
+    ``preset``'s trainer config (cards shipped before ``finished`` existed count as
+    finished when their iteration count is the preset's)."""
+    if not checkpoint_exists(stem):
+        return False
+    card = read_card(stem)
+    name = str(card.get("name"))
+    try:
+        want = preset_trainer(name, preset)
+    except (KeyError, ValueError):
+        return False
+    got = dict(card.get("trainer") or {})
+    same = all(want.get(k) == got.get(k) for k in set(want) | set(got) if k not in _RUN_INDEPENDENT)
+    return same and bool(card.get("finished", int(card.get("iterations", -1)) == want["iterations"]))
+
+
 def ship_current(workdir: str | Path, models: tuple[str, ...], directory: str | Path | None = None
                  ) -> dict[str, tuple[Path, bool]]:
     """Ship what ``workdir`` holds now, without training: each model's ``final`` checkpoint,

@@ -31,6 +31,7 @@ default, is unchanged.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import random
@@ -44,7 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sim.config import check_choice, check_range, to_dict
+from sim.config import check_choice, check_range, json_safe, to_dict
 
 from .checkpoint import (
     CheckpointError,
@@ -264,6 +265,13 @@ class Trainer:
         it, hist, card = load_training_state(
             stem, self.model, self.optimizer, self.scheduler, self.model_config, name=self.name,
             generators={generator_key(self.dist): self.rng})
+        was = card.get("seeds") or {}
+        now = json.loads(json.dumps(json_safe(self.seeds)))
+        if was != now:
+            diff = sorted(k for k in set(was) | set(now) if was.get(k) != now.get(k))
+            raise CheckpointError(f"training state {stem} was trained with other data ({', '.join(diff)}: "
+                                  f"{', '.join(f'{k}={was.get(k)}' for k in diff)}); this run has "
+                                  f"{', '.join(f'{k}={now.get(k)}' for k in diff)}: use another --out")
         if len(hist) != it:
             raise ValueError(f"training state {stem}: history has {len(hist)} losses for {it} iterations")
         self.iteration, self.history = it, hist

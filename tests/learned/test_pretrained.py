@@ -125,3 +125,13 @@ def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_on
     assert card["weights"]["sha256"] == read_card(whole / "final")["weights"]["sha256"]
     steps = [s for s, _ in read_curves(ck / m)["train/loss"]]
     assert steps[0] <= 5 and steps[-1] == 30
+    # --unfinished leaves a finished model as shipped
+    assert main(["checkpoints", "--unfinished", "--models", m, "--workdir", str(tmp_path / "none"),
+                 "--out", str(ck), "--preset", "smoke"]) == 0
+    assert "finished in" in capsys.readouterr().out and not (tmp_path / "none").exists()
+
+    # a training state is not continued on other data
+    from learned.checkpoint import CheckpointError
+
+    with pytest.raises(CheckpointError, match="other data"):
+        LOOPS[m]("smoke", stopped, buildings=b + b, cache=Cache(cache_dir))
