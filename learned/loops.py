@@ -437,6 +437,11 @@ class LocalizationModelConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     synthesizer: Any = None
     head_hidden: int = 256
+    head_inputs: str = "concat"
+    """:class:`~learned.synthesizer.LocalizationHead` ``inputs`` (the loop trains "interaction")."""
+    aux_loss_weight: float = 0.0
+    """Weight of the contrastive loss that makes each near pair's synthesized feature pick its
+    real one out of the batch (:func:`~learned.synthesizer.contrastive_aux_loss`); 0: none."""
 
 
 class LocalizationModel(nn.Module):
@@ -450,16 +455,21 @@ class LocalizationModel(nn.Module):
         self.cfg = cfg
         self.encoder = Encoder(cfg.encoder)
         self.synthesizer = FeatureSynthesizer(cfg.synthesizer)
-        self.head = LocalizationHead(cfg.encoder.feature_dim, cfg.head_hidden)
+        self.head = LocalizationHead(cfg.encoder.feature_dim, cfg.head_hidden, inputs=cfg.head_inputs)
 
-    def forward(self, ref_images, ref_poses, theta_poses, phi_images):
-        """``ref_images (B, N, 3, H, W)``, ``ref_poses (B, N, 3)``, ``theta_poses (B, P, 3)``,
-        ``phi_images (B, P, 3, H, W)`` -> logits ``(B, P)`` and synthesizer weights ``(B, P, N)``."""
+    def features(self, ref_images, ref_poses, theta_poses, phi_images):
+        """``(f_hat (B, P, D), weights (B, P, N), f_phi (B, P, D))``: the synthesized features at
+        theta, the synthesizer's weights and the real features of the phi images."""
         from .synthesizer import encode_images
 
         feats = encode_images(self.encoder, ref_images)
         f_hat, weights = self.synthesizer(feats, ref_poses, theta_poses)
-        f_phi = encode_images(self.encoder, phi_images)
+        return f_hat, weights, encode_images(self.encoder, phi_images)
+
+    def forward(self, ref_images, ref_poses, theta_poses, phi_images):
+        """``ref_images (B, N, 3, H, W)``, ``ref_poses (B, N, 3)``, ``theta_poses (B, P, 3)``,
+        ``phi_images (B, P, 3, H, W)`` -> logits ``(B, P)`` and synthesizer weights ``(B, P, N)``."""
+        f_hat, weights, f_phi = self.features(ref_images, ref_poses, theta_poses, phi_images)
         return self.head(f_hat, f_phi), weights
 
 
@@ -528,8 +538,11 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
     enc = EncoderConfig(resolution=p.image_res, norm="group")
+    # the interaction head and the contrastive loss: with a plain concatenation and no auxiliary
+    # loss the head died (loss ln 2, validation AP 0.5 at 750 iterations; see LocalizationHead)
     cfg = LocalizationModelConfig(encoder=enc, synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim,
-                                                                              input_norm=True))
+                                                                              input_norm=True),
+                                  head_inputs="interaction", aux_loss_weight=AUX_LOSS_WEIGHT)
     _seed_model_init(tc)
     model = LocalizationModel(cfg)
     dev = _device(tc)
@@ -547,11 +560,19 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
         return torch.as_tensor(x).to(dev).movedim(-1, -3).float().div_(255.0)
 
     def loss_fn(batch):
-        logits, _ = model(img(batch["ref_images"]), _to(batch["ref_poses"], dev),
-                          _to(batch["theta_poses"], dev), img(batch["phi_images"]))
+        from .synthesizer import contrastive_aux_loss
+
+        f_hat, _, f_phi = model.features(img(batch["ref_images"]), _to(batch["ref_poses"], dev),
+                                         _to(batch["theta_poses"], dev), img(batch["phi_images"]))
+        logits = model.head(f_hat, f_phi)
         target = _to(batch["near"], dev)
-        loss = F.binary_cross_entropy_with_logits(logits, target)
-        return loss, {"accuracy": float(((logits > 0).float() == target).float().mean())}
+        bce = F.binary_cross_entropy_with_logits(logits, target)
+        parts = {"accuracy": float(((logits > 0).float() == target).float().mean()), "bce": bce}
+        if cfg.aux_loss_weight > 0:
+            aux = contrastive_aux_loss(f_hat, f_phi, target > 0.5)
+            parts["aux"] = aux
+            return bce + cfg.aux_loss_weight * aux, parts
+        return bce, parts
 
     vseeds = _val_seeds(buildings)
     if buildings is not None:

@@ -237,15 +237,24 @@ def feature_aux_loss(f_hat: torch.Tensor, f_real: torch.Tensor,
 
 class LocalizationHead(nn.Module):
     """MLP on ``[f_hat_theta; f_phi]`` -> logit that ``theta`` and ``phi`` are nearby
-    (the paper's localization experiment). Inputs ``(..., D)`` each, output ``(...)``."""
+    (the paper's localization experiment). Inputs ``(..., D)`` each, output ``(...)``.
 
-    def __init__(self, feature_dim: int = 256, hidden: int = 256, layers: int = 2) -> None:
+    ``inputs="interaction"``: each feature is layer-normalized (no affine) and the MLP sees
+    ``[a; b; a * b; |a - b|]``. With the plain concatenation the head's ReLUs died within
+    750 iterations on the cpu preset (99% of the first layer inactive, validation AP 0.5):
+    the comparison it must learn is then one layer away instead of two."""
+
+    def __init__(self, feature_dim: int = 256, hidden: int = 256, layers: int = 2,
+                 inputs: str = "concat") -> None:
         super().__init__()
         check_range("LocalizationHead", "feature_dim", feature_dim, 1, 8192, integer=True)
         check_range("LocalizationHead", "hidden", hidden, 1, 8192, integer=True)
         check_range("LocalizationHead", "layers", layers, 1, 8, integer=True)
+        check_choice("LocalizationHead", "inputs", inputs, ("concat", "interaction"))
+        self.inputs = inputs
+        self.norm = nn.LayerNorm(feature_dim, elementwise_affine=False) if inputs == "interaction" else None
         mods: list[nn.Module] = []
-        cin = 2 * feature_dim
+        cin = (2 if inputs == "concat" else 4) * feature_dim
         for _ in range(layers):
             mods += [nn.Linear(cin, hidden), nn.ReLU()]
             cin = hidden
@@ -257,4 +266,7 @@ class LocalizationHead(nn.Module):
         if f_hat_theta.shape != f_phi.shape or f_phi.shape[-1] != self.feature_dim:
             raise ValueError(f"LocalizationHead expects two (..., {self.feature_dim}) tensors, got "
                              f"{tuple(f_hat_theta.shape)} and {tuple(f_phi.shape)}")
+        if self.norm is not None:
+            a, b = self.norm(f_hat_theta), self.norm(f_phi)
+            return self.mlp(torch.cat([a, b, a * b, (a - b).abs()], -1)).squeeze(-1)
         return self.mlp(torch.cat([f_hat_theta, f_phi], -1)).squeeze(-1)
