@@ -124,6 +124,13 @@ def test_encode_images_once_per_image_and_localization_head():
     assert head(torch.randn(4, 7, D), torch.randn(4, 7, D)).shape == (4, 7)
     with pytest.raises(ValueError):
         head(torch.randn(3, D), torch.randn(3, D + 1))
+    inter = LocalizationHead(D, 32, inputs="interaction")
+    a = torch.randn(4, 7, D)
+    assert inter(a, a.clone()).shape == (4, 7) and inter.mlp[0].in_features == 4 * D
+    # the features are layer-normalized first: their scale does not change the logit
+    assert torch.allclose(inter(a, a.flip(1)), inter(3.0 * a, 3.0 * a.flip(1)), atol=1e-4)
+    with pytest.raises(ValueError, match="inputs"):
+        LocalizationHead(D, 32, inputs="sum")
 
 
 def test_mix_features_endpoints():
