@@ -136,6 +136,13 @@ def ray_cluster(tmp_path_factory):
     root = tmp_path_factory.mktemp("ray")
     port = _free_port()
     marker = root / "killed"
+    # Ray >= 2.61 requires token authentication on every cluster: a fresh token for this one,
+    # in the cluster's environment and in this process's (clients and subprocesses read it)
+    import secrets
+
+    auth = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(16)}
+    saved = {k: os.environ.get(k) for k in auth}
+    os.environ.update(auth)
     env = {**os.environ, KILL_ENV: str(marker), "RAY_USAGE_STATS_ENABLED": "0"}
     log = open(root / "ray-start.log", "w")
     ray_bin = Path(sys.executable).with_name("ray")
@@ -158,6 +165,11 @@ def ray_cluster(tmp_path_factory):
             proc.kill()
             proc.wait()
         log.close()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 @pytest.fixture(scope="module")
@@ -186,7 +198,14 @@ def test_ray_matches_in_process_and_retries_a_killed_worker(tmp_path, world, ray
     methods = ("open-loop", "ours", KILLER, "classical")
     cfg = RunConfig(setting="10-from-path", methods=methods, episodes=2, split=TEST0, batched=False,
                     checkpoints=str(ours_checkpoint))
-    run(cfg, tmp_path / "inproc", progress=False, executor="inprocess")
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)  # as in a Ray worker (OMP_NUM_THREADS=1): the same float reductions
+    try:
+        run(cfg, tmp_path / "inproc", progress=False, executor="inprocess")
+    finally:
+        torch.set_num_threads(n)
     run(cfg, tmp_path / "ray", progress=False, workers=2, executor="ray", address=address)
     assert marker.exists()  # a Ray worker did die mid-shard
     _once_each(tmp_path / "ray", methods, 2)
