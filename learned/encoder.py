@@ -53,11 +53,15 @@ class _Res(nn.Module):
         self.a = nn.Conv2d(cin, cout, 3, stride=2, padding=1)
         self.b = nn.Conv2d(cout, cout, 3, padding=1)
         self.skip = nn.Conv2d(cin, cout, 1, stride=2)
+        # The skip convolution reads a contiguous (NCHW) copy: with channels-last input
+        # (what ``to_tensor`` gives) torch 2.13's oneDNN backward of a 1x1 stride-2
+        # convolution from 3 channels never returns, or corrupts the heap, on AVX2-only CPUs
+        # (AMD EPYC here; reproduced outside this code with one nn.Conv2d, batch 8-96).
         self.na, self.nb = nn.GroupNorm(8, cout), nn.GroupNorm(8, cout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = torch.relu(self.na(self.a(x)))
-        return torch.relu(self.nb(self.b(y)) + self.skip(x))
+        return torch.relu(self.nb(self.b(y)) + self.skip(x.contiguous()))
 
 
 class Encoder(nn.Module):

@@ -500,3 +500,31 @@ def test_contrastive_aux_loss_rewards_telling_places_apart_not_collapse():
     real.requires_grad_(True)
     contrastive_aux_loss(real * 2, real).backward()
     assert real.grad is not None and torch.isfinite(real.grad).all()
+
+
+_RESNET_BACKWARD = """
+import numpy as np, torch
+from learned.encoder import Encoder, EncoderConfig, to_tensor
+torch.set_num_threads({threads})
+torch.manual_seed(0)
+enc = Encoder(EncoderConfig(kind="resnet", resolution=32))
+for batch in (8, 72, 80):
+    imgs = np.random.default_rng(batch).integers(0, 256, (batch, 32, 32, 3), dtype=np.uint8)
+    enc.zero_grad()
+    enc(to_tensor(imgs)).sum().backward()
+    assert all(torch.isfinite(p.grad).all() for p in enc.parameters())
+print("done")
+"""
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_resnet_encoder_backward_returns_on_channels_last_images(threads):
+    """``to_tensor`` gives channels-last tensors; oneDNN's backward of the ResNet skip (1x1,
+    stride 2, 3 input channels) on them hung or corrupted the heap on AVX2-only CPUs (the
+    CI of 2026-12-16 stalled on this). Run in a child so a hang fails here, not the suite."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _RESNET_BACKWARD.format(threads=threads)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "done", proc.stderr[-2000:]
