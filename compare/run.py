@@ -417,6 +417,14 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
     cache = cache or Cache()
     if not 1 <= int(workers) <= 64:
         raise RunError(f"--workers {workers} is out of range [1, 64]")
+    from .executors import check_executor
+
+    try:  # before anything is written to ``out``
+        check_executor(executor)
+        if address is not None and executor != "ray":
+            raise ValueError(f"--address {address!r} is for --executor ray only")
+    except ValueError as err:
+        raise RunError(str(err)) from None
     rows_path = out / "episodes.jsonl"
     conf_path = out / "config.json"
     doc = _config_doc(cfg)

@@ -99,6 +99,9 @@ def test_executor_choices_and_bad_input(tmp_path, world, monkeypatch, capsys):
     assert not (tmp_path / "o").exists()
     with pytest.raises(RunError, match="unknown executor"):
         run(cfg, tmp_path / "r", progress=False, executor="threads")
+    with pytest.raises(RunError, match="--address"):
+        run(cfg, tmp_path / "r", progress=False, executor="local", address="auto")
+    assert not (tmp_path / "r").exists()  # refused before anything was written
 
 
 @pytest.mark.slow
