@@ -105,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-aux-loss", action="store_true", help="policies: ablate the auxiliary feature loss")
     t.add_argument("--encoder", choices=["shallow", "resnet"], default="shallow",
                    help="policies: the paper's shallow CNN or the ResNet-style ablation")
+    t.add_argument("--augment", choices=["none", "perturb"], default="none",
+                   help="policies: train on perturbed observations (colour, small affine; the "
+                        "signature images stay clean), the family `ours-perturbed` tests")
     t.add_argument("--references", default="all-from-path",
                    help="policies: reference images during training (5-from-path, 10-from-path, "
                         "all-from-path, 40-from-env)")
@@ -349,11 +352,11 @@ def cmd_train(args) -> int:
         if args.references not in allowed:
             raise UsageError(f"--references {args.references!r} is not one of {', '.join(allowed)}")
         kw = dict(attention=args.attention, aux_loss=not args.no_aux_loss, encoder_kind=args.encoder,
-                  reference_setting=args.references)
+                  reference_setting=args.references, obs_augment=args.augment)
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow"
-          or args.references != "all-from-path"):
-        raise UsageError("--attention, --no-aux-loss, --encoder and --references apply to policy-* "
-                         "models only")
+          or args.references != "all-from-path" or args.augment != "none"):
+        raise UsageError("--attention, --no-aux-loss, --encoder, --augment and --references apply to "
+                         "policy-* models only")
     history, trainer = LOOPS[args.model](args.preset, args.out, resume=args.resume,
                                          iterations=args.iterations, cache=Cache(args.cache_dir), **kw)
     k = min(10, len(history))

@@ -702,7 +702,31 @@ class PathFollowBatcher:
         return self.sample(rng, it)
 
 
+OBS_AUGMENTS = ("none", "perturb")
+"""Training-time augmentation of the policies' observations: "none", or "perturb" (each
+episode of a batch gets one perturbation of the family of ``sim.env.PerturbObservation``,
+with its default amounts, on all its observations; the signature images stay clean)."""
+
+
+def perturb_observations(obs: np.ndarray, rng: np.random.Generator,
+                         amounts: dict | None = None) -> np.ndarray:
+    """``obs (B, T, H, W, 3)`` uint8 with one perturbation drawn per episode ``b`` and applied
+    to its ``T`` frames, as ``PerturbObservation`` does to an episode's observations."""
+    from sim.env import PERTURBATION_AMOUNTS, apply_perturbation, draw_perturbation
+
+    obs = np.asarray(obs)
+    if obs.ndim != 5 or obs.shape[-1] != 3 or obs.dtype != np.uint8:
+        raise ValueError(f"perturb_observations expects (B, T, H, W, 3) uint8, got {obs.shape} {obs.dtype}")
+    a = PERTURBATION_AMOUNTS if amounts is None else amounts
+    out = np.empty_like(obs)
+    for b in range(obs.shape[0]):
+        p = draw_perturbation(rng, **a)
+        for t in range(obs.shape[1]):
+            out[b, t] = apply_perturbation(obs[b, t], p)
+    return out
+
+
 __all__ = [
-    "FreeSpaceBatcher", "MapPlanBatcher", "PathFollowBatcher", "WorldData", "WorldPool",
-    "dagger_rollout", "expert_action", "worker_generator",
+    "OBS_AUGMENTS", "FreeSpaceBatcher", "MapPlanBatcher", "PathFollowBatcher", "WorldData", "WorldPool",
+    "dagger_rollout", "expert_action", "perturb_observations", "worker_generator",
 ]

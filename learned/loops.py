@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sim.config import check_choice
 from sim.splits import resolve_buildings
 
 from .data import FreeSpaceBatcher, MapPlanBatcher
@@ -263,6 +264,13 @@ class PolicyModelConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     policy: Any = None
     synthesizer: Any = None
+    obs_augment: str = "none"
+    """Training only: "none" or "perturb" (see :data:`learned.data.OBS_AUGMENTS`)."""
+
+    def __post_init__(self) -> None:
+        from .data import OBS_AUGMENTS
+
+        check_choice("PolicyModelConfig", "obs_augment", self.obs_augment, OBS_AUGMENTS)
 
 
 class PolicyModel(nn.Module):
@@ -302,7 +310,7 @@ POLICY_PRESETS: dict[str, LoopPreset] = {
 def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                  iterations: int | None = None, cache=None, reference_setting: str = "all-from-path",
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
-                 encoder_kind: str = "shallow") -> tuple[list[float], Trainer]:
+                 encoder_kind: str = "shallow", obs_augment: str = "none") -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
     nearest-neighbor): roll out the current policy mixed with the expert (``beta`` falls
     linearly from 1 to 0 over ``beta_until`` iterations) under noisy actuation, label every
@@ -311,8 +319,9 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     at the path poses, and signatures switch slowly from real to synthesized features.
 
     Ablations: ``attention="uniform"`` (no sequential pointer), ``aux_loss=False``,
-    ``encoder_kind="resnet"``; all recorded in the model config on the card."""
-    from .data import PathFollowBatcher
+    ``encoder_kind="resnet"``; augmentation: ``obs_augment="perturb"`` trains on perturbed
+    observations (rollouts stay clean); all recorded in the model config on the card."""
+    from .data import PathFollowBatcher, perturb_observations
     from .policy import BatchedPolicy, PolicyConfig, imitation_loss, signature_from_batch
     from .policy import aux_loss as aux_loss_fn
     from .synthesizer import SynthesizerConfig, encode_images, mix_features
@@ -336,7 +345,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     if not aux_loss:
         pcfg = replace(pcfg, aux_loss_weight=0.0)
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
-                            synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True))
+                            synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True),
+                            obs_augment=obs_augment)
     _seed_model_init(tc)
     model = PolicyModel(cfg)
     dev = _device(tc)
@@ -362,6 +372,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         finally:
             model.train()
         b["_p_synth"] = min(1.0, it / until)
+        if cfg.obs_augment == "perturb":  # drawn from the trainer's generator: exact resume
+            b["obs"] = perturb_observations(b["obs"], rng)
         return b
 
     def loss_fn(batch):

@@ -180,6 +180,32 @@ class NavEnv(gym.Env):
         return None
 
 
+PERTURBATION_AMOUNTS = dict(color=0.15, brightness=0.1, rotate_deg=5.0, scale=0.05, translate=0.05)
+"""The default amounts of :class:`PerturbObservation` (the paper's robustness test)."""
+
+
+def draw_perturbation(rng: np.random.Generator, *, color: float, brightness: float, rotate_deg: float,
+                      scale: float, translate: float) -> dict[str, Any]:
+    """One perturbation (see :class:`PerturbObservation`): ``gain (3,)``, ``shift``,
+    ``angle`` (degrees), ``zoom`` and ``offset (2,)`` (share of the image size)."""
+    return dict(gain=1.0 + rng.uniform(-color, color, 3),
+                shift=255.0 * rng.uniform(-brightness, brightness),
+                angle=rng.uniform(-rotate_deg, rotate_deg),
+                zoom=1.0 + rng.uniform(-scale, scale),
+                offset=rng.uniform(-translate, translate, 2))
+
+
+def apply_perturbation(img: np.ndarray, p: dict[str, Any]) -> np.ndarray:
+    """``img (H, W, 3)`` uint8 warped (rotation, zoom, shift; reflected borders), then
+    colour-gained and brightness-shifted by the perturbation ``p``."""
+    h, w = img.shape[:2]
+    m = cv2.getRotationMatrix2D((w / 2, h / 2), float(p["angle"]), float(p["zoom"]))
+    m[:, 2] += np.asarray(p["offset"]) * np.array([w, h])
+    out = cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    out = out.astype(np.float32) * p["gain"] + p["shift"]
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
 class PerturbObservation(gym.ObservationWrapper):
     """The paper's robustness test: colour changes and small affine transforms of
     the agent's RGB observations (the signature images stay fixed).
@@ -206,12 +232,9 @@ class PerturbObservation(gym.ObservationWrapper):
         self._draw()
 
     def _draw(self) -> None:
-        r, a = self._rng, self.amounts
-        self.gain = 1.0 + r.uniform(-a["color"], a["color"], 3)
-        self.shift = 255.0 * r.uniform(-a["brightness"], a["brightness"])
-        self.angle = r.uniform(-a["rotate_deg"], a["rotate_deg"])
-        self.zoom = 1.0 + r.uniform(-a["scale"], a["scale"])
-        self.offset = r.uniform(-a["translate"], a["translate"], 2)
+        p = draw_perturbation(self._rng, **self.amounts)
+        self.gain, self.shift, self.angle, self.zoom, self.offset = (
+            p["gain"], p["shift"], p["angle"], p["zoom"], p["offset"])
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is not None:
@@ -220,12 +243,8 @@ class PerturbObservation(gym.ObservationWrapper):
         return super().reset(seed=seed, options=options)
 
     def perturb(self, img: np.ndarray) -> np.ndarray:
-        h, w = img.shape[:2]
-        m = cv2.getRotationMatrix2D((w / 2, h / 2), self.angle, self.zoom)
-        m[:, 2] += self.offset * np.array([w, h])
-        out = cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        out = out.astype(np.float32) * self.gain + self.shift
-        return np.clip(out, 0, 255).astype(np.uint8)
+        return apply_perturbation(img, dict(gain=self.gain, shift=self.shift, angle=self.angle,
+                                            zoom=self.zoom, offset=self.offset))
 
     def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {k: self.perturb(v) if k.startswith("rgb_") else v for k, v in observation.items()}

@@ -255,3 +255,22 @@ def test_path_follow_batch_references(world, pool, episodes, renders):
         g = lat.pose(np.array(e.goal)) - lat.pose(np.array(e.start))
         assert np.allclose(b["goal_pose"][i, :2], g[:2], atol=1e-4)
         assert (b["plan_actions"][i, : len(e.plan_actions)] == e.plan_actions).all()
+
+
+def test_perturb_observations_one_draw_per_episode_like_the_wrapper():
+    from learned.data import perturb_observations
+    from sim.env import PERTURBATION_AMOUNTS, apply_perturbation, draw_perturbation
+
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 256, (3, 4, 16, 16, 3), dtype=np.uint8)
+    obs[:, :] = obs[:, :1]  # every frame of an episode the same image
+    out = perturb_observations(obs, np.random.default_rng(5))
+    assert out.shape == obs.shape and out.dtype == np.uint8 and not np.array_equal(out, obs)
+    assert all(np.array_equal(out[b, t], out[b, 0]) for b in range(3) for t in range(4))  # one per episode
+    assert not np.array_equal(out[0, 0], out[1, 0])  # a new draw for the next episode
+    g = np.random.default_rng(5)
+    first = apply_perturbation(obs[0, 0], draw_perturbation(g, **PERTURBATION_AMOUNTS))
+    assert np.array_equal(out[0, 0], first)
+    assert np.array_equal(perturb_observations(obs, np.random.default_rng(5)), out)
+    with pytest.raises(ValueError, match="uint8"):
+        perturb_observations(obs.astype(np.float32), rng)

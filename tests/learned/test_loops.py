@@ -84,6 +84,8 @@ def test_compare_train_bad_input(tmp_path, capsys):
     (tmp_path / "busy" / "f").write_text("x")
     assert main(["train", "mapper-planner", "--preset", "smoke", "--out", str(tmp_path / "busy")]) == 2
     assert "--resume" in capsys.readouterr().err
+    assert main(["train", "mapper-planner", "--augment", "perturb", "--out", str(tmp_path / "y")]) == 2
+    assert "--augment" in capsys.readouterr().err and not (tmp_path / "y").exists()
 
 
 @pytest.mark.slow
@@ -110,3 +112,22 @@ def test_policy_ablations_recorded_on_the_card(world, tmp_path):
     c = card["config"]
     assert c["policy"]["attention"] == "uniform" and c["policy"]["aux_loss_weight"] == 0.0
     assert c["encoder"]["kind"] == "resnet"
+    assert c["obs_augment"] == "none"
+
+
+@pytest.mark.slow
+def test_policy_trains_on_perturbed_observations_reproducibly(world, tmp_path):
+    from learned.checkpoint import read_card
+
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
+    kw = dict(resume=False, buildings=[world.building.seed], episodes=eps, iterations=3)
+    runs = {}
+    for name, aug in (("a", "perturb"), ("b", "perturb"), ("clean", "none")):
+        runs[name], _ = train_policy("learned-action", "smoke", tmp_path / name, obs_augment=aug, **kw)
+    sha = {n: read_card(tmp_path / n / "final")["weights"]["sha256"] for n in runs}
+    assert read_card(tmp_path / "a" / "final")["config"]["obs_augment"] == "perturb"
+    assert runs["a"] == runs["b"] and sha["a"] == sha["b"]  # same seed, same bytes
+    assert runs["a"][0] != runs["clean"][0] and sha["a"] != sha["clean"]  # it does change the inputs
+    with pytest.raises(Exception, match="obs_augment"):
+        train_policy("learned-action", "smoke", tmp_path / "c", obs_augment="blur", **kw)
