@@ -93,15 +93,31 @@ def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix or "<config>": d}
 
 
-def config_diff(card: Any, code: Any, *, new_fields_ok: bool = False) -> list[str]:
+def config_defaults(config: Any) -> Any:
+    """The defaults of a config's class as plain data (``type(config)()``), or ``None`` when
+    ``config`` is no dataclass or its class has a field without a default."""
+    if not (dataclasses.is_dataclass(config) and not isinstance(config, type)):
+        return None
+    try:
+        return plain_config(type(config)())
+    except TypeError:
+        return None
+
+
+def config_diff(card: Any, code: Any, *, new_fields_ok: bool = False,
+                defaults: Any = None) -> list[str]:
     """Dotted keys where two plain configs differ (missing on either side included).
     ``new_fields_ok``: a key the card lacks is no difference (a field added to the code
     after the checkpoint was written; the caller built ``code`` from the card, so the
-    field has its default, the behaviour the checkpoint was trained with)."""
+    field has its default, the behaviour the checkpoint was trained with).
+    ``defaults``: the code config's class defaults (:func:`config_defaults`); a key the card
+    lacks is no difference when the code's value is that default (a field added later,
+    at the value that keeps the old behaviour), so an old run can be resumed."""
     a, b = _flatten(plain_config(card)), _flatten(plain_config(code))
+    d = _flatten(plain_config(defaults)) if defaults is not None else {}
     diffs = []
     for k in sorted(set(a) | set(b)):
-        if k not in a and new_fields_ok:
+        if k not in a and (new_fields_ok or (k in d and k in b and d[k] == b[k])):
             continue
         if k not in a:
             diffs.append(f"{k} (missing in checkpoint, code has {b[k]!r})")
@@ -313,7 +329,8 @@ def load_checkpoint(
     if check_class and card.get("model_class") != cls:
         raise CheckpointError(f"checkpoint {wpath} holds a {card.get('model_class')}, "
                               f"the code builds a {cls}")
-    diffs = config_diff(card.get("config"), expected_config, new_fields_ok=new_fields_ok)
+    diffs = config_diff(card.get("config"), expected_config, new_fields_ok=new_fields_ok,
+                        defaults=config_defaults(expected_config))
     if diffs:
         more = f" and {len(diffs) - 6} more" if len(diffs) > 6 else ""
         raise CheckpointError(f"checkpoint {wpath} config differs from the code's at "
@@ -363,6 +380,6 @@ def load_training_state(
 
 __all__ = [
     "CARD_FORMAT", "CheckpointError", "capture_rng_state", "checkpoint_exists", "checkpoint_paths",
-    "config_diff", "load_checkpoint", "load_training_state", "plain_config", "read_card",
+    "config_defaults", "config_diff", "load_checkpoint", "load_training_state", "plain_config", "read_card",
     "restore_rng_state", "save_checkpoint",
 ]

@@ -15,6 +15,7 @@ from learned.checkpoint import (
     CheckpointError,
     checkpoint_paths,
     load_checkpoint,
+    plain_config,
     read_card,
     save_checkpoint,
 )
@@ -255,3 +256,17 @@ def test_a_card_from_before_a_new_config_field_still_matches():
         "encoder.kind (checkpoint 'resnet' vs code 'shallow')"]
     assert config_diff({**card, "extra": 1}, card, new_fields_ok=True) == [
         "extra (checkpoint has 1, missing in code)"]
+
+
+def test_a_run_from_before_a_new_field_resumes_only_at_its_default():
+    from learned.checkpoint import config_defaults, config_diff
+    from learned.loops import PolicyModelConfig
+
+    code = PolicyModelConfig(kind="gru")
+    card = plain_config(code)
+    del card["obs_augment"]  # written before the field existed
+    assert config_diff(card, code, defaults=config_defaults(code)) == []
+    perturbed = PolicyModelConfig(kind="gru", obs_augment="perturb")
+    assert config_diff(card, perturbed, defaults=config_defaults(perturbed)) == [
+        "obs_augment (missing in checkpoint, code has 'perturb')"]
+    assert config_defaults({"kind": "gru"}) is None
