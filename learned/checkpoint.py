@@ -10,7 +10,10 @@ Files for a checkpoint with stem ``out/mapper``:
 * ``out/mapper.state.pt`` (only when an optimizer is given): the training state for an
   exact resume: optimizer, scheduler, iteration, loss history and RNG states (torch CPU
   and CUDA as tensors; numpy ``Generator`` and python ``random`` states as JSON bytes in a
-  uint8 tensor, so that ``weights_only=True`` loading accepts them).
+  uint8 tensor, so that ``weights_only=True`` loading accepts them). A state larger than
+  :data:`STATE_PART_BYTES` is cut into parts ``out/mapper.state.pt``, ``out/mapper.state-2.pt``,
+  ... (each at most that size, so that it can ship in a repository with a per-file limit);
+  the card names every part with its size and SHA-256, and the whole file's.
 
 Every file is written atomically (temporary file + ``os.replace``); the card last, so a
 crash mid-save leaves either the old checkpoint or a card whose hashes refuse the new
@@ -40,6 +43,8 @@ from sim.cache import atomic_write_bytes
 from sim.config import json_safe, to_dict
 
 CARD_FORMAT = "navcompare-checkpoint/1"
+STATE_PART_BYTES = 8_000_000
+"""The largest training-state file; a larger state is written in parts of this size."""
 
 
 class CheckpointError(ValueError):
@@ -61,6 +66,76 @@ def checkpoint_paths(path: str | Path) -> tuple[Path, Path, Path]:
     """``(weights, card, training_state)`` paths of the checkpoint ``path`` names."""
     s = _stem(path)
     return s.with_name(s.name + ".pt"), s.with_name(s.name + ".json"), s.with_name(s.name + ".state.pt")
+
+
+def state_part_path(path: str | Path, index: int) -> Path:
+    """Part ``index`` (from 1) of the training state of checkpoint ``path``: the first is
+    ``STEM.state.pt``, the others ``STEM.state-INDEX.pt``."""
+    s = _stem(path)
+    return s.with_name(f"{s.name}.state.pt" if index == 1 else f"{s.name}.state-{index}.pt")
+
+
+def _stale_parts(path: str | Path, keep: int) -> list[Path]:
+    s = _stem(path)
+    out = []
+    for p in s.parent.glob(f"{s.name}.state-*.pt"):
+        n = p.name[len(s.name) + len(".state-"):-len(".pt")]
+        if n.isdigit() and int(n) > keep:
+            out.append(p)
+    if keep < 1 and state_part_path(path, 1).exists():
+        out.append(state_part_path(path, 1))
+    return sorted(out)
+
+
+def write_training_state(path: str | Path, data: bytes, *,
+                         part_bytes: int | None = None) -> dict[str, Any]:
+    """Write training-state bytes for checkpoint ``path`` (in parts of at most
+    ``part_bytes``, default :data:`STATE_PART_BYTES`, each atomically; stale parts of an
+    earlier, larger state removed) and return the card's ``training_state`` entry."""
+    part_bytes = STATE_PART_BYTES if part_bytes is None else int(part_bytes)
+    if part_bytes < 1:
+        raise ValueError(f"part_bytes must be >= 1, got {part_bytes}")
+    chunks = [data[i:i + part_bytes] for i in range(0, len(data), part_bytes)] or [b""]
+    parts = []
+    for i, chunk in enumerate(chunks, start=1):
+        p = state_part_path(path, i)
+        atomic_write_bytes(p, chunk)
+        parts.append(_file_entry(p, chunk))
+    for p in _stale_parts(path, len(chunks)):
+        p.unlink()
+    entry = _file_entry(state_part_path(path, 1), data)
+    if len(parts) > 1:
+        entry["parts"] = parts
+    return entry
+
+
+def read_training_state(path: str | Path, entry: Mapping[str, Any] | None) -> bytes:
+    """The training-state bytes of checkpoint ``path`` whose card entry is ``entry``
+    (every part and the whole verified against the card)."""
+    spath = state_part_path(path, 1)
+    if entry is None:
+        raise CheckpointError(f"checkpoint card names no training-state file for {spath}")
+    parts = entry.get("parts")
+    if not parts:
+        return _read_verified(spath.parent / entry.get("file", spath.name), entry, "training-state")
+    data = b"".join(_read_verified(spath.parent / p["file"], p, "training-state part") for p in parts)
+    if len(data) != int(entry["bytes"]) or hashlib.sha256(data).hexdigest() != entry["sha256"]:
+        raise CheckpointError(f"checkpoint training state {spath} is corrupt: its {len(parts)} parts do "
+                              f"not join to the file the card names")
+    return data
+
+
+def copy_training_state(src: str | Path, entry: Mapping[str, Any] | None, dst: str | Path, *,
+                        part_bytes: int | None = None) -> dict[str, Any]:
+    """Copy the training state of checkpoint ``src`` (card entry ``entry``, verified) to
+    checkpoint ``dst``, in parts of at most ``part_bytes``; returns ``dst``'s card entry."""
+    return write_training_state(dst, read_training_state(src, entry), part_bytes=part_bytes)
+
+
+def remove_training_state(path: str | Path) -> None:
+    """Delete every training-state file of checkpoint ``path`` (all parts)."""
+    for p in _stale_parts(path, 0):
+        p.unlink()
 
 
 def checkpoint_exists(path: str | Path) -> bool:
@@ -202,7 +277,7 @@ def save_checkpoint(
     """
     from compare.provenance import git_commit, versions
 
-    wpath, cpath, spath = checkpoint_paths(path_stem)
+    wpath, cpath, _ = checkpoint_paths(path_stem)
     sd = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     wbytes = _torch_bytes(sd)
     atomic_write_bytes(wpath, wbytes)
@@ -215,11 +290,9 @@ def save_checkpoint(
             "history": torch.tensor(list(history or []), dtype=torch.float64),
             "rng": _rng_to_tensors(rng_state) if rng_state is not None else None,
         }
-        sbytes = _torch_bytes(st)
-        atomic_write_bytes(spath, sbytes)
-        state_entry = _file_entry(spath, sbytes)
-    elif spath.exists():
-        spath.unlink()  # a stale training state would not match these weights
+        state_entry = write_training_state(path_stem, _torch_bytes(st))
+    else:
+        remove_training_state(path_stem)  # a stale training state would not match these weights
     card = {
         "format": CARD_FORMAT,
         "name": str(name),
@@ -358,7 +431,7 @@ def load_training_state(
     ``(iteration, loss history, card)``."""
     model, card = load_checkpoint(path, model, expected_config, name=name)
     _, _, spath = checkpoint_paths(path)
-    data = _read_verified(spath, card.get("training_state"), "training-state")
+    data = read_training_state(path, card.get("training_state"))
     st = _torch_load(data, spath, "training-state")
     try:
         optimizer.load_state_dict(st["optimizer"])
@@ -381,5 +454,6 @@ def load_training_state(
 __all__ = [
     "CARD_FORMAT", "CheckpointError", "capture_rng_state", "checkpoint_exists", "checkpoint_paths",
     "config_defaults", "config_diff", "load_checkpoint", "load_training_state", "plain_config", "read_card",
-    "restore_rng_state", "save_checkpoint",
+    "STATE_PART_BYTES", "copy_training_state", "read_training_state", "remove_training_state",
+    "restore_rng_state", "save_checkpoint", "state_part_path", "write_training_state",
 ]

@@ -23,7 +23,17 @@ from typing import Any
 
 from torch import nn
 
-from .checkpoint import CheckpointError, checkpoint_exists, checkpoint_paths, load_checkpoint, read_card
+from .checkpoint import (
+    CheckpointError,
+    checkpoint_exists,
+    checkpoint_paths,
+    copy_training_state,
+    load_checkpoint,
+    read_card,
+    read_training_state,
+    remove_training_state,
+    write_training_state,
+)
 
 #: Every model the comparison uses, by checkpoint name.
 SHIPPED: tuple[str, ...] = (
@@ -206,25 +216,23 @@ def ship(run_dir: str | Path, name: str, directory: str | Path | None = None, *,
     finished = stem == "final"
     dst = checkpoint_path(name, directory)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    w, c, st = checkpoint_paths(dst)
+    w, c, _ = checkpoint_paths(dst)
     data = src_w.read_bytes()
     card = json.loads(src_c.read_text())
     card["weights"] = {**card["weights"], "file": w.name}
     state = None
     if not finished and card.get("training_state"):
-        state = src_s.read_bytes()
-        card["training_state"] = {**card["training_state"], "file": st.name}
-    else:
-        card["training_state"] = None
+        state = read_training_state(src_s, card["training_state"])
+    card["training_state"] = None
     card["shipped_from"] = f"{run_dir}/{stem}"
     card["finished"] = finished
     if (Path(run_dir) / "tb").is_dir():
         card["curves"] = summarize_curves(read_curves(run_dir))
     atomic_write_bytes(w, data)
-    if state is not None:
-        atomic_write_bytes(st, state)
-    elif st.exists():
-        st.unlink()
+    if state is not None:  # in parts of at most STATE_PART_BYTES (the repository's file limit)
+        card["training_state"] = write_training_state(dst, state)
+    else:
+        remove_training_state(dst)
     atomic_write_bytes(c, (json.dumps(card, indent=2) + "\n").encode())
     load_model(dst)  # verify what was written
     return dst
@@ -260,16 +268,15 @@ def seed_run(name: str, run_dir: str | Path, directory: str | Path | None = None
         log.warning("not resuming %s from %s: it was trained with another %s (%s)", name, src,
                     "trainer config" if len(diff) > 1 else "setting", ", ".join(diff))
         return False
-    sw, _, ss = checkpoint_paths(src)
-    dw, dc, ds = checkpoint_paths(run_dir / "last")
+    sw, _, _ = checkpoint_paths(src)
+    dw, dc, _ = checkpoint_paths(run_dir / "last")
     run_dir.mkdir(parents=True, exist_ok=True)
     card["weights"] = {**card["weights"], "file": dw.name}
-    card["training_state"] = {**card["training_state"], "file": ds.name}
     curves = card.pop("curves", None) or {}
     for k in ("shipped_from", "finished"):
         card.pop(k, None)
     shutil.copyfile(sw, dw)
-    shutil.copyfile(ss, ds)
+    card["training_state"] = copy_training_state(src, card["training_state"], run_dir / "last")
     atomic_write_bytes(dc, (json.dumps(card, indent=2) + "\n").encode())
     if curves:  # the shipped curves, so that the resumed run's TensorBoard starts at step 0
         from torch.utils.tensorboard import SummaryWriter

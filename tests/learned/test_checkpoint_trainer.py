@@ -270,3 +270,47 @@ def test_a_run_from_before_a_new_field_resumes_only_at_its_default():
     assert config_diff(card, perturbed, defaults=config_defaults(perturbed)) == [
         "obs_augment (missing in checkpoint, code has 'perturb')"]
     assert config_defaults({"kind": "gru"}) is None
+
+
+def test_a_large_training_state_is_written_in_parts_and_read_back_whole(tmp_path):
+    from learned.checkpoint import (
+        read_training_state,
+        remove_training_state,
+        state_part_path,
+        write_training_state,
+    )
+
+    data = bytes(range(256)) * 40  # 10,240 bytes
+    entry = write_training_state(tmp_path / "m", data, part_bytes=4000)
+    assert [p["file"] for p in entry["parts"]] == ["m.state.pt", "m.state-2.pt", "m.state-3.pt"]
+    assert [p["bytes"] for p in entry["parts"]] == [4000, 4000, 2240] and entry["bytes"] == len(data)
+    assert read_training_state(tmp_path / "m", entry) == data
+    # a smaller state leaves no stale part behind, and is one plain file again
+    small = write_training_state(tmp_path / "m", data[:100], part_bytes=4000)
+    assert "parts" not in small and sorted(p.name for p in tmp_path.iterdir()) == ["m.state.pt"]
+    assert read_training_state(tmp_path / "m", small) == data[:100]
+    # a corrupt or missing part is refused with one line naming it
+    entry = write_training_state(tmp_path / "m", data, part_bytes=4000)
+    p2 = state_part_path(tmp_path / "m", 2)
+    p2.write_bytes(b"x" * 4000)
+    with pytest.raises(CheckpointError, match=r"m\.state-2\.pt is corrupt"):
+        read_training_state(tmp_path / "m", entry)
+    p2.unlink()
+    with pytest.raises(CheckpointError, match=r"m\.state-2\.pt is missing"):
+        read_training_state(tmp_path / "m", entry)
+    remove_training_state(tmp_path / "m")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_resume_from_a_state_in_parts_continues_exactly(tmp_path, monkeypatch):
+    import learned.checkpoint as C
+
+    base = dict(lr=5e-3, lr_step=6, lr_gamma=0.5, checkpoint_every=4, seed=2, device="cpu",
+                progress=False)
+    direct = _trainer(tmp_path, "direct", TrainerConfig(iterations=12, **base)).fit()
+    monkeypatch.setattr(C, "STATE_PART_BYTES", 700)
+    _trainer(tmp_path, "cut", TrainerConfig(iterations=8, **base)).fit()
+    card = read_card(tmp_path / "cut" / "last")
+    assert len(card["training_state"]["parts"]) >= 2
+    resumed = _trainer(tmp_path, "cut", TrainerConfig(iterations=12, **base), init_seed=3).fit()
+    assert resumed == direct

@@ -78,10 +78,13 @@ def test_make_checkpoints_on_the_smoke_preset(tmp_path, cache_dir):
 
 
 def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_one(world, cache_dir,
-                                                                                  tmp_path, capsys, caplog):
+                                                                                  tmp_path, capsys, caplog,
+                                                                                  monkeypatch):
     """Ship a run stopped at iteration 20 of 30 (``--ship-only``: weights + training state),
     then ``compare checkpoints`` with an empty workdir continues it from the shipped state:
-    the final weights equal those of one uninterrupted run, and the curves cover 0..30."""
+    the final weights equal those of one uninterrupted run, and the curves cover 0..30.
+    The state is shipped in parts (a part limit far below its size, as the GRU's 13 MB
+    state against the repository's 10 MB a file)."""
     import shutil
 
     from compare.cli import main
@@ -101,12 +104,19 @@ def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_on
         shutil.copy(f, stopped / f.name)
     shutil.copytree(whole / "tb", stopped / "tb")
     ck = tmp_path / "ck"
+    import learned.checkpoint as C
+
+    limit = read_card(whole / "last")["training_state"]["bytes"] // 3 + 1
+    monkeypatch.setattr(C, "STATE_PART_BYTES", limit)
     assert main(["checkpoints", "--ship-only", "--models", f"{m},policy-gru", "--workdir",
                  str(tmp_path / "runs"), "--out", str(ck), "--preset", "smoke"]) == 0
     out = capsys.readouterr().out
     assert "unfinished, with its training state" in out and "policy-gru: no run" in out
     card = read_card(ck / m)
     assert card["finished"] is False and card["iterations"] == 20 and (ck / f"{m}.state.pt").is_file()
+    parts = [ck / p["file"] for p in card["training_state"]["parts"]]
+    assert [p.name for p in parts] == [f"{m}.state.pt", f"{m}.state-2.pt", f"{m}.state-3.pt"]
+    assert all(0 < p.stat().st_size <= limit for p in parts)
     load_model(ck / m)  # an unfinished checkpoint still loads for evaluation
 
     # another trainer config (here: another iteration count) is not continued
@@ -121,7 +131,7 @@ def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_on
     assert "at iteration 20" in caplog.text  # it continued, it did not start again
     card = read_card(ck / m)
     assert card["finished"] is True and card["iterations"] == 30 and card["training_state"] is None
-    assert not (ck / f"{m}.state.pt").exists()
+    assert not any(p.exists() for p in parts)  # every part of the state is gone
     assert card["weights"]["sha256"] == read_card(whole / "final")["weights"]["sha256"]
     steps = [s for s, _ in read_curves(ck / m)["train/loss"]]
     assert steps[0] <= 5 and steps[-1] == 30
