@@ -105,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-aux-loss", action="store_true", help="policies: ablate the auxiliary feature loss")
     t.add_argument("--encoder", choices=["shallow", "resnet"], default="shallow",
                    help="policies: the paper's shallow CNN or the ResNet-style ablation")
+    t.add_argument("--encoder-norm", choices=["none", "group"], default=None,
+                   help="mappers: the plain encoder (default) or the policies' normalized one "
+                        "(GroupNorm after each convolution, LayerNorm on the output)")
     t.add_argument("--augment", choices=["none", "perturb"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
                         "signature images stay clean), the family `ours-perturbed` tests")
@@ -345,6 +348,11 @@ def cmd_train(args) -> int:
     if args.out.exists() and any(args.out.iterdir()) and not args.resume:
         raise UsageError(f"--out {args.out} is not empty; pass --resume to continue that run")
     kw = {}
+    if args.encoder_norm is not None:
+        if args.model not in ("mapper-free-space", "mapper-planner"):
+            raise UsageError(f"--encoder-norm applies to mapper-free-space and mapper-planner only, "
+                             f"not {args.model}")
+        kw["encoder_norm"] = args.encoder_norm
     if args.model.startswith("policy-"):
         from sim.episodes import PATH_SETTINGS
 

@@ -159,14 +159,16 @@ def _train_seeds(p: LoopPreset, buildings) -> list[int]:
 
 
 def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
-                            iterations: int | None = None, cache=None) -> tuple[list[float], Trainer]:
-    """The mapper-alone experiment: free space over a 32 m x 32 m area from N images."""
+                            iterations: int | None = None, cache=None,
+                            encoder_norm: str = "none") -> tuple[list[float], Trainer]:
+    """The mapper-alone experiment: free space over a 32 m x 32 m area from N images.
+    ``encoder_norm="group"``: the policies' normalized encoder (:class:`EncoderConfig`)."""
     p = preset("mapper-free-space", name)
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
     cell = 32.0 / p.map_cells
-    mcfg = MapperConfig(encoder=EncoderConfig(resolution=p.image_res), map_size=p.map_cells, cell_m=cell,
-                        ego_cell_m=cell)
+    enc = EncoderConfig(resolution=p.image_res, norm=encoder_norm)
+    mcfg = MapperConfig(encoder=enc, map_size=p.map_cells, cell_m=cell, ego_cell_m=cell)
     _seed_model_init(tc)
     model = FreeSpaceModel(mcfg)
     batcher = FreeSpaceBatcher(seeds, area_m=32.0, map_cells=p.map_cells, n_images=p.n_images,
@@ -199,15 +201,17 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
 
 
 def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
-                         iterations: int | None = None, cache=None) -> tuple[list[float], Trainer]:
+                         iterations: int | None = None, cache=None,
+                         encoder_norm: str = "none") -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
-    actions at every cell and orientation."""
+    actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper."""
     p = preset("mapper-planner", name)
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
     m = p.map_cells
     cfg = MapPlanConfig(
-        mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res), map_size=m, cell_m=16.0 / m),
+        mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res, norm=encoder_norm), map_size=m,
+                            cell_m=16.0 / m),
         planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi))
     _seed_model_init(tc)
     model = MapPlanModel(cfg)

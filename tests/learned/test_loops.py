@@ -86,6 +86,17 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
     assert main(["train", "mapper-planner", "--augment", "perturb", "--out", str(tmp_path / "y")]) == 2
     assert "--augment" in capsys.readouterr().err and not (tmp_path / "y").exists()
+    assert main(["train", "policy-gru", "--encoder-norm", "group", "--out", str(tmp_path / "z")]) == 2
+    assert "--encoder-norm" in capsys.readouterr().err and not (tmp_path / "z").exists()
+
+
+@pytest.mark.slow
+def test_a_mapper_trains_with_the_normalized_encoder(world, tmp_path):
+    hist, _ = train_mapper_planner("smoke", tmp_path / "mp", resume=False, buildings=[world.building.seed],
+                                   iterations=4, encoder_norm="group")
+    assert len(hist) == 4 and all(h == h for h in hist)
+    card = json.loads((tmp_path / "mp" / "final.json").read_text())
+    assert card["config"]["mapper"]["encoder"]["norm"] == "group"
 
 
 @pytest.mark.slow
