@@ -105,6 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-aux-loss", action="store_true", help="policies: ablate the auxiliary feature loss")
     t.add_argument("--encoder", choices=["shallow", "resnet"], default="shallow",
                    help="policies: the paper's shallow CNN or the ResNet-style ablation")
+    t.add_argument("--pointer-loss", type=float, default=None, metavar="W",
+                   help="policy-ours, policy-learned-action: add W x a smooth-L1 loss tying the "
+                        "pointer to the signature entry of the true state while on the path "
+                        "(not in the paper; default 0)")
     t.add_argument("--encoder-norm", choices=["none", "group"], default=None,
                    help="mappers: the plain encoder (default) or the policies' normalized one "
                         "(GroupNorm after each convolution, LayerNorm on the output)")
@@ -361,10 +365,18 @@ def cmd_train(args) -> int:
             raise UsageError(f"--references {args.references!r} is not one of {', '.join(allowed)}")
         kw = dict(attention=args.attention, aux_loss=not args.no_aux_loss, encoder_kind=args.encoder,
                   reference_setting=args.references, obs_augment=args.augment)
-    elif (args.attention or args.no_aux_loss or args.encoder != "shallow"
+        if args.pointer_loss is not None:
+            if not 0.0 <= args.pointer_loss <= 1000.0:
+                raise UsageError(f"--pointer-loss {args.pointer_loss} is out of range [0, 1000]")
+            if args.model not in ("policy-ours", "policy-learned-action") or args.attention == "uniform":
+                raise UsageError(f"--pointer-loss needs a policy with a pointer (policy-ours or "
+                                 f"policy-learned-action, pointer attention), not {args.model}"
+                                 f"{' with uniform attention' if args.attention == 'uniform' else ''}")
+            kw["pointer_loss"] = args.pointer_loss
+    elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
           or args.references != "all-from-path" or args.augment != "none"):
-        raise UsageError("--attention, --no-aux-loss, --encoder, --augment and --references apply to "
-                         "policy-* models only")
+        raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss and --references "
+                         "apply to policy-* models only")
     history, trainer = LOOPS[args.model](args.preset, args.out, resume=args.resume,
                                          iterations=args.iterations, cache=Cache(args.cache_dir), **kw)
     k = min(10, len(history))

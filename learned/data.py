@@ -625,6 +625,7 @@ class PathFollowBatcher:
       last state repeated), ``ref_poses`` (B, K, 3) float32 in the episode frame,
       ``ref_mask`` (B, K) bool;
     * ``plan_actions`` (B, L) int64 padded with -1, ``plan_len`` (B,) int64;
+      ``plan_states`` (B, L + 1, 3) int64 (start to goal) padded with -1;
     * ``goal_pose`` (B, 3) float32 and ``start_pose`` (B, 3) float32 in the episode frame;
       ``episode`` (B,) int64 indices into ``episodes``.
     """
@@ -670,6 +671,7 @@ class PathFollowBatcher:
             "ref_mask": np.zeros((bsz, k), bool),
             "plan_actions": np.full((bsz, lmax), -1, np.int64),
             "plan_len": np.array([len(e.plan_actions) for e in eps], np.int64),
+            "plan_states": np.full((bsz, lmax + 1, 3), -1, np.int64),
             "start_pose": np.empty((bsz, 3), np.float32),
             "goal_pose": np.empty((bsz, 3), np.float32),
         }
@@ -683,6 +685,8 @@ class PathFollowBatcher:
             out["ref_poses"][b] = wd.lattice.pose(st) - shift
             out["ref_mask"][b, : len(s)] = True
             out["plan_actions"][b, : len(e.plan_actions)] = e.plan_actions
+            if e.plan_states:
+                out["plan_states"][b, : len(e.plan_states)] = np.asarray(e.plan_states, np.int64)
             out["start_pose"][b] = wd.lattice.pose(np.array(e.start)) - shift
             out["goal_pose"][b] = wd.lattice.pose(np.array(e.goal)) - shift
         return out

@@ -314,7 +314,8 @@ POLICY_PRESETS: dict[str, LoopPreset] = {
 def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                  iterations: int | None = None, cache=None, reference_setting: str = "all-from-path",
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
-                 encoder_kind: str = "shallow", obs_augment: str = "none") -> tuple[list[float], Trainer]:
+                 encoder_kind: str = "shallow", obs_augment: str = "none",
+                 pointer_loss: float = 0.0) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
     nearest-neighbor): roll out the current policy mixed with the expert (``beta`` falls
     linearly from 1 to 0 over ``beta_until`` iterations) under noisy actuation, label every
@@ -324,10 +325,19 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
     Ablations: ``attention="uniform"`` (no sequential pointer), ``aux_loss=False``,
     ``encoder_kind="resnet"``; augmentation: ``obs_augment="perturb"`` trains on perturbed
-    observations (rollouts stay clean); all recorded in the model config on the card."""
+    observations (rollouts stay clean); ``pointer_loss`` > 0 (not in the paper) adds that
+    weight times :func:`learned.policy.pointer_loss` (pointer policies only); all recorded
+    in the model config on the card."""
     from .data import PathFollowBatcher, perturb_observations
-    from .policy import BatchedPolicy, PolicyConfig, imitation_loss, signature_from_batch
+    from .policy import (
+        BatchedPolicy,
+        PolicyConfig,
+        imitation_loss,
+        pointer_targets,
+        signature_from_batch,
+    )
     from .policy import aux_loss as aux_loss_fn
+    from .policy import pointer_loss as pointer_loss_fn
     from .synthesizer import SynthesizerConfig, encode_images, mix_features
 
     if kind not in POLICY_KINDS:
@@ -348,6 +358,11 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                         aux_loss_weight=AUX_LOSS_WEIGHT)
     if not aux_loss:
         pcfg = replace(pcfg, aux_loss_weight=0.0)
+    if pointer_loss:
+        if k["class"] != "path-signature" or pcfg.attention != "pointer":
+            raise ValueError(f"pointer_loss needs a policy with a pointer (ours or learned-action with "
+                             f"attention='pointer'), not {kind} with attention={pcfg.attention!r}")
+        pcfg = replace(pcfg, pointer_loss_weight=float(pointer_loss))
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
                             synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True),
                             obs_augment=obs_augment)
@@ -395,11 +410,17 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
             sig = replace(sig, features=mixed)
             parts["aux"] = float(loss_aux.detach())
         obs = torch.as_tensor(batch["obs"]).to(dev).movedim(-1, -3).float().div_(255.0)  # (B, T, 3, R, R)
-        logits, _ = model.policy(sig, obs)
+        logits, etas = model.policy(sig, obs)
         loss = imitation_loss(logits, torch.as_tensor(batch["optimal"]).to(dev))
         parts["imitation"] = float(loss.detach())
         if loss_aux is not None:
             loss = loss + cfg.policy.aux_loss_weight * loss_aux
+        if cfg.policy.pointer_loss_weight > 0:
+            tgt, on_path = pointer_targets(batch["states"][:, : etas.shape[1]], batch["plan_states"])
+            loss_ptr = pointer_loss_fn(etas, torch.as_tensor(tgt).to(dev), torch.as_tensor(on_path).to(dev))
+            loss = loss + cfg.policy.pointer_loss_weight * loss_ptr
+            parts["pointer"] = float(loss_ptr.detach())
+            parts["on_path"] = float(on_path.mean())
         parts["expert_share"] = float(np.mean(batch["expert_used"]))
         parts["final_distance"] = float(np.mean(batch["distance"][:, -1]))
         return loss, parts

@@ -68,6 +68,10 @@ class PolicyConfig:
     """Signature positions are divided by this many metres."""
     normalize_attention: bool = True
     """Attention weights sum to 1 over valid entries (False: the paper's raw ``exp(-|eta - j|)``)."""
+    pointer_loss_weight: float = 0.0
+    """Training only, not in the paper (0 = the paper): weight of :func:`pointer_loss`, which
+    ties the pointer ``eta_t`` to the signature entry of the robot's true state while the
+    robot is on the planned path."""
 
     def __post_init__(self) -> None:
         for f in ("feature_dim", "hidden", "value_dim"):
@@ -77,6 +81,7 @@ class PolicyConfig:
         check_range("PolicyConfig", "aux_loss_weight", self.aux_loss_weight, 0.0, 1e3)
         check_choice("PolicyConfig", "aux_loss", self.aux_loss, AUX_LOSSES)
         check_range("PolicyConfig", "pose_scale_m", self.pose_scale_m, 1e-3, 1e3)
+        check_range("PolicyConfig", "pointer_loss_weight", self.pointer_loss_weight, 0.0, 1e3)
         if not isinstance(self.normalize_attention, bool):
             raise ConfigError(f"PolicyConfig.normalize_attention = {self.normalize_attention!r} "
                               "must be True or False")
@@ -289,6 +294,29 @@ class PathSignaturePolicy(_SequencePolicy):
 
 
 # ----------------------------------------------------------------------------- losses
+
+def pointer_targets(states: np.ndarray, plan_states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the pointer should be: ``states (B, T, 3)`` true states before each step,
+    ``plan_states (B, J, 3)`` the plan's states (signature entry ``j`` at ``plan_states[:, j - 1]``;
+    padding rows -1). Returns ``target (B, T)`` float32, the 1-based entry ``j`` whose state is
+    the robot's, and ``mask (B, T)`` bool, False where the robot is off the plan."""
+    states, plan_states = np.asarray(states), np.asarray(plan_states)
+    if states.ndim != 3 or plan_states.ndim != 3 or states.shape[0] != plan_states.shape[0]:
+        raise ValueError(f"states (B, T, 3) and plan_states (B, J, 3) expected, got {states.shape} and "
+                         f"{plan_states.shape}")
+    eq = (states[:, :, None, :] == plan_states[:, None, :, :]).all(-1)  # (B, T, J)
+    mask = eq.any(-1)
+    target = (eq.argmax(-1) + 1).astype(np.float32)
+    return np.where(mask, target, 0.0).astype(np.float32), mask
+
+
+def pointer_loss(etas: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Smooth-L1 between the pointer ``etas (B, T)`` and :func:`pointer_targets`' ``target``,
+    averaged over the steps where ``mask`` holds (0 when none does)."""
+    m = mask.to(etas.dtype)
+    err = nn.functional.smooth_l1_loss(etas, target.to(etas.dtype), reduction="none")
+    return (err * m).sum() / m.sum().clamp_min(1.0)
+
 
 def imitation_loss(logits: torch.Tensor, target: torch.Tensor,
                    step_mask: torch.Tensor | None = None) -> torch.Tensor:

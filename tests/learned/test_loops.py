@@ -86,8 +86,26 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
     assert main(["train", "mapper-planner", "--augment", "perturb", "--out", str(tmp_path / "y")]) == 2
     assert "--augment" in capsys.readouterr().err and not (tmp_path / "y").exists()
+    assert main(["train", "policy-gru", "--pointer-loss", "1", "--out", str(tmp_path / "z")]) == 2
+    assert "--pointer-loss" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--pointer-loss", "-1", "--out", str(tmp_path / "z")]) == 2
+    assert "-1" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-gru", "--encoder-norm", "group", "--out", str(tmp_path / "z")]) == 2
     assert "--encoder-norm" in capsys.readouterr().err and not (tmp_path / "z").exists()
+
+
+@pytest.mark.slow
+def test_policy_trains_with_the_pointer_loss(world, tmp_path):
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
+    hist, _ = train_policy("ours", "smoke", tmp_path / "ptr", resume=False, buildings=[world.building.seed],
+                           iterations=3, episodes=eps, pointer_loss=1.0)
+    assert len(hist) == 3 and all(h == h for h in hist)
+    card = json.loads((tmp_path / "ptr" / "final.json").read_text())
+    assert card["config"]["policy"]["pointer_loss_weight"] == 1.0
+    with pytest.raises(ValueError, match="pointer"):
+        train_policy("gru", "smoke", tmp_path / "gru", buildings=[world.building.seed], episodes=eps,
+                     pointer_loss=1.0)
 
 
 @pytest.mark.slow

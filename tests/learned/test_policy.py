@@ -18,6 +18,8 @@ from learned.policy import (
     attention_weights,
     imitation_loss,
     plan_signature_inputs,
+    pointer_loss,
+    pointer_targets,
     policy_loss,
     rollout_poses,
     signature_from_batch,
@@ -53,7 +55,7 @@ def _sig(b: int, j: int, gen: torch.Generator, features: bool = True, d: int = D
     (SynthesizerConfig, "weighting", "max"), (SynthesizerConfig, "hidden", 0),
     (SynthesizerConfig, "pose_scale_m", -1.0), (PolicyConfig, "attention", "hard"),
     (PolicyConfig, "signature", "images"), (PolicyConfig, "aux_loss_weight", -0.1),
-    (PolicyConfig, "normalize_attention", 1)])
+    (PolicyConfig, "normalize_attention", 1), (PolicyConfig, "pointer_loss_weight", -1.0)])
 def test_bad_configs(cls, field, value):
     with pytest.raises(ConfigError, match=field):
         cls(**{field: value})
@@ -272,6 +274,45 @@ def test_losses():
     tot, parts = policy_loss(cfg, logits, torch.tensor([[3, 0]]), f_hat=torch.ones(1, 2, D),
                              f_real=torch.zeros(1, 2, D))
     assert parts["aux"] == pytest.approx(1.0) and float(tot) == pytest.approx(parts["imitation"] + 2.0)
+
+
+def test_pointer_targets_follow_the_plan_and_mask_off_path_states():
+    plan = np.array([[[0, 0, 0], [0, 0, 1], [1, 0, 1], [2, 0, 1]]])  # J = 4 entries
+    plan = np.concatenate([plan, -np.ones((1, 1, 3), np.int64)], 1)  # padding row
+    states = np.array([[[0, 0, 0], [0, 0, 1], [0, 0, 1], [5, 5, 0], [2, 0, 1]]])
+    target, mask = pointer_targets(states, plan)
+    assert mask.tolist() == [[True, True, True, False, True]]
+    assert target[mask].tolist() == [1.0, 2.0, 2.0, 4.0]  # a failed forward stays at entry 2
+    with pytest.raises(ValueError, match="plan_states"):
+        pointer_targets(states[0], plan)
+
+
+def test_pointer_loss_teaches_the_pointer_to_wait_after_a_failed_forward():
+    """Trained on the pointer loss alone, the pointer learns to stay when the observation
+    repeats (a forward that failed) and to advance otherwise."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(3)
+    sig = Signature(torch.full((2, 8), 3), torch.randn(2, 8, 3, generator=g),
+                    torch.randn(2, 8, D, generator=g))
+    views = torch.randn(2, 8, D, generator=g)
+    stays = torch.tensor([[0, 1, 0, 0, 1, 0, 0], [0, 0, 0, 1, 0, 0, 0]], dtype=torch.bool)  # step t failed
+    idx = torch.cat([torch.zeros(2, 1, dtype=torch.long), (~stays).long().cumsum(1)], 1)  # entry - 1
+    obs = views.gather(1, idx[..., None].expand(-1, -1, D))  # the view of the entry the robot is at
+    target, mask = idx.float() + 1, torch.ones_like(idx, dtype=torch.bool)
+    pol = PathSignaturePolicy(_cfg(pointer_loss_weight=1.0))
+    opt = torch.optim.Adam(pol.parameters(), lr=1e-2)
+    first = None
+    for _ in range(150):
+        _, etas = pol(sig, obs)
+        loss = pointer_loss(etas, target, mask)
+        first = loss.item() if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    _, etas = pol(sig, obs)
+    assert pointer_loss(etas, target, mask).item() < first / 10
+    assert (etas - target).abs().max() < 0.35
+    assert pointer_loss(etas, target, torch.zeros_like(mask)).item() == 0.0
 
 
 def test_policy_overfits_a_fixed_sequence():
