@@ -12,7 +12,15 @@
 * ``logit_change_refs_reversed``: the largest change of the first step's logits when the
   episodes' reference images are handed to other episodes (the batch reversed): zero
   means the policy ignores the signature's images;
-* ``logit_change_obs_shuffled``: the same for the observation.
+* ``logit_change_obs_shuffled``: the same for the observation;
+* ``rollout_p0.0`` / ``rollout_p0.2``: a rollout of every episode without and with the
+  actuation noise (the episodes' own failures): ``success``, ``action_optimal`` (share of
+  steps before the goal where the policy's action is optimal), ``off_path`` (share of those
+  steps where the robot is off the planned path), and for policies with a pointer
+  ``pointer_error`` (mean ``|eta_t - j_t|`` on the path, ``j_t`` the signature entry of the
+  true state: :func:`learned.policy.pointer_targets`) and ``action_optimal_by_pointer_error``
+  (the action-optimal share binned by that error): does the policy fail because it loses
+  its place on the path, or because it misreads the entry it is at?
 
 ``probe_mapper(stem)`` asks the same of a mapper: its validation metric with real, gray and
 shuffled images (:func:`probe_mapper`).
@@ -81,7 +89,42 @@ def probe_policy(stem, *, episodes: int = 32, split: str = "test", cache=None,
     shuffled, _ = model.policy.step(f_obs.flip(0), pol._state)
     out["logit_change_refs_reversed"] = float((base - swapped).abs().max())
     out["logit_change_obs_shuffled"] = float((base - shuffled).abs().max())
+    for p_fail in (0.0, 0.2):
+        out[f"rollout_p{p_fail}"] = _rollout_probe(model, eps, refs, batcher.pool, p_fail, seed)
     return out
+
+
+POINTER_ERROR_BINS = (0.0, 0.25, 0.75, 1.5, float("inf"))
+
+
+def _rollout_probe(model, eps, refs, pool, p_fail: float, seed: int) -> dict[str, Any]:
+    from sim.metrics import success
+
+    from .data import dagger_rollout
+    from .policy import BatchedPolicy, PathSignaturePolicy, pointer_targets
+
+    pol = BatchedPolicy(model.policy, model.synthesizer, model.encoder)
+    pol.reset(refs)
+    r = dagger_rollout(eps, pol, np.random.default_rng(seed), pool, beta=0.0, fresh_noise=False,
+                       p_fail=p_fail)
+    t = r["actions"].shape[1]
+    active = r["distance"][:, :-1] > 0  # steps before reaching the goal
+    ok = np.take_along_axis(r["optimal"], r["actions"][..., None], -1)[..., 0]
+    target, on_path = pointer_targets(r["states"][:, :t], refs["plan_states"])
+    doc: dict[str, Any] = {"success": float(success(r["distance"][:, -1]).mean()),
+                           "action_optimal": float(ok[active].mean()) if active.any() else None,
+                           "off_path": float((~on_path)[active].mean()) if active.any() else None}
+    if pol.eta and isinstance(model.policy, PathSignaturePolicy) and model.policy.cfg.attention == "pointer":
+        err = np.abs(np.stack(pol.eta, 1)[:, :t] - target)
+        sel = active & on_path
+        doc["pointer_error"] = float(err[sel].mean()) if sel.any() else None
+        bins = {}
+        for lo, hi in zip(POINTER_ERROR_BINS[:-1], POINTER_ERROR_BINS[1:], strict=True):
+            m = sel & (err >= lo) & (err < hi)
+            bins[f"[{lo:g}, {hi:g})"] = {"steps": int(m.sum()),
+                                         "action_optimal": float(ok[m].mean()) if m.any() else None}
+        doc["action_optimal_by_pointer_error"] = bins
+    return doc
 
 
 @torch.no_grad()

@@ -18,6 +18,13 @@ def test_probe_reports_feature_spread_synthesis_and_signature_use(use_smoke_chec
     assert doc["episodes"] == 4 and doc["feature_std"] >= 0
     for k in ("synth_var", "real_var", "synth_cos", "synth_cos_other", "logit_change_refs_reversed"):
         assert k in doc and doc[k] == doc[k], k  # present, not NaN
+    for p in ("rollout_p0.0", "rollout_p0.2"):
+        ro = doc[p]
+        assert 0.0 <= ro["success"] <= 1.0 and 0.0 <= ro["action_optimal"] <= 1.0, ro
+        bins = ro["action_optimal_by_pointer_error"]
+        assert sum(b["steps"] for b in bins.values()) > 0 and ro["pointer_error"] >= 0.0
+    gru = probe_policy(ck / "policy-gru", episodes=4, split="seeds:200000-200000")
+    assert "pointer_error" not in gru["rollout_p0.2"]  # no pointer to lose
     la = probe_policy(ck / "policy-learned-action", episodes=4, split="seeds:200000-200000")
     assert "synth_cos" not in la  # no features in an actions-only signature
     assert la["logit_change_refs_reversed"] == 0.0  # ... so its images cannot matter
