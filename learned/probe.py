@@ -19,7 +19,9 @@
   steps where the robot is off the planned path), and for policies with a pointer
   ``pointer_error`` (mean ``|eta_t - j_t|`` on the path, ``j_t`` the signature entry of the
   true state: :func:`learned.policy.pointer_targets`) and ``action_optimal_by_pointer_error``
-  (the action-optimal share binned by that error): does the policy fail because it loses
+  (the action-optimal share binned by that error), ``pointer_increment`` (mean, 10th and
+  90th percentile of ``eta_{t+1} - eta_t`` before the goal; without noise every step should
+  move it by one entry): does the policy fail because it loses
   its place on the path, or because it misreads the entry it is at?
 
 ``probe_mapper(stem)`` asks the same of a mapper: its validation metric with real, gray and
@@ -115,8 +117,13 @@ def _rollout_probe(model, eps, refs, pool, p_fail: float, seed: int) -> dict[str
                            "action_optimal": float(ok[active].mean()) if active.any() else None,
                            "off_path": float((~on_path)[active].mean()) if active.any() else None}
     if pol.eta and isinstance(model.policy, PathSignaturePolicy) and model.policy.cfg.attention == "pointer":
-        err = np.abs(np.stack(pol.eta, 1)[:, :t] - target)
+        eta = np.stack(pol.eta, 1)[:, :t]
+        err = np.abs(eta - target)
         sel = active & on_path
+        inc = np.diff(eta, axis=1)[active[:, :-1]]  # the pointer's move at each step before the goal
+        if inc.size:
+            doc["pointer_increment"] = {"mean": float(inc.mean()), "p10": float(np.percentile(inc, 10)),
+                                        "p90": float(np.percentile(inc, 90))}
         doc["pointer_error"] = float(err[sel].mean()) if sel.any() else None
         bins = {}
         for lo, hi in zip(POINTER_ERROR_BINS[:-1], POINTER_ERROR_BINS[1:], strict=True):

@@ -23,6 +23,7 @@ def test_probe_reports_feature_spread_synthesis_and_signature_use(use_smoke_chec
         assert 0.0 <= ro["success"] <= 1.0 and 0.0 <= ro["action_optimal"] <= 1.0, ro
         bins = ro["action_optimal_by_pointer_error"]
         assert sum(b["steps"] for b in bins.values()) > 0 and ro["pointer_error"] >= 0.0
+        assert 0.0 <= ro["pointer_increment"]["p10"] <= ro["pointer_increment"]["p90"] <= 1.0
     gru = probe_policy(ck / "policy-gru", episodes=4, split="seeds:200000-200000")
     assert "pointer_error" not in gru["rollout_p0.2"]  # no pointer to lose
     la = probe_policy(ck / "policy-learned-action", episodes=4, split="seeds:200000-200000")
