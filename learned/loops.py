@@ -295,6 +295,22 @@ class PolicyModel(nn.Module):
         self.synthesizer = FeatureSynthesizer(cfg.synthesizer) if cfg.policy.uses_features else None
 
 
+POLICY_TRAINER_OVERRIDES: dict[str, dict[str, Any]] = {
+    # the first cpu run's encoder collapsed at iteration ~1,700 (its contrastive term jumped
+    # from 0.2 to chance, 5.66, and validation success from 93.8% to 0%) with no clipping
+    "nearest-neighbor": {"grad_clip": 1.0},
+}
+"""Trainer fields a policy kind sets over every preset's (README: "Training notes")."""
+
+
+def policy_trainer(kind: str, name: str, iterations: int | None = None) -> TrainerConfig:
+    """The trainer config of policy ``kind`` on preset ``name`` (with its overrides)."""
+    if name not in POLICY_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
+    tc = replace(POLICY_PRESETS[name].trainer, **POLICY_TRAINER_OVERRIDES.get(kind, {}))
+    return tc if iterations is None else replace(tc, iterations=int(iterations))
+
+
 AUX_LOSS_WEIGHT = 0.5
 """Weight of the (contrastive) auxiliary feature loss in the policy loops."""
 
@@ -345,7 +361,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     if name not in POLICY_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
     p = POLICY_PRESETS[name]
-    tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
+    tc = policy_trainer(kind, name, iterations)
     seeds = _train_seeds(p, buildings)
     k = POLICY_KINDS[kind]
     enc = EncoderConfig(kind=encoder_kind, resolution=p.image_res,

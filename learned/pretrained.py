@@ -167,8 +167,10 @@ def preset_trainer(model: str, preset: str, iterations: int | None = None) -> di
 
     from sim.config import to_dict
 
-    from .loops import LOCALIZATION_PRESETS, POLICY_PRESETS, PRESETS
+    from .loops import LOCALIZATION_PRESETS, POLICY_PRESETS, PRESETS, policy_trainer
 
+    if model.startswith("policy-") and preset in POLICY_PRESETS:
+        return to_dict(policy_trainer(model.removeprefix("policy-"), preset, iterations))
     presets = (POLICY_PRESETS if model.startswith("policy-") else LOCALIZATION_PRESETS
                if model == "synthesizer-localization" else PRESETS[model])
     if preset not in presets:

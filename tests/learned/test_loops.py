@@ -62,6 +62,8 @@ def test_policy_baselines_train(kind, world, tmp_path):
     hist, _ = train_policy(kind, "smoke", tmp_path / kind, resume=False, buildings=[world.building.seed],
                            iterations=6, episodes=eps)
     assert len(hist) == 6 and all(h == h for h in hist)  # finite
+    card = json.loads((tmp_path / kind / "final.json").read_text())
+    assert card["trainer"]["grad_clip"] == (1.0 if kind == "nearest-neighbor" else 0.0)
 
 
 def test_presets_exist_and_bad_names_refused(tmp_path):
@@ -160,3 +162,12 @@ def test_policy_trains_on_perturbed_observations_reproducibly(world, tmp_path):
     assert runs["a"][0] != runs["clean"][0] and sha["a"] != sha["clean"]  # it does change the inputs
     with pytest.raises(Exception, match="obs_augment"):
         train_policy("learned-action", "smoke", tmp_path / "c", obs_augment="blur", **kw)
+
+
+def test_the_nearest_neighbour_trains_with_clipped_gradients_on_every_preset():
+    from learned.pretrained import preset_trainer
+
+    for name in POLICY_PRESETS:
+        assert preset_trainer("policy-nearest-neighbor", name)["grad_clip"] == 1.0
+        assert preset_trainer("policy-ours", name)["grad_clip"] == 0.0
+    assert preset_trainer("policy-nearest-neighbor", "cpu", 7)["iterations"] == 7
