@@ -112,6 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--encoder-norm", choices=["none", "group"], default=None,
                    help="mappers: the plain encoder (default) or the policies' normalized one "
                         "(GroupNorm after each convolution, LayerNorm on the output)")
+    t.add_argument("--free-space-loss", type=float, default=None, metavar="W",
+                   help="mapper-planner: add W x a binary cross-entropy of the mapper's free-space "
+                        "head against the valid lattice nodes of the planner's cells (not in the "
+                        "paper; default 0)")
     t.add_argument("--augment", choices=["none", "perturb"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
                         "signature images stay clean), the family `ours-perturbed` tests")
@@ -357,6 +361,12 @@ def cmd_train(args) -> int:
             raise UsageError(f"--encoder-norm applies to mapper-free-space and mapper-planner only, "
                              f"not {args.model}")
         kw["encoder_norm"] = args.encoder_norm
+    if args.free_space_loss is not None:
+        if args.model != "mapper-planner":
+            raise UsageError(f"--free-space-loss applies to mapper-planner only, not {args.model}")
+        if not 0.0 <= args.free_space_loss <= 1000.0:
+            raise UsageError(f"--free-space-loss {args.free_space_loss} is out of range [0, 1000]")
+        kw["free_space_loss"] = args.free_space_loss
     if args.model.startswith("policy-"):
         from sim.episodes import PATH_SETTINGS
 

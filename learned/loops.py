@@ -22,7 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sim.config import check_choice
+from sim.config import ConfigError, check_choice, check_range
+from sim.metrics import average_precision
 from sim.splits import resolve_buildings
 
 from .data import FreeSpaceBatcher, MapPlanBatcher
@@ -118,6 +119,15 @@ class MapPlanConfig:
 
     mapper: MapperConfig = field(default_factory=MapperConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    free_space_loss_weight: float = 0.0
+    """Weight of an auxiliary loss (not in the paper): binary cross-entropy of the mapper's
+    free-space head, on the planner's cells, against the valid lattice nodes. 0: off (the
+    paper's end-to-end planning loss alone)."""
+
+    def __post_init__(self) -> None:
+        check_range("MapPlanConfig", "free_space_loss_weight", self.free_space_loss_weight, 0.0, 1000.0)
+        if self.free_space_loss_weight > 0 and not self.mapper.free_space_head:
+            raise ConfigError("MapPlanConfig.free_space_loss_weight > 0 needs MapperConfig.free_space_head")
 
 
 class MapPlanModel(nn.Module):
@@ -131,6 +141,11 @@ class MapPlanModel(nn.Module):
 
     def forward(self, images, poses, goal) -> torch.Tensor:
         return self.planner(self.mapper(images, poses), goal)
+
+    def forward_with_free_space(self, images, poses, goal) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(logits (B, 4, 4, M, M), free-space logits (B, M, M))`` from one mapper pass."""
+        world = self.mapper(images, poses)
+        return self.planner(world, goal), self.mapper.free_space_logits(world)[:, 0]
 
 
 def _device(tc: TrainerConfig) -> torch.device:
@@ -202,9 +217,11 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
 
 def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                          iterations: int | None = None, cache=None,
-                         encoder_norm: str = "none") -> tuple[list[float], Trainer]:
+                         encoder_norm: str = "none",
+                         free_space_loss: float = 0.0) -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
-    actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper."""
+    actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
+    ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight`."""
     p = preset("mapper-planner", name)
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
@@ -212,7 +229,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     cfg = MapPlanConfig(
         mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res, norm=encoder_norm), map_size=m,
                             cell_m=16.0 / m),
-        planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi))
+        planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi),
+        free_space_loss_weight=float(free_space_loss))
     _seed_model_init(tc)
     model = MapPlanModel(cfg)
     batcher = MapPlanBatcher(seeds, area_m=16.0, map_cells=m, n_images=p.n_images, image_res=p.image_res,
@@ -221,12 +239,24 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
 
     def loss_fn(batch):
         goal = _to(batch["goal"], dev).float()[:, None]  # (B, 1, M, M)
-        logits = model(_images(batch, dev), _to(batch["poses"], dev).float(), goal)
+        images, poses = _images(batch, dev), _to(batch["poses"], dev).float()
+        parts = {}
+        if cfg.free_space_loss_weight > 0:
+            logits, free = model.forward_with_free_space(images, poses, goal)
+            target = _to(batch["node_free"], dev).float()
+            free_loss = F.binary_cross_entropy_with_logits(free, target)
+            parts["free_space_loss"] = float(free_loss.detach())
+        else:
+            logits = model(images, poses, goal)
         loss = multi_hot_nll(logits, _to(batch["optimal"], dev), _to(batch["valid"], dev))
+        if cfg.free_space_loss_weight > 0:
+            parts["plan_loss"] = float(loss.detach())
+            loss = loss + cfg.free_space_loss_weight * free_loss
+            parts["node_free_ap"] = average_precision(free.detach().cpu().numpy(), batch["node_free"])
         best = logits.argmax(2)  # (B, 4, M, M) greedy action per state
         opt = _to(batch["optimal"], dev).gather(2, best[:, :, None]).squeeze(2)
         valid = _to(batch["valid"], dev)
-        return loss, {"greedy_optimal": float(opt[valid].float().mean())}
+        return loss, {"greedy_optimal": float(opt[valid].float().mean()), **parts}
 
     vseeds = _val_seeds(buildings)
     val = MapPlanBatcher(vseeds, area_m=16.0, map_cells=m, n_images=p.n_images, image_res=p.image_res,
@@ -234,7 +264,10 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
 
     def eval_fn(_m):
         _, parts = loss_fn(val(np.random.default_rng(12345), 0))
-        return {"val_greedy_optimal": parts["greedy_optimal"]}
+        out = {"val_greedy_optimal": parts["greedy_optimal"]}
+        if "node_free_ap" in parts:
+            out["val_node_free_ap"] = parts["node_free_ap"]
+        return out
 
     trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="mapper-planner", model_config=cfg,
                       seeds={"train_buildings": seeds, "val_buildings": vseeds}, move_batch=False)

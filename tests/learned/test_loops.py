@@ -4,18 +4,22 @@ and `compare train` drives them."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 import torch
 
 from learned.loops import (
     POLICY_PRESETS,
+    MapPlanConfig,
+    MapPlanModel,
     PRESETS,
     smoke_losses,
     train_mapper_free_space,
     train_mapper_planner,
     train_policy,
 )
+from learned.mapper import MapperConfig
 from sim.episodes import EpisodeConfig, make_episode
 from sim.splits import BuildingRef
 
@@ -94,6 +98,10 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "-1" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-gru", "--encoder-norm", "group", "--out", str(tmp_path / "z")]) == 2
     assert "--encoder-norm" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--free-space-loss", "1", "--out", str(tmp_path / "z")]) == 2
+    assert "--free-space-loss" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-planner", "--free-space-loss", "-2", "--out", str(tmp_path / "z")]) == 2
+    assert "-2" in capsys.readouterr().err and not (tmp_path / "z").exists()
 
 
 @pytest.mark.slow
@@ -117,6 +125,34 @@ def test_a_mapper_trains_with_the_normalized_encoder(world, tmp_path):
     assert len(hist) == 4 and all(h == h for h in hist)
     card = json.loads((tmp_path / "mp" / "final.json").read_text())
     assert card["config"]["mapper"]["encoder"]["norm"] == "group"
+
+
+@pytest.mark.slow
+def test_the_free_space_loss_trains_the_planner_mappers_head(world, tmp_path):
+    from learned.pretrained import load_model
+
+    heads = {}
+    for w in (0.0, 1.0):
+        train_mapper_planner("smoke", tmp_path / f"w{w}", resume=False, buildings=[world.building.seed],
+                             iterations=3, free_space_loss=w)
+        card = json.loads((tmp_path / f"w{w}" / "final.json").read_text())
+        assert card["config"]["free_space_loss_weight"] == w
+        assert ("val_node_free_ap" in card["metrics"]) == (w > 0)
+        model, _ = load_model(tmp_path / f"w{w}" / "final", name="mapper-planner")
+        heads[w] = torch.cat([p.detach().flatten() for p in model.mapper.free_head.parameters()])
+    # same seed, same initial weights: only the weighted run moves the head
+    torch.manual_seed(PRESETS["mapper-planner"]["smoke"].trainer.seed)
+    init = MapPlanModel(replace(model.cfg, free_space_loss_weight=0.0))
+    init_head = torch.cat([p.detach().flatten() for p in init.mapper.free_head.parameters()])
+    assert torch.equal(heads[0.0], init_head)  # the paper's loss never reaches the head
+    assert not torch.equal(heads[1.0], init_head)
+
+
+def test_map_plan_config_checks_the_free_space_weight():
+    with pytest.raises(ValueError, match="free_space_loss_weight"):
+        MapPlanConfig(free_space_loss_weight=-1.0)
+    with pytest.raises(ValueError, match="free_space_head"):
+        MapPlanConfig(mapper=MapperConfig(free_space_head=False), free_space_loss_weight=1.0)
 
 
 @pytest.mark.slow
