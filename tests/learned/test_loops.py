@@ -11,9 +11,9 @@ import torch
 
 from learned.loops import (
     POLICY_PRESETS,
+    PRESETS,
     MapPlanConfig,
     MapPlanModel,
-    PRESETS,
     smoke_losses,
     train_mapper_free_space,
     train_mapper_planner,
