@@ -149,6 +149,14 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--episodes", type=_positive("--episodes", 2, 4096), default=32,
                     help="policies: episodes; mappers: items (in batches of 8)")
     pb.add_argument("--split", default="test")
+    pb.add_argument("--plans", action="store_true",
+                    help="mapper-planner: execute its full-system plans (no noise) as trained and with "
+                         "blocked forwards from the true walls, the true nodes, a free-space estimate")
+    pb.add_argument("--free-space", type=Path, default=None, metavar="CKPT",
+                    help="with --plans: also block the cells a mapper-free-space checkpoint calls occupied")
+    pb.add_argument("--thresholds", default="0.5",
+                    help="with --plans: free-space probabilities at or below which a cell is blocked "
+                         "(comma-separated, in [0, 1])")
 
     tg = sub.add_parser("targets", help="run the rows and sweeps the paper's bars need (1,000 episodes "
                                         "per row) and check each bar: targets.json, targets.md")
@@ -496,10 +504,22 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
 
 def cmd_probe(args) -> int:
     from learned.checkpoint import CheckpointError, read_card
-    from learned.probe import probe_mapper, probe_policy
+    from learned.probe import probe_mapper, probe_plans, probe_policy
 
     try:
-        if str(read_card(args.checkpoint).get("name", "")).startswith("mapper-"):
+        if args.plans or args.free_space is not None:
+            try:
+                th = tuple(float(t) for t in args.thresholds.split(",") if t.strip())
+            except ValueError:
+                raise UsageError(f"--thresholds {args.thresholds!r} is not a comma-separated list of "
+                                 f"numbers in [0, 1]") from None
+            if not th or any(not 0.0 <= t <= 1.0 for t in th):
+                raise UsageError(f"--thresholds {args.thresholds!r}: each must be in [0, 1]")
+            if not args.plans:
+                raise UsageError("--free-space needs --plans")
+            doc = probe_plans(args.checkpoint, episodes=args.episodes, split=args.split,
+                              free_space=args.free_space, thresholds=th, cache=Cache(args.cache_dir))
+        elif str(read_card(args.checkpoint).get("name", "")).startswith("mapper-"):
             doc = probe_mapper(args.checkpoint, batches=max(1, args.episodes // 8), split=args.split,
                                cache=Cache(args.cache_dir))
         else:

@@ -164,16 +164,14 @@ def plan_learned(ctx: Context, episode, images) -> Plan:
     from learned.pretrained import checkpoint_path
 
     model, _ = load_cached(checkpoint_path("mapper-planner", ctx.checkpoints), "mapper-planner")
+    from learned.planner import lattice_plan_window
+
     lat = ctx.world.lattice
-    m = model.planner.cfg.map_size
     cell = model.planner.cfg.cell_m
     step = lat.config.step_m
     if abs(cell - step) > 1e-6:
         return Plan.failure(f"planner cell {cell} m is not the lattice step {step} m")
-    ix0 = (episode.start[0] + episode.goal[0]) // 2 - m // 2
-    iy0 = (episode.start[1] + episode.goal[1]) // 2 - m // 2
-    x0, y0 = (float(v) - step / 2 for v in lat.node_xy(ix0, iy0))
-    origin = (x0 + m * cell / 2, y0 + m * cell / 2)
+    _, origin = lattice_plan_window(lat, episode.start, episode.goal, model.planner.cfg.map_size)
     wmap = model.mapper.build_map(images, origin=origin)
     start, goal = lat.pose(np.array(episode.start)), lat.pose(np.array(episode.goal))
     p = model.planner.plan(wmap, start, goal, lattice=lat.config, max_steps=4 * episode.steps)

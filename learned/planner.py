@@ -137,6 +137,37 @@ def blocked_from_grid(forward_ok: np.ndarray, node_valid: np.ndarray) -> torch.T
     return torch.as_tensor(~ok).unsqueeze(0)
 
 
+def node_mask_blocked(free_prob, threshold: float, keep=()) -> torch.Tensor:
+    """A free-space probability ``(M, M)`` on the planning cells -> ``forward_blocked``
+    ``(1, 4, M, M)``: cells with probability at most ``threshold`` are invalid (the cells in
+    ``keep``, ``(row, col)`` such as the start and the goal, stay valid), and a forward from or
+    into an invalid cell is blocked (:func:`blocked_from_grid`)."""
+    free = np.asarray(free_prob, np.float64)
+    if free.ndim != 2 or free.shape[0] != free.shape[1]:
+        raise ValueError(f"free-space probability must be (M, M), got {free.shape}")
+    if not 0.0 <= float(threshold) <= 1.0:
+        raise ValueError(f"threshold {threshold} is out of range [0, 1]")
+    valid = free > float(threshold)
+    for r, c in keep:
+        valid[int(r), int(c)] = True
+    return blocked_from_grid(np.ones((4, *valid.shape), bool), valid)
+
+
+def lattice_plan_window(
+    lattice: Lattice, start, goal, map_size: int
+) -> tuple[tuple[int, int], tuple[float, float]]:
+    """The planning window of an episode, aligned with the lattice (one cell per node, as
+    in training) and centred between ``start`` and ``goal`` (lattice states): ``((ix0, iy0),
+    origin)``, cell ``(row, col)`` is node ``(ix0 + col, iy0 + row)`` and ``origin`` the
+    window's centre (metres), the ``origin`` :meth:`learned.mapper.Mapper.build_map` takes."""
+    m = int(map_size)
+    step = lattice.config.step_m
+    ix0 = (int(start[0]) + int(goal[0])) // 2 - m // 2
+    iy0 = (int(start[1]) + int(goal[1])) // 2 - m // 2
+    x0, y0 = (float(v) - step / 2 for v in lattice.node_xy(ix0, iy0))
+    return (ix0, iy0), (x0 + m * step / 2, y0 + m * step / 2)
+
+
 def value_iteration_bfs_check(
     forward_ok: np.ndarray, node_valid: np.ndarray, goal_rc: tuple[int, int], iterations: int
 ) -> tuple[np.ndarray, torch.Tensor]:
@@ -223,6 +254,7 @@ class ValueIterationPlanner(nn.Module):
         *,
         lattice: LatticeConfig | None = None,
         max_steps: int | None = None,
+        forward_blocked: torch.Tensor | None = None,
     ) -> Plan:
         """:class:`sim.types.Planner` on a :meth:`learned.mapper.Mapper.build_map` output.
 
@@ -230,6 +262,8 @@ class ValueIterationPlanner(nn.Module):
         visited cells' centres -> world poses; ``states`` are the nearest lattice states
         under ``lattice`` (default :class:`LatticeConfig`). ``info["stopped"]`` says why
         the read-off ended, ``info["reached_goal"]`` whether it ended on the goal cell.
+        ``forward_blocked`` ``(1, 4, M, M)``: forwards value iteration and the read-off
+        treat as blocked (e.g. :func:`node_mask_blocked`; the paper's planner has none).
         """
         if not world_map.ok or not isinstance(world_map.data, dict) or "map" not in world_map.data:
             return Plan.failure("no learned map")
@@ -249,8 +283,9 @@ class ValueIterationPlanner(nn.Module):
                 return Plan.failure(f"{name} outside the planning grid")
         dev = next(self.parameters()).device
         fmap = d["map"].to(dev)[None] if d["map"].ndim == 3 else d["map"].to(dev)
-        logits = self.forward(fmap, torch.tensor([[g[1], g[2]]], device=dev))
-        rp = read_plan(logits[0], s, max_steps or 4 * self.cfg.iterations)
+        blk = None if forward_blocked is None else torch.as_tensor(forward_blocked, dtype=torch.bool).to(dev)
+        logits = self.forward(fmap, torch.tensor([[g[1], g[2]]], device=dev), blk)
+        rp = read_plan(logits[0], s, max_steps or 4 * self.cfg.iterations, None if blk is None else blk[0])
         st = np.asarray(rp.states, np.float64)
         poses = np.stack(
             [(st[:, 2] + 0.5) * cell - m * cell / 2 + ox, (st[:, 1] + 0.5) * cell - m * cell / 2 + oy,

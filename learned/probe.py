@@ -25,7 +25,9 @@
   its place on the path, or because it misreads the entry it is at?
 
 ``probe_mapper(stem)`` asks the same of a mapper: its validation metric with real, gray and
-shuffled images (:func:`probe_mapper`).
+shuffled images (:func:`probe_mapper`). ``probe_plans(stem)`` executes a mapper + planner's
+full-system plans, read off as trained and with blocked forwards from an oracle or a
+free-space estimate (:func:`probe_plans`).
 
 ``compare probe CHECKPOINT`` prints them (README: "Training notes").
 """
@@ -184,4 +186,118 @@ def probe_mapper(stem, *, batches: int = 6, batch_size: int = 8, split: str = "t
                            "metric": "greedy_optimal" if name == "mapper-planner" else "free_space_ap"}
     out.update({k: float(np.mean(v)) for k, v in rows.items()})
     out["image_gain"] = out["real"] - out["gray"]
+    return out
+
+
+@torch.no_grad()
+def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=None,
+                thresholds: tuple[float, ...] = (0.5,), cache=None) -> dict[str, Any]:
+    """Why do the learned plans fail? A ``mapper-planner`` checkpoint plans every
+    full-system episode from its 40 environment images (the run's images and window), and
+    each plan is executed without noise on the true lattice. The plan is read off:
+
+    * ``as_trained``: value iteration on the learned reward alone (the paper's planner);
+    * ``walls_known``: the same reward, with the lattice's true blocked forwards in value
+      iteration and the read-off (an oracle: how far the reward alone is from a plan);
+    * ``nodes_known``: the true valid nodes only (walls between two valid nodes unknown);
+    * ``free_space_mapper@T`` (``free_space``: a ``mapper-free-space`` checkpoint, same
+      images) and ``own_head@T`` (the planner's mapper's free-space head, when it was
+      trained: :attr:`learned.loops.MapPlanConfig.free_space_loss_weight`): cells whose
+      free-space probability is at most T are blocked (:func:`learned.planner.node_mask_blocked`).
+
+    Per variant: ``success`` (final distance <= 3 actions after the episode's steps),
+    ``collisions`` per episode and ``reached_goal_imagined`` (the read-off ends on the goal
+    cell). ``node_ap``: each free-space source's average precision for the valid nodes of
+    the window."""
+    from sim.episodes import env_reference_states, episode_set
+    from sim.metrics import SUCCESS_ACTIONS, average_precision
+    from sim.world import load_world, registered_images
+
+    from .planner import (
+        blocked_from_grid,
+        lattice_plan_window,
+        lattice_window,
+        node_mask_blocked,
+        read_plan,
+    )
+    from .pretrained import load_model
+
+    model, card = load_model(stem)
+    if card.get("name") != "mapper-planner":
+        raise ValueError(f"{stem} is {card.get('name')!r}, not a mapper-planner checkpoint")
+    fsm = None
+    if free_space is not None:
+        fsm, fcard = load_model(free_space)
+        if fcard.get("name") != "mapper-free-space":
+            raise ValueError(f"--free-space {free_space} is {fcard.get('name')!r}, not mapper-free-space")
+    own = float(getattr(model.cfg, "free_space_loss_weight", 0.0)) > 0
+    m = int(model.planner.cfg.map_size)
+    res = int(model.mapper.cfg.encoder.resolution)
+    eps = list(episode_set(split, "full-system", int(episodes), cache=cache, progress=False).episodes)
+    rows: dict[str, list[tuple[bool, int, bool]]] = {}
+    node_ap: dict[str, list[float]] = {}
+    world = None
+    for e in eps:
+        if world is None or world.building.seed != e.building_seed:
+            world = load_world(e.building_seed, cache=cache)
+        lat = world.lattice
+        refs = e.references.get("40-from-env") or env_reference_states(lat, e, 40, area_m=8.0)
+        sizes = {res} | ({int(fsm.mapper.cfg.encoder.resolution)} if fsm is not None else set())
+        images = registered_images(world, refs, tuple(sorted(sizes)))
+        (ix0, iy0), origin = lattice_plan_window(lat, e.start, e.goal, m)
+        fmap = model.mapper.build_map(images, origin=origin).data["map"][None]
+        s = (int(e.start[2]), int(e.start[1]) - iy0, int(e.start[0]) - ix0)
+        g = (int(e.goal[1]) - iy0, int(e.goal[0]) - ix0)
+        keep = (s[1:], g)
+        fo, nv = lattice_window(lat, (ix0, iy0), m)
+        variants: dict[str, torch.Tensor | None] = {
+            "as_trained": None, "walls_known": blocked_from_grid(fo, nv),
+            "nodes_known": blocked_from_grid(np.ones_like(fo), nv)}
+        probs: dict[str, np.ndarray] = {}
+        if own:
+            probs["own_head"] = torch.sigmoid(model.mapper.free_space_logits(fmap))[0, 0].numpy()
+        if fsm is not None:
+            fm = fsm.mapper.build_map(images, origin=origin)
+            probs["free_space_mapper"] = _sample_grid(fm.free_space, fm.free_space_extent, lat, ix0, iy0, m)
+        for name, pr in probs.items():
+            if nv.any() and (~nv).any():
+                node_ap.setdefault(name, []).append(average_precision(pr.ravel(), nv.ravel()))
+            for t in thresholds:
+                variants[f"{name}@{t:g}"] = node_mask_blocked(pr, t, keep)
+        dist = lat.distances(tuple(int(v) for v in e.goal[:2]))
+        goal_t = torch.tensor([list(g)])
+        for name, blk in variants.items():
+            logits = model.planner(fmap, goal_t, blk)[0]
+            rp = read_plan(logits, s, 4 * e.steps, None if blk is None else blk[0])
+            st, coll = tuple(int(v) for v in e.start), 0
+            for a in rp.actions[: e.steps]:
+                st, c = lat.step(st, int(a))
+                coll += int(c)
+            ok = int(dist[lat.index(st)]) <= SUCCESS_ACTIONS
+            rows.setdefault(name, []).append((ok, coll, rp.states[-1][1:] == g))
+    out: dict[str, Any] = {"checkpoint": str(stem), "iterations": card.get("iterations"), "split": split,
+                           "episodes": len(eps),
+                           "free_space": None if free_space is None else str(free_space),
+                           "free_space_loss_weight": float(getattr(model.cfg, "free_space_loss_weight", 0.0))}
+    out["variants"] = {n: {"success": float(np.mean([r[0] for r in v])),
+                           "collisions": float(np.mean([r[1] for r in v])),
+                           "reached_goal_imagined": float(np.mean([r[2] for r in v]))}
+                       for n, v in rows.items()}
+    out["node_ap"] = {n: float(np.mean(v)) for n, v in node_ap.items()}
+    return out
+
+
+def _sample_grid(free, extent, lat, ix0: int, iy0: int, m: int) -> np.ndarray:
+    """A ``MapOutput.free_space`` grid (rows along +y over ``extent``) at the lattice nodes of
+    an ``m x m`` window (nearest cell; outside the grid: 0)."""
+    xe0, ye0, xe1, ye1 = extent
+    h, w = free.shape
+    cols, rows = np.meshgrid(np.arange(m), np.arange(m))
+    xy = np.asarray(lat.node_xy(ix0 + cols, iy0 + rows), np.float64)  # (m, m, 2)
+    x, y = xy[..., 0], xy[..., 1]
+    c = np.floor((x - xe0) / ((xe1 - xe0) / w)).astype(int)
+    r = np.floor((y - ye0) / ((ye1 - ye0) / h)).astype(int)
+    inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+    out = np.zeros((m, m), np.float64)
+    out[inside] = free[r[inside], c[inside]]
     return out

@@ -16,8 +16,10 @@ from learned.planner import (
     PlannerConfig,
     ValueIterationPlanner,
     blocked_from_grid,
+    lattice_plan_window,
     lattice_window,
     multi_hot_nll,
+    node_mask_blocked,
     optimal_action_mask,
     read_plan,
     value_iteration_bfs_check,
@@ -437,3 +439,37 @@ def test_end_to_end_on_a_real_building(world):
     plan = planner.plan(out, poses_w[0], poses_w[1], lattice=lat.config)
     assert plan.ok and len(plan.states) == len(plan.actions) + 1
     assert tuple(plan.states[0]) == tuple(int(v) for v in pick[0])
+
+
+def test_node_mask_blocks_every_forward_from_or_into_a_low_cell():
+    free = np.ones((6, 6))
+    free[:, 3] = 0.2  # a wall along column 3
+    free[2, 3] = 0.9  # with a door in row 2
+    blk = node_mask_blocked(free, 0.5, keep=[(4, 3)])[0].numpy()  # (4, M, M); (4, 3) kept valid
+    # forward +x (theta 0) from column 2 into the wall: blocked except through the door and the kept cell
+    assert blk[0, :, 2].tolist() == [True, True, False, True, False, True]
+    assert blk[2, :, 4].tolist() == [True, True, False, True, False, True]  # -x from column 4
+    assert not blk[1, 0, 0] and blk[1, 5, 0]  # +y inside the grid is free; off the grid is blocked
+    with pytest.raises(ValueError, match="threshold"):
+        node_mask_blocked(free, 1.5)
+    with pytest.raises(ValueError, match=r"\(M, M\)"):
+        node_mask_blocked(np.ones((3, 4)), 0.5)
+
+
+def test_planner_plan_never_moves_through_a_blocked_forward(world):
+    lat = world.lattice
+    torch.manual_seed(1)
+    planner = ValueIterationPlanner(PlannerConfig(map_size=16, in_channels=4, hidden=8, iterations=16))
+    node = lat.valid_states()[0]
+    (ix0, iy0), origin = lattice_plan_window(lat, node, node, 16)
+    assert (ix0, iy0) == (int(node[0]) - 8, int(node[1]) - 8)
+    start = lat.pose(np.array(node))
+    goal = lat.pose(np.array([node[0] + 3, node[1], 0]))
+    from sim.types import MapOutput
+
+    out = MapOutput({"map": torch.randn(4, 16, 16), "origin": origin, "cell_m": 0.4, "map_size": 16})
+    free = planner.plan(out, start, goal, lattice=lat.config, max_steps=40)
+    every = torch.ones(1, 4, 16, 16, dtype=torch.bool)
+    stuck = planner.plan(out, start, goal, lattice=lat.config, max_steps=40, forward_blocked=every)
+    assert len({(s[0], s[1]) for s in stuck.states}) == 1  # every forward blocked: it never moves
+    assert free.ok and stuck.ok

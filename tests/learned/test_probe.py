@@ -51,6 +51,36 @@ def test_probe_asks_a_mapper_whether_it_uses_its_images(use_smoke_checkpoints, c
     assert json.loads(capsys.readouterr().out)["model"] == "mapper-free-space"
 
 
+@pytest.mark.slow
+def test_probe_executes_a_planners_plans_with_and_without_blocked_forwards(use_smoke_checkpoints, capsys):
+    from learned.probe import probe_plans
+
+    ck = use_smoke_checkpoints
+    doc = probe_plans(ck / "mapper-planner", episodes=2, split="seeds:200000-200000",
+                      free_space=ck / "mapper-free-space", thresholds=(0.3, 0.6))
+    assert doc["episodes"] == 2
+    assert set(doc["variants"]) == {"as_trained", "walls_known", "nodes_known", "free_space_mapper@0.3",
+                                    "free_space_mapper@0.6"}
+    for v in doc["variants"].values():
+        assert 0.0 <= v["success"] <= 1.0 and v["collisions"] >= 0.0
+        assert 0.0 <= v["reached_goal_imagined"] <= 1.0
+    # with the true walls the read-off stops at its first blocked forward: one collision at most
+    assert doc["variants"]["walls_known"]["collisions"] <= 1.0
+    assert 0.0 <= doc["node_ap"]["free_space_mapper"] <= 1.0
+    with pytest.raises(ValueError, match="not a mapper-planner"):
+        probe_plans(ck / "mapper-free-space", episodes=2, split="seeds:200000-200000")
+    with pytest.raises(ValueError, match="not mapper-free-space"):
+        probe_plans(ck / "mapper-planner", episodes=2, split="seeds:200000-200000",
+                    free_space=ck / "policy-ours")
+    assert main(["probe", str(ck / "mapper-planner"), "--free-space", str(ck / "mapper-free-space")]) == 2
+    assert "--plans" in capsys.readouterr().err
+    assert main(["probe", str(ck / "mapper-planner"), "--plans", "--thresholds", "0.5,2"]) == 2
+    assert "--thresholds" in capsys.readouterr().err
+    assert main(["probe", str(ck / "mapper-planner"), "--plans", "--episodes", "2",
+                 "--split", "seeds:200000-200000"]) == 0
+    assert json.loads(capsys.readouterr().out)["variants"]["as_trained"] == doc["variants"]["as_trained"]
+
+
 def test_probe_refuses_what_is_not_a_policy(tmp_path, capsys):
     assert main(["probe", str(tmp_path / "nothing")]) == 2
     assert "missing" in capsys.readouterr().err
