@@ -115,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--free-space-loss", type=float, default=None, metavar="W",
                    help="mapper-planner: add W x a binary cross-entropy of the mapper's free-space "
                         "head against the valid lattice nodes of the planner's cells (not in the "
-                        "paper; default 0)")
+                        "paper; default: the preset's, 1 on every preset; 0 trains the paper's)")
     t.add_argument("--augment", choices=["none", "perturb"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
                         "signature images stay clean), the family `ours-perturbed` tests")

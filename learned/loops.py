@@ -68,16 +68,18 @@ PRESETS: dict[str, dict[str, LoopPreset]] = {
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
                               checkpoint_every=1000, eval_every=2000), 24, (10, 20)),
     },
+    # the shipped mapper-planner adds the free-space loss (not in the paper; README: "Training
+    # notes: why the learned plans run into walls"); `--free-space-loss 0` trains the paper's
     "mapper-planner": {
         "smoke": LoopPreset(_tc(iterations=30, lr=2e-3, lr_step=1000, batch_size=2, checkpoint_every=10,
                                 log_every=5, progress=False), 1, (6, 8), image_res=32, map_cells=40,
-                            iterations_vi=20),
+                            iterations_vi=20, extra={"free_space_loss": 1.0}),
         "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
                               checkpoint_every=250, eval_every=500),
-                          8, (20, 40), map_cells=40, iterations_vi=40),
+                          8, (20, 40), map_cells=40, iterations_vi=40, extra={"free_space_loss": 1.0}),
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
                               checkpoint_every=1000, eval_every=2000), 24, (20, 40), map_cells=40,
-                          iterations_vi=40),
+                          iterations_vi=40, extra={"free_space_loss": 1.0}),
     },
 }
 MODELS: tuple[str, ...] = tuple(PRESETS)
@@ -218,10 +220,11 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
 def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                          iterations: int | None = None, cache=None,
                          encoder_norm: str = "none",
-                         free_space_loss: float = 0.0) -> tuple[list[float], Trainer]:
+                         free_space_loss: float | None = None) -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
     actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
-    ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight`."""
+    ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight` (None: the preset's
+    ``extra["free_space_loss"]``, default 0)."""
     p = preset("mapper-planner", name)
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
@@ -230,7 +233,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
         mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res, norm=encoder_norm), map_size=m,
                             cell_m=16.0 / m),
         planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi),
-        free_space_loss_weight=float(free_space_loss))
+        free_space_loss_weight=float(p.extra.get("free_space_loss", 0.0) if free_space_loss is None
+                                     else free_space_loss))
     _seed_model_init(tc)
     model = MapPlanModel(cfg)
     batcher = MapPlanBatcher(seeds, area_m=16.0, map_cells=m, n_images=p.n_images, image_res=p.image_res,
