@@ -59,14 +59,16 @@ def test_probe_executes_a_planners_plans_with_and_without_blocked_forwards(use_s
     doc = probe_plans(ck / "mapper-planner", episodes=2, split="seeds:200000-200000",
                       free_space=ck / "mapper-free-space", thresholds=(0.3, 0.6))
     assert doc["episodes"] == 2
+    # the smoke mapper-planner is trained with the free-space loss (as every preset): its own head too
     assert set(doc["variants"]) == {"as_trained", "walls_known", "nodes_known", "free_space_mapper@0.3",
-                                    "free_space_mapper@0.6"}
+                                    "free_space_mapper@0.6", "own_head@0.3", "own_head@0.6"}
     for v in doc["variants"].values():
         assert 0.0 <= v["success"] <= 1.0 and v["collisions"] >= 0.0
         assert 0.0 <= v["reached_goal_imagined"] <= 1.0
     # with the true walls the read-off stops at its first blocked forward: one collision at most
     assert doc["variants"]["walls_known"]["collisions"] <= 1.0
-    assert 0.0 <= doc["node_ap"]["free_space_mapper"] <= 1.0
+    assert set(doc["node_ap"]) == {"free_space_mapper", "own_head"}
+    assert all(0.0 <= v <= 1.0 for v in doc["node_ap"].values())
     with pytest.raises(ValueError, match="not a mapper-planner"):
         probe_plans(ck / "mapper-free-space", episodes=2, split="seeds:200000-200000")
     with pytest.raises(ValueError, match="not mapper-free-space"):
