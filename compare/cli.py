@@ -122,6 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--references", default="all-from-path",
                    help="policies: reference images during training (5-from-path, 10-from-path, "
                         "all-from-path, 40-from-env)")
+    t.add_argument("--init", type=Path, default=None, metavar="CKPT",
+                   help="policies: start from this checkpoint of the same policy (a stem, .pt or "
+                        ".json) on the preset's fine-tuning schedule, e.g. a per-setting policy "
+                        "from the all-from-path one")
 
     ck = sub.add_parser("checkpoints", help="train (resuming) and ship every model the comparison loads: "
                                             "what `make checkpoints` runs")
@@ -381,8 +385,24 @@ def cmd_train(args) -> int:
         allowed = (*PATH_SETTINGS, "40-from-env")
         if args.references not in allowed:
             raise UsageError(f"--references {args.references!r} is not one of {', '.join(allowed)}")
+        from learned.loops import PER_SETTING
+
+        refs = args.references
+        if args.model in PER_SETTING:
+            refs = PER_SETTING[args.model][1] if refs == "all-from-path" else refs
+            if refs != PER_SETTING[args.model][1]:
+                raise UsageError(f"{args.model} trains on {PER_SETTING[args.model][1]} references, "
+                                 f"not --references {refs}")
         kw = dict(attention=args.attention, aux_loss=not args.no_aux_loss, encoder_kind=args.encoder,
-                  reference_setting=args.references, obs_augment=args.augment)
+                  reference_setting=refs, obs_augment=args.augment)
+        if args.init is not None:
+            from learned.checkpoint import checkpoint_paths
+
+            w, c, _ = checkpoint_paths(args.init)
+            if not (w.is_file() and c.is_file()):
+                raise UsageError(f"--init {args.init}: no checkpoint there ({w.name} and {c.name} are "
+                                 f"both needed)")
+            kw["init"] = args.init
         if args.pointer_loss is not None:
             if not 0.0 <= args.pointer_loss <= 1000.0:
                 raise UsageError(f"--pointer-loss {args.pointer_loss} is out of range [0, 1000]")
@@ -392,11 +412,16 @@ def cmd_train(args) -> int:
                                  f"{' with uniform attention' if args.attention == 'uniform' else ''}")
             kw["pointer_loss"] = args.pointer_loss
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
-          or args.references != "all-from-path" or args.augment != "none"):
-        raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss and --references "
-                         "apply to policy-* models only")
-    history, trainer = LOOPS[args.model](args.preset, args.out, resume=args.resume,
-                                         iterations=args.iterations, cache=Cache(args.cache_dir), **kw)
+          or args.references != "all-from-path" or args.augment != "none" or args.init is not None):
+        raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, --references "
+                         "and --init apply to policy-* models only")
+    from learned.checkpoint import CheckpointError
+
+    try:
+        history, trainer = LOOPS[args.model](args.preset, args.out, resume=args.resume,
+                                             iterations=args.iterations, cache=Cache(args.cache_dir), **kw)
+    except CheckpointError as e:
+        raise UsageError(str(e)) from None
     k = min(10, len(history))
     print(f"{args.model} ({args.preset}): {len(history)} iterations, loss {sum(history[:k]) / k:.4f} "
           f"(first {k}) -> {sum(history[-k:]) / k:.4f} (last {k}); checkpoint in {args.out}")
@@ -472,7 +497,12 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
 
     from tqdm import tqdm
 
+    from learned.loops import PER_SETTING
+    from learned.pretrained import checkpoint_path
+
     order = sorted(models, key=lambda m: _TRAINING_ORDER.index(m) if m in _TRAINING_ORDER else -1)
+    # a per-setting policy is fine-tuned from its all-from-path one: trained after the others
+    order = [m for m in order if m not in PER_SETTING] + [m for m in order if m in PER_SETTING]
     args.workdir.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -481,6 +511,11 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
         if args.cache_dir is not None:
             cmd += ["--cache-dir", str(args.cache_dir)]
         cmd += ["train", m, "--preset", args.preset, "--out", str(args.workdir / m), "--resume"]
+        if m in PER_SETTING:
+            base = f"policy-{PER_SETTING[m][0]}"
+            run = args.workdir / base / "final"
+            cmd += ["--init", str(run if (args.workdir / base / "final.json").is_file()
+                                  else checkpoint_path(base, args.out))]
         log = args.workdir / f"{m}.log"
         t0 = time.perf_counter()
         with open(log, "a") as f:
@@ -488,16 +523,18 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
         return m, rc, time.perf_counter() - t0, log
 
     failed = []
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
-            tqdm(total=len(order), desc=f"train {len(order)} models, {args.jobs} at a time",
-                 unit="model") as bar:
-        futures = [pool.submit(one, m) for m in order]
-        for fut in as_completed(futures):
-            m, rc, dt, log = fut.result()
-            bar.write(f"{m}: {'done' if rc == 0 else f'FAILED (exit {rc})'} in {dt / 60:.1f} min; log {log}")
-            bar.update()
-            if rc != 0:
-                failed.append(f"{m} (see {log})")
+    desc = f"train {len(order)} models, {args.jobs} at a time"
+    with tqdm(total=len(order), desc=desc, unit="model") as bar:
+        for phase in ([m for m in order if m not in PER_SETTING], [m for m in order if m in PER_SETTING]):
+            with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+                futures = [pool.submit(one, m) for m in phase]
+                for fut in as_completed(futures):
+                    m, rc, dt, log = fut.result()
+                    bar.write(f"{m}: {'done' if rc == 0 else f'FAILED (exit {rc})'} in {dt / 60:.1f} min; "
+                              f"log {log}")
+                    bar.update()
+                    if rc != 0:
+                        failed.append(f"{m} (see {log})")
     if failed:
         raise UsageError(f"training failed for {', '.join(failed)}; rerun to resume")
 

@@ -627,7 +627,10 @@ class PathFollowBatcher:
     * ``plan_actions`` (B, L) int64 padded with -1, ``plan_len`` (B,) int64;
       ``plan_states`` (B, L + 1, 3) int64 (start to goal) padded with -1;
     * ``goal_pose`` (B, 3) float32 and ``start_pose`` (B, 3) float32 in the episode frame;
-      ``episode`` (B,) int64 indices into ``episodes``.
+      ``episode`` (B,) int64 indices into ``episodes``;
+    * with ``path_images=True``: ``path_images`` (B, L + 1, R, R, 3) uint8, the views at
+      ``plan_states`` (padding: the goal's view), the real features the auxiliary loss ties
+      the synthesized ones to when the references are not the path's own images.
     """
 
     def __init__(
@@ -648,9 +651,11 @@ class PathFollowBatcher:
         world_loader: Callable[[int], World] | None = None,
         max_worlds: int = 4,
         render_cache: bool = True,
+        path_images: bool = False,
     ) -> None:
         if len(episodes) == 0:
             raise ValueError("PathFollowBatcher needs at least one episode")
+        self.path_images = bool(path_images)
         self.episodes = list(episodes)
         self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
                           world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache)
@@ -675,6 +680,8 @@ class PathFollowBatcher:
             "start_pose": np.empty((bsz, 3), np.float32),
             "goal_pose": np.empty((bsz, 3), np.float32),
         }
+        if self.path_images:
+            out["path_images"] = np.empty((bsz, lmax + 1, r, r, 3), np.uint8)
         for b, (e, s) in enumerate(zip(eps, refs, strict=True)):
             wd = self.pool[e.building_seed]
             st = np.array(list(s) + [s[-1]] * (k - len(s)), np.int64)
@@ -687,6 +694,10 @@ class PathFollowBatcher:
             out["plan_actions"][b, : len(e.plan_actions)] = e.plan_actions
             if e.plan_states:
                 out["plan_states"][b, : len(e.plan_states)] = np.asarray(e.plan_states, np.int64)
+            if self.path_images:
+                ps = list(e.plan_states) or [tuple(e.start)]
+                ps = np.array(ps + [ps[-1]] * (lmax + 1 - len(ps)), np.int64)
+                out["path_images"][b] = wd.images(ps)
             out["start_pose"][b] = wd.lattice.pose(np.array(e.start)) - shift
             out["goal_pose"][b] = wd.lattice.pose(np.array(e.goal)) - shift
         return out

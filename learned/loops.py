@@ -340,11 +340,17 @@ POLICY_TRAINER_OVERRIDES: dict[str, dict[str, Any]] = {
 """Trainer fields a policy kind sets over every preset's (README: "Training notes")."""
 
 
-def policy_trainer(kind: str, name: str, iterations: int | None = None) -> TrainerConfig:
-    """The trainer config of policy ``kind`` on preset ``name`` (with its overrides)."""
+def policy_trainer(kind: str, name: str, iterations: int | None = None, *,
+                   finetune: bool = False) -> TrainerConfig:
+    """The trainer config of policy ``kind`` on preset ``name`` (with its overrides);
+    ``finetune``: the preset's fine-tuning schedule (``extra["finetune"]``: fewer
+    iterations, a lower learning rate) for a run that starts from trained weights."""
     if name not in POLICY_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
     tc = replace(POLICY_PRESETS[name].trainer, **POLICY_TRAINER_OVERRIDES.get(kind, {}))
+    if finetune:
+        ft = POLICY_PRESETS[name].extra["finetune"]
+        tc = replace(tc, **{k: v for k, v in ft.items() if k != "beta_until"})
     return tc if iterations is None else replace(tc, iterations=int(iterations))
 
 
@@ -354,21 +360,29 @@ AUX_LOSS_WEIGHT = 0.5
 POLICY_PRESETS: dict[str, LoopPreset] = {
     "smoke": LoopPreset(_tc(iterations=20, lr=2e-3, lr_step=1000, batch_size=4, checkpoint_every=10,
                             log_every=5, progress=False), 1, (0, 0), image_res=32,
-                        extra={"episodes": 16, "beta_until": 10}),
+                        extra={"episodes": 16, "beta_until": 10,
+                               "finetune": {"iterations": 10, "lr": 1e-3, "beta_until": 5}}),
     "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2000, batch_size=16,
                               checkpoint_every=250, eval_every=500),
-                      8, (0, 0), extra={"episodes": 20000, "beta_until": 2000}),
+                      8, (0, 0), extra={"episodes": 20000, "beta_until": 2000,
+                                        "finetune": {"iterations": 1500, "lr": 3e-4, "lr_step": 1000,
+                                                     "eval_every": 250, "beta_until": 250}}),
     "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
                               checkpoint_every=1000, eval_every=2000), 24, (0, 0),
-                      extra={"episodes": 80000, "beta_until": 20000}),
+                      extra={"episodes": 80000, "beta_until": 20000,
+                             "finetune": {"iterations": 15000, "lr": 3e-4, "lr_step": 10000,
+                                          "eval_every": 1000, "beta_until": 2500}}),
 }
+"""Policy presets. ``extra["finetune"]``: the schedule of a run started from trained
+weights (``train_policy(init=...)``, e.g. a per-memory-setting policy from the all-from-path
+one): trainer fields over the preset's and a shorter expert-mixing ramp ``beta_until``."""
 
 
 def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                  iterations: int | None = None, cache=None, reference_setting: str = "all-from-path",
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
                  encoder_kind: str = "shallow", obs_augment: str = "none",
-                 pointer_loss: float = 0.0) -> tuple[list[float], Trainer]:
+                 pointer_loss: float = 0.0, init: str | Path | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
     nearest-neighbor): roll out the current policy mixed with the expert (``beta`` falls
     linearly from 1 to 0 over ``beta_until`` iterations) under noisy actuation, label every
@@ -380,7 +394,13 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     ``encoder_kind="resnet"``; augmentation: ``obs_augment="perturb"`` trains on perturbed
     observations (rollouts stay clean); ``pointer_loss`` > 0 (not in the paper) adds that
     weight times :func:`learned.policy.pointer_loss` (pointer policies only); all recorded
-    in the model config on the card."""
+    in the model config on the card.
+
+    ``init``: a checkpoint of the same policy (kind and architecture) to start from, trained
+    on the preset's fine-tuning schedule (``extra["finetune"]``); its name and SHA-256 go on
+    the card. With references other than the path's own images (``reference_setting``
+    ``40-from-env``, ...), the auxiliary loss ties the synthesized features to the real
+    views at the path states (``PathFollowBatcher(path_images=True)``)."""
     from .data import PathFollowBatcher, perturb_observations
     from .policy import (
         BatchedPolicy,
@@ -398,7 +418,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     if name not in POLICY_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
     p = POLICY_PRESETS[name]
-    tc = policy_trainer(kind, name, iterations)
+    tc = policy_trainer(kind, name, iterations, finetune=init is not None)
     seeds = _train_seeds(p, buildings)
     k = POLICY_KINDS[kind]
     enc = EncoderConfig(kind=encoder_kind, resolution=p.image_res,
@@ -421,6 +441,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                             obs_augment=obs_augment)
     _seed_model_init(tc)
     model = PolicyModel(cfg)
+    init_card = None if init is None else _init_from(model, cfg, init)
     dev = _device(tc)
     if episodes is None:
         from sim.episodes import episode_set
@@ -428,14 +449,17 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         split = "train" if buildings is None else f"seeds:{min(seeds)}-{max(seeds)}"
         episodes = episode_set(split, "path-following", int(p.extra["episodes"]), num_buildings=len(seeds),
                                cache=cache, progress=tc.progress).episodes
-    until = max(int(p.extra["beta_until"]), 1)
+    until = max(int(p.extra["finetune"]["beta_until"] if init is not None else p.extra["beta_until"]), 1)
+    uses = cfg.policy.uses_features
+    # the aux loss needs real features at the path poses: the references themselves for
+    # all-from-path (the path's own images), else the path states' views rendered as well
+    aux_ok = uses and cfg.policy.aux_loss_weight > 0
+    path_images = aux_ok and reference_setting != "all-from-path"
     batched = BatchedPolicy(model.policy, model.synthesizer, model.encoder, device=dev)
     batcher = PathFollowBatcher(episodes, seeds, policy=batched, beta=lambda it: max(0.0, 1.0 - it / until),
                                 batch_size=tc.batch_size, reference_setting=reference_setting,
-                                image_res=p.image_res, cache=cache, max_worlds=len(seeds))
-    uses = cfg.policy.uses_features
-    # the aux loss needs real features at the path poses: the references are the path states
-    aux_ok = reference_setting == "all-from-path" and cfg.policy.aux_loss_weight > 0
+                                image_res=p.image_res, cache=cache, max_worlds=len(seeds),
+                                path_images=path_images)
 
     def batch_fn(rng, it):
         model.eval()  # rollouts run the current policy without dropout/grad
@@ -454,7 +478,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         parts: dict[str, float] = {}
         loss_aux = None
         if uses and aux_ok:
-            ref = torch.as_tensor(batch["ref_images"]).to(dev).movedim(-1, -3).float().div_(255.0)
+            ref = torch.as_tensor(batch["path_images" if path_images else "ref_images"]).to(dev)
+            ref = ref.movedim(-1, -3).float().div_(255.0)
             f_real = encode_images(model.encoder, ref)[:, : sig.features.shape[1]]
             mask = sig.mask if sig.mask is not None else None
             real = f_real if cfg.policy.aux_loss == "contrastive" else f_real.detach()
@@ -501,10 +526,39 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         d = r["distance"][:, -1]
         return {"val_success": float(success(d).mean()), "val_mean_distance": float(d.mean())}
 
-    trainer = Trainer(model, loss_fn, batch_fn, tc, out_dir, eval_fn, name=f"policy-{kind}", model_config=cfg,
+    # a policy trained on other references is named for them (policy-ours@40-from-env), the
+    # checkpoint name `learned.pretrained.policy_checkpoint` prefers for that setting
+    tname = f"policy-{kind}" if reference_setting == "all-from-path" else f"policy-{kind}@{reference_setting}"
+    trainer = Trainer(model, loss_fn, batch_fn, tc, out_dir, eval_fn, name=tname, model_config=cfg,
                       seeds={"train_buildings": seeds, "val_buildings": vseeds,
-                             "reference_setting": reference_setting}, move_batch=False)
+                             "reference_setting": reference_setting,
+                             **({"init_from": init_card} if init_card else {})}, move_batch=False)
     return trainer.fit(resume=resume), trainer
+
+
+def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> dict[str, Any]:
+    """Load ``init``'s weights into ``model`` (same kind and architecture: the configs may
+    differ only in loss weights and augmentation); ``{"checkpoint", "sha256", "iterations"}``
+    for the card. One-line CheckpointError otherwise."""
+    from sim.config import to_dict
+
+    from .checkpoint import CheckpointError
+    from .pretrained import load_model
+
+    src, card = load_model(init, name=f"policy-{cfg.kind}")
+    loss_only = ("aux_loss_weight", "pointer_loss_weight")
+    a, b = to_dict(src.cfg), to_dict(cfg)
+    for d in (a, b):
+        d.pop("obs_augment", None)
+        for f in loss_only:
+            d["policy"].pop(f, None)
+    if a != b:
+        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        raise CheckpointError(f"init checkpoint {init}: its model differs from the one trained here in "
+                              f"{', '.join(diff)}")
+    model.load_state_dict(src.state_dict())
+    return {"checkpoint": str(init), "sha256": (card.get("weights") or {}).get("sha256"),
+            "iterations": card.get("iterations")}
 
 
 def _policy_loop(kind: str):
@@ -516,6 +570,29 @@ def _policy_loop(kind: str):
 
 
 LOOPS.update({f"policy-{k}": _policy_loop(k) for k in POLICY_KINDS})
+
+PER_SETTING: dict[str, tuple[str, str]] = {"policy-ours@40-from-env": ("ours", "40-from-env")}
+"""Shipped per-memory-setting policies: ``name -> (kind, reference setting)``. Each is
+fine-tuned from the shipped all-from-path ``policy-KIND`` (``init``; default: that
+checkpoint in the default directory) on its setting's references, on the preset's
+fine-tuning schedule. With 40 environment images the all-from-path model fell below blind
+replay (README: "Training notes")."""
+
+
+def _per_setting_loop(kind: str, setting: str):
+    def run(name, out_dir, *, init: str | Path | None = None, **kw):
+        from .pretrained import checkpoint_path
+
+        if kw.pop("reference_setting", setting) != setting:
+            raise ValueError(f"policy-{kind}@{setting} trains on {setting} references only")
+        init = checkpoint_path(f"policy-{kind}") if init is None else init
+        return train_policy(kind, name, out_dir, reference_setting=setting, init=init, **kw)
+
+    run.__doc__ = f"The {kind} policy fine-tuned on {setting} references from the all-from-path one."
+    return run
+
+
+LOOPS.update({n: _per_setting_loop(k, s) for n, (k, s) in PER_SETTING.items()})
 MODELS = tuple(LOOPS)
 
 

@@ -39,7 +39,10 @@ from .checkpoint import (
 SHIPPED: tuple[str, ...] = (
     "mapper-planner", "mapper-free-space", "synthesizer-localization",
     "policy-ours", "policy-learned-action", "policy-gru", "policy-nearest-neighbor",
+    "policy-ours@40-from-env",
 )
+"""A per-setting policy (``learned.loops.PER_SETTING``) comes after the one it is
+fine-tuned from."""
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -149,7 +152,7 @@ def load_model(path: str | Path, *, name: str | None = None, device: str = "cpu"
                               f"{wpath.name} are both needed); train it with `make checkpoints`")
     card = read_card(path)
     cname = str(card.get("name"))
-    if name is not None and cname != name:
+    if name is not None and cname != name and not cname.startswith(f"{name}@"):
         raise CheckpointError(f"checkpoint {wpath} is model {cname!r}, expected {name!r}")
     try:
         cfg, factory = config_from_card(cname, card.get("config") or {})
@@ -167,10 +170,11 @@ def preset_trainer(model: str, preset: str, iterations: int | None = None) -> di
 
     from sim.config import to_dict
 
-    from .loops import LOCALIZATION_PRESETS, POLICY_PRESETS, PRESETS, policy_trainer
+    from .loops import LOCALIZATION_PRESETS, PER_SETTING, POLICY_PRESETS, PRESETS, policy_trainer
 
     if model.startswith("policy-") and preset in POLICY_PRESETS:
-        return to_dict(policy_trainer(model.removeprefix("policy-"), preset, iterations))
+        kind = PER_SETTING[model][0] if model in PER_SETTING else model.removeprefix("policy-")
+        return to_dict(policy_trainer(kind, preset, iterations, finetune=model in PER_SETTING))
     presets = (POLICY_PRESETS if model.startswith("policy-") else LOCALIZATION_PRESETS
                if model == "synthesizer-localization" else PRESETS[model])
     if preset not in presets:
@@ -334,11 +338,12 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
     from sim.episodes import EpisodeConfig, make_episode
     from sim.splits import BuildingRef
 
-    from .loops import LOOPS
+    from .loops import LOOPS, PER_SETTING
 
     unknown = [m for m in models if m not in LOOPS]
     if unknown:
         raise ValueError(f"unknown model(s) {', '.join(unknown)}; choose from {', '.join(LOOPS)}")
+    models = tuple(sorted(models, key=lambda m: SHIPPED.index(m) if m in SHIPPED else len(SHIPPED)))
     out: dict[str, Path] = {}
     for m in models:
         kw: dict[str, Any] = {"cache": cache, "iterations": iterations}
@@ -355,6 +360,8 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
                     eps += [make_episode(lat, ref, task, i, EpisodeConfig()) for i in range(int(episodes))]
                 kw["episodes"] = eps
         run_dir = Path(workdir) / m
+        if m in PER_SETTING:  # fine-tuned from the model shipped (just now) in `directory`
+            kw["init"] = checkpoint_path(f"policy-{PER_SETTING[m][0]}", directory)
         seed_run(m, run_dir, directory, preset=preset, iterations=iterations)
         LOOPS[m](preset, run_dir, resume=True, **kw)
         out[m] = ship(run_dir, m, directory)

@@ -257,6 +257,23 @@ def test_path_follow_batch_references(world, pool, episodes, renders):
         assert (b["plan_actions"][i, : len(e.plan_actions)] == e.plan_actions).all()
 
 
+def test_path_images_are_the_views_at_the_plan_states(world, pool, episodes, renders):
+    """With references other than the path's images, the aux loss needs the path's views:
+    ``path_images`` holds the render of every plan state, padded with the goal's."""
+    pf = PathFollowBatcher(episodes, pool, batch_size=3, image_res=RES, reference_setting="40-from-env",
+                           path_images=True)
+    b = pf(np.random.default_rng(1))
+    assert b["path_images"].shape[:2] == b["plan_states"].shape[:2] and b["path_images"].dtype == np.uint8
+    for i, ei in enumerate(b["episode"]):
+        e = episodes[ei]
+        for j in range(b["path_images"].shape[1]):
+            s = e.plan_states[min(j, len(e.plan_states) - 1)]
+            assert np.array_equal(b["path_images"][i, j], renders[_row(world, s)]), (i, j)
+        assert b["ref_mask"][i].sum() == len(e.references["40-from-env"])
+    assert "path_images" not in PathFollowBatcher(episodes, pool, batch_size=2, image_res=RES)(
+        np.random.default_rng(1))
+
+
 def test_perturb_observations_one_draw_per_episode_like_the_wrapper():
     from learned.data import perturb_observations
     from sim.env import PERTURBATION_AMOUNTS, apply_perturbation, draw_perturbation

@@ -70,6 +70,45 @@ def test_policy_baselines_train(kind, world, tmp_path):
     assert card["trainer"]["grad_clip"] == (1.0 if kind == "nearest-neighbor" else 0.0)
 
 
+@pytest.mark.slow
+def test_a_per_setting_policy_is_fine_tuned_from_the_all_from_path_one(world, tmp_path, capsys):
+    """``policy-ours@40-from-env`` starts from the all-from-path weights (their hash on the
+    card), on the fine-tuning schedule, with the aux loss against the path's real views."""
+    from compare.cli import main
+    from learned.checkpoint import read_card
+    from learned.loops import LOOPS, policy_trainer
+    from learned.pretrained import load_model
+
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
+    b = [world.building.seed]
+    train_policy("ours", "smoke", tmp_path / "base", buildings=b, iterations=4, episodes=eps)
+    base = read_card(tmp_path / "base" / "final")
+    ft = tmp_path / "ft"
+    hist, _ = LOOPS["policy-ours@40-from-env"]("smoke", ft, buildings=b, episodes=eps,
+                                                     init=tmp_path / "base" / "final")
+    card = read_card(ft / "final")
+    assert card["name"] == "policy-ours@40-from-env"
+    assert card["seeds"]["reference_setting"] == "40-from-env"
+    assert card["seeds"]["init_from"]["sha256"] == base["weights"]["sha256"]
+    assert card["iterations"] == len(hist) == policy_trainer("ours", "smoke", finetune=True).iterations
+    assert card["trainer"]["lr"] == POLICY_PRESETS["smoke"].extra["finetune"]["lr"]
+    from learned.pretrained import read_curves
+
+    assert "train/aux" in read_curves(ft)  # the synthesizer is tied to the real views of the path
+    model, _ = load_model(ft / "final", name="policy-ours")  # a per-setting policy is a policy-ours
+    # the fine-tuned weights moved away from the initial ones
+    init, _ = load_model(tmp_path / "base" / "final")
+    pairs = zip(model.state_dict().values(), init.state_dict().values(), strict=True)
+    assert any(not torch.equal(p, q) for p, q in pairs)
+    # another architecture is refused in one line, before anything is written
+    train_policy("gru", "smoke", tmp_path / "gru", buildings=b, iterations=2, episodes=eps)
+    assert main(["train", "policy-ours", "--preset", "smoke", "--init", str(tmp_path / "gru" / "final"),
+                 "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "policy-gru" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "bad").exists()
+
+
 def test_presets_exist_and_bad_names_refused(tmp_path):
     for model, presets in PRESETS.items():
         assert {"smoke", "cpu", "gpu"} <= set(presets), model
@@ -102,6 +141,15 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--free-space-loss" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--free-space-loss", "-2", "--out", str(tmp_path / "z")]) == 2
     assert "-2" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-planner", "--init", "checkpoints/policy-ours",
+                 "--out", str(tmp_path / "z")]) == 2
+    assert "--init" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--init", str(tmp_path / "nothing"),
+                 "--out", str(tmp_path / "z")]) == 2
+    assert "nothing" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours@40-from-env", "--references", "5-from-path",
+                 "--out", str(tmp_path / "z")]) == 2
+    assert "40-from-env" in capsys.readouterr().err and not (tmp_path / "z").exists()
 
 
 @pytest.mark.slow

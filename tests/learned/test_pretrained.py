@@ -26,7 +26,7 @@ def test_every_shipped_checkpoint_loads_through_its_card_and_acts(world, tmp_pat
     assert set(got) <= set(SHIPPED) | {n for n in got if "@" in n}, sorted(got)
     for name, stem in got.items():
         model, card = load_model(stem)
-        assert card["name"] == name.split("@")[0] and card["iterations"] > 0
+        assert card["name"] in (name, name.split("@")[0]) and card["iterations"] > 0
         assert stem.with_suffix(".pt").stat().st_size <= 10 * 2**20
         if not card.get("finished", True):  # shipped to be continued: with its training state
             assert card["training_state"] and stem.with_name(f"{stem.name}.state.pt").is_file(), name
@@ -39,6 +39,11 @@ def test_every_shipped_checkpoint_loads_through_its_card_and_acts(world, tmp_pat
                           split="seeds:200000-200000", checkpoints=str(SHIPPED_DIR)),
                 tmp_path / "run", progress=False)
         assert set(s["methods"]) == set(policies)
+    if "policy-ours@40-from-env" in got:  # the per-setting policy is what ours loads for its setting
+        s = run(RunConfig(setting="40-from-env", methods=("ours",), episodes=2, split="seeds:200000-200000",
+                          checkpoints=str(SHIPPED_DIR)), tmp_path / "run40", progress=False)
+        cfg = json.loads((tmp_path / "run40" / "config.json").read_text())
+        assert set(cfg["checkpoints"]) == {"policy-ours@40-from-env"}, cfg["checkpoints"]
 
 
 def test_a_truncated_or_mismatched_checkpoint_is_refused(smoke_checkpoints, tmp_path):
