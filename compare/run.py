@@ -34,7 +34,7 @@ from tqdm import tqdm
 from sim.cache import Cache, atomic_write_bytes
 from sim.config import json_safe, to_dict
 from sim.env import NavEnv, PerturbObservation
-from sim.episodes import PATH_SETTINGS, env_reference_states, episode_set
+from sim.episodes import PATH_SETTINGS, episode_set, setting_reference_states
 from sim.metrics import SUCCESS_ACTIONS
 from sim.splits import resolve_buildings
 from sim.types import STAY
@@ -240,14 +240,7 @@ class _Worker:
         return self.world
 
     def references(self, world, e):
-        s = self.cfg.setting
-        if s in e.references:
-            return e.references[s]
-        if s == "all-from-path":
-            return e.plan_states
-        n = env_images(s)
-        area = 12.0 if e.task == "long" else 8.0
-        return env_reference_states(world.lattice, e, n, area_m=area)
+        return setting_reference_states(world.lattice, e, self.cfg.setting)
 
     def episode(self, e, methods) -> list[dict]:
         cfg = self.cfg

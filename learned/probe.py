@@ -209,7 +209,7 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
     ``collisions`` per episode and ``reached_goal_imagined`` (the read-off ends on the goal
     cell). ``node_ap``: each free-space source's average precision for the valid nodes of
     the window."""
-    from sim.episodes import env_reference_states, episode_set
+    from sim.episodes import episode_set, setting_reference_states
     from sim.metrics import SUCCESS_ACTIONS, average_precision
     from sim.world import load_world, registered_images
 
@@ -241,7 +241,7 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
         if world is None or world.building.seed != e.building_seed:
             world = load_world(e.building_seed, cache=cache)
         lat = world.lattice
-        refs = e.references.get("40-from-env") or env_reference_states(lat, e, 40, area_m=8.0)
+        refs = setting_reference_states(lat, e, "40-from-env")
         sizes = {res} | ({int(fsm.mapper.cfg.encoder.resolution)} if fsm is not None else set())
         images = registered_images(world, refs, tuple(sorted(sizes)))
         (ix0, iy0), origin = lattice_plan_window(lat, e.start, e.goal, m)

@@ -379,6 +379,24 @@ def env_reference_states(
     return tuple(tuple(int(v) for v in pool[i]) for i in order[:n])
 
 
+def setting_reference_states(lat: Lattice, episode: Episode, setting: str) -> tuple[State, ...]:
+    """The registered-image states of ``setting`` for ``episode``, as ``compare run`` uses
+    them: the episode's stored ones, the plan's states for ``all-from-path``, else
+    :func:`env_reference_states` for any ``N-from-env`` (in an 8 m area, 12 m for long
+    paths). ValueError naming the setting otherwise."""
+    import re
+
+    if setting in episode.references:
+        return tuple(episode.references[setting])
+    if setting == "all-from-path":
+        return tuple(episode.plan_states)
+    m = re.fullmatch(r"([0-9]+)-from-env", setting)
+    if m is None:
+        raise ValueError(f"episode {episode.episode_id} has no reference setting {setting!r}; it has "
+                         f"{', '.join(episode.references) or 'none'} (or use all-from-path or N-from-env)")
+    return env_reference_states(lat, episode, int(m.group(1)), area_m=12.0 if episode.task == "long" else 8.0)
+
+
 def registered_states(episode: Episode, setting: str) -> Sequence[State]:
     """Alias of :meth:`Episode.reference_states` for readability at call sites."""
     return episode.reference_states(setting)

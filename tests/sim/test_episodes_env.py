@@ -253,6 +253,20 @@ def test_env_reference_states_nested_and_in_area(world, episodes):
         env_reference_states(lat, e, 0)
 
 
+def test_setting_reference_states_for_every_setting(world, episodes):
+    """What ``compare run`` registers: the stored sets, the plan for all-from-path, any
+    N-from-env drawn like ``env_reference_states``; another setting is named in the error."""
+    from sim.episodes import env_reference_states, setting_reference_states
+
+    lat, e = world.lattice, episodes[3]
+    for s in e.references:
+        assert setting_reference_states(lat, e, s) == tuple(e.references[s])
+    assert setting_reference_states(lat, e, "all-from-path") == tuple(e.plan_states)
+    assert setting_reference_states(lat, e, "7-from-env") == env_reference_states(lat, e, 7)
+    with pytest.raises(ValueError, match="3-from-the-sky"):
+        setting_reference_states(lat, e, "3-from-the-sky")
+
+
 def test_expose_state_for_oracle_baselines(world, episodes):
     env = _env(world, episodes, expose_state=True)
     check_env(env, skip_render_check=True)
