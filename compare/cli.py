@@ -387,14 +387,16 @@ def cmd_train(args) -> int:
             raise UsageError(f"--references {args.references!r} is not one of {', '.join(allowed)}")
         from learned.loops import PER_SETTING
 
-        refs = args.references
-        if args.model in PER_SETTING:
-            refs = PER_SETTING[args.model][1] if refs == "all-from-path" else refs
-            if refs != PER_SETTING[args.model][1]:
-                raise UsageError(f"{args.model} trains on {PER_SETTING[args.model][1]} references, "
-                                 f"not --references {refs}")
+        refs, augment = args.references, args.augment
+        if args.model in PER_SETTING:  # its recipe fixes the references and the augmentation
+            r = PER_SETTING[args.model]
+            refs = r.setting if refs == "all-from-path" else refs
+            augment = r.obs_augment if augment == "none" else augment
+            if (refs, augment) != (r.setting, r.obs_augment):
+                raise UsageError(f"{args.model} trains on {r.setting} references with --augment "
+                                 f"{r.obs_augment}, not --references {refs} --augment {augment}")
         kw = dict(attention=args.attention, aux_loss=not args.no_aux_loss, encoder_kind=args.encoder,
-                  reference_setting=refs, obs_augment=args.augment)
+                  reference_setting=refs, obs_augment=augment)
         if args.init is not None:
             from learned.checkpoint import checkpoint_paths
 
@@ -512,7 +514,7 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
             cmd += ["--cache-dir", str(args.cache_dir)]
         cmd += ["train", m, "--preset", args.preset, "--out", str(args.workdir / m), "--resume"]
         if m in PER_SETTING:
-            base = f"policy-{PER_SETTING[m][0]}"
+            base = f"policy-{PER_SETTING[m].kind}"
             run = args.workdir / base / "final"
             cmd += ["--init", str(run if (args.workdir / base / "final.json").is_file()
                                   else checkpoint_path(base, args.out))]

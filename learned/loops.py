@@ -382,7 +382,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                  iterations: int | None = None, cache=None, reference_setting: str = "all-from-path",
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
                  encoder_kind: str = "shallow", obs_augment: str = "none",
-                 pointer_loss: float = 0.0, init: str | Path | None = None) -> tuple[list[float], Trainer]:
+                 pointer_loss: float = 0.0, init: str | Path | None = None,
+                 model_name: str | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
     nearest-neighbor): roll out the current policy mixed with the expert (``beta`` falls
     linearly from 1 to 0 over ``beta_until`` iterations) under noisy actuation, label every
@@ -398,9 +399,11 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
     ``init``: a checkpoint of the same policy (kind and architecture) to start from, trained
     on the preset's fine-tuning schedule (``extra["finetune"]``); its name and SHA-256 go on
-    the card. With references other than the path's own images (``reference_setting``
-    ``40-from-env``, ...), the auxiliary loss ties the synthesized features to the real
-    views at the path states (``PathFollowBatcher(path_images=True)``)."""
+    the card. ``model_name``: the name on the card (default ``policy-KIND``, or
+    ``policy-KIND@SETTING`` for other references). With references other than the path's
+    own images (``reference_setting`` ``40-from-env``, ...), the auxiliary loss ties the
+    synthesized features to the real views at the path states
+    (``PathFollowBatcher(path_images=True)``)."""
     from .data import PathFollowBatcher, perturb_observations
     from .policy import (
         BatchedPolicy,
@@ -528,7 +531,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
     # a policy trained on other references is named for them (policy-ours@40-from-env), the
     # checkpoint name `learned.pretrained.policy_checkpoint` prefers for that setting
-    tname = f"policy-{kind}" if reference_setting == "all-from-path" else f"policy-{kind}@{reference_setting}"
+    tname = model_name or (f"policy-{kind}" if reference_setting == "all-from-path"
+                           else f"policy-{kind}@{reference_setting}")
     trainer = Trainer(model, loss_fn, batch_fn, tc, out_dir, eval_fn, name=tname, model_config=cfg,
                       seeds={"train_buildings": seeds, "val_buildings": vseeds,
                              "reference_setting": reference_setting,
@@ -571,28 +575,41 @@ def _policy_loop(kind: str):
 
 LOOPS.update({f"policy-{k}": _policy_loop(k) for k in POLICY_KINDS})
 
-PER_SETTING: dict[str, tuple[str, str]] = {"policy-ours@40-from-env": ("ours", "40-from-env")}
-"""Shipped per-memory-setting policies: ``name -> (kind, reference setting)``. Each is
-fine-tuned from the shipped all-from-path ``policy-KIND`` (``init``; default: that
-checkpoint in the default directory) on its setting's references, on the preset's
-fine-tuning schedule. With 40 environment images the all-from-path model fell below blind
-replay (README: "Training notes")."""
+@dataclass(frozen=True)
+class PerSetting:
+    """A shipped per-memory-setting policy: fine-tuned from the shipped all-from-path
+    ``policy-KIND`` on ``setting``'s references (and ``obs_augment``), on the preset's
+    fine-tuning schedule."""
+
+    kind: str
+    setting: str
+    obs_augment: str = "none"
 
 
-def _per_setting_loop(kind: str, setting: str):
-    def run(name, out_dir, *, init: str | Path | None = None, **kw):
+PER_SETTING: dict[str, PerSetting] = {"policy-ours@40-from-env": PerSetting("ours", "40-from-env")}
+"""Shipped per-memory-setting policies by checkpoint name (``policy-KIND@SETTING``, which
+``learned.pretrained.policy_checkpoint`` prefers for that setting). Each starts from
+``init`` (default: ``policy-KIND`` in the default checkpoint directory). With 40
+environment images the all-from-path model fell below blind replay (README: "Training
+notes")."""
+
+
+def _per_setting_loop(name: str, r: PerSetting):
+    def run(preset, out_dir, *, init: str | Path | None = None, **kw):
         from .pretrained import checkpoint_path
 
-        if kw.pop("reference_setting", setting) != setting:
-            raise ValueError(f"policy-{kind}@{setting} trains on {setting} references only")
-        init = checkpoint_path(f"policy-{kind}") if init is None else init
-        return train_policy(kind, name, out_dir, reference_setting=setting, init=init, **kw)
+        for k, v in (("reference_setting", r.setting), ("obs_augment", r.obs_augment)):
+            if kw.pop(k, v) != v:
+                raise ValueError(f"{name} trains with {k}={v!r} only")
+        init = checkpoint_path(f"policy-{r.kind}") if init is None else init
+        return train_policy(r.kind, preset, out_dir, reference_setting=r.setting, obs_augment=r.obs_augment,
+                            init=init, model_name=name, **kw)
 
-    run.__doc__ = f"The {kind} policy fine-tuned on {setting} references from the all-from-path one."
+    run.__doc__ = f"The {r.kind} policy fine-tuned on {r.setting} references from the all-from-path one."
     return run
 
 
-LOOPS.update({n: _per_setting_loop(k, s) for n, (k, s) in PER_SETTING.items()})
+LOOPS.update({n: _per_setting_loop(n, r) for n, r in PER_SETTING.items()})
 MODELS = tuple(LOOPS)
 
 

@@ -173,7 +173,7 @@ def preset_trainer(model: str, preset: str, iterations: int | None = None) -> di
     from .loops import LOCALIZATION_PRESETS, PER_SETTING, POLICY_PRESETS, PRESETS, policy_trainer
 
     if model.startswith("policy-") and preset in POLICY_PRESETS:
-        kind = PER_SETTING[model][0] if model in PER_SETTING else model.removeprefix("policy-")
+        kind = PER_SETTING[model].kind if model in PER_SETTING else model.removeprefix("policy-")
         return to_dict(policy_trainer(kind, preset, iterations, finetune=model in PER_SETTING))
     presets = (POLICY_PRESETS if model.startswith("policy-") else LOCALIZATION_PRESETS
                if model == "synthesizer-localization" else PRESETS[model])
@@ -361,7 +361,7 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
                 kw["episodes"] = eps
         run_dir = Path(workdir) / m
         if m in PER_SETTING:  # fine-tuned from the model shipped (just now) in `directory`
-            kw["init"] = checkpoint_path(f"policy-{PER_SETTING[m][0]}", directory)
+            kw["init"] = checkpoint_path(f"policy-{PER_SETTING[m].kind}", directory)
         seed_run(m, run_dir, directory, preset=preset, iterations=iterations)
         LOOPS[m](preset, run_dir, resume=True, **kw)
         out[m] = ship(run_dir, m, directory)
