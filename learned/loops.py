@@ -586,7 +586,8 @@ class PerSetting:
     obs_augment: str = "none"
 
 
-PER_SETTING: dict[str, PerSetting] = {"policy-ours@40-from-env": PerSetting("ours", "40-from-env")}
+PER_SETTING: dict[str, PerSetting] = {"policy-ours@40-from-env": PerSetting("ours", "40-from-env"),
+                                      "policy-ours@5-from-path": PerSetting("ours", "5-from-path")}
 """Shipped per-memory-setting policies by checkpoint name (``policy-KIND@SETTING``, which
 ``learned.pretrained.policy_checkpoint`` prefers for that setting). Each starts from
 ``init`` (default: ``policy-KIND`` in the default checkpoint directory). With 40
