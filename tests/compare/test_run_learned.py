@@ -59,7 +59,9 @@ def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkp
             gt = df[df["method"] == "gt-map+open-loop"]
             assert gt["plan_ok"].all()
         conf = json.loads((d / "config.json").read_text())
-        assert "policy-ours" in conf["checkpoints"] and conf["checkpoints"]["policy-ours"]["sha256"]
+        ours = "policy-ours@40-from-env"  # the per-setting policy, not the all-from-path one
+        assert ours in conf["checkpoints"] and conf["checkpoints"][ours]["sha256"]
+        assert "policy-ours" not in conf["checkpoints"]
     printed = capsys.readouterr().out
     assert "learned+open-loop-no-noise" in printed and "classical-oracle-loc" in printed
     rep = tmp_path / "report"
