@@ -542,8 +542,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
 def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> dict[str, Any]:
     """Load ``init``'s weights into ``model`` (same kind and architecture: the configs may
-    differ only in loss weights and augmentation); ``{"checkpoint", "sha256", "iterations"}``
-    for the card. One-line CheckpointError otherwise."""
+    differ only in loss weights and augmentation); ``{"sha256", "iterations"}`` for the
+    card. One-line CheckpointError otherwise."""
     from sim.config import to_dict
 
     from .checkpoint import CheckpointError
@@ -561,8 +561,8 @@ def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> 
         raise CheckpointError(f"init checkpoint {init}: its model differs from the one trained here in "
                               f"{', '.join(diff)}")
     model.load_state_dict(src.state_dict())
-    return {"checkpoint": str(init), "sha256": (card.get("weights") or {}).get("sha256"),
-            "iterations": card.get("iterations")}
+    # by content, not path: a resumed run may find the same weights elsewhere (make checkpoints)
+    return {"sha256": (card.get("weights") or {}).get("sha256"), "iterations": card.get("iterations")}
 
 
 def _policy_loop(kind: str):
