@@ -126,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policies: start from this checkpoint of the same policy (a stem, .pt or "
                         ".json) on the preset's fine-tuning schedule, e.g. a per-setting policy "
                         "from the all-from-path one")
+    t.add_argument("--lr", type=float, default=None, metavar="LR",
+                   help="policies: initial learning rate over the preset's (or its fine-tuning "
+                        "schedule's), in (0, 1]; the schedule's steps still divide it by 10")
 
     ck = sub.add_parser("checkpoints", help="train (resuming) and ship every model the comparison loads: "
                                             "what `make checkpoints` runs")
@@ -413,10 +416,15 @@ def cmd_train(args) -> int:
                                  f"policy-learned-action, pointer attention), not {args.model}"
                                  f"{' with uniform attention' if args.attention == 'uniform' else ''}")
             kw["pointer_loss"] = args.pointer_loss
+        if args.lr is not None:
+            if not 0.0 < args.lr <= 1.0:
+                raise UsageError(f"--lr {args.lr} is out of range (0, 1]")
+            kw["lr"] = args.lr
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
-          or args.references != "all-from-path" or args.augment != "none" or args.init is not None):
-        raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, --references "
-                         "and --init apply to policy-* models only")
+          or args.references != "all-from-path" or args.augment != "none" or args.init is not None
+          or args.lr is not None):
+        raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, --references, "
+                         "--init and --lr apply to policy-* models only")
     from learned.checkpoint import CheckpointError
 
     try:

@@ -341,16 +341,21 @@ POLICY_TRAINER_OVERRIDES: dict[str, dict[str, Any]] = {
 
 
 def policy_trainer(kind: str, name: str, iterations: int | None = None, *,
-                   finetune: bool = False) -> TrainerConfig:
+                   finetune: bool = False, lr: float | None = None) -> TrainerConfig:
     """The trainer config of policy ``kind`` on preset ``name`` (with its overrides);
     ``finetune``: the preset's fine-tuning schedule (``extra["finetune"]``: fewer
-    iterations, a lower learning rate) for a run that starts from trained weights."""
+    iterations, a lower learning rate) for a run that starts from trained weights;
+    ``lr``: the initial learning rate over the schedule's (its steps still divide it by 10)."""
     if name not in POLICY_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
     tc = replace(POLICY_PRESETS[name].trainer, **POLICY_TRAINER_OVERRIDES.get(kind, {}))
     if finetune:
         ft = POLICY_PRESETS[name].extra["finetune"]
         tc = replace(tc, **{k: v for k, v in ft.items() if k != "beta_until"})
+    if lr is not None:
+        if not 0.0 < lr <= 1.0:
+            raise ValueError(f"lr {lr} is out of range (0, 1]")
+        tc = replace(tc, lr=float(lr))
     return tc if iterations is None else replace(tc, iterations=int(iterations))
 
 
@@ -383,7 +388,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
                  encoder_kind: str = "shallow", obs_augment: str = "none",
                  pointer_loss: float = 0.0, init: str | Path | None = None,
-                 model_name: str | None = None) -> tuple[list[float], Trainer]:
+                 model_name: str | None = None, lr: float | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
     nearest-neighbor): roll out the current policy mixed with the expert (``beta`` falls
     linearly from 1 to 0 over ``beta_until`` iterations) under noisy actuation, label every
@@ -399,7 +404,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
     ``init``: a checkpoint of the same policy (kind and architecture) to start from, trained
     on the preset's fine-tuning schedule (``extra["finetune"]``); its name and SHA-256 go on
-    the card. ``model_name``: the name on the card (default ``policy-KIND``, or
+    the card. ``lr``: the initial learning rate over the schedule's (on the card's trainer).
+    ``model_name``: the name on the card (default ``policy-KIND``, or
     ``policy-KIND@SETTING`` for other references). With references other than the path's
     own images (``reference_setting`` ``40-from-env``, ...), the auxiliary loss ties the
     synthesized features to the real views at the path states
@@ -421,7 +427,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     if name not in POLICY_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
     p = POLICY_PRESETS[name]
-    tc = policy_trainer(kind, name, iterations, finetune=init is not None)
+    tc = policy_trainer(kind, name, iterations, finetune=init is not None, lr=lr)
     seeds = _train_seeds(p, buildings)
     k = POLICY_KINDS[kind]
     enc = EncoderConfig(kind=encoder_kind, resolution=p.image_res,
