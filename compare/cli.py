@@ -432,6 +432,8 @@ def cmd_train(args) -> int:
                                              iterations=args.iterations, cache=Cache(args.cache_dir), **kw)
     except CheckpointError as e:
         raise UsageError(str(e)) from None
+    if not trainer.is_main:  # under torchrun only rank 0 reports
+        return 0
     k = min(10, len(history))
     print(f"{args.model} ({args.preset}): {len(history)} iterations, loss {sum(history[:k]) / k:.4f} "
           f"(first {k}) -> {sum(history[-k:]) / k:.4f} (last {k}); checkpoint in {args.out}")

@@ -168,4 +168,4 @@ def test_a_training_loop_runs_under_torchrun(tmp_path, cache_dir):
     card = read_card(out / "final")
     assert card["iterations"] == 3 and card["distributed"]["world_size"] == 2
     assert len(list((out / "tb").glob("events.out.tfevents.*"))) == 1
-    assert "mapper-free-space (smoke): 3 iterations" in r.stdout
+    assert r.stdout.count("mapper-free-space (smoke): 3 iterations") == 1  # rank 0 reports, once
