@@ -129,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=float, default=None, metavar="LR",
                    help="policies: initial learning rate over the preset's (or its fine-tuning "
                         "schedule's), in (0, 1]; the schedule's steps still divide it by 10")
+    t.add_argument("--ramp", type=_positive("--ramp", 1, 10**8), default=None, metavar="N",
+                   help="policies: iterations over which the expert mixing falls to 0 and the "
+                        "signatures switch to synthesized features (default: the preset's)")
 
     ck = sub.add_parser("checkpoints", help="train (resuming) and ship every model the comparison loads: "
                                             "what `make checkpoints` runs")
@@ -420,11 +423,13 @@ def cmd_train(args) -> int:
             if not 0.0 < args.lr <= 1.0:
                 raise UsageError(f"--lr {args.lr} is out of range (0, 1]")
             kw["lr"] = args.lr
+        if args.ramp is not None:
+            kw["ramp"] = args.ramp
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
           or args.references != "all-from-path" or args.augment != "none" or args.init is not None
-          or args.lr is not None):
+          or args.lr is not None or args.ramp is not None):
         raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, --references, "
-                         "--init and --lr apply to policy-* models only")
+                         "--init, --lr and --ramp apply to policy-* models only")
     from learned.checkpoint import CheckpointError
 
     try:

@@ -388,7 +388,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
                  encoder_kind: str = "shallow", obs_augment: str = "none",
                  pointer_loss: float = 0.0, init: str | Path | None = None,
-                 model_name: str | None = None, lr: float | None = None) -> tuple[list[float], Trainer]:
+                 model_name: str | None = None, lr: float | None = None,
+                 ramp: int | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
     nearest-neighbor): roll out the current policy mixed with the expert (``beta`` falls
     linearly from 1 to 0 over ``beta_until`` iterations) under noisy actuation, label every
@@ -405,6 +406,9 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     ``init``: a checkpoint of the same policy (kind and architecture) to start from, trained
     on the preset's fine-tuning schedule (``extra["finetune"]``); its name and SHA-256 go on
     the card. ``lr``: the initial learning rate over the schedule's (on the card's trainer).
+    ``ramp``: the iterations over which the expert mixing falls to 0 and the signatures
+    switch to synthesized features, over the preset's ``beta_until`` (``seeds.ramp`` on
+    the card; 1: the policy and synthesized features from the second iteration on).
     ``model_name``: the name on the card (default ``policy-KIND``, or
     ``policy-KIND@SETTING`` for other references). With references other than the path's
     own images (``reference_setting`` ``40-from-env``, ...), the auxiliary loss ties the
@@ -458,7 +462,10 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         split = "train" if buildings is None else f"seeds:{min(seeds)}-{max(seeds)}"
         episodes = episode_set(split, "path-following", int(p.extra["episodes"]), num_buildings=len(seeds),
                                cache=cache, progress=tc.progress).episodes
-    until = max(int(p.extra["finetune"]["beta_until"] if init is not None else p.extra["beta_until"]), 1)
+    if ramp is not None and int(ramp) < 1:
+        raise ValueError(f"ramp {ramp} must be at least 1 iteration")
+    until = max(int(ramp if ramp is not None else p.extra["finetune"]["beta_until"] if init is not None
+                    else p.extra["beta_until"]), 1)
     uses = cfg.policy.uses_features
     # the aux loss needs real features at the path poses: the references themselves for
     # all-from-path (the path's own images), else the path states' views rendered as well
@@ -542,7 +549,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     trainer = Trainer(model, loss_fn, batch_fn, tc, out_dir, eval_fn, name=tname, model_config=cfg,
                       seeds={"train_buildings": seeds, "val_buildings": vseeds,
                              "reference_setting": reference_setting,
-                             **({"init_from": init_card} if init_card else {})}, move_batch=False)
+                             **({"init_from": init_card} if init_card else {}),
+                             **({"ramp": until} if ramp is not None else {})}, move_batch=False)
     return trainer.fit(resume=resume), trainer
 
 
@@ -593,7 +601,8 @@ class PerSetting:
 
 
 PER_SETTING: dict[str, PerSetting] = {"policy-ours@40-from-env": PerSetting("ours", "40-from-env"),
-                                      "policy-ours@5-from-path": PerSetting("ours", "5-from-path")}
+                                      "policy-ours@5-from-path": PerSetting("ours", "5-from-path"),
+                                      "policy-ours@10-from-path": PerSetting("ours", "10-from-path")}
 """Shipped per-memory-setting policies by checkpoint name (``policy-KIND@SETTING``, which
 ``learned.pretrained.policy_checkpoint`` prefers for that setting). Each starts from
 ``init`` (default: ``policy-KIND`` in the default checkpoint directory). With 40

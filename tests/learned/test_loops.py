@@ -154,6 +154,10 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--lr 0" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--lr", "1e-4", "--out", str(tmp_path / "z")]) == 2
     assert "--lr" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--ramp", "0", "--out", str(tmp_path / "z")]) == 2
+    assert "--ramp 0" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-planner", "--ramp", "5", "--out", str(tmp_path / "z")]) == 2
+    assert "--ramp" in capsys.readouterr().err and not (tmp_path / "z").exists()
 
 
 @pytest.mark.slow
@@ -161,11 +165,14 @@ def test_policy_trains_with_the_pointer_loss(world, tmp_path):
     ref = BuildingRef("test", 0, world.building.seed)
     eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
     hist, _ = train_policy("ours", "smoke", tmp_path / "ptr", resume=False, buildings=[world.building.seed],
-                           iterations=3, episodes=eps, pointer_loss=1.0, lr=7e-4)
+                           iterations=3, episodes=eps, pointer_loss=1.0, lr=7e-4, ramp=1)
     assert len(hist) == 3 and all(h == h for h in hist)
     card = json.loads((tmp_path / "ptr" / "final.json").read_text())
     assert card["config"]["policy"]["pointer_loss_weight"] == 1.0
     assert card["trainer"]["lr"] == 7e-4 != POLICY_PRESETS["smoke"].trainer.lr
+    assert card["seeds"]["ramp"] == 1  # the expert-mixing ramp is part of the recipe
+    with pytest.raises(ValueError, match="ramp"):
+        train_policy("ours", "smoke", tmp_path / "r0", buildings=[world.building.seed], episodes=eps, ramp=0)
     with pytest.raises(ValueError, match="pointer"):
         train_policy("gru", "smoke", tmp_path / "gru", buildings=[world.building.seed], episodes=eps,
                      pointer_loss=1.0)
