@@ -18,11 +18,10 @@ from sim.cache import Cache
 from sim.config import to_dict
 from sim.episodes import episode_set
 from sim.lattice import Lattice
+from sim.provenance import provenance
 from sim.render import bench_render
 from sim.splits import resolve_buildings
 from sim.world import WorldConfig
-
-from .provenance import provenance
 
 
 def bench_building(seeds: list[int], cfg: WorldConfig) -> dict[str, Any]:

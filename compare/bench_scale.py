@@ -38,8 +38,7 @@ from typing import Any
 
 from sim.cache import Cache
 from sim.config import json_safe
-
-from .provenance import provenance
+from sim.provenance import provenance
 
 METHODS = {"learned": "ours", "classical": "classical"}
 EXECUTORS = ("local", "ray")

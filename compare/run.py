@@ -36,13 +36,13 @@ from sim.config import json_safe, to_dict
 from sim.env import NavEnv, PerturbObservation
 from sim.episodes import PATH_SETTINGS, episode_set, setting_reference_states
 from sim.metrics import SUCCESS_ACTIONS
+from sim.provenance import provenance
 from sim.splits import resolve_buildings
 from sim.types import STAY
 from sim.world import WorldConfig, episode_plan, load_world, registered_images
 
 from . import methods as M
 from .metrics import paired_difference, summarize
-from .provenance import provenance
 
 SETTINGS: tuple[str, ...] = (*PATH_SETTINGS, "40-from-env")
 """The paper's memory settings; ``N-from-env`` for any N in 1..400 is accepted too."""

@@ -14,11 +14,10 @@ from tqdm import tqdm
 
 from sim.cache import Cache
 from sim.config import json_safe, to_dict
+from sim.provenance import provenance
 from sim.scene import SEMANTIC_CLASSES
 from sim.splits import BuildingRef
 from sim.world import WorldConfig, load_world
-
-from .provenance import provenance
 
 #: Colours of semantic classes in top-down figures (RGB, 0-1).
 CLASS_COLORS = {

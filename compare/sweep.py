@@ -60,10 +60,10 @@ import numpy as np
 from sim.cache import Cache, atomic_write_bytes
 from sim.config import ConfigError, json_safe, to_dict
 from sim.metrics import SUCCESS_ACTIONS, average_precision
+from sim.provenance import provenance
 from sim.splits import SplitError, resolve_buildings
 
 from .metrics import bootstrap_ci
-from .provenance import provenance
 
 SWEEP_VERSION = "1"
 SWEEPS: tuple[str, ...] = ("mapping", "planning", "localization", "path-following")

@@ -35,10 +35,10 @@ import pandas as pd
 from sim.cache import Cache, atomic_write_bytes
 from sim.config import json_safe
 from sim.metrics import SUCCESS_ACTIONS
+from sim.provenance import provenance
 
 from . import methods as M
 from .metrics import paired_difference
-from .provenance import provenance
 
 SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
 POLICIES: tuple[str, ...] = ("ours", "gru", "learned-action", "nearest-neighbor")

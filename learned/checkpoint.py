@@ -275,7 +275,7 @@ def save_checkpoint(
     :func:`capture_rng_state`; ``history``: per-iteration losses so far; ``extra``: more
     card fields (e.g. the trainer config).
     """
-    from compare.provenance import git_commit, versions
+    from sim.provenance import git_commit, versions
 
     wpath, cpath, _ = checkpoint_paths(path_stem)
     sd = {k: v.detach().cpu() for k, v in model.state_dict().items()}

@@ -1,4 +1,5 @@
-"""What produced a result: package versions, git commit, host facts."""
+"""What produced a result: package versions, git commit, host facts (every package's
+result files and checkpoint cards use it, so it lives in the bottom layer)."""
 
 from __future__ import annotations
 
@@ -22,9 +23,20 @@ def versions() -> dict[str, str]:
     return out
 
 
+GIT_COMMIT_ENV = "NAVCOMPARE_GIT_COMMIT"
+"""For a tree that is not a git checkout (an exported copy that a long run trains from):
+the commit it was exported from."""
+
+
 def git_commit() -> str:
-    """The repository's HEAD commit (``+dirty`` if the tree has changes), or ``"unknown"``."""
+    """The repository's HEAD commit (``+dirty`` if the tree has changes); outside a git
+    checkout ``$NAVCOMPARE_GIT_COMMIT`` (``+export`` appended), else ``"unknown"``."""
+    import os
+
     root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        env = os.environ.get(GIT_COMMIT_ENV, "").strip()
+        return f"{env}+export" if env else "unknown"
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
                              text=True, timeout=5, check=True).stdout.strip()
