@@ -93,9 +93,9 @@ def test_missing_or_corrupt_checkpoint_is_a_one_line_error(tmp_path, capsys, smo
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "policy-gru" in err and "make checkpoints" in err
     assert not out.exists()
-    w = ck / "policy-ours.pt"
+    w = ck / "policy-ours@10-from-path.pt"  # what a 10-from-path run loads for ours
     w.write_bytes(w.read_bytes()[:100])  # truncated weights
     assert main([*argv, "--methods", "ours", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and "policy-ours" in err
+    assert "\n" not in err and "policy-ours@10-from-path" in err
     assert not out.exists()
