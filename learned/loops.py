@@ -430,6 +430,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         raise ValueError(f"unknown policy {kind!r}; choose one of {', '.join(POLICY_KINDS)}")
     if name not in POLICY_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
+    if ramp is not None and int(ramp) < 1:  # before any episode is generated
+        raise ValueError(f"ramp {ramp} must be at least 1 iteration")
     p = POLICY_PRESETS[name]
     tc = policy_trainer(kind, name, iterations, finetune=init is not None, lr=lr)
     seeds = _train_seeds(p, buildings)
@@ -462,8 +464,6 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         split = "train" if buildings is None else f"seeds:{min(seeds)}-{max(seeds)}"
         episodes = episode_set(split, "path-following", int(p.extra["episodes"]), num_buildings=len(seeds),
                                cache=cache, progress=tc.progress).episodes
-    if ramp is not None and int(ramp) < 1:
-        raise ValueError(f"ramp {ramp} must be at least 1 iteration")
     until = max(int(ramp if ramp is not None else p.extra["finetune"]["beta_until"] if init is not None
                     else p.extra["beta_until"]), 1)
     uses = cfg.policy.uses_features
