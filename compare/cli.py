@@ -116,6 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mapper-planner: add W x a binary cross-entropy of the mapper's free-space "
                         "head against the valid lattice nodes of the planner's cells (not in the "
                         "paper; default: the preset's, 1 on every preset; 0 trains the paper's)")
+    t.add_argument("--planner-transition", choices=["fixed", "free-space-gated"], default=None,
+                   help="mapper-planner: value iteration's forward always reaches the next cell "
+                        "(fixed, the paper's; default) or reaches it with the mapper's free-space "
+                        "probability of that cell (free-space-gated; not in the paper)")
     t.add_argument("--augment", choices=["none", "perturb"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
                         "signature images stay clean), the family `ours-perturbed` tests")
@@ -385,6 +389,10 @@ def cmd_train(args) -> int:
         if not 0.0 <= args.free_space_loss <= 1000.0:
             raise UsageError(f"--free-space-loss {args.free_space_loss} is out of range [0, 1000]")
         kw["free_space_loss"] = args.free_space_loss
+    if args.planner_transition is not None:
+        if args.model != "mapper-planner":
+            raise UsageError(f"--planner-transition applies to mapper-planner only, not {args.model}")
+        kw["transition"] = args.planner_transition
     if args.model.startswith("policy-"):
         from sim.episodes import PATH_SETTINGS
 

@@ -130,6 +130,9 @@ class MapPlanConfig:
         check_range("MapPlanConfig", "free_space_loss_weight", self.free_space_loss_weight, 0.0, 1000.0)
         if self.free_space_loss_weight > 0 and not self.mapper.free_space_head:
             raise ConfigError("MapPlanConfig.free_space_loss_weight > 0 needs MapperConfig.free_space_head")
+        if self.planner.gated and not self.mapper.free_space_head:
+            raise ConfigError("PlannerConfig.transition = 'free-space-gated' needs "
+                              "MapperConfig.free_space_head")
 
 
 class MapPlanModel(nn.Module):
@@ -142,12 +145,16 @@ class MapPlanModel(nn.Module):
         self.planner = ValueIterationPlanner(cfg.planner)
 
     def forward(self, images, poses, goal) -> torch.Tensor:
-        return self.planner(self.mapper(images, poses), goal)
+        return self.forward_with_free_space(images, poses, goal)[0]
 
-    def forward_with_free_space(self, images, poses, goal) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(logits (B, 4, 4, M, M), free-space logits (B, M, M))`` from one mapper pass."""
+    def forward_with_free_space(self, images, poses, goal) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(logits (B, 4, 4, M, M), free-space logits (B, M, M))`` from one mapper pass
+        (``None`` without a free-space head). A free-space-gated planner plans with
+        ``sigmoid`` of these logits."""
         world = self.mapper(images, poses)
-        return self.planner(world, goal), self.mapper.free_space_logits(world)[:, 0]
+        free = self.mapper.free_space_logits(world)[:, 0] if self.mapper.free_head is not None else None
+        prob = torch.sigmoid(free) if self.planner.cfg.gated else None
+        return self.planner(world, goal, None, prob), free
 
 
 def _device(tc: TrainerConfig) -> torch.device:
@@ -220,11 +227,13 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
 def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                          iterations: int | None = None, cache=None,
                          encoder_norm: str = "none",
-                         free_space_loss: float | None = None) -> tuple[list[float], Trainer]:
+                         free_space_loss: float | None = None,
+                         transition: str = "fixed") -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
     actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
     ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight` (None: the preset's
-    ``extra["free_space_loss"]``, default 0)."""
+    ``extra["free_space_loss"]``, default 0); ``transition``:
+    :attr:`learned.planner.PlannerConfig.transition`."""
     p = preset("mapper-planner", name)
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
@@ -232,7 +241,7 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     cfg = MapPlanConfig(
         mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res, norm=encoder_norm), map_size=m,
                             cell_m=16.0 / m),
-        planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi),
+        planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi, transition=transition),
         free_space_loss_weight=float(p.extra.get("free_space_loss", 0.0) if free_space_loss is None
                                      else free_space_loss))
     _seed_model_init(tc)
@@ -245,13 +254,11 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
         goal = _to(batch["goal"], dev).float()[:, None]  # (B, 1, M, M)
         images, poses = _images(batch, dev), _to(batch["poses"], dev).float()
         parts = {}
+        logits, free = model.forward_with_free_space(images, poses, goal)
         if cfg.free_space_loss_weight > 0:
-            logits, free = model.forward_with_free_space(images, poses, goal)
             target = _to(batch["node_free"], dev).float()
             free_loss = F.binary_cross_entropy_with_logits(free, target)
             parts["free_space_loss"] = float(free_loss.detach())
-        else:
-            logits = model(images, poses, goal)
         loss = multi_hot_nll(logits, _to(batch["optimal"], dev), _to(batch["valid"], dev))
         if cfg.free_space_loss_weight > 0:
             parts["plan_loss"] = float(loss.detach())

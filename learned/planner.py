@@ -52,6 +52,12 @@ class PlannerConfig:
     """K: value-iteration steps (a plan can be read off up to about K actions from the goal)."""
     reward_kernel: int = 3
     """Kernel of the reward network's first conv (odd; 1 makes it cell-local)."""
+    transition: str = "fixed"
+    """``"fixed"`` (the paper's): a forward always reaches the next cell in value iteration.
+    ``"free-space-gated"`` (not in the paper): a forward reaches it with the probability
+    that the next cell is free and stays otherwise (:func:`successor_values`' ``forward_gate``),
+    the probability coming from the mapper's free-space head, so that the planner knows where
+    walls are (see the README's "why the learned plans run into walls")."""
 
     def __post_init__(self) -> None:
         o = "PlannerConfig"
@@ -63,21 +69,51 @@ class PlannerConfig:
         check_range(o, "reward_kernel", self.reward_kernel, 1, 9, integer=True)
         if self.reward_kernel % 2 == 0:
             raise ConfigError(f"{o}.reward_kernel = {self.reward_kernel} must be odd")
+        if self.transition not in TRANSITIONS:
+            raise ConfigError(f"{o}.transition = {self.transition!r}; choose one of {', '.join(TRANSITIONS)}")
+
+    @property
+    def gated(self) -> bool:
+        return self.transition == "free-space-gated"
+
+
+#: value-iteration transition models (:attr:`PlannerConfig.transition`)
+TRANSITIONS = ("fixed", "free-space-gated")
 
 
 # --------------------------------------------------------------------------- VI core
 
 
-def successor_values(v: torch.Tensor, forward_blocked: torch.Tensor | None = None) -> torch.Tensor:
-    """``(B, 4, M, M)`` values -> ``(B, 4, 4, M, M)``: the value of the state each action leads to."""
+def forward_shift(x: torch.Tensor) -> torch.Tensor:
+    """``(B, 4, M, M)`` -> ``(B, 4, M, M)``: ``out[:, t, r, c] = x[:, t, (r, c) + DIRS_RC[t]]``,
+    the value at the cell a forward along ``t`` leads to; at the far border the replicated
+    edge is the cell itself (the forward stays)."""
+    f0 = torch.cat([x[:, 0, :, 1:], x[:, 0, :, -1:]], dim=-1)
+    f1 = torch.cat([x[:, 1, 1:, :], x[:, 1, -1:, :]], dim=-2)
+    f2 = torch.cat([x[:, 2, :, :1], x[:, 2, :, :-1]], dim=-1)
+    f3 = torch.cat([x[:, 3, :1, :], x[:, 3, :-1, :]], dim=-2)
+    return torch.stack([f0, f1, f2, f3], dim=1)
+
+
+def forward_gate_from_free(free_prob: torch.Tensor) -> torch.Tensor:
+    """``(B, M, M)`` free-space probability per cell -> ``(B, 4, M, M)``: the probability
+    that a forward along each ``theta`` succeeds (that its destination cell is free)."""
+    if free_prob.ndim != 3 or free_prob.shape[-1] != free_prob.shape[-2]:
+        raise ValueError(f"free-space probability must be (B, M, M), got {tuple(free_prob.shape)}")
+    return forward_shift(free_prob[:, None].expand(-1, 4, -1, -1))
+
+
+def successor_values(v: torch.Tensor, forward_blocked: torch.Tensor | None = None,
+                     forward_gate: torch.Tensor | None = None) -> torch.Tensor:
+    """``(B, 4, M, M)`` values -> ``(B, 4, 4, M, M)``: the value of the state each action leads to.
+
+    ``forward_gate`` ``(B, 4, M, M)`` in [0, 1]: the forward's value is ``g * V(next) +
+    (1 - g) * V(here)`` (an expected value under a forward that succeeds with probability g)."""
     left = v.roll(-1, dims=1)  # left[:, t] = v[:, t + 1]
     right = v.roll(1, dims=1)  # right[:, t] = v[:, t - 1]
-    # forward: shifted by one cell along theta; at the far border the replicated edge is v itself (stay)
-    f0 = torch.cat([v[:, 0, :, 1:], v[:, 0, :, -1:]], dim=-1)
-    f1 = torch.cat([v[:, 1, 1:, :], v[:, 1, -1:, :]], dim=-2)
-    f2 = torch.cat([v[:, 2, :, :1], v[:, 2, :, :-1]], dim=-1)
-    f3 = torch.cat([v[:, 3, :1, :], v[:, 3, :-1, :]], dim=-2)
-    fwd = torch.stack([f0, f1, f2, f3], dim=1)
+    fwd = forward_shift(v)
+    if forward_gate is not None:
+        fwd = v + forward_gate * (fwd - v)
     if forward_blocked is not None:
         fwd = torch.where(forward_blocked, v, fwd)
     return torch.stack([v, left, right, fwd], dim=2)
@@ -88,11 +124,13 @@ def vi_core(
     iterations: int,
     forward_blocked: torch.Tensor | None = None,
     v0: torch.Tensor | None = None,
+    forward_gate: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``iterations`` Bellman backups ``Q_a(s) = R_a(s) + V(next(s, a))``, ``V = max_a Q_a``.
 
     ``reward`` ``(B, 4, 4, M, M)``; ``forward_blocked`` ``(B, 4, M, M)`` bool or None (only
-    the grid border blocks); ``v0`` ``(B, 4, M, M)`` (default zeros). Returns the last
+    the grid border blocks); ``v0`` ``(B, 4, M, M)`` (default zeros); ``forward_gate``
+    ``(B, 4, M, M)``: see :func:`successor_values`. Returns the last
     ``(Q (B, 4, 4, M, M), V (B, 4, M, M))``. Differentiable in ``reward`` and ``v0``
     (max is piecewise linear).
     """
@@ -101,12 +139,14 @@ def vi_core(
     b, _, _, m, _ = reward.shape
     if forward_blocked is not None and forward_blocked.shape != (b, 4, m, m):
         raise ValueError(f"forward_blocked must be ({b}, 4, {m}, {m}), got {tuple(forward_blocked.shape)}")
+    if forward_gate is not None and forward_gate.shape != (b, 4, m, m):
+        raise ValueError(f"forward_gate must be ({b}, 4, {m}, {m}), got {tuple(forward_gate.shape)}")
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     v = reward.new_zeros(b, 4, m, m) if v0 is None else v0
     q = reward
     for _ in range(iterations):
-        q = reward + successor_values(v, forward_blocked)
+        q = reward + successor_values(v, forward_blocked, forward_gate)
         v = q.amax(dim=2)
     return q, v
 
@@ -235,15 +275,27 @@ class ValueIterationPlanner(nn.Module):
         return self.reward_net(torch.cat([world_map, g], 1)).view(-1, 4, 4, m, m)
 
     def value(
-        self, world_map: torch.Tensor, goal: torch.Tensor, forward_blocked: torch.Tensor | None = None
+        self, world_map: torch.Tensor, goal: torch.Tensor, forward_blocked: torch.Tensor | None = None,
+        free_prob: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(logits (B, 4, 4, M, M), V (B, 4, M, M))``."""
-        return vi_core(self.reward(world_map, goal), self.cfg.iterations, forward_blocked)
+        """``(logits (B, 4, 4, M, M), V (B, 4, M, M))``. ``free_prob`` ``(B, M, M)``: the
+        free-space probability per cell, which a ``"free-space-gated"`` planner needs (and
+        a ``"fixed"`` one does not take)."""
+        gate = None
+        if self.cfg.gated:
+            if free_prob is None:
+                raise ValueError("a free-space-gated planner needs free_prob (B, M, M)")
+            gate = forward_gate_from_free(free_prob.to(world_map.dtype))
+        elif free_prob is not None:
+            raise ValueError("free_prob is for a free-space-gated planner; this one is 'fixed'")
+        return vi_core(self.reward(world_map, goal), self.cfg.iterations, forward_blocked,
+                       forward_gate=gate)
 
     def forward(
-        self, world_map: torch.Tensor, goal: torch.Tensor, forward_blocked: torch.Tensor | None = None
+        self, world_map: torch.Tensor, goal: torch.Tensor, forward_blocked: torch.Tensor | None = None,
+        free_prob: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        return self.value(world_map, goal, forward_blocked)[0]
+        return self.value(world_map, goal, forward_blocked, free_prob)[0]
 
     @torch.no_grad()
     def plan(
@@ -264,6 +316,8 @@ class ValueIterationPlanner(nn.Module):
         the read-off ended, ``info["reached_goal"]`` whether it ended on the goal cell.
         ``forward_blocked`` ``(1, 4, M, M)``: forwards value iteration and the read-off
         treat as blocked (e.g. :func:`node_mask_blocked`; the paper's planner has none).
+        A ``"free-space-gated"`` planner reads the map's ``free_space`` (the mapper's head,
+        on the planner's cells).
         """
         if not world_map.ok or not isinstance(world_map.data, dict) or "map" not in world_map.data:
             return Plan.failure("no learned map")
@@ -284,7 +338,12 @@ class ValueIterationPlanner(nn.Module):
         dev = next(self.parameters()).device
         fmap = d["map"].to(dev)[None] if d["map"].ndim == 3 else d["map"].to(dev)
         blk = None if forward_blocked is None else torch.as_tensor(forward_blocked, dtype=torch.bool).to(dev)
-        logits = self.forward(fmap, torch.tensor([[g[1], g[2]]], device=dev), blk)
+        free = None
+        if self.cfg.gated:
+            if world_map.free_space is None or world_map.free_space.shape != (m, m):
+                return Plan.failure("a free-space-gated planner needs the map's free-space grid (M x M)")
+            free = torch.as_tensor(world_map.free_space, dtype=torch.float32, device=dev)[None]
+        logits = self.forward(fmap, torch.tensor([[g[1], g[2]]], device=dev), blk, free)
         rp = read_plan(logits[0], s, max_steps or 4 * self.cfg.iterations, None if blk is None else blk[0])
         st = np.asarray(rp.states, np.float64)
         poses = np.stack(

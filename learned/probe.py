@@ -266,8 +266,10 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
                 variants[f"{name}@{t:g}"] = node_mask_blocked(pr, t, keep)
         dist = lat.distances(tuple(int(v) for v in e.goal[:2]))
         goal_t = torch.tensor([list(g)])
+        gate = (torch.sigmoid(model.mapper.free_space_logits(fmap))[:, 0] if model.planner.cfg.gated
+                else None)
         for name, blk in variants.items():
-            logits = model.planner(fmap, goal_t, blk)[0]
+            logits = model.planner(fmap, goal_t, blk, gate)[0]
             rp = read_plan(logits, s, 4 * e.steps, None if blk is None else blk[0])
             st, coll = tuple(int(v) for v in e.start), 0
             for a in rp.actions[: e.steps]:

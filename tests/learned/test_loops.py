@@ -20,6 +20,7 @@ from learned.loops import (
     train_policy,
 )
 from learned.mapper import MapperConfig
+from learned.planner import PlannerConfig
 from sim.episodes import EpisodeConfig, make_episode
 from sim.splits import BuildingRef
 
@@ -141,6 +142,9 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--free-space-loss" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--free-space-loss", "-2", "--out", str(tmp_path / "z")]) == 2
     assert "-2" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--planner-transition", "free-space-gated",
+                 "--out", str(tmp_path / "z")]) == 2
+    assert "--planner-transition" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--init", "checkpoints/policy-ours",
                  "--out", str(tmp_path / "z")]) == 2
     assert "--init" in capsys.readouterr().err and not (tmp_path / "z").exists()
@@ -211,11 +215,38 @@ def test_the_free_space_loss_trains_the_planner_mappers_head(world, tmp_path):
     assert not torch.equal(heads[1.0], init_head)
 
 
+@pytest.mark.slow
+def test_a_free_space_gated_planner_trains_ships_and_plans(world, tmp_path):
+    from learned.pretrained import load_model
+    from learned.probe import probe_plans
+
+    train_mapper_planner("smoke", tmp_path / "g", resume=False, buildings=[world.building.seed],
+                         iterations=3, transition="free-space-gated")
+    card = json.loads((tmp_path / "g" / "final.json").read_text())
+    assert card["config"]["planner"]["transition"] == "free-space-gated"
+    model, _ = load_model(tmp_path / "g" / "final", name="mapper-planner")
+    assert model.planner.cfg.gated
+    # the planning loss reaches the head through the gate, even without the free-space loss
+    images = torch.rand(1, 2, 3, model.mapper.cfg.encoder.resolution, model.mapper.cfg.encoder.resolution)
+    poses = torch.zeros(1, 2, 3)
+    m = model.planner.cfg.map_size
+    goal = torch.zeros(1, 1, m, m)
+    goal[0, 0, m // 2, m // 2 + 3] = 1.0
+    logits, _ = model.forward_with_free_space(images, poses, goal)
+    logits.sum().backward()
+    assert model.mapper.free_head[0].weight.grad.abs().sum() > 0
+    out = probe_plans(tmp_path / "g" / "final", episodes=1, split="seeds:200000-200000")
+    assert set(out["variants"]) >= {"as_trained", "walls_known", "nodes_known"}
+
+
 def test_map_plan_config_checks_the_free_space_weight():
     with pytest.raises(ValueError, match="free_space_loss_weight"):
         MapPlanConfig(free_space_loss_weight=-1.0)
     with pytest.raises(ValueError, match="free_space_head"):
         MapPlanConfig(mapper=MapperConfig(free_space_head=False), free_space_loss_weight=1.0)
+    with pytest.raises(ValueError, match="free_space_head"):
+        MapPlanConfig(mapper=MapperConfig(free_space_head=False),
+                      planner=PlannerConfig(transition="free-space-gated"))
 
 
 @pytest.mark.slow

@@ -16,6 +16,8 @@ from learned.planner import (
     PlannerConfig,
     ValueIterationPlanner,
     blocked_from_grid,
+    forward_gate_from_free,
+    handset_reward,
     lattice_plan_window,
     lattice_window,
     multi_hot_nll,
@@ -473,3 +475,61 @@ def test_planner_plan_never_moves_through_a_blocked_forward(world):
     stuck = planner.plan(out, start, goal, lattice=lat.config, max_steps=40, forward_blocked=every)
     assert len({(s[0], s[1]) for s in stuck.states}) == 1  # every forward blocked: it never moves
     assert free.ok and stuck.ok
+
+
+def test_a_gate_of_exact_free_space_plans_like_the_known_nodes():
+    fo, valid = _toy_grid()
+    goal = (0, 2)
+    r, v0 = handset_reward(torch.as_tensor(valid), goal)
+    _, v_nodes = vi_core(r, 60, blocked_from_grid(np.ones_like(fo), valid), v0)
+    gate = forward_gate_from_free(torch.as_tensor(valid, dtype=torch.float64)[None])
+    _, v_gate = vi_core(r, 60, None, v0, forward_gate=gate)
+    on = np.broadcast_to(valid, (4, *valid.shape))
+    assert torch.equal(v_gate[0][torch.as_tensor(on.copy())], v_nodes[0][torch.as_tensor(on.copy())])
+    _, v_free = vi_core(r, 60, None, v0)  # no gate: straight through the walls
+    assert (v_free[0] >= v_gate[0]).all() and (v_free[0] > v_gate[0])[torch.as_tensor(on.copy())].any()
+    # the gate of theta is the probability of the cell a forward along theta leads to
+    free = torch.rand(1, 5, 5)
+    g = forward_gate_from_free(free)[0]
+    for t, (dr, dc) in enumerate(DIRS_RC):
+        assert torch.equal(g[t, 1:4, 1:4], free[0, 1 + dr:4 + dr, 1 + dc:4 + dc])
+    with pytest.raises(ValueError, match="forward_gate"):
+        vi_core(r, 2, None, v0, forward_gate=torch.ones(1, 4, 3, 3, dtype=torch.float64))
+
+
+def test_gated_vi_gradcheck_reaches_the_free_space():
+    torch.manual_seed(7)
+    reward = -torch.rand(1, 4, 4, 4, 4, dtype=torch.float64, requires_grad=True)
+    free = torch.rand(1, 4, 4, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda r, f: vi_core(r, 3, None, forward_gate=forward_gate_from_free(f)),
+                                    (reward, free), eps=1e-6, atol=1e-5)
+
+
+def test_a_gated_planner_needs_the_free_space_and_plans_from_build_map(world):
+    with pytest.raises(ConfigError, match="transition"):
+        PlannerConfig(transition="soft")
+    cfg = PlannerConfig(map_size=16, in_channels=4, hidden=8, iterations=8, transition="free-space-gated")
+    torch.manual_seed(2)
+    planner = ValueIterationPlanner(cfg)
+    fmap, goal = torch.randn(1, 4, 16, 16), torch.tensor([[3, 4]])
+    with pytest.raises(ValueError, match="free_prob"):
+        planner(fmap, goal)
+    with pytest.raises(ValueError, match="fixed"):
+        ValueIterationPlanner(PlannerConfig(map_size=16, in_channels=4, hidden=8))(fmap, goal, None,
+                                                                                    torch.ones(1, 16, 16))
+    # all free: the gate changes nothing; all occupied: no forward reaches a better value
+    fixed = ValueIterationPlanner(PlannerConfig(map_size=16, in_channels=4, hidden=8, iterations=8))
+    fixed.load_state_dict(planner.state_dict())
+    assert torch.allclose(planner(fmap, goal, None, torch.ones(1, 16, 16)), fixed(fmap, goal))
+    lat = world.lattice
+    node = lat.valid_states()[0]
+    _, origin = lattice_plan_window(lat, node, node, 16)
+    from sim.types import MapOutput
+
+    start, target = lat.pose(np.array(node)), lat.pose(np.array([node[0] + 3, node[1], 0]))
+    out = MapOutput({"map": fmap[0], "origin": origin, "cell_m": 0.4, "map_size": 16})
+    nofree = planner.plan(out, start, target, lattice=lat.config)
+    assert not nofree.ok and "free-space" in nofree.reason
+    out = MapOutput({"map": fmap[0], "origin": origin, "cell_m": 0.4, "map_size": 16},
+                    free_space=np.ones((16, 16), np.float32))
+    assert planner.plan(out, start, target, lattice=lat.config).ok
