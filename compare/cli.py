@@ -115,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--free-space-loss", type=float, default=None, metavar="W",
                    help="mapper-planner: add W x a binary cross-entropy of the mapper's free-space "
                         "head against the valid lattice nodes of the planner's cells (not in the "
-                        "paper; default: the preset's, 1 on every preset; 0 trains the paper's)")
+                        "paper; default: the preset's, 4 on every preset; 0 trains the paper's)")
     t.add_argument("--planner-transition", choices=["fixed", "free-space-gated"], default=None,
                    help="mapper-planner: value iteration's forward always reaches the next cell "
                         "(fixed, the paper's; default) or reaches it with the mapper's free-space "

@@ -68,18 +68,18 @@ PRESETS: dict[str, dict[str, LoopPreset]] = {
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
                               checkpoint_every=1000, eval_every=2000), 24, (10, 20)),
     },
-    # the shipped mapper-planner adds the free-space loss (not in the paper; README: "Training
+    # the shipped mapper-planner adds the free-space loss with weight 4 (not in the paper; README: "Training
     # notes: why the learned plans run into walls"); `--free-space-loss 0` trains the paper's
     "mapper-planner": {
         "smoke": LoopPreset(_tc(iterations=30, lr=2e-3, lr_step=1000, batch_size=2, checkpoint_every=10,
                                 log_every=5, progress=False), 1, (6, 8), image_res=32, map_cells=40,
-                            iterations_vi=20, extra={"free_space_loss": 1.0}),
+                            iterations_vi=20, extra={"free_space_loss": 4.0}),
         "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
                               checkpoint_every=250, eval_every=500),
-                          8, (20, 40), map_cells=40, iterations_vi=40, extra={"free_space_loss": 1.0}),
+                          8, (20, 40), map_cells=40, iterations_vi=40, extra={"free_space_loss": 4.0}),
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
                               checkpoint_every=1000, eval_every=2000), 24, (20, 40), map_cells=40,
-                          iterations_vi=40, extra={"free_space_loss": 1.0}),
+                          iterations_vi=40, extra={"free_space_loss": 4.0}),
     },
 }
 MODELS: tuple[str, ...] = tuple(PRESETS)

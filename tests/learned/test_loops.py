@@ -190,8 +190,8 @@ def test_a_mapper_trains_with_the_normalized_encoder(world, tmp_path):
     card = json.loads((tmp_path / "mp" / "final.json").read_text())
     assert card["config"]["mapper"]["encoder"]["norm"] == "group"
     # no free_space_loss given: the preset's, the shipped recipe (on every preset)
-    assert {p.extra["free_space_loss"] for p in PRESETS["mapper-planner"].values()} == {1.0}
-    assert card["config"]["free_space_loss_weight"] == 1.0
+    assert {p.extra["free_space_loss"] for p in PRESETS["mapper-planner"].values()} == {4.0}
+    assert card["config"]["free_space_loss_weight"] == 4.0
 
 
 @pytest.mark.slow
