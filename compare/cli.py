@@ -151,6 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("--unfinished", action="store_true",
                     help="only the models whose checkpoint in --out is missing or unfinished (the "
                          "finished ones stay as shipped); unfinished ones continue from their state")
+    ck.add_argument("--select", default="final",
+                    help="what a finished run ships: final (its last iteration, the default) or best "
+                         "(its best validation checkpoint, `best` in the run)")
     ck.add_argument("--ship-only", action="store_true",
                     help="train nothing: ship what WORKDIR holds now (finished runs, and unfinished "
                          "ones with their training state, so that a later `compare checkpoints` on "
@@ -450,6 +453,13 @@ def cmd_train(args) -> int:
     k = min(10, len(history))
     print(f"{args.model} ({args.preset}): {len(history)} iterations, loss {sum(history[:k]) / k:.4f} "
           f"(first {k}) -> {sum(history[-k:]) / k:.4f} (last {k}); checkpoint in {args.out}")
+    from learned.checkpoint import checkpoint_exists, read_card
+
+    if trainer.select is not None and checkpoint_exists(trainer.best_path):
+        best = read_card(trainer.best_path)
+        print(f"best on validation {best['selected']['metric']} = {best['selected']['value']:.4g} at "
+              f"iteration {best['iterations']}: {trainer.best_path} (`compare checkpoints --select best` "
+              f"ships it)")
     return 0
 
 
@@ -464,6 +474,10 @@ def cmd_checkpoints(args) -> int:
         raise UsageError(f"unknown model {bad[0]!r}; choose from {', '.join(SHIPPED)}")
     if args.preset not in POLICY_PRESETS or args.preset not in LOCALIZATION_PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(POLICY_PRESETS)}")
+    from learned.pretrained import SELECTIONS
+
+    if args.select not in SELECTIONS:
+        raise UsageError(f"unknown --select {args.select!r}; choose one of {', '.join(SELECTIONS)}")
     if args.unfinished:
         from learned.pretrained import checkpoint_path, is_finished
 
@@ -475,7 +489,7 @@ def cmd_checkpoints(args) -> int:
             return 0
     try:
         if args.ship_only:
-            got = ship_current(args.workdir, models, args.out)
+            got = ship_current(args.workdir, models, args.out, select=args.select)
             for m in models:
                 if m in got:
                     stem, done = got[m]
@@ -489,7 +503,7 @@ def cmd_checkpoints(args) -> int:
                 _train_in_processes(models, args)
             # with --jobs the runs are finished: this resumes each (no training left) and ships it
             shipped = train_shipped(args.preset, args.out, workdir=args.workdir, models=models,
-                                    cache=Cache(args.cache_dir))
+                                    cache=Cache(args.cache_dir), select=args.select)
             for m, p in shipped.items():
                 print(f"{m}: {p}.pt")
     except CheckpointError as e:

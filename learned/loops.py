@@ -54,6 +54,16 @@ class LoopPreset:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+SELECT: dict[str, tuple[str, str]] = {
+    "mapper-free-space": ("val_free_space_ap", "max"),
+    "mapper-planner": ("val_greedy_optimal", "max"),
+    "synthesizer-localization": ("val_localization_ap", "max"),
+    "policy": ("val_success", "max"),
+}
+"""The validation metric each loop keeps its ``best`` checkpoint by (every policy:
+``policy``); :func:`learned.pretrained.ship` ships ``final`` unless told ``best``."""
+
+
 def _tc(**kw) -> TrainerConfig:
     return TrainerConfig(**kw)
 
@@ -220,7 +230,7 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
 
     trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="mapper-free-space",
                       model_config=mcfg, seeds={"train_buildings": seeds, "val_buildings": vseeds},
-                      move_batch=False)
+                      move_batch=False, select=SELECT["mapper-free-space"])
     return trainer.fit(resume=resume), trainer
 
 
@@ -281,7 +291,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
         return out
 
     trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="mapper-planner", model_config=cfg,
-                      seeds={"train_buildings": seeds, "val_buildings": vseeds}, move_batch=False)
+                      seeds={"train_buildings": seeds, "val_buildings": vseeds}, move_batch=False,
+                      select=SELECT["mapper-planner"])
     return trainer.fit(resume=resume), trainer
 
 
@@ -557,7 +568,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                       seeds={"train_buildings": seeds, "val_buildings": vseeds,
                              "reference_setting": reference_setting,
                              **({"init_from": init_card} if init_card else {}),
-                             **({"ramp": until} if ramp is not None else {})}, move_batch=False)
+                             **({"ramp": until} if ramp is not None else {})}, move_batch=False,
+                      select=SELECT["policy"])
     return trainer.fit(resume=resume), trainer
 
 
@@ -802,7 +814,7 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
 
     trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="synthesizer-localization",
                       model_config=cfg, seeds={"train_buildings": seeds, "val_buildings": vseeds},
-                      move_batch=False)
+                      move_batch=False, select=SELECT["synthesizer-localization"])
     return trainer.fit(resume=resume), trainer
 
 

@@ -207,6 +207,9 @@ def ship(run_dir: str | Path, name: str, directory: str | Path | None = None, *,
     """Copy a finished run's ``final`` checkpoint to ``DIR/NAME.{pt,json}``, rewriting the
     card's file entries, with the run's curves (:func:`summarize_curves`) on the card.
 
+    ``stem="best"``: the weights of a finished run that were best on validation (the
+    trainer's selection, :data:`learned.loops.SELECT`); the card keeps their iteration and
+    metrics, and takes the whole run's wall time and iterations (``selected.run_iterations``).
     ``stem="last"``: the latest checkpoint of an unfinished run, shipped *with* its training
     state (``DIR/NAME.state.pt``, card ``finished: false``) so that :func:`seed_run` lets
     ``compare checkpoints`` on another machine continue it exactly where it stopped. A
@@ -219,7 +222,13 @@ def ship(run_dir: str | Path, name: str, directory: str | Path | None = None, *,
     src_w, src_c, src_s = checkpoint_paths(Path(run_dir) / stem)
     if not (src_w.is_file() and src_c.is_file()):
         raise CheckpointError(f"{run_dir} has no {stem} checkpoint ({stem}.pt and {stem}.json)")
-    finished = stem == "final"
+    finished = stem in ("final", "best")
+    run_card = None
+    if stem == "best":
+        if not checkpoint_exists(Path(run_dir) / "final"):
+            raise CheckpointError(f"{run_dir} has not finished (no final checkpoint): its best on "
+                                  f"validation is not chosen yet; ship stem 'last' to continue it")
+        run_card = read_card(Path(run_dir) / "final")
     dst = checkpoint_path(name, directory)
     dst.parent.mkdir(parents=True, exist_ok=True)
     w, c, _ = checkpoint_paths(dst)
@@ -232,6 +241,10 @@ def ship(run_dir: str | Path, name: str, directory: str | Path | None = None, *,
     card["training_state"] = None
     card["shipped_from"] = f"{run_dir}/{stem}"
     card["finished"] = finished
+    if run_card is not None:  # the selection cost the whole run
+        card["wall_time_s"] = run_card.get("wall_time_s", card.get("wall_time_s"))
+        card["selected"] = {**card.get("selected", {}), "run_iterations": run_card.get("iterations"),
+                            "run_final_metrics": run_card.get("metrics")}
     if (Path(run_dir) / "tb").is_dir():
         card["curves"] = summarize_curves(read_curves(run_dir))
     atomic_write_bytes(w, data)
@@ -313,28 +326,50 @@ def is_finished(stem: str | Path, preset: str) -> bool:
     return same and bool(card.get("finished", int(card.get("iterations", -1)) == want["iterations"]))
 
 
-def ship_current(workdir: str | Path, models: tuple[str, ...], directory: str | Path | None = None
-                 ) -> dict[str, tuple[Path, bool]]:
-    """Ship what ``workdir`` holds now, without training: each model's ``final`` checkpoint,
-    else its ``last`` one with its training state (to be continued). ``{name: (stem,
-    finished)}``; models without a run are left out (whatever is shipped for them stays)."""
+SELECTIONS = ("final", "best")
+"""What a finished run ships: its last iteration, or its best on validation."""
+
+
+def _finished_stem(run_dir: Path, select: str) -> str:
+    """``select`` checked; ``best`` falls back to ``final`` when no evaluation was finite."""
+    import logging
+
+    if select not in SELECTIONS:
+        raise ValueError(f"unknown selection {select!r}; choose one of {', '.join(SELECTIONS)}")
+    if select == "best" and not checkpoint_exists(run_dir / "best"):
+        logging.getLogger(__name__).warning("%s has no best checkpoint (no finite validation metric); "
+                                            "shipping final", run_dir)
+        return "final"
+    return select
+
+
+def ship_current(workdir: str | Path, models: tuple[str, ...], directory: str | Path | None = None,
+                 *, select: str = "final") -> dict[str, tuple[Path, bool]]:
+    """Ship what ``workdir`` holds now, without training: each finished model's ``final``
+    (or, ``select="best"``, its best on validation) checkpoint, else its ``last`` one with
+    its training state (to be continued). ``{name: (stem, finished)}``; models without a
+    run are left out (whatever is shipped for them stays)."""
     out: dict[str, tuple[Path, bool]] = {}
     for m in models:
         run_dir = Path(workdir) / m
-        for stem in ("final", "last"):
-            if checkpoint_exists(run_dir / stem):
-                out[m] = (ship(run_dir, m, directory, stem=stem), stem == "final")
-                break
+        if checkpoint_exists(run_dir / "final"):
+            out[m] = (ship(run_dir, m, directory, stem=_finished_stem(run_dir, select)), True)
+        elif checkpoint_exists(run_dir / "last"):
+            out[m] = (ship(run_dir, m, directory, stem="last"), False)
     return out
 
 
 def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: str | Path = "runs/train",
                   models: tuple[str, ...] = SHIPPED, buildings=None, episodes: int | None = None,
-                  cache=None, iterations: int | None = None) -> dict[str, Path]:
+                  cache=None, iterations: int | None = None, select: str = "final") -> dict[str, Path]:
     """Train (resuming any interrupted run in ``workdir/MODEL``, or an unfinished shipped one:
     :func:`seed_run`) and ship every model in
     ``models``: what ``make checkpoints`` runs. ``buildings``/``episodes``: a reduced data set
-    (smoke tests: one building, a few episodes per task)."""
+    (smoke tests: one building, a few episodes per task); ``select``: ship each run's
+    ``final`` or ``best`` (on validation) weights (a per-setting policy starts from the
+    policy shipped just before it)."""
+    if select not in SELECTIONS:
+        raise ValueError(f"unknown selection {select!r}; choose one of {', '.join(SELECTIONS)}")
     from sim.episodes import EpisodeConfig, make_episode
     from sim.splits import BuildingRef
 
@@ -364,7 +399,7 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
             kw["init"] = checkpoint_path(f"policy-{PER_SETTING[m].kind}", directory)
         seed_run(m, run_dir, directory, preset=preset, iterations=iterations)
         LOOPS[m](preset, run_dir, resume=True, **kw)
-        out[m] = ship(run_dir, m, directory)
+        out[m] = ship(run_dir, m, directory, stem=_finished_stem(run_dir, select))
     return out
 
 

@@ -11,6 +11,11 @@
 * ``eval_fn(model) -> metrics`` (optional): run every ``cfg.eval_every`` iterations and
   at the end, in ``eval()`` mode, under ``no_grad`` and with forked RNG state (so it
   never changes the training run); metrics go to TensorBoard and the final card.
+* ``select=(metric, "max" | "min")`` (optional): selection on validation. Whenever an
+  evaluation improves ``metric`` strictly, the weights are written to ``out_dir/best``
+  (weights and card; the card's ``selected`` names the metric, the mode and the value);
+  ``final`` stays the last iteration's. Selection never
+  changes the training run, and a resumed run selects what an uninterrupted one would.
 
 Adam with StepLR (``lr_step`` iterations, ``lr_gamma``); TensorBoard scalars under
 ``out_dir/tb``; a tqdm bar with ETA; a training checkpoint ``out_dir/last`` every
@@ -170,11 +175,18 @@ class Trainer:
         seeds: Mapping[str, Any] | None = None,
         move_batch: bool = True,
         parameters: Any = None,
+        select: tuple[str, str] | None = None,
     ) -> None:
         """``name``: the model name on the card (default: the class name);
         ``model_config``: the model's config recorded on (and checked against) the card;
         ``seeds``: train/val data seeds for the card; ``parameters``: what Adam optimizes
-        (default all of ``model.parameters()``)."""
+        (default all of ``model.parameters()``); ``select``: ``(metric, "max" | "min")``,
+        keep the best weights on validation as ``out_dir/best``."""
+        if select is not None:
+            metric, mode = select
+            check_choice("Trainer", "select mode", mode, ("max", "min"))
+            if not isinstance(metric, str) or not metric:
+                raise ValueError(f"Trainer: select metric must be a non-empty name, got {metric!r}")
         self.cfg = cfg
         self.dist = init_from_env(cfg.device)  # None: one process (the default)
         self.device = resolve_device(cfg.device)
@@ -195,6 +207,8 @@ class Trainer:
         self.iteration = 0
         self.history: list[float] = []
         self.metrics: dict[str, float] = {}
+        self.select = None if select is None else (str(select[0]), str(select[1]))
+        self._best: float | None = None  # the selection metric's value at ``best``
         self._wall = 0.0
         self._seeded = False
 
@@ -206,6 +220,10 @@ class Trainer:
     @property
     def final_path(self) -> Path:
         return self.out_dir / "final"
+
+    @property
+    def best_path(self) -> Path:
+        return self.out_dir / "best"
 
     # ------------------------------------------------------------------ state
     @property
@@ -298,6 +316,37 @@ class Trainer:
             self.rng.bit_generator.state = npst
         return {str(k): float(v) for k, v in dict(out or {}).items()}
 
+    def _read_best(self) -> float | None:
+        """The value of the ``best`` already on disk, when it belongs to this run up to this
+        iteration (a ``best`` from past the resume point is stale: the resumed run
+        recomputes it)."""
+        if not checkpoint_exists(self.best_path):
+            return None
+        card = read_card(self.best_path)
+        sel = card.get("selected") or {}
+        if sel.get("metric") != self.select[0] or sel.get("mode") != self.select[1] \
+                or int(card.get("iterations", -1)) > self.iteration:
+            return None
+        return float(sel["value"])
+
+    def _keep_best(self) -> None:
+        """After an evaluation: write ``best`` when it improved the selection metric."""
+        if self.select is None or not self.metrics:
+            return
+        metric, mode = self.select
+        if metric not in self.metrics:
+            raise ValueError(f"{self.name}: select metric {metric!r} is not among the validation "
+                             f"metrics ({', '.join(sorted(self.metrics))})")
+        v = float(self.metrics[metric])
+        if not math.isfinite(v) or (self._best is not None and
+                                    not (v > self._best if mode == "max" else v < self._best)):
+            return
+        extra = {**self._card_extra(), "selected": {"metric": metric, "mode": mode, "value": v}}
+        save_checkpoint(self.best_path, self.model, name=self.name, config=self.model_config,
+                        iterations=self.iteration, seeds=self.seeds, metrics=self.metrics,
+                        wall_time_s=self._wall, device=self.device, extra=extra)
+        self._best = v
+
     # ------------------------------------------------------------------ fit
     def _resume_point(self) -> Path | None:
         """The furthest resumable checkpoint that does not overshoot ``cfg.iterations``
@@ -337,6 +386,8 @@ class Trainer:
         if not self._seeded:
             self._seed_everything()
             self._seeded = True
+        if self.select is not None and self.is_main:
+            self._best = self._read_best()
         stop = cfg.iterations if until is None else min(int(until), cfg.iterations)
         writer = SummaryWriter(str(self.out_dir / "tb"), purge_step=self.iteration or None) \
             if self.is_main else _NoWriter()
@@ -384,6 +435,7 @@ class Trainer:
                 final = done == cfg.iterations
                 if cfg.eval_every and done % cfg.eval_every == 0 and not final and self.is_main:
                     self.metrics = self.evaluate()
+                    self._keep_best()
                     for k, v in self.metrics.items():
                         writer.add_scalar(f"val/{k}", v, done)
                 if cfg.checkpoint_every and done % cfg.checkpoint_every == 0 and not final:
@@ -395,6 +447,7 @@ class Trainer:
             if self.iteration >= cfg.iterations and not self._have_final():
                 if self.is_main:
                     self.metrics = self.evaluate()
+                    self._keep_best()
                 for k, v in self.metrics.items():
                     writer.add_scalar(f"val/{k}", v, self.iteration)
                 self.save(self.final_path, self.metrics)

@@ -222,6 +222,114 @@ def test_interrupted_then_resumed_training_is_exact(tmp_path):
     assert fresh.fit() != hist_ref
 
 
+def _scripted_eval(values):
+    """An eval_fn that reports ``values`` in turn (then the last one again)."""
+    calls = []
+
+    def eval_fn(model):
+        calls.append(1)
+        return {"val_score": values[min(len(calls), len(values)) - 1], "val_other": 0.0}
+    return eval_fn
+
+
+def _selecting(tmp_path, sub, cfg, values, select=("val_score", "max"), **kw):
+    torch.manual_seed(kw.pop("init_seed", 0))
+    model = MLP()
+    return Trainer(model, _loss_fn(model), kw.pop("batch_fn", _batch), cfg, tmp_path / sub,
+                   eval_fn=_scripted_eval(values), name="mlp", model_config=MLPConfig(),
+                   seeds={"train": [0], "val": [1]}, select=select)
+
+
+SELECT_CFG = dict(iterations=20, lr=5e-3, lr_step=8, lr_gamma=0.5, checkpoint_every=4, eval_every=4,
+                  log_every=2, seed=5, device="cpu", progress=False)
+
+
+@pytest.mark.parametrize("mode, values, want_it", [
+    ("max", [0.2, 0.7, 0.3, 0.7, 0.1], 8),   # evaluations at 4, 8, 12, 16 and the final one (20)
+    ("min", [0.2, 0.7, 0.3, 0.1, 0.4], 16),
+    ("max", [0.1, 0.2, 0.3, 0.4, 0.5], 20),  # the last is best: best == final
+])
+def test_trainer_keeps_the_best_validation_checkpoint(tmp_path, mode, values, want_it):
+    cfg = TrainerConfig(**SELECT_CFG)
+    tr = _selecting(tmp_path, "run", cfg, values, select=("val_score", mode))
+    tr.fit()
+    best = read_card(tmp_path / "run" / "best")
+    assert best["iterations"] == want_it
+    assert best["selected"] == {"metric": "val_score", "mode": mode,
+                                "value": values[want_it // 4 - 1]}
+    assert best["metrics"]["val_score"] == values[want_it // 4 - 1]
+    assert read_card(tmp_path / "run" / "final")["iterations"] == 20
+    # its weights are the model's at that iteration: the same as a run cut there
+    cut = _selecting(tmp_path, f"cut{want_it}", TrainerConfig(**{**SELECT_CFG, "iterations": want_it}),
+                     values)
+    cut.fit()
+    assert best["weights"]["sha256"] == read_card(tmp_path / f"cut{want_it}" / "final")["weights"]["sha256"]
+
+
+def test_best_selection_resumes_exactly_and_refuses_unknown_metrics(tmp_path):
+    values = [0.5, 0.9, 0.2, 0.3, 0.4]
+    cfg = TrainerConfig(**SELECT_CFG)
+    _selecting(tmp_path, "ref", cfg, values).fit()
+
+    def crashing(rng, it):
+        if it == 14:
+            raise Interrupt
+        return _batch(rng, it)
+
+    # evaluations at 4, 8 and 12, then a crash after the checkpoint at 12
+    with pytest.raises(Interrupt):
+        _selecting(tmp_path, "run", cfg, values, batch_fn=crashing).fit()
+    assert read_card(tmp_path / "run" / "best")["iterations"] == 8
+    # the new process's evaluations go on from the fourth (16) on
+    _selecting(tmp_path, "run", cfg, values[3:], init_seed=9).fit()
+    ref, run = read_card(tmp_path / "ref" / "best"), read_card(tmp_path / "run" / "best")
+    assert (run["iterations"], run["weights"]["sha256"]) == (ref["iterations"], ref["weights"]["sha256"])
+    # a best from past the resume point is stale: the resumed run writes its own
+    cut = _selecting(tmp_path, "stale", cfg, [0.1, 0.2, 0.3, 0.99, 0.99])
+    cut.fit(until=16)  # best at 16 (0.99), last at 16
+    last_json = tmp_path / "stale" / "last.json"
+    card = json.loads(last_json.read_text())
+    assert card["iterations"] == 16
+    (tmp_path / "stale" / "last.json").unlink()
+    (tmp_path / "stale" / "last.pt").unlink()
+    for f in (tmp_path / "stale").glob("last.state*"):
+        f.unlink()
+    _selecting(tmp_path, "stale", cfg, [0.1, 0.2, 0.3, 0.4, 0.5]).fit()  # from scratch
+    assert read_card(tmp_path / "stale" / "best")["selected"]["value"] == 0.5
+    with pytest.raises(ValueError, match=r"select metric 'val_nope' is not among the validation "
+                                         r"metrics \(val_other, val_score\)"):
+        _selecting(tmp_path, "bad", cfg, values, select=("val_nope", "max")).fit()
+    with pytest.raises(ValueError, match="select mode"):
+        _selecting(tmp_path, "bad2", cfg, values, select=("val_score", "best"))
+
+
+def test_ship_best_takes_the_selected_weights_and_the_runs_cost(tmp_path, monkeypatch):
+    import learned.pretrained as pretrained
+    from learned.pretrained import ship, ship_current
+
+    # ship() verifies by rebuilding a known model from the card; this toy MLP is not one
+    monkeypatch.setattr(pretrained, "load_model", lambda path: None)
+
+    cfg = TrainerConfig(**SELECT_CFG)
+    with pytest.raises(CheckpointError, match="has not finished"):
+        t = _selecting(tmp_path, "runs/mlp", cfg, [0.2, 0.9, 0.3, 0.4, 0.5])
+        t.fit(until=12)
+        ship(tmp_path / "runs/mlp", "mlp", tmp_path / "ck", stem="best")
+    _selecting(tmp_path, "runs/mlp", cfg, [0.4, 0.5]).fit()  # evaluations at 16 and 20
+    run = tmp_path / "runs/mlp"
+    final, best = read_card(run / "final"), read_card(run / "best")
+    assert best["iterations"] == 8
+    got = ship_current(tmp_path / "runs", ("mlp",), tmp_path / "ck", select="best")
+    assert got["mlp"][1] is True
+    card = json.loads((tmp_path / "ck" / "mlp.json").read_text())
+    assert card["iterations"] == 8 and card["finished"] is True and card["training_state"] is None
+    assert card["weights"]["sha256"] == best["weights"]["sha256"] != final["weights"]["sha256"]
+    assert card["wall_time_s"] == final["wall_time_s"]
+    assert card["selected"]["run_iterations"] == 20 and card["selected"]["value"] == 0.9
+    with pytest.raises(ValueError, match="unknown selection 'worst'"):
+        ship_current(tmp_path / "runs", ("mlp",), tmp_path / "ck", select="worst")
+
+
 def test_resume_refuses_a_changed_model_config(tmp_path):
     cfg = TrainerConfig(iterations=6, checkpoint_every=3, seed=0, device="cpu", progress=False)
     tr = _trainer(tmp_path, "run", cfg)

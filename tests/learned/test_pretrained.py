@@ -77,6 +77,15 @@ def test_make_checkpoints_on_the_smoke_preset(tmp_path, cache_dir):
         _, card = load_model(stem)
         assert card["training_state"] is None and card["iterations"] > 0, name
     assert curves.stat().st_size > 0
+    # every run kept its best on validation by its loop's metric (the smoke runs evaluate once)
+    from learned.checkpoint import read_card
+    from learned.loops import SELECT
+
+    for name in SHIPPED:
+        best, final = read_card(work / name / "best"), read_card(work / name / "final")
+        metric, mode = SELECT["policy" if name.startswith("policy-") else name]
+        assert best["selected"] == {"metric": metric, "mode": mode, "value": final["metrics"][metric]}, name
+        assert best["iterations"] == final["iterations"], name
     # a second run resumes every finished run instead of training again
     r2 = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert r2.returncode == 0
@@ -144,6 +153,20 @@ def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_on
     assert main(["checkpoints", "--unfinished", "--models", m, "--workdir", str(tmp_path / "none"),
                  "--out", str(ck), "--preset", "smoke"]) == 0
     assert "finished in" in capsys.readouterr().out and not (tmp_path / "none").exists()
+    # --select best ships the run's best on validation (here its one evaluation, at 30) ...
+    shutil.copytree(whole, tmp_path / "done" / m)
+    assert main(["checkpoints", "--ship-only", "--select", "best", "--models", m, "--workdir",
+                 str(tmp_path / "done"), "--out", str(tmp_path / "ck-best"), "--preset", "smoke"]) == 0
+    card = read_card(tmp_path / "ck-best" / m)
+    assert card["finished"] is True and card["selected"]["metric"] == "val_free_space_ap"
+    assert card["selected"]["run_iterations"] == 30 and card["shipped_from"].endswith("/best")
+    # ... and an unknown selection is a one-line error that ships nothing
+    capsys.readouterr()
+    assert main(["checkpoints", "--ship-only", "--select", "worst", "--models", m, "--workdir",
+                 str(tmp_path / "done"), "--out", str(tmp_path / "ck-worst"), "--preset", "smoke"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown --select 'worst'; choose one of final, best" in err and err.count("\n") == 1
+    assert not (tmp_path / "ck-worst").exists()
 
     # a training state is not continued on other data
     from learned.checkpoint import CheckpointError
