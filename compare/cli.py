@@ -120,6 +120,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mapper-planner: value iteration's forward always reaches the next cell "
                         "(fixed, the paper's; default) or reaches it with the mapper's free-space "
                         "probability of that cell (free-space-gated; not in the paper)")
+    t.add_argument("--planner-reward", choices=["free", "cost"], default=None,
+                   help="mapper-planner: value iteration's reward as the network gives it (free, "
+                        "the paper's; default) or as a cost, -softplus of it and 0 at the goal, so "
+                        "that value iteration computes a cost-to-go (cost; not in the paper)")
     t.add_argument("--augment", choices=["none", "perturb"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
                         "signature images stay clean), the family `ours-perturbed` tests")
@@ -396,6 +400,10 @@ def cmd_train(args) -> int:
         if args.model != "mapper-planner":
             raise UsageError(f"--planner-transition applies to mapper-planner only, not {args.model}")
         kw["transition"] = args.planner_transition
+    if args.planner_reward is not None:
+        if args.model != "mapper-planner":
+            raise UsageError(f"--planner-reward applies to mapper-planner only, not {args.model}")
+        kw["reward"] = args.planner_reward
     if args.model.startswith("policy-"):
         from sim.episodes import PATH_SETTINGS
 

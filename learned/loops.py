@@ -238,12 +238,13 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
                          iterations: int | None = None, cache=None,
                          encoder_norm: str = "none",
                          free_space_loss: float | None = None,
-                         transition: str = "fixed") -> tuple[list[float], Trainer]:
+                         transition: str = "fixed", reward: str = "free") -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
     actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
     ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight` (None: the preset's
     ``extra["free_space_loss"]``, default 0); ``transition``:
-    :attr:`learned.planner.PlannerConfig.transition`."""
+    :attr:`learned.planner.PlannerConfig.transition`; ``reward``:
+    :attr:`learned.planner.PlannerConfig.reward`."""
     p = preset("mapper-planner", name)
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
@@ -251,7 +252,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     cfg = MapPlanConfig(
         mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res, norm=encoder_norm), map_size=m,
                             cell_m=16.0 / m),
-        planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi, transition=transition),
+        planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi, transition=transition,
+                              reward=reward),
         free_space_loss_weight=float(p.extra.get("free_space_loss", 0.0) if free_space_loss is None
                                      else free_space_loss))
     _seed_model_init(tc)
@@ -357,6 +359,14 @@ POLICY_TRAINER_OVERRIDES: dict[str, dict[str, Any]] = {
 }
 """Trainer fields a policy kind sets over every preset's (README: "Training notes")."""
 
+POLICY_PRESET_OVERRIDES: dict[tuple[str, str], dict[str, Any]] = {
+    # the 6,000-iteration cpu run's validation success was 93.8% at every evaluation from 500
+    # on, and a 2,000-iteration run equals it on 1,000 test episodes per memory setting
+    # (README: "Training budget"); its learning rate never drops (lr_step 2,000)
+    ("nearest-neighbor", "cpu"): {"iterations": 2000},
+}
+"""Trainer fields a policy kind sets over one preset's, after :data:`POLICY_TRAINER_OVERRIDES`."""
+
 
 def policy_trainer(kind: str, name: str, iterations: int | None = None, *,
                    finetune: bool = False, lr: float | None = None) -> TrainerConfig:
@@ -366,7 +376,8 @@ def policy_trainer(kind: str, name: str, iterations: int | None = None, *,
     ``lr``: the initial learning rate over the schedule's (its steps still divide it by 10)."""
     if name not in POLICY_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
-    tc = replace(POLICY_PRESETS[name].trainer, **POLICY_TRAINER_OVERRIDES.get(kind, {}))
+    tc = replace(POLICY_PRESETS[name].trainer, **{**POLICY_TRAINER_OVERRIDES.get(kind, {}),
+                                                  **POLICY_PRESET_OVERRIDES.get((kind, name), {})})
     if finetune:
         ft = POLICY_PRESETS[name].extra["finetune"]
         tc = replace(tc, **{k: v for k, v in ft.items() if k != "beta_until"})

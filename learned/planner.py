@@ -58,6 +58,12 @@ class PlannerConfig:
     that the next cell is free and stays otherwise (:func:`successor_values`' ``forward_gate``),
     the probability coming from the mapper's free-space head, so that the planner knows where
     walls are (see the README's "why the learned plans run into walls")."""
+    reward: str = "free"
+    """``"free"`` (the paper's): the reward network's output, of any sign. ``"cost"`` (not in
+    the paper): ``-softplus`` of it, so every action costs, and 0 for every action at the goal
+    cell, as in :func:`handset_reward`: value iteration then computes a cost-to-go, whose
+    greedy read-off cannot circle around a cell of positive reward and ends on the goal
+    whenever the goal is reachable within K backups."""
 
     def __post_init__(self) -> None:
         o = "PlannerConfig"
@@ -71,6 +77,8 @@ class PlannerConfig:
             raise ConfigError(f"{o}.reward_kernel = {self.reward_kernel} must be odd")
         if self.transition not in TRANSITIONS:
             raise ConfigError(f"{o}.transition = {self.transition!r}; choose one of {', '.join(TRANSITIONS)}")
+        if self.reward not in REWARDS:
+            raise ConfigError(f"{o}.reward = {self.reward!r}; choose one of {', '.join(REWARDS)}")
 
     @property
     def gated(self) -> bool:
@@ -79,6 +87,8 @@ class PlannerConfig:
 
 #: value-iteration transition models (:attr:`PlannerConfig.transition`)
 TRANSITIONS = ("fixed", "free-space-gated")
+#: reward parametrizations (:attr:`PlannerConfig.reward`)
+REWARDS = ("free", "cost")
 
 
 # --------------------------------------------------------------------------- VI core
@@ -272,7 +282,10 @@ class ValueIterationPlanner(nn.Module):
         g = goal_map(goal, m).to(world_map.dtype)
         if g.shape[0] != world_map.shape[0]:
             raise ValueError(f"goal batch {g.shape[0]} != map batch {world_map.shape[0]}")
-        return self.reward_net(torch.cat([world_map, g], 1)).view(-1, 4, 4, m, m)
+        r = self.reward_net(torch.cat([world_map, g], 1)).view(-1, 4, 4, m, m)
+        if self.cfg.reward == "cost":  # every action costs, none at the goal cell
+            r = -nn.functional.softplus(r) * (1.0 - g)[:, None]
+        return r
 
     def value(
         self, world_map: torch.Tensor, goal: torch.Tensor, forward_blocked: torch.Tensor | None = None,

@@ -145,6 +145,8 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert main(["train", "policy-ours", "--planner-transition", "free-space-gated",
                  "--out", str(tmp_path / "z")]) == 2
     assert "--planner-transition" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-gru", "--planner-reward", "cost", "--out", str(tmp_path / "z")]) == 2
+    assert "--planner-reward" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--init", "checkpoints/policy-ours",
                  "--out", str(tmp_path / "z")]) == 2
     assert "--init" in capsys.readouterr().err and not (tmp_path / "z").exists()
@@ -301,3 +303,23 @@ def test_the_nearest_neighbour_trains_with_clipped_gradients_on_every_preset():
         assert preset_trainer("policy-nearest-neighbor", name)["grad_clip"] == 1.0
         assert preset_trainer("policy-ours", name)["grad_clip"] == 0.0
     assert preset_trainer("policy-nearest-neighbor", "cpu", 7)["iterations"] == 7
+
+
+def test_policy_trainer_applies_the_kind_and_preset_overrides():
+    """The nearest neighbour trains 2,000 iterations on the cpu preset (clipped on every
+    preset); the other kinds and presets keep the preset's schedule; fine-tuning and an
+    explicit count still win."""
+    from learned.loops import POLICY_PRESETS, policy_trainer
+
+    nn = policy_trainer("nearest-neighbor", "cpu")
+    assert (nn.iterations, nn.grad_clip) == (2000, 1.0)
+    assert nn.lr_step == POLICY_PRESETS["cpu"].trainer.lr_step
+    assert policy_trainer("nearest-neighbor", "gpu").iterations == POLICY_PRESETS["gpu"].trainer.iterations
+    assert policy_trainer("nearest-neighbor", "smoke").iterations == POLICY_PRESETS["smoke"].trainer.iterations
+    for kind in ("ours", "gru", "learned-action"):
+        tc = policy_trainer(kind, "cpu")
+        assert (tc.iterations, tc.grad_clip) == (6000, POLICY_PRESETS["cpu"].trainer.grad_clip)
+    assert policy_trainer("nearest-neighbor", "cpu", 300).iterations == 300
+    ft = POLICY_PRESETS["cpu"].extra["finetune"]["iterations"]
+    assert policy_trainer("nearest-neighbor", "cpu", finetune=True).iterations == ft
+

@@ -64,6 +64,8 @@ def test_bad_configs_raise():
         PlannerConfig(iterations=0)
     with pytest.raises(ConfigError):
         PlannerConfig(reward_kernel=2)
+    with pytest.raises(ConfigError, match="reward"):
+        PlannerConfig(reward="profit")
 
 
 def test_bad_inputs_raise():
@@ -292,6 +294,30 @@ def test_read_plan_reaches_goal_on_handset_vi():
         assert set(rp.actions) <= {LEFT, RIGHT, FORWARD}
     rp = read_plan(q, (1, *goal), 10)
     assert rp.actions == () and rp.stopped == "stay"
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_cost_reward_plans_to_the_goal_whatever_its_weights(seed):
+    """``reward="cost"``: with untrained weights and a random map, every action costs and
+    none at the goal, so V <= 0 with V = 0 at the goal, and with the walls known the greedy
+    read-off ends on the goal from every valid start (a cost-to-go has no loops)."""
+    fo, valid = _toy_grid()
+    m, goal = valid.shape[0], (0, 2)
+    torch.manual_seed(seed)
+    planner = ValueIterationPlanner(PlannerConfig(map_size=m, in_channels=4, hidden=8, iterations=4 * m * m,
+                                                  reward="cost")).double()
+    world_map = torch.randn(1, 4, m, m, dtype=torch.float64)
+    blocked = blocked_from_grid(fo, valid)
+    with torch.no_grad():
+        r = planner.reward(world_map, torch.tensor([goal]))
+        q, v = planner.value(world_map, torch.tensor([goal]), blocked)
+    assert (r[..., goal[0], goal[1]] == 0).all() and (r.flatten(3)[..., :].max() <= 0)
+    assert (r.sum(dim=(1, 2))[0] < 0).sum() == m * m - 1  # every other cell costs
+    assert (v <= 0).all() and (v[0, :, goal[0], goal[1]] == 0).all()
+    starts = [(th, r_, c) for th in range(4) for r_ in range(m) for c in range(m) if valid[r_, c]]
+    for start in starts:
+        rp = read_plan(q, start, max_steps=4 * m * m, forward_blocked=blocked[0])
+        assert (rp.stopped, rp.states[-1][1:]) == ("stay", goal), start
 
 
 def test_read_plan_dynamics_and_loops():

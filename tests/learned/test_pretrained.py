@@ -46,6 +46,20 @@ def test_every_shipped_checkpoint_loads_through_its_card_and_acts(world, tmp_pat
         assert set(cfg["checkpoints"]) == {"policy-ours@40-from-env"}, cfg["checkpoints"]
 
 
+def test_every_finished_shipped_checkpoint_is_a_run_of_the_cpu_preset():
+    """``compare checkpoints --unfinished`` leaves the shipped models alone: every card
+    marked finished was trained with the cpu preset's trainer config, per-kind and
+    per-preset overrides included (the nearest neighbour's 2,000 iterations)."""
+    from learned.pretrained import is_finished, read_card
+
+    got = available(SHIPPED_DIR)
+    finished = {n: s for n, s in got.items() if read_card(s).get("finished", True)}
+    assert finished, f"no finished checkpoint in {SHIPPED_DIR}"
+    assert [n for n, s in finished.items() if not is_finished(s, "cpu")] == []
+    if "policy-nearest-neighbor" in finished:
+        assert read_card(finished["policy-nearest-neighbor"])["iterations"] == 2000
+
+
 def test_a_truncated_or_mismatched_checkpoint_is_refused(smoke_checkpoints, tmp_path):
     import shutil
 
