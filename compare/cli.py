@@ -179,6 +179,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with --plans: free-space probabilities at or below which a cell is blocked "
                          "(comma-separated, in [0, 1])")
 
+    pb.add_argument("--vi-iterations", type=_positive("--vi-iterations", 1, 1000), default=None, metavar="K",
+                    help="with --plans: value-iteration steps at planning time (default: the card's, "
+                         "as trained)")
+
     tg = sub.add_parser("targets", help="run the rows and sweeps the paper's bars need (1,000 episodes "
                                         "per row) and check each bar: targets.json, targets.md")
     tg.add_argument("--split", default="test", help="test, val or seeds:A-B (buildings nobody tuned to)")
@@ -602,7 +606,10 @@ def cmd_probe(args) -> int:
             if not args.plans:
                 raise UsageError("--free-space needs --plans")
             doc = probe_plans(args.checkpoint, episodes=args.episodes, split=args.split,
-                              free_space=args.free_space, thresholds=th, cache=Cache(args.cache_dir))
+                              free_space=args.free_space, thresholds=th, vi_iterations=args.vi_iterations,
+                              cache=Cache(args.cache_dir))
+        elif args.vi_iterations is not None:
+            raise UsageError("--vi-iterations needs --plans")
         elif str(read_card(args.checkpoint).get("name", "")).startswith("mapper-"):
             doc = probe_mapper(args.checkpoint, batches=max(1, args.episodes // 8), split=args.split,
                                cache=Cache(args.cache_dir))

@@ -191,7 +191,8 @@ def probe_mapper(stem, *, batches: int = 6, batch_size: int = 8, split: str = "t
 
 @torch.no_grad()
 def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=None,
-                thresholds: tuple[float, ...] = (0.5,), cache=None) -> dict[str, Any]:
+                thresholds: tuple[float, ...] = (0.5,), vi_iterations: int | None = None,
+                cache=None) -> dict[str, Any]:
     """Why do the learned plans fail? A ``mapper-planner`` checkpoint plans every
     full-system episode from its 40 environment images (the run's images and window), and
     each plan is executed without noise on the true lattice. The plan is read off:
@@ -208,7 +209,8 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
     Per variant: ``success`` (final distance <= 3 actions after the episode's steps),
     ``collisions`` per episode and ``reached_goal_imagined`` (the read-off ends on the goal
     cell). ``node_ap``: each free-space source's average precision for the valid nodes of
-    the window."""
+    the window. ``vi_iterations``: value iteration's K at planning time over the card's
+    (:attr:`learned.planner.PlannerConfig.iterations`; the weights stay as trained)."""
     from sim.episodes import episode_set, setting_reference_states
     from sim.metrics import SUCCESS_ACTIONS, average_precision
     from sim.world import load_world, registered_images
@@ -225,6 +227,10 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
     model, card = load_model(stem)
     if card.get("name") != "mapper-planner":
         raise ValueError(f"{stem} is {card.get('name')!r}, not a mapper-planner checkpoint")
+    if vi_iterations is not None:
+        from dataclasses import replace
+
+        model.planner.cfg = replace(model.planner.cfg, iterations=vi_iterations)  # checks the range
     fsm = None
     if free_space is not None:
         fsm, fcard = load_model(free_space)
@@ -280,7 +286,9 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
     out: dict[str, Any] = {"checkpoint": str(stem), "iterations": card.get("iterations"), "split": split,
                            "episodes": len(eps),
                            "free_space": None if free_space is None else str(free_space),
-                           "free_space_loss_weight": float(getattr(model.cfg, "free_space_loss_weight", 0.0))}
+                           "free_space_loss_weight": float(getattr(model.cfg, "free_space_loss_weight", 0.0)),
+                           "vi_iterations": int(model.planner.cfg.iterations),
+                           "planner_reward": str(getattr(model.planner.cfg, "reward", "free"))}
     out["variants"] = {n: {"success": float(np.mean([r[0] for r in v])),
                            "collisions": float(np.mean([r[1] for r in v])),
                            "reached_goal_imagined": float(np.mean([r[2] for r in v]))}

@@ -81,6 +81,19 @@ def test_probe_executes_a_planners_plans_with_and_without_blocked_forwards(use_s
     assert main(["probe", str(ck / "mapper-planner"), "--plans", "--episodes", "2",
                  "--split", "seeds:200000-200000"]) == 0
     assert json.loads(capsys.readouterr().out)["variants"]["as_trained"] == doc["variants"]["as_trained"]
+    # value iteration's K at planning time: the card's by default, any other on request
+    k = doc["vi_iterations"]
+    assert doc["planner_reward"] == "free"
+    same = probe_plans(ck / "mapper-planner", episodes=2, split="seeds:200000-200000",
+                       free_space=ck / "mapper-free-space", thresholds=(0.3, 0.6), vi_iterations=k)
+    assert same["variants"] == doc["variants"]
+    assert main(["probe", str(ck / "mapper-planner"), "--plans", "--episodes", "2", "--split",
+                 "seeds:200000-200000", "--vi-iterations", str(2 * k)]) == 0
+    assert json.loads(capsys.readouterr().out)["vi_iterations"] == 2 * k
+    assert main(["probe", str(ck / "mapper-planner"), "--plans", "--vi-iterations", "0"]) == 2
+    assert "--vi-iterations" in capsys.readouterr().err
+    assert main(["probe", str(ck / "mapper-planner"), "--vi-iterations", "80"]) == 2
+    assert "needs --plans" in capsys.readouterr().err
 
 
 def test_probe_refuses_what_is_not_a_policy(tmp_path, capsys):
