@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ray: a running cluster, auto or HOST:PORT (default: start a local Ray instance)")
     r.add_argument("--checkpoints", type=Path, default=None,
                    help="checkpoint directory (default: $NAVCOMPARE_CHECKPOINTS or checkpoints/)")
+    r.add_argument("--vi-iterations", type=_positive("--vi-iterations", 1, 1000), default=None, metavar="K",
+                   help="full system: the learned planner's value-iteration steps at planning time "
+                        "(default: the mapper-planner card's, as trained)")
     r.add_argument("--out", type=Path, default=None, help="default: runs/<setting>")
     r.add_argument("--resume", action="store_true")
 
@@ -351,7 +354,8 @@ def cmd_run(args) -> int:
         ck = None if args.checkpoints is None else str(args.checkpoints)
         for task in tasks:  # validate every task's config before anything is printed or run
             RunConfig(setting=args.setting, task=task, methods=("initial",), episodes=args.episodes,
-                      split=args.split, p_fail=args.p_fail, seed=args.seed, checkpoints=ck)
+                      split=args.split, p_fail=args.p_fail, seed=args.seed, checkpoints=ck,
+                      vi_iterations=args.vi_iterations)
         specs = split_methods(args.methods, tasks)
         tasks = tuple(specs)
         for task in tasks:
@@ -361,7 +365,7 @@ def cmd_run(args) -> int:
                 raise RunError(f"{task}: no method can run (every one needs a missing checkpoint)")
             cfgs.append(RunConfig(setting=args.setting, task=task, methods=tuple(methods),
                                   episodes=args.episodes, split=args.split, p_fail=args.p_fail,
-                                  seed=args.seed, checkpoints=ck))
+                                  seed=args.seed, checkpoints=ck, vi_iterations=args.vi_iterations))
         dirs = [out if len(cfgs) == 1 else out / c.task for c in cfgs]
         if out.exists() and any(out.iterdir()) and not args.resume:
             raise RunError(f"--out {out} already holds files; pass --resume to continue that run "

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,13 +25,14 @@ from sim.types import FORWARD, STAY, Plan
 
 @dataclass
 class Context:
-    """What a factory gets: the episode's world, the cache, the memory setting and the
-    checkpoint directory."""
+    """What a factory gets: the episode's world, the cache, the memory setting, the
+    checkpoint directory and the learned planner's value-iteration steps (None: as trained)."""
 
     world: Any
     cache: Any
     setting: str
     checkpoints: Path | None = None
+    vi_iterations: int | None = None
 
 
 class ExpertExecutor:
@@ -139,8 +140,6 @@ path follower's success with dense views (``tests/classical/test_pipeline.py``).
 
 def _classical_planner(source: str):
     def plan(ctx: Context, episode, images) -> Plan:
-        from dataclasses import replace
-
         from classical.pipeline import ClassicalConfig, ClassicalMapper
         from classical.planning import OmplGridPlanner
 
@@ -166,6 +165,13 @@ def plan_learned(ctx: Context, episode, images) -> Plan:
     model, _ = load_cached(checkpoint_path("mapper-planner", ctx.checkpoints), "mapper-planner")
     from learned.planner import lattice_plan_window
 
+    planner = model.planner
+    if ctx.vi_iterations is not None and ctx.vi_iterations != planner.cfg.iterations:
+        import copy
+
+        planner = copy.copy(planner)  # the cached model's weights, another K
+        planner.cfg = replace(planner.cfg, iterations=int(ctx.vi_iterations))
+
     lat = ctx.world.lattice
     cell = model.planner.cfg.cell_m
     step = lat.config.step_m
@@ -174,7 +180,7 @@ def plan_learned(ctx: Context, episode, images) -> Plan:
     _, origin = lattice_plan_window(lat, episode.start, episode.goal, model.planner.cfg.map_size)
     wmap = model.mapper.build_map(images, origin=origin)
     start, goal = lat.pose(np.array(episode.start)), lat.pose(np.array(episode.goal))
-    p = model.planner.plan(wmap, start, goal, lattice=lat.config, max_steps=4 * episode.steps)
+    p = planner.plan(wmap, start, goal, lattice=lat.config, max_steps=4 * episode.steps)
     if p.ok and not p.info.get("reached_goal", False):
         info = {**p.info, "ended": p.info.get("stopped")}
         return Plan(p.actions, p.states, p.poses, ok=True, reason=None, info=info)

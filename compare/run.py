@@ -173,6 +173,9 @@ class RunConfig:
     noise draws and images as the environment; ``tests/compare`` checks they match the
     one-episode-at-a-time :class:`learned.policy.LearnedExecutor`)."""
     batch_size: int = 256
+    vi_iterations: int | None = None
+    """Full system: value-iteration steps K of the learned planner at planning time (None:
+    the mapper-planner card's, as trained); the weights are the same."""
 
     def __post_init__(self) -> None:
         if self.task not in RUN_TASKS:
@@ -184,11 +187,15 @@ class RunConfig:
             raise RunError(f"--p-fail {self.p_fail} is out of range [0, 1]")
         if not self.methods:
             raise RunError("no method to run")
+        if self.vi_iterations is not None and not 1 <= self.vi_iterations <= 1000:
+            raise RunError(f"--vi-iterations {self.vi_iterations} is out of range [1, 1000]")
         resolve_buildings(self.split, 1, for_eval=True)
 
 
 def _config_doc(cfg: RunConfig) -> dict:
     d = to_dict(cfg)
+    if d.get("vi_iterations") is None:  # as trained: the card (its SHA-256 is in config.json) says K;
+        d.pop("vi_iterations", None)  # runs from before the field resume as they were
     d["run_version"] = RUN_VERSION
     return d
 
@@ -245,7 +252,7 @@ class _Worker:
     def episode(self, e, methods) -> list[dict]:
         cfg = self.cfg
         world = self.load(e.building_seed)
-        ctx = M.Context(world, self.cache, cfg.setting, self.ckpt)
+        ctx = M.Context(world, self.cache, cfg.setting, self.ckpt, cfg.vi_iterations)
         depth = cfg.task == "full-system" and any(m.startswith("classical-rgbd+") for m in methods)
         images = registered_images(world, self.references(world, e), self.res, depth=depth)
         rows = []

@@ -11,7 +11,7 @@ import pytest
 
 from compare.cli import main
 from compare.methods import FULL_METHODS, PATH_METHODS
-from compare.run import RunConfig, run
+from compare.run import RunConfig, RunError, run
 
 TEST0 = "seeds:200000-200000"
 
@@ -99,3 +99,30 @@ def test_missing_or_corrupt_checkpoint_is_a_one_line_error(tmp_path, capsys, smo
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "policy-ours@10-from-path" in err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_the_learned_planner_plans_with_the_cards_k_unless_asked(tmp_path, world, use_smoke_checkpoints,
+                                                                  capsys):
+    """``vi_iterations``: the card's K gives the default rows; another K other plans, and the
+    run's config.json says which (a default run's config has no such key: it resumes runs
+    from before the option)."""
+    from learned.pretrained import checkpoint_path, read_card
+
+    k = read_card(checkpoint_path("mapper-planner"))["config"]["planner"]["iterations"]
+    kw = dict(setting="40-from-env", task="full-system", methods=("learned+open-loop-no-noise",),
+              episodes=3, split=TEST0)
+    run(RunConfig(**kw), tmp_path / "card", progress=False)
+    run(RunConfig(**kw, vi_iterations=k), tmp_path / "same", progress=False)
+    run(RunConfig(**kw, vi_iterations=1), tmp_path / "one", progress=False)
+    card, same, one = (_rows(tmp_path / d) for d in ("card", "same", "one"))
+    pd.testing.assert_frame_equal(card, same)
+    assert card["trajectory"].tolist() != one["trajectory"].tolist()
+    conf = {d: json.loads((tmp_path / d / "config.json").read_text())["config"] for d in ("card", "one")}
+    assert "vi_iterations" not in conf["card"] and conf["one"]["vi_iterations"] == 1
+    out = tmp_path / "bad"
+    assert main(["run", "--setting", "40-from-env", "--task", "full-system", "--episodes", "1", "--split",
+                 TEST0, "--vi-iterations", "0", "--out", str(out)]) == 2
+    assert "--vi-iterations" in capsys.readouterr().err and not out.exists()
+    with pytest.raises(RunError, match="vi-iterations"):
+        RunConfig(**kw, vi_iterations=5000)

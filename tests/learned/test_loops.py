@@ -314,8 +314,9 @@ def test_policy_trainer_applies_the_kind_and_preset_overrides():
     nn = policy_trainer("nearest-neighbor", "cpu")
     assert (nn.iterations, nn.grad_clip) == (2000, 1.0)
     assert nn.lr_step == POLICY_PRESETS["cpu"].trainer.lr_step
-    assert policy_trainer("nearest-neighbor", "gpu").iterations == POLICY_PRESETS["gpu"].trainer.iterations
-    assert policy_trainer("nearest-neighbor", "smoke").iterations == POLICY_PRESETS["smoke"].trainer.iterations
+    for preset in ("gpu", "smoke"):
+        want = POLICY_PRESETS[preset].trainer.iterations
+        assert policy_trainer("nearest-neighbor", preset).iterations == want
     for kind in ("ours", "gru", "learned-action"):
         tc = policy_trainer(kind, "cpu")
         assert (tc.iterations, tc.grad_clip) == (6000, POLICY_PRESETS["cpu"].trainer.grad_clip)
