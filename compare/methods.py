@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -140,6 +140,8 @@ path follower's success with dense views (``tests/classical/test_pipeline.py``).
 
 def _classical_planner(source: str):
     def plan(ctx: Context, episode, images) -> Plan:
+        from dataclasses import replace
+
         from classical.pipeline import ClassicalConfig, ClassicalMapper
         from classical.planning import OmplGridPlanner
 
@@ -165,13 +167,7 @@ def plan_learned(ctx: Context, episode, images) -> Plan:
     model, _ = load_cached(checkpoint_path("mapper-planner", ctx.checkpoints), "mapper-planner")
     from learned.planner import lattice_plan_window
 
-    planner = model.planner
-    if ctx.vi_iterations is not None and ctx.vi_iterations != planner.cfg.iterations:
-        import copy
-
-        planner = copy.copy(planner)  # the cached model's weights, another K
-        planner.cfg = replace(planner.cfg, iterations=int(ctx.vi_iterations))
-
+    planner = model.planner.with_iterations(ctx.vi_iterations)  # the cached model's weights
     lat = ctx.world.lattice
     cell = model.planner.cfg.cell_m
     step = lat.config.step_m

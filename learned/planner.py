@@ -275,6 +275,18 @@ class ValueIterationPlanner(nn.Module):
             nn.Conv2d(cfg.hidden, 16, 1),
         )
 
+    def with_iterations(self, iterations: int | None) -> ValueIterationPlanner:
+        """This planner with K = ``iterations`` value-iteration steps (None or the same K: itself);
+        the copy shares the weights, so that a model trained with one K plans with another."""
+        if iterations is None or int(iterations) == self.cfg.iterations:
+            return self
+        import copy
+        from dataclasses import replace
+
+        other = copy.copy(self)
+        other.cfg = replace(self.cfg, iterations=int(iterations))  # checks the range
+        return other
+
     def reward(self, world_map: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         m, c = self.cfg.map_size, self.cfg.in_channels
         if world_map.ndim != 4 or world_map.shape[1:] != (c, m, m):

@@ -227,10 +227,7 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
     model, card = load_model(stem)
     if card.get("name") != "mapper-planner":
         raise ValueError(f"{stem} is {card.get('name')!r}, not a mapper-planner checkpoint")
-    if vi_iterations is not None:
-        from dataclasses import replace
-
-        model.planner.cfg = replace(model.planner.cfg, iterations=vi_iterations)  # checks the range
+    model.planner = model.planner.with_iterations(vi_iterations)
     fsm = None
     if free_space is not None:
         fsm, fcard = load_model(free_space)
@@ -288,7 +285,7 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
                            "free_space": None if free_space is None else str(free_space),
                            "free_space_loss_weight": float(getattr(model.cfg, "free_space_loss_weight", 0.0)),
                            "vi_iterations": int(model.planner.cfg.iterations),
-                           "planner_reward": str(getattr(model.planner.cfg, "reward", "free"))}
+                           "planner_reward": model.planner.cfg.reward}
     out["variants"] = {n: {"success": float(np.mean([r[0] for r in v])),
                            "collisions": float(np.mean([r[1] for r in v])),
                            "reached_goal_imagined": float(np.mean([r[2] for r in v]))}

@@ -320,6 +320,20 @@ def test_a_cost_reward_plans_to_the_goal_whatever_its_weights(seed):
         assert (rp.stopped, rp.states[-1][1:]) == ("stay", goal), start
 
 
+def test_a_planner_with_another_k_shares_the_weights():
+    planner = ValueIterationPlanner(PlannerConfig(map_size=8, in_channels=4, hidden=8, iterations=5))
+    assert planner.with_iterations(None) is planner and planner.with_iterations(5) is planner
+    other = planner.with_iterations(12)
+    assert (other.cfg.iterations, planner.cfg.iterations) == (12, 5)
+    assert all(a is b for a, b in zip(other.parameters(), planner.parameters(), strict=True))
+    world_map, goal = torch.randn(1, 4, 8, 8), torch.tensor([[3, 4]])
+    with torch.no_grad():
+        want = vi_core(planner.reward(world_map, goal), 12)[0]
+        torch.testing.assert_close(other(world_map, goal), want)
+    with pytest.raises(ConfigError, match="iterations"):
+        planner.with_iterations(0)
+
+
 def test_read_plan_dynamics_and_loops():
     lg = torch.zeros(4, 4, 5, 5)
     lg[:, FORWARD] = 1.0  # always forward: runs into the border and stays -> loop
