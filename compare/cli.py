@@ -127,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mapper-planner: value iteration's reward as the network gives it (free, "
                         "the paper's; default) or as a cost, -softplus of it and 0 at the goal, so "
                         "that value iteration computes a cost-to-go (cost; not in the paper)")
+    t.add_argument("--vi-iterations", type=_positive("--vi-iterations", 1, 1000), default=None, metavar="K",
+                   help="mapper-planner: value-iteration steps K while training (default: the "
+                        "preset's, 40 on cpu and gpu)")
     t.add_argument("--augment", choices=["none", "perturb"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
                         "signature images stay clean), the family `ours-perturbed` tests")
@@ -412,6 +415,10 @@ def cmd_train(args) -> int:
         if args.model != "mapper-planner":
             raise UsageError(f"--planner-reward applies to mapper-planner only, not {args.model}")
         kw["reward"] = args.planner_reward
+    if args.vi_iterations is not None:
+        if args.model != "mapper-planner":
+            raise UsageError(f"--vi-iterations applies to mapper-planner only, not {args.model}")
+        kw["vi_iterations"] = args.vi_iterations
     if args.model.startswith("policy-"):
         from sim.episodes import PATH_SETTINGS
 

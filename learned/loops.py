@@ -238,13 +238,15 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
                          iterations: int | None = None, cache=None,
                          encoder_norm: str = "none",
                          free_space_loss: float | None = None,
-                         transition: str = "fixed", reward: str = "free") -> tuple[list[float], Trainer]:
+                         transition: str = "fixed", reward: str = "free",
+                         vi_iterations: int | None = None) -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
     actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
     ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight` (None: the preset's
     ``extra["free_space_loss"]``, default 0); ``transition``:
     :attr:`learned.planner.PlannerConfig.transition`; ``reward``:
-    :attr:`learned.planner.PlannerConfig.reward`."""
+    :attr:`learned.planner.PlannerConfig.reward`; ``vi_iterations``: value iteration's K
+    while training (None: the preset's ``iterations_vi``)."""
     p = preset("mapper-planner", name)
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
@@ -252,7 +254,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     cfg = MapPlanConfig(
         mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res, norm=encoder_norm), map_size=m,
                             cell_m=16.0 / m),
-        planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=p.iterations_vi, transition=transition,
+        planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=int(vi_iterations or p.iterations_vi),
+                              transition=transition,
                               reward=reward),
         free_space_loss_weight=float(p.extra.get("free_space_loss", 0.0) if free_space_loss is None
                                      else free_space_loss))

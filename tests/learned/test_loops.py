@@ -147,6 +147,10 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--planner-transition" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-gru", "--planner-reward", "cost", "--out", str(tmp_path / "z")]) == 2
     assert "--planner-reward" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-gru", "--vi-iterations", "80", "--out", str(tmp_path / "z")]) == 2
+    assert "--vi-iterations" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-planner", "--vi-iterations", "0", "--out", str(tmp_path / "z")]) == 2
+    assert "--vi-iterations" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--init", "checkpoints/policy-ours",
                  "--out", str(tmp_path / "z")]) == 2
     assert "--init" in capsys.readouterr().err and not (tmp_path / "z").exists()
@@ -324,3 +328,22 @@ def test_policy_trainer_applies_the_kind_and_preset_overrides():
     ft = POLICY_PRESETS["cpu"].extra["finetune"]["iterations"]
     assert policy_trainer("nearest-neighbor", "cpu", finetune=True).iterations == ft
 
+
+
+@pytest.mark.slow
+def test_compare_train_vi_iterations_sets_the_trained_planners_k(world, tmp_path):
+    """``compare train mapper-planner --vi-iterations K`` trains (and ships) a planner with K steps."""
+    from compare.cli import main
+    from learned.pretrained import load_model
+
+    train_mapper_planner("smoke", tmp_path / "k", resume=False, buildings=[world.building.seed],
+                         iterations=2, vi_iterations=7)
+    card = json.loads((tmp_path / "k" / "final.json").read_text())
+    assert card["config"]["planner"]["iterations"] == 7
+    model, _ = load_model(tmp_path / "k" / "final", name="mapper-planner")
+    assert model.planner.cfg.iterations == 7
+    # the CLI passes it on: a smoke run of the preset's K differs only there
+    assert main(["train", "mapper-planner", "--preset", "smoke", "--iterations", "1",
+                 "--vi-iterations", "9", "--out", str(tmp_path / "cli")]) == 0
+    card = json.loads((tmp_path / "cli" / "final.json").read_text())
+    assert card["config"]["planner"]["iterations"] == 9
