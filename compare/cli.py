@@ -179,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--plans", action="store_true",
                     help="mapper-planner: execute its full-system plans (no noise) as trained and with "
                          "blocked forwards from the true walls, the true nodes, a free-space estimate")
+    pb.add_argument("--sensitivity", action="store_true",
+                    help="how much the checkpoint's image encoder feature changes under blur, sub-pixel "
+                         "shifts and the perturbation family, against a move of one action")
     pb.add_argument("--free-space", type=Path, default=None, metavar="CKPT",
                     help="with --plans: also block the cells a mapper-free-space checkpoint calls occupied")
     pb.add_argument("--thresholds", default="0.5",
@@ -603,10 +606,15 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
 
 def cmd_probe(args) -> int:
     from learned.checkpoint import CheckpointError, read_card
-    from learned.probe import probe_mapper, probe_plans, probe_policy
+    from learned.probe import probe_mapper, probe_plans, probe_policy, probe_sensitivity
 
     try:
-        if args.plans or args.free_space is not None:
+        if args.sensitivity:
+            if args.plans or args.free_space is not None or args.vi_iterations is not None:
+                raise UsageError("--sensitivity takes no --plans, --free-space or --vi-iterations")
+            doc = probe_sensitivity(args.checkpoint, episodes=args.episodes, split=args.split,
+                                    cache=Cache(args.cache_dir))
+        elif args.plans or args.free_space is not None:
             try:
                 th = tuple(float(t) for t in args.thresholds.split(",") if t.strip())
             except ValueError:

@@ -29,6 +29,11 @@ shuffled images (:func:`probe_mapper`). ``probe_plans(stem)`` executes a mapper 
 full-system plans, read off as trained and with blocked forwards from an oracle or a
 free-space estimate (:func:`probe_plans`).
 
+``probe_sensitivity(stem)`` asks how smooth a model's image encoder is: the relative change
+of its feature under small image changes (blur, sub-pixel shifts, the perturbation family
+of :class:`sim.env.PerturbObservation` and its colour and warp parts), against the change
+between two views one action apart on a path (:func:`probe_sensitivity`).
+
 ``compare probe CHECKPOINT`` prints them (README: "Training notes").
 """
 
@@ -308,3 +313,86 @@ def _sample_grid(free, extent, lat, ix0: int, iy0: int, m: int) -> np.ndarray:
     out = np.zeros((m, m), np.float64)
     out[inside] = free[r[inside], c[inside]]
     return out
+
+
+def _encoder_of(model: torch.nn.Module) -> torch.nn.Module:
+    enc = getattr(model, "encoder", None)
+    if enc is None and getattr(model, "mapper", None) is not None:
+        enc = model.mapper.psi
+    if enc is None:
+        raise ValueError(f"{type(model).__name__} has no image encoder to probe")
+    return enc
+
+
+SENSITIVITY_ROWS = ("identity", "blur_0.3", "blur_0.5", "blur_0.8", "shift_0.25px", "shift_0.5px",
+                    "shift_1px", "rotate_1deg", "zoom_1.02", "perturb_colour", "perturb_warp", "perturb",
+                    "next_path_view", "other_view")
+"""The rows of :func:`probe_sensitivity`: image changes, then two references (the view one
+action further on the path, the start view of another episode)."""
+
+
+@torch.no_grad()
+def probe_sensitivity(stem, *, episodes: int = 32, split: str = "test", cache=None,
+                      seed: int = 0) -> dict[str, Any]:
+    """The relative squared change ``|f(T x) - f(x)|^2 / |f(x)|^2`` of the checkpoint's
+    encoder feature ``f`` (a policy's, or a mapper's) over the start views ``x`` of
+    ``episodes`` path-following episodes, for every row of :data:`SENSITIVITY_ROWS`
+    (median, mean, 90th percentile). The perturbations are drawn per view from
+    ``seed`` with :data:`sim.env.PERTURBATION_AMOUNTS` (``perturb_colour``: its gain and
+    brightness only; ``perturb_warp``: its rotation, zoom and shift only). A change near
+    ``next_path_view``'s means the encoder tells that image change apart from a move."""
+    import cv2
+
+    from sim.env import PERTURBATION_AMOUNTS, apply_perturbation, draw_perturbation
+    from sim.episodes import episode_set
+
+    from .data import PathFollowBatcher, WorldPool
+    from .encoder import to_tensor
+    from .pretrained import load_model
+
+    model, card = load_model(stem)
+    enc = _encoder_of(model).eval()
+    res = int(enc.cfg.resolution)
+    eps = list(episode_set(split, "path-following", int(episodes), cache=cache, progress=False).episodes)
+    pool = WorldPool(sorted({e.building_seed for e in eps}), image_res=res, cache=cache, max_worlds=64)
+    refs = PathFollowBatcher(eps, pool, reference_setting="all-from-path", image_res=res,
+                             fresh_noise=False).references(eps)
+    views, ok = refs["ref_images"], refs["ref_mask"]
+    x = views[:, 0]
+    rng = np.random.default_rng(seed)
+    colour_only = {**PERTURBATION_AMOUNTS, "rotate_deg": 0.0, "scale": 0.0, "translate": 0.0}
+    warp_only = {**PERTURBATION_AMOUNTS, "color": 0.0, "brightness": 0.0}
+
+    def warp(im, angle=0.0, zoom=1.0, dx=0.0):
+        m = cv2.getRotationMatrix2D((res / 2, res / 2), angle, zoom)
+        m[0, 2] += dx
+        return cv2.warpAffine(im, m, (res, res), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+    changed: dict[str, np.ndarray] = {
+        "identity": x.copy(),
+        **{f"blur_{s}": np.stack([cv2.GaussianBlur(im, (0, 0), s) for im in x]) for s in (0.3, 0.5, 0.8)},
+        **{f"shift_{d}px": np.stack([warp(im, dx=d) for im in x]) for d in (0.25, 0.5, 1)},
+        "rotate_1deg": np.stack([warp(im, angle=1.0) for im in x]),
+        "zoom_1.02": np.stack([warp(im, zoom=1.02) for im in x]),
+    }
+    for name, amounts in (("perturb_colour", colour_only), ("perturb_warp", warp_only),
+                          ("perturb", PERTURBATION_AMOUNTS)):
+        changed[name] = np.stack([apply_perturbation(im, draw_perturbation(rng, **amounts)) for im in x])
+    has_next = ok[:, 1] if ok.shape[1] > 1 else np.zeros(len(x), bool)
+    changed["next_path_view"] = np.where(has_next[:, None, None, None], views[:, min(1, views.shape[1] - 1)], x)
+    changed["other_view"] = np.roll(x, 1, axis=0)
+    f0 = enc(to_tensor(x))
+    norm = f0.pow(2).sum(-1).clamp_min(1e-12)
+    rows: dict[str, dict[str, float]] = {}
+    for name in SENSITIVITY_ROWS:
+        rel = ((enc(to_tensor(changed[name])) - f0).pow(2).sum(-1) / norm).numpy()
+        if name == "next_path_view":
+            rel = rel[has_next]
+        if name == "other_view" and len(eps) < 2:
+            rel = rel[:0]
+        rows[name] = ({"median": float(np.median(rel)), "mean": float(rel.mean()),
+                       "p90": float(np.quantile(rel, 0.9)), "views": int(len(rel))} if len(rel)
+                      else {"median": float("nan"), "mean": float("nan"), "p90": float("nan"), "views": 0})
+    return {"checkpoint": str(stem), "model": card.get("name"), "iterations": card.get("iterations"),
+            "episodes": len(eps), "split": split, "seed": int(seed), "resolution": res,
+            "relative_change": rows}

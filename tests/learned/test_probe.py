@@ -96,6 +96,29 @@ def test_probe_executes_a_planners_plans_with_and_without_blocked_forwards(use_s
     assert "needs --plans" in capsys.readouterr().err
 
 
+@pytest.mark.slow
+def test_probe_sensitivity_measures_feature_change_against_a_move(use_smoke_checkpoints, capsys):
+    from learned.probe import SENSITIVITY_ROWS, probe_sensitivity
+
+    ck = use_smoke_checkpoints
+    doc = probe_sensitivity(ck / "policy-ours", episodes=3, split="seeds:200000-200000")
+    rows = doc["relative_change"]
+    assert tuple(rows) == SENSITIVITY_ROWS and doc["model"] == "policy-ours"
+    assert rows["identity"] == {"median": 0.0, "mean": 0.0, "p90": 0.0, "views": 3}
+    for name, r in rows.items():
+        assert r["views"] >= 1 and 0.0 <= r["median"] <= r["p90"] and r["mean"] >= 0.0, (name, r)
+    assert rows["other_view"]["median"] > 0.0 and rows["perturb"]["median"] > 0.0
+    assert probe_sensitivity(ck / "policy-ours", episodes=3, split="seeds:200000-200000") == doc  # same seed
+    mp = probe_sensitivity(ck / "mapper-planner", episodes=2, split="seeds:200000-200000")
+    assert mp["model"] == "mapper-planner" and mp["relative_change"]["identity"]["median"] == 0.0
+    assert main(["probe", str(ck / "policy-ours"), "--sensitivity", "--episodes", "2",
+                 "--split", "seeds:200000-200000"]) == 0
+    assert json.loads(capsys.readouterr().out)["relative_change"]["identity"]["views"] == 2
+    assert main(["probe", str(ck / "mapper-planner"), "--sensitivity", "--plans"]) == 2
+    err = capsys.readouterr().err
+    assert "--sensitivity" in err and len(err.strip().splitlines()) == 1
+
+
 def test_probe_refuses_what_is_not_a_policy(tmp_path, capsys):
     assert main(["probe", str(tmp_path / "nothing")]) == 2
     assert "missing" in capsys.readouterr().err
