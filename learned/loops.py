@@ -56,7 +56,9 @@ class LoopPreset:
 
 SELECT: dict[str, tuple[str, str]] = {
     "mapper-free-space": ("val_free_space_ap", "max"),
-    "mapper-planner": ("val_greedy_optimal", "max"),
+    # plan success, not greedy-optimal: mp-cost's best greedy-optimal (0.719 at 1,500) planned
+    # 55.0% against 62.0% for its final (README: "Training notes: why the learned plans run into walls")
+    "mapper-planner": ("val_plan_success", "max"),
     "synthesizer-localization": ("val_localization_ap", "max"),
     "policy": ("val_success", "max"),
 }
@@ -83,13 +85,14 @@ PRESETS: dict[str, dict[str, LoopPreset]] = {
     "mapper-planner": {
         "smoke": LoopPreset(_tc(iterations=30, lr=2e-3, lr_step=1000, batch_size=2, checkpoint_every=10,
                                 log_every=5, progress=False), 1, (6, 8), image_res=32, map_cells=40,
-                            iterations_vi=20, extra={"free_space_loss": 4.0}),
+                            iterations_vi=20, extra={"free_space_loss": 4.0, "val_plans": 2}),
         "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
                               checkpoint_every=250, eval_every=500),
-                          8, (20, 40), map_cells=40, iterations_vi=40, extra={"free_space_loss": 4.0}),
+                          8, (20, 40), map_cells=40, iterations_vi=40,
+                          extra={"free_space_loss": 4.0, "val_plans": 64}),
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
                               checkpoint_every=1000, eval_every=2000), 24, (20, 40), map_cells=40,
-                          iterations_vi=40, extra={"free_space_loss": 4.0}),
+                          iterations_vi=40, extra={"free_space_loss": 4.0, "val_plans": 200}),
     },
 }
 MODELS: tuple[str, ...] = tuple(PRESETS)
@@ -246,7 +249,12 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     ``extra["free_space_loss"]``, default 0); ``transition``:
     :attr:`learned.planner.PlannerConfig.transition`; ``reward``:
     :attr:`learned.planner.PlannerConfig.reward`; ``vi_iterations``: value iteration's K
-    while training (None: the preset's ``iterations_vi``)."""
+    while training (None: the preset's ``iterations_vi``).
+
+    Validation: greedy-optimal on a validation batch, and ``val_plan_success`` (what the
+    ``best`` checkpoint is kept by) and ``val_plan_collisions`` of the full-system plans of
+    the preset's ``extra["val_plans"]`` validation episodes, executed without noise
+    (:func:`learned.probe.plan_success`)."""
     p = preset("mapper-planner", name)
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
@@ -288,9 +296,21 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     val = MapPlanBatcher(vseeds, area_m=16.0, map_cells=m, n_images=p.n_images, image_res=p.image_res,
                          batch_size=4, cache=cache)
 
+    from sim.episodes import episode_set
+
+    from .probe import plan_success
+
+    # full-system plans from 40 environment images, executed without noise (what `compare run`
+    # measures; `compare probe --plans` on more episodes)
+    plan_eps = list(episode_set("val" if buildings is None else f"seeds:{min(vseeds)}-{max(vseeds)}",
+                                "full-system", int(p.extra.get("val_plans", 64)), num_buildings=len(vseeds),
+                                cache=cache, progress=False).episodes)
+
     def eval_fn(_m):
         _, parts = loss_fn(val(np.random.default_rng(12345), 0))
-        out = {"val_greedy_optimal": parts["greedy_optimal"]}
+        ps = plan_success(model, plan_eps, cache=cache)
+        out = {"val_greedy_optimal": parts["greedy_optimal"], "val_plan_success": ps["success"],
+               "val_plan_collisions": ps["collisions"]}
         if "node_free_ap" in parts:
             out["val_node_free_ap"] = parts["node_free_ap"]
         return out

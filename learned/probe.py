@@ -216,17 +216,8 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
     cell). ``node_ap``: each free-space source's average precision for the valid nodes of
     the window. ``vi_iterations``: value iteration's K at planning time over the card's
     (:attr:`learned.planner.PlannerConfig.iterations`; the weights stay as trained)."""
-    from sim.episodes import episode_set, setting_reference_states
-    from sim.metrics import SUCCESS_ACTIONS, average_precision
-    from sim.world import load_world, registered_images
+    from sim.episodes import episode_set
 
-    from .planner import (
-        blocked_from_grid,
-        lattice_plan_window,
-        lattice_window,
-        node_mask_blocked,
-        read_plan,
-    )
     from .pretrained import load_model
 
     model, card = load_model(stem)
@@ -238,10 +229,43 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
         fsm, fcard = load_model(free_space)
         if fcard.get("name") != "mapper-free-space":
             raise ValueError(f"--free-space {free_space} is {fcard.get('name')!r}, not mapper-free-space")
-    own = float(getattr(model.cfg, "free_space_loss_weight", 0.0)) > 0
+    eps = list(episode_set(split, "full-system", int(episodes), cache=cache, progress=False).episodes)
+    rows, node_ap = _execute_plans(model, eps, fsm=fsm, thresholds=thresholds, cache=cache)
+    out: dict[str, Any] = {"checkpoint": str(stem), "iterations": card.get("iterations"), "split": split,
+                           "episodes": len(eps),
+                           "free_space": None if free_space is None else str(free_space),
+                           "free_space_loss_weight": float(getattr(model.cfg, "free_space_loss_weight", 0.0)),
+                           "vi_iterations": int(model.planner.cfg.iterations),
+                           "planner_reward": model.planner.cfg.reward}
+    out["variants"] = {n: {"success": float(np.mean([r[0] for r in v])),
+                           "collisions": float(np.mean([r[1] for r in v])),
+                           "reached_goal_imagined": float(np.mean([r[2] for r in v]))}
+                       for n, v in rows.items()}
+    out["node_ap"] = {n: float(np.mean(v)) for n, v in node_ap.items()}
+    return out
+
+
+def _execute_plans(model, eps, *, fsm=None, thresholds: tuple[float, ...] = (0.5,), cache=None,
+                   oracles: bool = True) -> tuple[dict[str, list[tuple[bool, int, bool]]],
+                                                  dict[str, list[float]]]:
+    """:func:`probe_plans`' core on a loaded mapper-planner: per variant, per episode
+    ``(success, collisions, reached_goal_imagined)``; and the free-space sources' node APs.
+    ``oracles=False``: the plan as trained only."""
+    from sim.episodes import setting_reference_states
+    from sim.metrics import SUCCESS_ACTIONS, average_precision
+    from sim.world import load_world, registered_images
+
+    from .planner import (
+        blocked_from_grid,
+        lattice_plan_window,
+        lattice_window,
+        node_mask_blocked,
+        read_plan,
+    )
+
+    own = oracles and float(getattr(model.cfg, "free_space_loss_weight", 0.0)) > 0
     m = int(model.planner.cfg.map_size)
     res = int(model.mapper.cfg.encoder.resolution)
-    eps = list(episode_set(split, "full-system", int(episodes), cache=cache, progress=False).episodes)
     rows: dict[str, list[tuple[bool, int, bool]]] = {}
     node_ap: dict[str, list[float]] = {}
     world = None
@@ -258,9 +282,10 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
         g = (int(e.goal[1]) - iy0, int(e.goal[0]) - ix0)
         keep = (s[1:], g)
         fo, nv = lattice_window(lat, (ix0, iy0), m)
-        variants: dict[str, torch.Tensor | None] = {
-            "as_trained": None, "walls_known": blocked_from_grid(fo, nv),
-            "nodes_known": blocked_from_grid(np.ones_like(fo), nv)}
+        variants: dict[str, torch.Tensor | None] = {"as_trained": None}
+        if oracles:
+            variants.update(walls_known=blocked_from_grid(fo, nv),
+                            nodes_known=blocked_from_grid(np.ones_like(fo), nv))
         probs: dict[str, np.ndarray] = {}
         if own:
             probs["own_head"] = torch.sigmoid(model.mapper.free_space_logits(fmap))[0, 0].numpy()
@@ -285,18 +310,18 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
                 coll += int(c)
             ok = int(dist[lat.index(st)]) <= SUCCESS_ACTIONS
             rows.setdefault(name, []).append((ok, coll, rp.states[-1][1:] == g))
-    out: dict[str, Any] = {"checkpoint": str(stem), "iterations": card.get("iterations"), "split": split,
-                           "episodes": len(eps),
-                           "free_space": None if free_space is None else str(free_space),
-                           "free_space_loss_weight": float(getattr(model.cfg, "free_space_loss_weight", 0.0)),
-                           "vi_iterations": int(model.planner.cfg.iterations),
-                           "planner_reward": model.planner.cfg.reward}
-    out["variants"] = {n: {"success": float(np.mean([r[0] for r in v])),
-                           "collisions": float(np.mean([r[1] for r in v])),
-                           "reached_goal_imagined": float(np.mean([r[2] for r in v]))}
-                       for n, v in rows.items()}
-    out["node_ap"] = {n: float(np.mean(v)) for n, v in node_ap.items()}
-    return out
+    return rows, node_ap
+
+
+@torch.no_grad()
+def plan_success(model, episodes, *, cache=None) -> dict[str, float]:
+    """Success (final distance <= 3 actions after the episode's steps, no noise) and
+    collisions per episode of a loaded mapper-planner's full-system plans, as trained, on
+    ``episodes`` (its validation metric in :func:`learned.loops.train_mapper_planner`)."""
+    rows, _ = _execute_plans(model, list(episodes), thresholds=(), cache=cache, oracles=False)
+    r = rows.get("as_trained", [])
+    return {"success": float(np.mean([x[0] for x in r])) if r else float("nan"),
+            "collisions": float(np.mean([x[1] for x in r])) if r else float("nan")}
 
 
 def _sample_grid(free, extent, lat, ix0: int, iy0: int, m: int) -> np.ndarray:
@@ -379,7 +404,8 @@ def probe_sensitivity(stem, *, episodes: int = 32, split: str = "test", cache=No
                           ("perturb", PERTURBATION_AMOUNTS)):
         changed[name] = np.stack([apply_perturbation(im, draw_perturbation(rng, **amounts)) for im in x])
     has_next = ok[:, 1] if ok.shape[1] > 1 else np.zeros(len(x), bool)
-    changed["next_path_view"] = np.where(has_next[:, None, None, None], views[:, min(1, views.shape[1] - 1)], x)
+    nxt = views[:, min(1, views.shape[1] - 1)]
+    changed["next_path_view"] = np.where(has_next[:, None, None, None], nxt, x)
     changed["other_view"] = np.roll(x, 1, axis=0)
     f0 = enc(to_tensor(x))
     norm = f0.pow(2).sum(-1).clamp_min(1e-12)

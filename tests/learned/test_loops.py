@@ -45,6 +45,11 @@ def test_mapper_loops_lower_their_loss(loop, world, tmp_path):
     key = {"train_mapper_free_space": "val_free_space_ap", "train_mapper_planner": "val_greedy_optimal"}
     v = card["metrics"][key[loop.__name__]]
     assert 0.0 <= v <= 1.0
+    if loop is train_mapper_planner:  # the plans' success, what its best checkpoint is kept by
+        m = card["metrics"]
+        assert 0.0 <= m["val_plan_success"] <= 1.0 and m["val_plan_collisions"] >= 0
+        best = json.loads((tmp_path / "run" / "best.json").read_text())
+        assert best["selected"]["metric"] == "val_plan_success"
 
 
 @pytest.mark.slow

@@ -67,6 +67,14 @@ def test_probe_executes_a_planners_plans_with_and_without_blocked_forwards(use_s
         assert 0.0 <= v["reached_goal_imagined"] <= 1.0
     # with the true walls the read-off stops at its first blocked forward: one collision at most
     assert doc["variants"]["walls_known"]["collisions"] <= 1.0
+    # the training loop's validation metric is the probe's as-trained row on the same episodes
+    from learned.pretrained import load_model
+    from learned.probe import plan_success
+    from sim.episodes import episode_set
+
+    eps = episode_set("seeds:200000-200000", "full-system", 2, progress=False).episodes
+    ps = plan_success(load_model(ck / "mapper-planner")[0], eps)
+    assert ps == {k: doc["variants"]["as_trained"][k] for k in ("success", "collisions")}
     assert set(doc["node_ap"]) == {"free_space_mapper", "own_head"}
     assert all(0.0 <= v <= 1.0 for v in doc["node_ap"].values())
     with pytest.raises(ValueError, match="not a mapper-planner"):
