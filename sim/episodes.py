@@ -182,8 +182,8 @@ def _sample_start(lat: Lattice, rng, goals: np.ndarray, starts: np.ndarray, lo: 
 
 def _path_episode(lat, rng, dist_range, area_m, cfg: EpisodeConfig, with_subsets: bool):
     valid = lat.valid_states()
-    nodes = np.unique(valid[:, :2], axis=0)
-    start, d = _sample_start(lat, rng, nodes, valid, dist_range[0], dist_range[1])
+    # computed once per lattice: np.unique's sort per episode took 3/4 of generating a set
+    start, d = _sample_start(lat, rng, lat.valid_nodes(), valid, dist_range[0], dist_range[1])
     actions = lat.expert_plan(start, d)
     states = lat.rollout(start, actions)
     poses = lat.pose(np.array(states))

@@ -265,6 +265,17 @@ class Lattice:
         """(M, 3) all valid states, in flat-index order (read-only, computed once)."""
         return self._valid_states
 
+    def valid_nodes(self) -> np.ndarray:
+        """(N, 2) the distinct ``(ix, iy)`` of the valid states, sorted by ``ix`` then ``iy``
+        (``np.unique(valid_states()[:, :2], axis=0)``; read-only, computed once)."""
+        return self._valid_nodes
+
+    @cached_property
+    def _valid_nodes(self) -> np.ndarray:
+        n = np.unique(self._valid_states[:, :2], axis=0)
+        n.flags.writeable = False
+        return n
+
     @cached_property
     def _valid_states(self) -> np.ndarray:
         iy, ix = np.nonzero(self.node_valid)

@@ -173,3 +173,12 @@ def test_bfs_is_fast_enough_for_all_states(world):
     nodes = np.argwhere(lat.node_valid)
     d = lat.distances((int(nodes[-1, 1]), int(nodes[-1, 0])))
     assert d.shape == (lat.num_states,)
+
+
+def test_valid_nodes_are_the_distinct_nodes_of_the_valid_states(small):
+    _, lat = small
+    nodes = lat.valid_nodes()
+    ix, iy = np.nonzero(lat.node_valid.T)  # (ix, iy) pairs in ix-major order, as np.unique sorts
+    assert np.array_equal(nodes, np.stack([ix, iy], axis=1))
+    assert len(nodes) * 4 == len(lat.valid_states())
+    assert lat.valid_nodes() is nodes and not nodes.flags.writeable
