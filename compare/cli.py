@@ -546,19 +546,67 @@ def cmd_checkpoints(args) -> int:
     return 0
 
 
-# the slowest first, so that the last job to start is a short one
-_TRAINING_ORDER = ("policy-ours", "policy-learned-action", "policy-gru", "policy-nearest-neighbor",
-                   "synthesizer-localization", "mapper-planner", "mapper-free-space")
+# Start order when a slot frees (the first whose base is trained goes): longest chain of work
+# first, from the per-model wall times in the README ("Training"). policy-ours (169 min) goes
+# first because its three fine-tunes (51-68 min) wait for it; the short ones fill in at the end.
+_TRAINING_ORDER = ("policy-ours", "policy-gru", "synthesizer-localization", "policy-learned-action",
+                   "policy-ours@40-from-env", "policy-ours@5-from-path", "mapper-planner",
+                   "policy-nearest-neighbor", "policy-ours@10-from-path", "mapper-free-space")
+
+
+def run_with_dependencies(tasks, after: dict[str, str], jobs: int, run, on_done=None) -> dict[str, bool]:
+    """Run ``run(task) -> bool`` (True: succeeded) for every task in ``tasks``, at most
+    ``jobs`` at a time, starting a task only once the task it comes ``after`` (if that
+    is one of ``tasks``) has succeeded; when a slot frees, the first ready task in
+    ``tasks`` order starts. A task whose prerequisite failed does not run and counts as
+    failed. ``on_done(task, ok, result)`` is called as each task ends (``result``: what
+    ``run`` returned, or None for a task that never ran). Returns ``{task: succeeded}``."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    pending = list(tasks)
+    done: dict[str, bool] = {}
+
+    def ready(t: str) -> bool | None:  # True: can start; None: never will; False: wait
+        base = after.get(t)
+        if base is None or base not in tasks:
+            return True
+        return None if done.get(base) is False else done.get(base, False)
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        running: dict = {}
+        while pending or running:
+            for t in list(pending):
+                r = ready(t)
+                if r is None:
+                    pending.remove(t)
+                    done[t] = False
+                    if on_done:
+                        on_done(t, False, None)
+                elif r and len(running) < jobs:
+                    pending.remove(t)
+                    running[pool.submit(run, t)] = t
+            if not running:
+                continue  # what is left waits on a failed base: settled on the next pass
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                t = running.pop(fut)
+                res = fut.result()
+                ok = bool(res[0] if isinstance(res, tuple) else res)
+                done[t] = ok
+                if on_done:
+                    on_done(t, ok, res)
+    return done
 
 
 def _train_in_processes(models: tuple[str, ...], args) -> None:
     """Run ``compare train MODEL --resume`` for every model, ``args.jobs`` at a time, each
-    with one torch thread (more threads per process oversubscribe the cores); a bar counts
-    the finished models and each run's own progress goes to ``WORKDIR/MODEL.log``."""
+    with one torch thread (more threads per process oversubscribe the cores); a
+    per-setting policy starts as soon as its all-from-path base has trained (or at once
+    when the base is not being trained). A bar counts the finished models and each run's
+    own progress goes to ``WORKDIR/MODEL.log``."""
     import os
     import subprocess
     import time
-    from concurrent.futures import ThreadPoolExecutor, as_completed
 
     from tqdm import tqdm
 
@@ -566,12 +614,11 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
     from learned.pretrained import checkpoint_path
 
     order = sorted(models, key=lambda m: _TRAINING_ORDER.index(m) if m in _TRAINING_ORDER else -1)
-    # a per-setting policy is fine-tuned from its all-from-path one: trained after the others
-    order = [m for m in order if m not in PER_SETTING] + [m for m in order if m in PER_SETTING]
+    after = {m: f"policy-{PER_SETTING[m].kind}" for m in order if m in PER_SETTING}
     args.workdir.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
-    def one(m: str) -> tuple[str, int, float, Path]:
+    def one(m: str) -> tuple[bool, float, Path]:
         cmd = [sys.executable, "-m", "compare.cli"]
         if args.cache_dir is not None:
             cmd += ["--cache-dir", str(args.cache_dir)]
@@ -585,21 +632,23 @@ def _train_in_processes(models: tuple[str, ...], args) -> None:
         t0 = time.perf_counter()
         with open(log, "a") as f:
             rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
-        return m, rc, time.perf_counter() - t0, log
+        return rc == 0, time.perf_counter() - t0, log
 
     failed = []
     desc = f"train {len(order)} models, {args.jobs} at a time"
     with tqdm(total=len(order), desc=desc, unit="model") as bar:
-        for phase in ([m for m in order if m not in PER_SETTING], [m for m in order if m in PER_SETTING]):
-            with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-                futures = [pool.submit(one, m) for m in phase]
-                for fut in as_completed(futures):
-                    m, rc, dt, log = fut.result()
-                    bar.write(f"{m}: {'done' if rc == 0 else f'FAILED (exit {rc})'} in {dt / 60:.1f} min; "
-                              f"log {log}")
-                    bar.update()
-                    if rc != 0:
-                        failed.append(f"{m} (see {log})")
+        def report(m: str, ok: bool, res) -> None:
+            if res is None:
+                bar.write(f"{m}: not trained: {after[m]} failed")
+                failed.append(f"{m} (after {after[m]})")
+            else:
+                _, dt, log = res
+                bar.write(f"{m}: {'done' if ok else 'FAILED'} in {dt / 60:.1f} min; log {log}")
+                if not ok:
+                    failed.append(f"{m} (see {log})")
+            bar.update()
+
+        run_with_dependencies(order, after, args.jobs, one, on_done=report)
     if failed:
         raise UsageError(f"training failed for {', '.join(failed)}; rerun to resume")
 
