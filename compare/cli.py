@@ -130,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--vi-iterations", type=_positive("--vi-iterations", 1, 1000), default=None, metavar="K",
                    help="mapper-planner: value-iteration steps K while training (default: the "
                         "preset's, 40 on cpu and gpu)")
+    t.add_argument("--image-res", type=_positive("--image-res", 32, 256), default=None, metavar="R",
+                   help="mapper-free-space, mapper-planner: the encoder's input images are R x R "
+                        "(default: the preset's, 64 on cpu and gpu; a multiple of 32)")
     t.add_argument("--augment", choices=["none", "perturb"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
                         "signature images stay clean), the family `ours-perturbed` tests")
@@ -422,6 +425,14 @@ def cmd_train(args) -> int:
         if args.model != "mapper-planner":
             raise UsageError(f"--vi-iterations applies to mapper-planner only, not {args.model}")
         kw["vi_iterations"] = args.vi_iterations
+    if args.image_res is not None:
+        if args.model not in ("mapper-free-space", "mapper-planner"):
+            raise UsageError(f"--image-res applies to mapper-free-space and mapper-planner only, "
+                             f"not {args.model}")
+        if args.image_res % 32:
+            raise UsageError(f"--image-res {args.image_res} must be a multiple of 32 (the encoder "
+                             f"halves it 5 times)")
+        kw["image_res"] = args.image_res
     if args.model.startswith("policy-"):
         from sim.episodes import PATH_SETTINGS
 

@@ -197,10 +197,14 @@ def _train_seeds(p: LoopPreset, buildings) -> list[int]:
 
 def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                             iterations: int | None = None, cache=None,
-                            encoder_norm: str = "none") -> tuple[list[float], Trainer]:
+                            encoder_norm: str = "none",
+                            image_res: int | None = None) -> tuple[list[float], Trainer]:
     """The mapper-alone experiment: free space over a 32 m x 32 m area from N images.
-    ``encoder_norm="group"``: the policies' normalized encoder (:class:`EncoderConfig`)."""
+    ``encoder_norm="group"``: the policies' normalized encoder (:class:`EncoderConfig`);
+    ``image_res``: the encoder's input resolution (None: the preset's ``image_res``)."""
     p = preset("mapper-free-space", name)
+    if image_res is not None:
+        p = replace(p, image_res=int(image_res))
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
     cell = 32.0 / p.map_cells
@@ -242,20 +246,24 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
                          encoder_norm: str = "none",
                          free_space_loss: float | None = None,
                          transition: str = "fixed", reward: str = "free",
-                         vi_iterations: int | None = None) -> tuple[list[float], Trainer]:
+                         vi_iterations: int | None = None,
+                         image_res: int | None = None) -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
     actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
     ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight` (None: the preset's
     ``extra["free_space_loss"]``, default 0); ``transition``:
     :attr:`learned.planner.PlannerConfig.transition`; ``reward``:
     :attr:`learned.planner.PlannerConfig.reward`; ``vi_iterations``: value iteration's K
-    while training (None: the preset's ``iterations_vi``).
+    while training (None: the preset's ``iterations_vi``); ``image_res``: the encoder's
+    input resolution (None: the preset's ``image_res``).
 
     Validation: greedy-optimal on a validation batch, and ``val_plan_success`` (what the
     ``best`` checkpoint is kept by) and ``val_plan_collisions`` of the full-system plans of
     the preset's ``extra["val_plans"]`` validation episodes, executed without noise
     (:func:`learned.probe.plan_success`)."""
     p = preset("mapper-planner", name)
+    if image_res is not None:
+        p = replace(p, image_res=int(image_res))
     tc = p.trainer if iterations is None else replace(p.trainer, iterations=iterations)
     seeds = _train_seeds(p, buildings)
     m = p.map_cells

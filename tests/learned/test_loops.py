@@ -156,6 +156,12 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--vi-iterations" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--vi-iterations", "0", "--out", str(tmp_path / "z")]) == 2
     assert "--vi-iterations" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--image-res", "128", "--out", str(tmp_path / "z")]) == 2
+    assert "--image-res" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-planner", "--image-res", "100", "--out", str(tmp_path / "z")]) == 2
+    assert "100" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-free-space", "--image-res", "16", "--out", str(tmp_path / "z")]) == 2
+    assert "--image-res" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--init", "checkpoints/policy-ours",
                  "--out", str(tmp_path / "z")]) == 2
     assert "--init" in capsys.readouterr().err and not (tmp_path / "z").exists()
@@ -352,3 +358,25 @@ def test_compare_train_vi_iterations_sets_the_trained_planners_k(world, tmp_path
                  "--vi-iterations", "9", "--out", str(tmp_path / "cli")]) == 0
     card = json.loads((tmp_path / "cli" / "final.json").read_text())
     assert card["config"]["planner"]["iterations"] == 9
+
+
+@pytest.mark.slow
+def test_compare_train_image_res_sets_the_mappers_input_resolution(world, tmp_path):
+    """``--image-res R`` trains a mapper on R x R images; its plans and maps then come from
+    R x R renders (``compare run`` and the probe read the resolution off the card)."""
+    from compare.cli import main
+    from learned.pretrained import load_model
+    from learned.probe import plan_success
+    from sim.episodes import episode_set
+
+    for model in ("mapper-planner", "mapper-free-space"):
+        assert main(["train", model, "--preset", "smoke", "--iterations", "1", "--image-res", "64",
+                     "--out", str(tmp_path / model)]) == 0
+        card = json.loads((tmp_path / model / "final.json").read_text())
+        assert card["config"].get("mapper", card["config"])["encoder"]["resolution"] == 64, model
+    mp, _ = load_model(tmp_path / "mapper-planner" / "final", name="mapper-planner")
+    assert mp.mapper.cfg.encoder.resolution == 64  # the smoke preset's is 32
+    eps = list(episode_set(f"seeds:{world.building.seed}-{world.building.seed}", "full-system", 2,
+                           num_buildings=1, progress=False).episodes)
+    r = plan_success(mp, eps)
+    assert 0.0 <= r["success"] <= 1.0 and r["collisions"] >= 0.0
