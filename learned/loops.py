@@ -659,6 +659,16 @@ class PerSetting:
     kind: str
     setting: str
     obs_augment: str = "none"
+    lr: float | None = None
+    """The initial learning rate over the fine-tuning schedule's (None: the schedule's)."""
+    ramp: int | None = None
+    """Iterations of expert mixing and real-to-synthesized features (None: the schedule's
+    ``beta_until``); see :func:`train_policy`."""
+    iterations: tuple[tuple[str, int], ...] = ()
+    """``(preset, iterations)`` pairs over the fine-tuning schedule's iterations."""
+
+    def preset_iterations(self, preset: str) -> int | None:
+        return dict(self.iterations).get(preset)
 
 
 PER_SETTING: dict[str, PerSetting] = {"policy-ours@40-from-env": PerSetting("ours", "40-from-env"),
@@ -679,6 +689,9 @@ def _per_setting_loop(name: str, r: PerSetting):
             if kw.pop(k, v) != v:
                 raise ValueError(f"{name} trains with {k}={v!r} only")
         init = checkpoint_path(f"policy-{r.kind}") if init is None else init
+        for k, v in (("lr", r.lr), ("ramp", r.ramp), ("iterations", r.preset_iterations(preset))):
+            if kw.get(k) is None:
+                kw[k] = v
         return train_policy(r.kind, preset, out_dir, reference_setting=r.setting, obs_augment=r.obs_augment,
                             init=init, model_name=name, **kw)
 

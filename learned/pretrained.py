@@ -173,8 +173,11 @@ def preset_trainer(model: str, preset: str, iterations: int | None = None) -> di
     from .loops import LOCALIZATION_PRESETS, PER_SETTING, POLICY_PRESETS, PRESETS, policy_trainer
 
     if model.startswith("policy-") and preset in POLICY_PRESETS:
-        kind = PER_SETTING[model].kind if model in PER_SETTING else model.removeprefix("policy-")
-        return to_dict(policy_trainer(kind, preset, iterations, finetune=model in PER_SETTING))
+        if model in PER_SETTING:
+            r = PER_SETTING[model]
+            its = r.preset_iterations(preset) if iterations is None else iterations
+            return to_dict(policy_trainer(r.kind, preset, its, finetune=True, lr=r.lr))
+        return to_dict(policy_trainer(model.removeprefix("policy-"), preset, iterations))
     presets = (POLICY_PRESETS if model.startswith("policy-") else LOCALIZATION_PRESETS
                if model == "synthesizer-localization" else PRESETS[model])
     if preset not in presets:
