@@ -380,3 +380,25 @@ def test_compare_train_image_res_sets_the_mappers_input_resolution(world, tmp_pa
                            num_buildings=1, progress=False).episodes)
     r = plan_success(mp, eps)
     assert 0.0 <= r["success"] <= 1.0 and r["collisions"] >= 0.0
+
+
+def test_a_per_setting_recipe_sets_its_schedule_unless_told(monkeypatch):
+    """``PerSetting.lr / ramp / iterations`` reach ``train_policy`` (and the trainer config
+    that ``make checkpoints`` compares a run with); explicit arguments win."""
+    import learned.loops as L
+    from learned.pretrained import preset_trainer
+
+    got = {}
+    monkeypatch.setattr(L, "train_policy", lambda kind, preset, out, **kw: got.update(kw, kind=kind))
+    r = L.PerSetting("ours", "all-from-path", "perturb", lr=1e-5, ramp=1, iterations=(("cpu", 500),))
+    run = L._per_setting_loop("policy-ours@x", r)
+    run("cpu", "out", init="ck", iterations=None)
+    assert (got["lr"], got["ramp"], got["iterations"], got["obs_augment"]) == (1e-5, 1, 500, "perturb")
+    run("smoke", "out", init="ck", iterations=None)
+    assert got["iterations"] is None  # the smoke fine-tuning schedule's
+    run("cpu", "out", init="ck", iterations=7, lr=3e-4, ramp=5)
+    assert (got["lr"], got["ramp"], got["iterations"]) == (3e-4, 5, 7)
+    monkeypatch.setitem(L.PER_SETTING, "policy-ours@x", r)
+    tc = preset_trainer("policy-ours@x", "cpu")
+    assert tc["lr"] == 1e-5 and tc["iterations"] == 500
+    assert preset_trainer("policy-ours@40-from-env", "cpu")["lr"] == 3e-4  # the schedule's
