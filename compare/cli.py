@@ -562,8 +562,7 @@ def cmd_checkpoints(args) -> int:
 # first because its three fine-tunes (51-68 min) wait for it; the short ones fill in at the end.
 _TRAINING_ORDER = ("policy-ours", "policy-gru", "synthesizer-localization", "policy-learned-action",
                    "policy-ours@40-from-env", "policy-ours@5-from-path", "mapper-planner",
-                   "policy-nearest-neighbor", "policy-ours@10-from-path", "policy-ours@all-from-path",
-                   "mapper-free-space")
+                   "policy-nearest-neighbor", "policy-ours@10-from-path", "mapper-free-space")
 
 
 def run_with_dependencies(tasks, after: dict[str, str], jobs: int, run, on_done=None) -> dict[str, bool]:

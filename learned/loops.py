@@ -675,10 +675,6 @@ PER_SETTING: dict[str, PerSetting] = {
     "policy-ours@40-from-env": PerSetting("ours", "40-from-env"),
     "policy-ours@5-from-path": PerSetting("ours", "5-from-path"),
     "policy-ours@10-from-path": PerSetting("ours", "10-from-path"),
-    # the all-from-path policy also trained on perturbed observations, at the learning rate the
-    # base run ended on (README: "Training notes: a policy robust to perturbed observations")
-    "policy-ours@all-from-path": PerSetting("ours", "all-from-path", "perturb", lr=1e-5, ramp=1,
-                                            iterations=(("cpu", 500), ("gpu", 5000))),
 }
 """Shipped per-memory-setting policies by checkpoint name (``policy-KIND@SETTING``, which
 ``learned.pretrained.policy_checkpoint`` prefers for that setting). Each starts from
