@@ -566,11 +566,12 @@ _TRAINING_ORDER = ("policy-ours", "policy-gru", "synthesizer-localization", "pol
 
 
 def run_with_dependencies(tasks, after: dict[str, str], jobs: int, run, on_done=None) -> dict[str, bool]:
-    """Run ``run(task) -> bool`` (True: succeeded) for every task in ``tasks``, at most
-    ``jobs`` at a time, starting a task only once the task it comes ``after`` (if that
-    is one of ``tasks``) has succeeded; when a slot frees, the first ready task in
-    ``tasks`` order starts. A task whose prerequisite failed does not run and counts as
-    failed. ``on_done(task, ok, result)`` is called as each task ends (``result``: what
+    """Run ``run(task)`` for every task in ``tasks``, at most ``jobs`` at a time, starting
+    a task only once the task it comes ``after`` (if that is one of ``tasks``) has
+    succeeded; when a slot frees, the first ready task in ``tasks`` order starts. ``run``
+    returns whether the task succeeded, or a tuple whose first item says so. A task whose
+    prerequisite failed does not run and counts as failed; a cycle in ``after`` is a
+    ValueError. ``on_done(task, ok, result)`` is called as each task ends (``result``: what
     ``run`` returned, or None for a task that never ran). Returns ``{task: succeeded}``."""
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
@@ -586,6 +587,7 @@ def run_with_dependencies(tasks, after: dict[str, str], jobs: int, run, on_done=
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         running: dict = {}
         while pending or running:
+            before = len(pending)
             for t in list(pending):
                 r = ready(t)
                 if r is None:
@@ -597,6 +599,8 @@ def run_with_dependencies(tasks, after: dict[str, str], jobs: int, run, on_done=
                     pending.remove(t)
                     running[pool.submit(run, t)] = t
             if not running:
+                if len(pending) == before:  # nothing ran, started or settled: they wait on each other
+                    raise ValueError(f"tasks {', '.join(pending)} wait on each other (after = {after})")
                 continue  # what is left waits on a failed base: settled on the next pass
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in finished:

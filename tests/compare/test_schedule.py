@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import threading
 
+import pytest
+
 from compare.cli import _TRAINING_ORDER, run_with_dependencies
 from learned.loops import PER_SETTING
 from learned.pretrained import SHIPPED
@@ -66,3 +68,10 @@ def test_the_training_order_names_every_shipped_model_once_with_bases_first():
     assert sorted(_TRAINING_ORDER) == sorted(SHIPPED)
     for m, r in PER_SETTING.items():
         assert _TRAINING_ORDER.index(f"policy-{r.kind}") < _TRAINING_ORDER.index(m)
+
+
+def test_a_chain_after_a_failed_base_is_settled_and_a_cycle_is_refused():
+    done = run_with_dependencies(["c", "b", "a"], {"c": "b", "b": "a"}, 2, lambda t: t != "a")
+    assert done == {"a": False, "b": False, "c": False}
+    with pytest.raises(ValueError, match="wait on each other"):
+        run_with_dependencies(["x", "y"], {"x": "y", "y": "x"}, 2, lambda t: True)
