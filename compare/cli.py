@@ -133,9 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--image-res", type=_positive("--image-res", 32, 256), default=None, metavar="R",
                    help="mapper-free-space, mapper-planner: the encoder's input images are R x R "
                         "(default: the preset's, 64 on cpu and gpu; a multiple of 32)")
-    t.add_argument("--augment", choices=["none", "perturb"], default="none",
+    t.add_argument("--augment", choices=["none", "perturb", "perturb-half"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
-                        "signature images stay clean), the family `ours-perturbed` tests")
+                        "signature images stay clean), the family `ours-perturbed` tests; "
+                        "perturb-half: each episode perturbed with probability 1/2")
     t.add_argument("--references", default="all-from-path",
                    help="policies: reference images during training (5-from-path, 10-from-path, "
                         "all-from-path, 40-from-env)")

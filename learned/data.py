@@ -717,31 +717,41 @@ class PathFollowBatcher:
         return self.sample(rng, it)
 
 
-OBS_AUGMENTS = ("none", "perturb")
-"""Training-time augmentation of the policies' observations: "none", or "perturb" (each
+OBS_AUGMENTS = ("none", "perturb", "perturb-half")
+"""Training-time augmentation of the policies' observations: "none", "perturb" (each
 episode of a batch gets one perturbation of the family of ``sim.env.PerturbObservation``,
-with its default amounts, on all its observations; the signature images stay clean)."""
+with its default amounts, on all its observations; the signature images stay clean) or
+"perturb-half" (each episode is perturbed so with probability 1/2 and left clean otherwise)."""
+
+OBS_AUGMENT_P = {"perturb": 1.0, "perturb-half": 0.5}
+"""The share of a batch's episodes each perturbing augmentation perturbs."""
 
 
 def perturb_observations(obs: np.ndarray, rng: np.random.Generator,
-                         amounts: dict | None = None) -> np.ndarray:
+                         amounts: dict | None = None, p: float = 1.0) -> np.ndarray:
     """``obs (B, T, H, W, 3)`` uint8 with one perturbation drawn per episode ``b`` and applied
-    to its ``T`` frames, as ``PerturbObservation`` does to an episode's observations."""
+    to its ``T`` frames, as ``PerturbObservation`` does to an episode's observations.
+    ``p`` < 1: each episode is perturbed with probability ``p`` (drawn first, for the whole
+    batch) and copied unchanged otherwise; ``p = 1`` draws nothing more (the same bytes as
+    before the argument existed)."""
     from sim.env import PERTURBATION_AMOUNTS, apply_perturbation, draw_perturbation
 
     obs = np.asarray(obs)
     if obs.ndim != 5 or obs.shape[-1] != 3 or obs.dtype != np.uint8:
         raise ValueError(f"perturb_observations expects (B, T, H, W, 3) uint8, got {obs.shape} {obs.dtype}")
+    if not 0.0 <= p <= 1.0:
+        raise ValueError(f"perturbation probability p={p} is out of range [0, 1]")
     a = PERTURBATION_AMOUNTS if amounts is None else amounts
-    out = np.empty_like(obs)
-    for b in range(obs.shape[0]):
-        p = draw_perturbation(rng, **a)
+    pick = np.ones(obs.shape[0], bool) if p >= 1.0 else rng.random(obs.shape[0]) < p
+    out = obs.copy()
+    for b in np.flatnonzero(pick):
+        q = draw_perturbation(rng, **a)
         for t in range(obs.shape[1]):
-            out[b, t] = apply_perturbation(obs[b, t], p)
+            out[b, t] = apply_perturbation(obs[b, t], q)
     return out
 
 
 __all__ = [
-    "OBS_AUGMENTS", "FreeSpaceBatcher", "MapPlanBatcher", "PathFollowBatcher", "WorldData", "WorldPool",
+    "OBS_AUGMENTS", "OBS_AUGMENT_P", "FreeSpaceBatcher", "MapPlanBatcher", "PathFollowBatcher", "WorldData", "WorldPool",
     "dagger_rollout", "expert_action", "perturb_observations", "worker_generator",
 ]

@@ -357,7 +357,7 @@ class PolicyModelConfig:
     policy: Any = None
     synthesizer: Any = None
     obs_augment: str = "none"
-    """Training only: "none" or "perturb" (see :data:`learned.data.OBS_AUGMENTS`)."""
+    """Training only: "none", "perturb" or "perturb-half" (see :data:`learned.data.OBS_AUGMENTS`)."""
 
     def __post_init__(self) -> None:
         from .data import OBS_AUGMENTS
@@ -474,7 +474,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     own images (``reference_setting`` ``40-from-env``, ...), the auxiliary loss ties the
     synthesized features to the real views at the path states
     (``PathFollowBatcher(path_images=True)``)."""
-    from .data import PathFollowBatcher, perturb_observations
+    from .data import OBS_AUGMENT_P, PathFollowBatcher, perturb_observations
     from .policy import (
         BatchedPolicy,
         PolicyConfig,
@@ -544,8 +544,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         finally:
             model.train()
         b["_p_synth"] = min(1.0, it / until)
-        if cfg.obs_augment == "perturb":  # drawn from the trainer's generator: exact resume
-            b["obs"] = perturb_observations(b["obs"], rng)
+        if cfg.obs_augment != "none":  # drawn from the trainer's generator: exact resume
+            b["obs"] = perturb_observations(b["obs"], rng, p=OBS_AUGMENT_P[cfg.obs_augment])
         return b
 
     def loss_fn(batch):

@@ -291,3 +291,19 @@ def test_perturb_observations_one_draw_per_episode_like_the_wrapper():
     assert np.array_equal(perturb_observations(obs, np.random.default_rng(5)), out)
     with pytest.raises(ValueError, match="uint8"):
         perturb_observations(obs.astype(np.float32), rng)
+
+
+def test_perturb_observations_with_probability_leaves_the_others_clean():
+    from learned.data import perturb_observations
+
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 256, (64, 2, 16, 16, 3), dtype=np.uint8)
+    out = perturb_observations(obs, np.random.default_rng(7), p=0.5)
+    changed = np.array([not np.array_equal(out[b], obs[b]) for b in range(64)])
+    assert 16 < changed.sum() < 48  # about half the episodes, the rest byte for byte clean
+    assert np.array_equal(perturb_observations(obs, np.random.default_rng(7), p=0.5), out)
+    assert np.array_equal(perturb_observations(obs, np.random.default_rng(7), p=0.0), obs)
+    assert all(not np.array_equal(a, b) for a, b in zip(perturb_observations(obs[:4], np.random.default_rng(7)),
+                                                        obs[:4], strict=True))
+    with pytest.raises(ValueError, match="out of range"):
+        perturb_observations(obs, rng, p=1.5)

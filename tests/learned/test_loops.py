@@ -301,12 +301,14 @@ def test_policy_trains_on_perturbed_observations_reproducibly(world, tmp_path):
     eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
     kw = dict(resume=False, buildings=[world.building.seed], episodes=eps, iterations=3)
     runs = {}
-    for name, aug in (("a", "perturb"), ("b", "perturb"), ("clean", "none")):
+    for name, aug in (("a", "perturb"), ("b", "perturb"), ("clean", "none"), ("half", "perturb-half")):
         runs[name], _ = train_policy("learned-action", "smoke", tmp_path / name, obs_augment=aug, **kw)
     sha = {n: read_card(tmp_path / n / "final")["weights"]["sha256"] for n in runs}
     assert read_card(tmp_path / "a" / "final")["config"]["obs_augment"] == "perturb"
     assert runs["a"] == runs["b"] and sha["a"] == sha["b"]  # same seed, same bytes
     assert runs["a"][0] != runs["clean"][0] and sha["a"] != sha["clean"]  # it does change the inputs
+    assert read_card(tmp_path / "half" / "final")["config"]["obs_augment"] == "perturb-half"
+    assert len({sha["a"], sha["clean"], sha["half"]}) == 3
     with pytest.raises(Exception, match="obs_augment"):
         train_policy("learned-action", "smoke", tmp_path / "c", obs_augment="blur", **kw)
 
