@@ -752,6 +752,6 @@ def perturb_observations(obs: np.ndarray, rng: np.random.Generator,
 
 
 __all__ = [
-    "OBS_AUGMENTS", "OBS_AUGMENT_P", "FreeSpaceBatcher", "MapPlanBatcher", "PathFollowBatcher", "WorldData", "WorldPool",
-    "dagger_rollout", "expert_action", "perturb_observations", "worker_generator",
+    "OBS_AUGMENTS", "OBS_AUGMENT_P", "FreeSpaceBatcher", "MapPlanBatcher", "PathFollowBatcher", "WorldData",
+    "WorldPool", "dagger_rollout", "expert_action", "perturb_observations", "worker_generator",
 ]

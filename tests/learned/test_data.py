@@ -303,7 +303,7 @@ def test_perturb_observations_with_probability_leaves_the_others_clean():
     assert 16 < changed.sum() < 48  # about half the episodes, the rest byte for byte clean
     assert np.array_equal(perturb_observations(obs, np.random.default_rng(7), p=0.5), out)
     assert np.array_equal(perturb_observations(obs, np.random.default_rng(7), p=0.0), obs)
-    assert all(not np.array_equal(a, b) for a, b in zip(perturb_observations(obs[:4], np.random.default_rng(7)),
-                                                        obs[:4], strict=True))
+    full = perturb_observations(obs[:4], np.random.default_rng(7))
+    assert all(not np.array_equal(a, b) for a, b in zip(full, obs[:4], strict=True))
     with pytest.raises(ValueError, match="out of range"):
         perturb_observations(obs, rng, p=1.5)
