@@ -226,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     report_mod.add_arguments(rp)
 
     b = sub.add_parser("bench", help="speed benchmarks")
-    b.add_argument("target", choices=["sim", "classical", "learned", "compare", "scale"])
+    b.add_argument("target", choices=["sim", "classical", "learned", "compare", "scale", "train"])
     b.add_argument("--learned-episodes", type=_positive("--learned-episodes", 0, 10**6), default=8000,
                    help="compare: learned rows' evaluation on this many episodes (0 skips it)")
     b.add_argument("--workers", type=_positive("--workers", 1, 64), default=1, help="compare: run workers")
@@ -236,6 +236,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--episodes", type=_positive("--episodes", 0, 10**6), default=0,
                    help="sim: also time generating this many test episodes into a fresh cache; "
                         "classical: episodes to time (default 5)")
+    b.add_argument("--iterations", type=_positive("--iterations", 1, 10**6), default=40,
+                   help="train: iterations timed per model (the first log interval is warm-up)")
+    b.add_argument("--jobs", type=_positive("--jobs", 1, 64), default=2,
+                   help="train: training processes at a time, one torch thread each, as "
+                        "`compare checkpoints --jobs` runs them")
+    b.add_argument("--models", default=None,
+                   help="train: comma-separated shipped models (default: all of them)")
+    b.add_argument("--preset", default="cpu", help="train: the preset projected (smoke, cpu, gpu)")
     return p
 
 
@@ -308,6 +316,20 @@ def cmd_bench(args) -> int:
 
     from .bench import bench_classical, bench_compare, bench_learned, bench_sim
 
+    if args.target == "train":
+        from .bench_train import bench_train, format_bench_train
+
+        models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else None
+        try:
+            res = bench_train(models=models, iterations=args.iterations, jobs=args.jobs, preset=args.preset,
+                              cache_dir=args.cache_dir)
+        except (ValueError, RuntimeError) as e:  # bad input, or a training that failed (its log's last line)
+            raise UsageError(str(e)) from None
+        print(format_bench_train(res))
+        if args.out:
+            atomic_write_bytes(args.out, (json.dumps(json_safe(res), indent=2) + "\n").encode())
+            print(f"wrote {args.out}")
+        return 0
     if args.target == "scale":
         from .bench_scale import bench_scale, scale_keys
 

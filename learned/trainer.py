@@ -18,8 +18,10 @@
   changes the training run, and a resumed run selects what an uninterrupted one would.
 
 Adam with StepLR (``lr_step`` iterations, ``lr_gamma``); TensorBoard scalars under
-``out_dir/tb``; a tqdm bar with ETA; a training checkpoint ``out_dir/last`` every
-``cfg.checkpoint_every`` iterations (model, optimizer, scheduler, iteration, loss
+``out_dir/tb`` (with ``time/iteration_s``, the mean seconds of an iteration from batch to
+optimizer step over each log interval, and ``time/eval_s``, each evaluation's seconds);
+a tqdm bar with ETA; a training checkpoint ``out_dir/last`` every ``cfg.checkpoint_every``
+iterations (model, optimizer, scheduler, iteration, loss
 history and the torch, python and batch-generator RNG states), from which
 ``fit(resume=True)`` continues exactly: the next loss and the final weights equal an
 uninterrupted run's (same device and thread count). The final checkpoint + card
@@ -395,9 +397,11 @@ class Trainer:
                    unit="it", disable=not (cfg.progress and self.is_main), dynamic_ncols=True)
         self.model.train()
         t0 = time.perf_counter()
+        busy, n_busy = 0.0, 0  # seconds of the iterations (batch to step) since the last log
         try:
             while self.iteration < stop:
                 it = self.iteration
+                t_it = time.perf_counter()
                 if self._sync is not None:
                     self._sync.sync_buffers()
                 batch = self.batch_fn(self.rng, it)
@@ -423,8 +427,11 @@ class Trainer:
                 self.scheduler.step()
                 self.history.append(lv)
                 self.iteration = done = it + 1
+                busy, n_busy = busy + time.perf_counter() - t_it, n_busy + 1
                 if done % cfg.log_every == 0 or done == stop:
                     writer.add_scalar("train/loss", lv, done)
+                    writer.add_scalar("time/iteration_s", busy / n_busy, done)
+                    busy, n_busy = 0.0, 0
                     writer.add_scalar("train/lr", self.optimizer.param_groups[0]["lr"], done)
                     for k, v in dict(scalars).items():
                         s = _scalar(v)
@@ -434,7 +441,9 @@ class Trainer:
                 bar.set_postfix(loss=f"{lv:.4g}", refresh=False)
                 final = done == cfg.iterations
                 if cfg.eval_every and done % cfg.eval_every == 0 and not final and self.is_main:
+                    t_ev = time.perf_counter()
                     self.metrics = self.evaluate()
+                    writer.add_scalar("time/eval_s", time.perf_counter() - t_ev, done)
                     self._keep_best()
                     for k, v in self.metrics.items():
                         writer.add_scalar(f"val/{k}", v, done)
@@ -446,7 +455,9 @@ class Trainer:
             t0 = time.perf_counter()
             if self.iteration >= cfg.iterations and not self._have_final():
                 if self.is_main:
+                    t_ev = time.perf_counter()
                     self.metrics = self.evaluate()
+                    writer.add_scalar("time/eval_s", time.perf_counter() - t_ev, self.iteration)
                     self._keep_best()
                 for k, v in self.metrics.items():
                     writer.add_scalar(f"val/{k}", v, self.iteration)
