@@ -7,7 +7,8 @@ slot frees, the first model of `compare.cli._TRAINING_ORDER` whose base has trai
 starts, and it takes the `wall_time_s` on its shipped card (measured on one torch
 thread with the other core busy, as `--jobs 2` runs them). Prints each model's start
 and end and the makespan, against the old scheduler (the per-setting policies only
-after every other model). A projection, not a measurement."""
+after every other model). A projection, not a measurement; `compare bench train`
+projects from training speeds measured in one run instead."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
+from compare.bench_train import project_schedule  # noqa: E402
 from compare.cli import _TRAINING_ORDER  # noqa: E402
 from learned.loops import PER_SETTING  # noqa: E402
 
@@ -46,7 +48,7 @@ def main() -> None:
     ck = Path(sys.argv[2]) if len(sys.argv) > 2 else REPO / "checkpoints"
     minutes = {m: json.loads((ck / f"{m}.json").read_text())["wall_time_s"] / 60 for m in _TRAINING_ORDER}
     after = {m: f"policy-{r.kind}" for m, r in PER_SETTING.items()}
-    rows, end = simulate(_TRAINING_ORDER, after, minutes, jobs)
+    end, rows = project_schedule(_TRAINING_ORDER, after, minutes, jobs)
     for m, s, e in rows:
         print(f"{m:28s} {s:6.1f} -> {e:6.1f} min")
     _, old = simulate(_TRAINING_ORDER, after, minutes, jobs, barrier=True)
