@@ -248,7 +248,9 @@ class Trainer:
         self.rng = self._new_generator()
 
     def _card_extra(self) -> dict[str, Any]:
-        extra = {"trainer": to_dict(self.cfg), "loss_final": self.history[-1] if self.history else None}
+        # the thread count changes the order of floating-point sums, so the bytes of a run
+        extra = {"trainer": to_dict(self.cfg), "loss_final": self.history[-1] if self.history else None,
+                 "torch_threads": torch.get_num_threads()}
         if self.dist is not None:
             extra["distributed"] = {"world_size": self.dist.world_size, "backend": self.dist.backend,
                                     "global_batch_size": self.cfg.batch_size * self.dist.world_size}
