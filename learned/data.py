@@ -721,7 +721,7 @@ OBS_AUGMENTS = ("none", "perturb", "perturb-half")
 """Training-time augmentation of the policies' observations: "none", "perturb" (each
 episode of a batch gets one perturbation of the family of ``sim.env.PerturbObservation``,
 with its default amounts, on all its observations; the signature images stay clean) or
-"perturb-half" (each episode is perturbed so with probability 1/2 and left clean otherwise)."""
+"perturb-half" (each episode perturbed with probability 1/2, the others left clean)."""
 
 OBS_AUGMENT_P = {"perturb": 1.0, "perturb-half": 0.5}
 """The share of a batch's episodes each perturbing augmentation perturbs."""

@@ -248,7 +248,7 @@ class Trainer:
         self.rng = self._new_generator()
 
     def _card_extra(self) -> dict[str, Any]:
-        # the thread count changes the order of floating-point sums, so the bytes of a run
+        # the thread count sets the order of floating-point sums, and so the bytes of a run
         extra = {"trainer": to_dict(self.cfg), "loss_final": self.history[-1] if self.history else None,
                  "torch_threads": torch.get_num_threads()}
         if self.dist is not None:
