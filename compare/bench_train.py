@@ -2,7 +2,9 @@
 
 Each shipped model's training (``compare train MODEL --preset PRESET``, a per-setting
 policy with ``--init`` its base) runs for a few iterations, ``jobs`` processes at
-a time with one torch thread each, as ``compare checkpoints --jobs`` runs them. From the
+a time, as ``compare checkpoints --jobs`` runs them: with one torch thread each when
+``jobs`` > 1, and with torch's default (a thread per core) when ``jobs`` = 1, as
+``compare checkpoints --jobs 1`` trains in its own process. From the
 runs' TensorBoard timings (``time/iteration_s``: seconds from batch to optimizer step,
 the first log interval dropped as warm-up; ``time/eval_s``: the final evaluation) every
 model's full run is projected as ``iterations x s/it + evaluations x eval_s + start-up``
@@ -66,6 +68,16 @@ def _timing(run_dir: Path) -> tuple[float, float | None, int]:
     return statistics.median(kept), (ev[-1][1] if ev else None), len(kept)
 
 
+def _threads(run_dir: Path) -> int | None:
+    """The torch thread count the run's final card records."""
+    from learned.checkpoint import read_card
+
+    try:
+        return read_card(run_dir / "final").get("torch_threads")
+    except (OSError, ValueError):
+        return None
+
+
 def bench_train(*, models: Sequence[str] | None = None, iterations: int = 40, jobs: int = 2,
                 preset: str = "cpu", checkpoints: str | Path | None = None,
                 workdir: str | Path | None = None, cache_dir: str | Path | None = None,
@@ -95,7 +107,12 @@ def bench_train(*, models: Sequence[str] | None = None, iterations: int = 40, jo
     full = {m: preset_trainer(m, preset) for m in models}  # unknown preset: ValueError before any run
     order = sorted(models, key=lambda m: _TRAINING_ORDER.index(m) if m in _TRAINING_ORDER else -1)
     after = {m: f"policy-{PER_SETTING[m].kind}" for m in order if m in PER_SETTING}
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env = dict(os.environ)
+    if int(jobs) > 1:  # as compare checkpoints --jobs N > 1 starts its processes
+        env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    else:  # compare checkpoints --jobs 1 trains in process, on torch's default threads
+        env.pop("OMP_NUM_THREADS", None)
+        env.pop("MKL_NUM_THREADS", None)
     tmp = tempfile.TemporaryDirectory(prefix="bench-train-") if workdir is None else None
     work = Path(tmp.name if tmp is not None else workdir)
     work.mkdir(parents=True, exist_ok=True)
@@ -128,7 +145,8 @@ def bench_train(*, models: Sequence[str] | None = None, iterations: int = 40, jo
                 s_it, eval_s, n = _timing(work / m)
                 loop_s = s_it * int(iterations) + (eval_s or 0.0)
                 measured[m] = {"process_s": res[1], "s_per_iteration": s_it, "intervals": n,
-                               "eval_s": eval_s, "startup_s": max(0.0, res[1] - loop_s)}
+                               "eval_s": eval_s, "startup_s": max(0.0, res[1] - loop_s),
+                               "torch_threads": _threads(work / m)}
 
             run_with_dependencies(order, after, int(jobs), one, on_done=done)
     finally:
@@ -150,7 +168,7 @@ def bench_train(*, models: Sequence[str] | None = None, iterations: int = 40, jo
     return {
         "config": {"models": list(order), "iterations": int(iterations), "jobs": int(jobs), "preset": preset,
                    "checkpoints": str(checkpoints) if checkpoints is not None else None,
-                   "threads_per_job": 1},
+                   "threads_per_job": sorted({r["torch_threads"] for r in rows.values()} - {None})},
         "models": rows,
         "schedule": [{"model": m, "start_min": a, "end_min": b} for m, a, b in sched],
         "projected_sum_hours": total / 60.0,

@@ -112,6 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policy-ours, policy-learned-action: add W x a smooth-L1 loss tying the "
                         "pointer to the signature entry of the true state while on the path "
                         "(not in the paper; default 0)")
+    t.add_argument("--pointer-update", choices=["after", "before"], default=None,
+                   help="policy-ours, policy-learned-action: move the pointer after each step's "
+                        "action is chosen (after, the paper's; default) or at the start of each "
+                        "step, having seen its observation, before acting (before; not in the paper)")
     t.add_argument("--encoder-norm", choices=["none", "group"], default=None,
                    help="mappers: the plain encoder (default) or the policies' normalized one "
                         "(GroupNorm after each convolution, LayerNorm on the output)")
@@ -239,8 +243,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--iterations", type=_positive("--iterations", 1, 10**6), default=40,
                    help="train: iterations timed per model (the first log interval is warm-up)")
     b.add_argument("--jobs", type=_positive("--jobs", 1, 64), default=2,
-                   help="train: training processes at a time, one torch thread each, as "
-                        "`compare checkpoints --jobs` runs them")
+                   help="train: training processes at a time, as `compare checkpoints --jobs` "
+                        "runs them: one torch thread each, or torch's default threads with 1")
     b.add_argument("--models", default=None,
                    help="train: comma-separated shipped models (default: all of them)")
     b.add_argument("--preset", default="cpu", help="train: the preset projected (smoke, cpu, gpu)")
@@ -490,6 +494,12 @@ def cmd_train(args) -> int:
                                  f"policy-learned-action, pointer attention), not {args.model}"
                                  f"{' with uniform attention' if args.attention == 'uniform' else ''}")
             kw["pointer_loss"] = args.pointer_loss
+        if args.pointer_update is not None:
+            if args.model not in ("policy-ours", "policy-learned-action") or args.attention == "uniform":
+                raise UsageError(f"--pointer-update needs a policy with a pointer (policy-ours or "
+                                 f"policy-learned-action, pointer attention), not {args.model}"
+                                 f"{' with uniform attention' if args.attention == 'uniform' else ''}")
+            kw["pointer_update"] = args.pointer_update
         if args.lr is not None:
             if not 0.0 < args.lr <= 1.0:
                 raise UsageError(f"--lr {args.lr} is out of range (0, 1]")
@@ -497,10 +507,11 @@ def cmd_train(args) -> int:
         if args.ramp is not None:
             kw["ramp"] = args.ramp
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
-          or args.references != "all-from-path" or args.augment != "none" or args.init is not None
-          or args.lr is not None or args.ramp is not None):
-        raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, --references, "
-                         "--init, --lr and --ramp apply to policy-* models only")
+          or args.pointer_update is not None or args.references != "all-from-path" or args.augment != "none"
+          or args.init is not None or args.lr is not None or args.ramp is not None):
+        raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, "
+                         "--pointer-update, --references, --init, --lr and --ramp apply to policy-* "
+                         "models only")
     from learned.checkpoint import CheckpointError
 
     try:

@@ -447,7 +447,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                  iterations: int | None = None, cache=None, reference_setting: str = "all-from-path",
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
                  encoder_kind: str = "shallow", obs_augment: str = "none",
-                 pointer_loss: float = 0.0, init: str | Path | None = None,
+                 pointer_loss: float = 0.0, pointer_update: str = "after", init: str | Path | None = None,
                  model_name: str | None = None, lr: float | None = None,
                  ramp: int | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
@@ -460,8 +460,9 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     Ablations: ``attention="uniform"`` (no sequential pointer), ``aux_loss=False``,
     ``encoder_kind="resnet"``; augmentation: ``obs_augment="perturb"`` trains on perturbed
     observations (rollouts stay clean); ``pointer_loss`` > 0 (not in the paper) adds that
-    weight times :func:`learned.policy.pointer_loss` (pointer policies only); all recorded
-    in the model config on the card.
+    weight times :func:`learned.policy.pointer_loss` (pointer policies only);
+    ``pointer_update="before"`` (not in the paper) moves the pointer at the start of each
+    step (:class:`learned.policy.PolicyConfig`); all recorded in the model config on the card.
 
     ``init``: a checkpoint of the same policy (kind and architecture) to start from, trained
     on the preset's fine-tuning schedule (``extra["finetune"]``); its name and SHA-256 go on
@@ -511,6 +512,12 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
             raise ValueError(f"pointer_loss needs a policy with a pointer (ours or learned-action with "
                              f"attention='pointer'), not {kind} with attention={pcfg.attention!r}")
         pcfg = replace(pcfg, pointer_loss_weight=float(pointer_loss))
+    if pointer_update != "after":
+        if k["class"] != "path-signature" or pcfg.attention != "pointer":
+            raise ValueError(f"pointer_update={pointer_update!r} needs a policy with a pointer (ours or "
+                             f"learned-action with attention='pointer'), not {kind} with "
+                             f"attention={pcfg.attention!r}")
+        pcfg = replace(pcfg, pointer_update=pointer_update)
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
                             synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True),
                             obs_augment=obs_augment)
@@ -617,7 +624,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
 def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> dict[str, Any]:
     """Load ``init``'s weights into ``model`` (same kind and architecture: the configs may
-    differ only in loss weights and augmentation); ``{"sha256", "iterations"}`` for the
+    differ only in loss weights, augmentation and the pointer's update order, none of which
+    changes a weight); ``{"sha256", "iterations"}`` for the
     card. One-line CheckpointError otherwise."""
     from sim.config import to_dict
 
@@ -625,7 +633,7 @@ def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> 
     from .pretrained import load_model
 
     src, card = load_model(init, name=f"policy-{cfg.kind}")
-    loss_only = ("aux_loss_weight", "pointer_loss_weight")
+    loss_only = ("aux_loss_weight", "pointer_loss_weight", "pointer_update")
     a, b = to_dict(src.cfg), to_dict(cfg)
     for d in (a, b):
         d.pop("obs_augment", None)

@@ -13,6 +13,17 @@ the plan's start frame) and the synthesized feature there (:mod:`learned.synthes
     tau_t, eta_inc = head([zeta_{t+1}; xi_t])
     eta_{t+1} = eta_t + sigmoid(eta_inc),   eta_1 = 1,  zeta_1 = 0
 
+With ``PolicyConfig.pointer_update="before"`` (not in the paper) the pointer moves at the
+start of each step, after ``o_t`` is seen, and the action reads the moved pointer::
+
+    zeta_{t+1} = GRUCell([xi(eta_{t-1}); psi(o_t)], zeta_t),   eta_0 = 0
+    eta_t = eta_{t-1} + sigmoid(eta_inc([zeta_{t+1}; xi(eta_{t-1})]))
+    tau_t = head([zeta_{t+1}; xi(eta_t)])
+
+so the move can depend on whether the last action succeeded (a failed forward leaves the
+view unchanged); in the paper's order ``eta_{t+1}`` is fixed before action ``t`` is
+executed. The same head gives both, so the weights are the paper's.
+
 ``j`` is 1-based as in the paper; the weights are normalized to sum 1 over the valid
 signature entries (``PolicyConfig.normalize_attention``; False gives the paper's literal
 unnormalized sum). ``attention="uniform"`` is the ablation without sequential pointer
@@ -68,6 +79,10 @@ class PolicyConfig:
     """Signature positions are divided by this many metres."""
     normalize_attention: bool = True
     """Attention weights sum to 1 over valid entries (False: the paper's raw ``exp(-|eta - j|)``)."""
+    pointer_update: str = "after"
+    """"after" (the paper: ``eta_{t+1}`` from step ``t``'s output, before its action runs) or
+    "before" (not in the paper: each step first moves the pointer, having seen ``o_t``, then
+    reads the signature at the moved pointer for its action). No weights depend on it."""
     pointer_loss_weight: float = 0.0
     """Training only, not in the paper (0 = the paper): weight of :func:`pointer_loss`, which
     ties the pointer ``eta_t`` to the signature entry of the robot's true state while the
@@ -78,6 +93,7 @@ class PolicyConfig:
             check_range("PolicyConfig", f, getattr(self, f), 1, 8192, integer=True)
         check_choice("PolicyConfig", "attention", self.attention, ("pointer", "uniform"))
         check_choice("PolicyConfig", "signature", self.signature, ("features+actions", "actions"))
+        check_choice("PolicyConfig", "pointer_update", self.pointer_update, ("after", "before"))
         check_range("PolicyConfig", "aux_loss_weight", self.aux_loss_weight, 0.0, 1e3)
         check_choice("PolicyConfig", "aux_loss", self.aux_loss, AUX_LOSSES)
         check_range("PolicyConfig", "pose_scale_m", self.pose_scale_m, 1e-3, 1e3)
@@ -224,6 +240,12 @@ class _SequencePolicy(nn.Module):
                              f"features, got {tuple(obs.shape)}")
         return obs
 
+    @property
+    def pointer_after_step(self) -> bool:
+        """True when ``step`` moves the pointer before it acts: the pointer an action read is
+        then the state's ``eta`` after the step, not before it."""
+        return getattr(getattr(self, "cfg", None), "pointer_update", "after") == "before"
+
     def init_state(self, signature: Signature) -> PolicyState:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -232,16 +254,17 @@ class _SequencePolicy(nn.Module):
 
     def forward(self, signature: Signature, obs: torch.Tensor, *, return_attention: bool = False):
         """Teacher-forced unroll over ``obs`` (``(B, T, 3, H, W)`` images or ``(B, T, D)``
-        features). Returns ``logits (B, T, 4)``, ``etas (B, T)`` (the pointer used at each
-        step; ``etas[:, 0] = 1``) and, if asked, ``attention (B, T, J)``."""
+        features). Returns ``logits (B, T, 4)``, ``etas (B, T)`` (the pointer each step's action
+        read; ``etas[:, 0] = 1`` in the paper's order) and, if asked, ``attention (B, T, J)``."""
         feats = self._obs_features(obs)
         if feats.shape[0] != signature.batch:
             raise ValueError(f"obs batch {feats.shape[0]} != signature batch {signature.batch}")
         state = self.init_state(signature)
         logits, etas, att = [], [], []
         for t in range(feats.shape[1]):
-            etas.append(state.eta)
+            pre = state.eta
             lg, state = self.step(feats[:, t], state)
+            etas.append(state.eta if self.pointer_after_step else pre)
             logits.append(lg)
             att.append(state.attention)
         b = signature.batch
@@ -273,7 +296,8 @@ class PathSignaturePolicy(_SequencePolicy):
         values = self.embed(signature)
         b = signature.batch
         zeta = values.new_zeros(b, self.cfg.hidden)
-        eta = values.new_ones(b)
+        # "before": the first step's move takes the pointer from 0 to about entry 1, the start
+        eta = values.new_zeros(b) if self.pointer_after_step else values.new_ones(b)
         mask = None if signature.mask is None else signature.mask.bool()
         return PolicyState(zeta, eta, values, mask, None, signature.actions)
 
@@ -281,16 +305,23 @@ class PathSignaturePolicy(_SequencePolicy):
         """One step: ``obs_feat (B, D)`` = ``psi(o_t)`` -> ``logits (B, 4)`` and the next state."""
         if obs_feat.ndim != 2 or obs_feat.shape[-1] != self.cfg.feature_dim:
             raise ValueError(f"obs_feat must be (B, {self.cfg.feature_dim}), got {tuple(obs_feat.shape)}")
-        w = attention_weights(state.eta, state.values.shape[1], state.mask,
-                              uniform=self.cfg.attention == "uniform",
-                              normalize=self.cfg.normalize_attention)
+        w = self._weights(state.eta, state)
         xi = torch.einsum("bj,bjd->bd", w, state.values)
         o = torch.relu(self.obs_in(obs_feat.to(xi.dtype)))
         zeta = self.cell(torch.cat([xi, o], -1), state.zeta)
         out = self.head(torch.cat([zeta, xi], -1))
         logits, inc = out[:, :NUM_ACTIONS], out[:, NUM_ACTIONS]
         eta = state.eta + torch.sigmoid(inc)
+        if self.pointer_after_step:  # act on the signature read at the moved pointer
+            w = self._weights(eta, state)
+            xi = torch.einsum("bj,bjd->bd", w, state.values)
+            logits = self.head(torch.cat([zeta, xi], -1))[:, :NUM_ACTIONS]
         return logits, state._replace(zeta=zeta, eta=eta, attention=w)
+
+    def _weights(self, eta: torch.Tensor, state: PolicyState) -> torch.Tensor:
+        uniform = self.cfg.attention == "uniform"
+        return attention_weights(eta, state.values.shape[1], state.mask, uniform=uniform,
+                                 normalize=self.cfg.normalize_attention)
 
 
 # ----------------------------------------------------------------------------- losses
@@ -536,7 +567,7 @@ class BatchedPolicy:
         self.device, self.step_m = torch.device(device), float(step_m)
         self._state: PolicyState | None = None
         self.eta: list[np.ndarray] = []
-        """Per step since the last reset: the pointer ``eta`` (B,) before the step."""
+        """Per step since the last reset: the pointer ``eta`` (B,) the step's action read."""
 
     @torch.no_grad()
     def reset(self, refs: dict) -> None:
@@ -551,8 +582,9 @@ class BatchedPolicy:
         if self._state is None:
             raise RuntimeError("BatchedPolicy.reset(refs) must be called before stepping")
         x = to_tensor(np.asarray(obs)).to(self.device)
-        eta = getattr(self._state, "eta", None)
+        pre = getattr(self._state, "eta", None)
+        logits, self._state = self.model.step(self.encoder(x), self._state)
+        eta = self._state.eta if getattr(self.model, "pointer_after_step", False) else pre
         if eta is not None:
             self.eta.append(eta.detach().cpu().numpy().reshape(-1).copy())
-        logits, self._state = self.model.step(self.encoder(x), self._state)
         return logits.argmax(-1).cpu().numpy().astype(np.int64)

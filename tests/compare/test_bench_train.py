@@ -1,6 +1,9 @@
 """compare bench train: the schedule replay and a short bench on the smoke preset."""
 
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -43,5 +46,18 @@ def test_bench_train_times_the_smoke_runs_and_projects(tmp_path, capsys):
     assert res["projected_sum_hours"] == pytest.approx(total / 60)
     assert res["within_budget"] is None and res["config"]["jobs"] == 2 and "git_commit" in json.dumps(res)
     assert "makespan with 2 job(s)" in capsys.readouterr().out
+    assert res["config"]["threads_per_job"] == [1]
+    assert {r["torch_threads"] for r in res["models"].values()} == {1}
+    # --jobs 1 trains as compare checkpoints --jobs 1 does: one process, torch's default threads
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    default = int(subprocess.run([sys.executable, "-c", "import torch; print(torch.get_num_threads())"],
+                                 env=env, capture_output=True, text=True, check=True).stdout)
+    one = tmp_path / "one.json"
+    assert main(["bench", "train", "--preset", "smoke", "--iterations", "6", "--jobs", "1",
+                 "--models", "mapper-free-space", "--out", str(one)]) == 0
+    r1 = json.loads(one.read_text())
+    assert r1["config"]["threads_per_job"] == [default]
+    assert r1["models"]["mapper-free-space"]["torch_threads"] == default
+    assert r1["projected_makespan_hours"] == pytest.approx(r1["projected_sum_hours"])
     assert main(["bench", "train", "--models", "policy-foo", "--out", str(tmp_path / "bad.json")]) == 2
     assert "unknown model 'policy-foo'" in capsys.readouterr().err and not (tmp_path / "bad.json").exists()

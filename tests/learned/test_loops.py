@@ -21,6 +21,7 @@ from learned.loops import (
 )
 from learned.mapper import MapperConfig
 from learned.planner import PlannerConfig
+from learned.pretrained import load_model
 from sim.episodes import EpisodeConfig, make_episode
 from sim.splits import BuildingRef
 
@@ -141,6 +142,13 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--pointer-loss" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-ours", "--pointer-loss", "-1", "--out", str(tmp_path / "z")]) == 2
     assert "-1" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-gru", "--pointer-update", "before", "--out", str(tmp_path / "z")]) == 2
+    assert "--pointer-update" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-planner", "--pointer-update", "before", "--out", str(tmp_path / "z")]) == 2
+    assert "--pointer-update" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--attention", "uniform", "--pointer-update", "before",
+                 "--out", str(tmp_path / "z")]) == 2
+    assert "uniform attention" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-gru", "--encoder-norm", "group", "--out", str(tmp_path / "z")]) == 2
     assert "--encoder-norm" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-ours", "--free-space-loss", "1", "--out", str(tmp_path / "z")]) == 2
@@ -197,6 +205,18 @@ def test_policy_trains_with_the_pointer_loss(world, tmp_path):
     with pytest.raises(ValueError, match="pointer"):
         train_policy("gru", "smoke", tmp_path / "gru", buildings=[world.building.seed], episodes=eps,
                      pointer_loss=1.0)
+    # the pointer's update order changes no weight: a run in the other order starts from these
+    hist, _ = train_policy("ours", "smoke", tmp_path / "before", resume=False,
+                           buildings=[world.building.seed], iterations=2, episodes=eps, pointer_loss=1.0,
+                           pointer_update="before", init=tmp_path / "ptr" / "final")
+    assert len(hist) == 2 and all(h == h for h in hist)
+    card = json.loads((tmp_path / "before" / "final.json").read_text())
+    assert card["config"]["policy"]["pointer_update"] == "before" and card["seeds"]["init_from"]["sha256"]
+    model, _ = load_model(tmp_path / "before" / "final")
+    assert model.policy.pointer_after_step
+    with pytest.raises(ValueError, match="pointer_update"):
+        train_policy("gru", "smoke", tmp_path / "gru2", buildings=[world.building.seed], episodes=eps,
+                     pointer_update="before")
 
 
 @pytest.mark.slow

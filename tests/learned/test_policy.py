@@ -55,7 +55,8 @@ def _sig(b: int, j: int, gen: torch.Generator, features: bool = True, d: int = D
     (SynthesizerConfig, "weighting", "max"), (SynthesizerConfig, "hidden", 0),
     (SynthesizerConfig, "pose_scale_m", -1.0), (PolicyConfig, "attention", "hard"),
     (PolicyConfig, "signature", "images"), (PolicyConfig, "aux_loss_weight", -0.1),
-    (PolicyConfig, "normalize_attention", 1), (PolicyConfig, "pointer_loss_weight", -1.0)])
+    (PolicyConfig, "normalize_attention", 1), (PolicyConfig, "pointer_loss_weight", -1.0),
+    (PolicyConfig, "pointer_update", "sideways")])
 def test_bad_configs(cls, field, value):
     with pytest.raises(ConfigError, match=field):
         cls(**{field: value})
@@ -218,6 +219,41 @@ def test_eta_starts_at_one_and_increases():
     assert torch.equal(etas[:, 0], torch.ones(5))
     inc = etas[:, 1:] - etas[:, :-1]
     assert (inc > 0).all() and (inc < 1).all()
+
+
+def test_pointer_update_before_moves_on_the_observation_it_has_seen():
+    """In the paper's order the pointer of step t is fixed by observations 0..t-1; with
+    pointer_update="before" step t moves it after seeing o_t, and acts on the moved pointer."""
+    g = torch.Generator().manual_seed(11)
+    sig, obs = _sig(3, 9, g), torch.randn(3, 7, D, generator=g)
+    changed = obs.clone()
+    changed[:, 3] = torch.randn(3, D, generator=g)
+    torch.manual_seed(0)
+    after = PathSignaturePolicy(_cfg())
+    torch.manual_seed(0)
+    before = PathSignaturePolicy(_cfg(pointer_update="before"))
+    assert before.pointer_after_step and not after.pointer_after_step
+    before.load_state_dict(after.state_dict())  # the same weights: the order is no parameter
+    ea, ea2 = after(sig, obs)[1], after(sig, changed)[1]
+    assert torch.equal(ea[:, :4], ea2[:, :4]) and not torch.allclose(ea[:, 4], ea2[:, 4])
+    lb, eb, att = before(sig, obs, return_attention=True)
+    eb2 = before(sig, changed)[1]
+    assert torch.equal(eb[:, :3], eb2[:, :3]) and not torch.allclose(eb[:, 3], eb2[:, 3])
+    assert ((eb[:, 0] > 0) & (eb[:, 0] < 1)).all()  # from 0 towards entry 1
+    inc = eb[:, 1:] - eb[:, :-1]
+    assert (inc > 0).all() and (inc < 1).all()
+    for t in range(obs.shape[1]):  # each action read the signature at the moved pointer
+        assert torch.allclose(att[:, t], attention_weights(eb[:, t], sig.length))
+    assert not torch.allclose(lb, after(sig, obs)[0])
+    # BatchedPolicy records the pointer each action read, as forward returns it
+    enc = Encoder(EncoderConfig(feature_dim=D))
+    ims = torch.randint(0, 256, (3, 7, 64, 64, 3), generator=g, dtype=torch.uint8).numpy()
+    _, e_forward = before(sig, encode_images(enc, to_tensor(ims)))
+    bp = BatchedPolicy(before, encoder=enc)
+    bp._state = before.init_state(sig)
+    for t in range(ims.shape[1]):
+        bp(ims[:, t], t)
+    assert np.allclose(np.stack(bp.eta, 1), e_forward.detach().numpy(), atol=1e-5)
 
 
 def test_actions_only_signature_ignores_images():
