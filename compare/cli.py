@@ -486,19 +486,19 @@ def cmd_train(args) -> int:
                 raise UsageError(f"--init {args.init}: no checkpoint there ({w.name} and {c.name} are "
                                  f"both needed)")
             kw["init"] = args.init
+        def need_pointer(flag: str) -> None:
+            if args.model not in ("policy-ours", "policy-learned-action") or args.attention == "uniform":
+                raise UsageError(f"{flag} needs a policy with a pointer (policy-ours or "
+                                 f"policy-learned-action, pointer attention), not {args.model}"
+                                 f"{' with uniform attention' if args.attention == 'uniform' else ''}")
+
         if args.pointer_loss is not None:
             if not 0.0 <= args.pointer_loss <= 1000.0:
                 raise UsageError(f"--pointer-loss {args.pointer_loss} is out of range [0, 1000]")
-            if args.model not in ("policy-ours", "policy-learned-action") or args.attention == "uniform":
-                raise UsageError(f"--pointer-loss needs a policy with a pointer (policy-ours or "
-                                 f"policy-learned-action, pointer attention), not {args.model}"
-                                 f"{' with uniform attention' if args.attention == 'uniform' else ''}")
+            need_pointer("--pointer-loss")
             kw["pointer_loss"] = args.pointer_loss
         if args.pointer_update is not None:
-            if args.model not in ("policy-ours", "policy-learned-action") or args.attention == "uniform":
-                raise UsageError(f"--pointer-update needs a policy with a pointer (policy-ours or "
-                                 f"policy-learned-action, pointer attention), not {args.model}"
-                                 f"{' with uniform attention' if args.attention == 'uniform' else ''}")
+            need_pointer("--pointer-update")
             kw["pointer_update"] = args.pointer_update
         if args.lr is not None:
             if not 0.0 < args.lr <= 1.0:

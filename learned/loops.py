@@ -507,16 +507,14 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                         aux_loss_weight=AUX_LOSS_WEIGHT)
     if not aux_loss:
         pcfg = replace(pcfg, aux_loss_weight=0.0)
-    if pointer_loss:
-        if k["class"] != "path-signature" or pcfg.attention != "pointer":
-            raise ValueError(f"pointer_loss needs a policy with a pointer (ours or learned-action with "
+    for what, on in (("pointer_loss", bool(pointer_loss)), (f"pointer_update={pointer_update!r}",
+                                                             pointer_update != "after")):
+        if on and (k["class"] != "path-signature" or pcfg.attention != "pointer"):
+            raise ValueError(f"{what} needs a policy with a pointer (ours or learned-action with "
                              f"attention='pointer'), not {kind} with attention={pcfg.attention!r}")
+    if pointer_loss:
         pcfg = replace(pcfg, pointer_loss_weight=float(pointer_loss))
     if pointer_update != "after":
-        if k["class"] != "path-signature" or pcfg.attention != "pointer":
-            raise ValueError(f"pointer_update={pointer_update!r} needs a policy with a pointer (ours or "
-                             f"learned-action with attention='pointer'), not {kind} with "
-                             f"attention={pcfg.attention!r}")
         pcfg = replace(pcfg, pointer_update=pointer_update)
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
                             synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True),
