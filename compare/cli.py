@@ -154,6 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--ramp", type=_positive("--ramp", 1, 10**8), default=None, metavar="N",
                    help="policies: iterations over which the expert mixing falls to 0 and the "
                         "signatures switch to synthesized features (default: the preset's)")
+    t.add_argument("--val-episodes", type=_positive("--val-episodes", 1, 2000), default=None, metavar="N",
+                   help="policies: validate and select the best checkpoint on the first N val "
+                        "episodes over the val split's default buildings, those of `compare run "
+                        "--split val --episodes N` (default: 32 episodes on its first two buildings)")
 
     ck = sub.add_parser("checkpoints", help="train (resuming) and ship every model the comparison loads: "
                                             "what `make checkpoints` runs")
@@ -506,12 +510,15 @@ def cmd_train(args) -> int:
             kw["lr"] = args.lr
         if args.ramp is not None:
             kw["ramp"] = args.ramp
+        if args.val_episodes is not None:
+            kw["val_episodes"] = args.val_episodes
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
           or args.pointer_update is not None or args.references != "all-from-path" or args.augment != "none"
-          or args.init is not None or args.lr is not None or args.ramp is not None):
+          or args.init is not None or args.lr is not None or args.ramp is not None
+          or args.val_episodes is not None):
         raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, "
-                         "--pointer-update, --references, --init, --lr and --ramp apply to policy-* "
-                         "models only")
+                         "--pointer-update, --references, --init, --lr, --ramp and --val-episodes apply "
+                         "to policy-* models only")
     from learned.checkpoint import CheckpointError
 
     try:

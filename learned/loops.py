@@ -443,13 +443,17 @@ weights (``train_policy(init=...)``, e.g. a per-memory-setting policy from the a
 one): trainer fields over the preset's and a shorter expert-mixing ramp ``beta_until``."""
 
 
+MAX_VAL_EPISODES = 2000
+"""The most validation episodes a policy run evaluates (``train_policy(val_episodes=...)``)."""
+
+
 def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                  iterations: int | None = None, cache=None, reference_setting: str = "all-from-path",
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
                  encoder_kind: str = "shallow", obs_augment: str = "none",
                  pointer_loss: float = 0.0, pointer_update: str = "after", init: str | Path | None = None,
                  model_name: str | None = None, lr: float | None = None,
-                 ramp: int | None = None) -> tuple[list[float], Trainer]:
+                 ramp: int | None = None, val_episodes: int | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
     nearest-neighbor): roll out the current policy mixed with the expert (``beta`` falls
     linearly from 1 to 0 over ``beta_until`` iterations) under noisy actuation, label every
@@ -470,6 +474,10 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     ``ramp``: the iterations over which the expert mixing falls to 0 and the signatures
     switch to synthesized features, over the preset's ``beta_until`` (``seeds.ramp`` on
     the card; 1: the policy and synthesized features from the second iteration on).
+    ``val_episodes``: validate (and select the best checkpoint) on the first N episodes of the
+    val split over its default buildings, the episodes ``compare run --split val --episodes N``
+    runs (``seeds.val_episodes`` on the card); default: 32 episodes on the val split's first two
+    buildings, as the shipped models were selected.
     ``model_name``: the name on the card (default ``policy-KIND``, or
     ``policy-KIND@SETTING`` for other references). With references other than the path's
     own images (``reference_setting`` ``40-from-env``, ...), the auxiliary loss ties the
@@ -493,6 +501,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(POLICY_PRESETS)}")
     if ramp is not None and int(ramp) < 1:  # before any episode is generated
         raise ValueError(f"ramp {ramp} must be at least 1 iteration")
+    if val_episodes is not None and not 1 <= int(val_episodes) <= MAX_VAL_EPISODES:
+        raise ValueError(f"val_episodes {val_episodes} is out of range [1, {MAX_VAL_EPISODES}]")
     p = POLICY_PRESETS[name]
     tc = policy_trainer(kind, name, iterations, finetune=init is not None, lr=lr)
     seeds = _train_seeds(p, buildings)
@@ -586,12 +596,18 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
     vseeds = _val_seeds(buildings)
     if buildings is not None:
-        val_eps = list(episodes)[:16]
-    else:
+        val_eps = list(episodes)[:16 if val_episodes is None else int(val_episodes)]
+    elif val_episodes is None:
         from sim.episodes import episode_set
 
         val_eps = list(episode_set("val", "path-following", 32, num_buildings=len(vseeds), cache=cache,
                                    progress=False).episodes)
+    else:  # the val split's default buildings, as `compare run --split val` draws them
+        from sim.episodes import episode_set
+
+        val_eps = list(episode_set("val", "path-following", int(val_episodes), cache=cache,
+                                   progress=False).episodes)
+        vseeds = sorted({e.building_seed for e in val_eps})
     val_batcher = PathFollowBatcher(val_eps, vseeds, batch_size=len(val_eps),
                                     reference_setting=reference_setting, image_res=p.image_res, cache=cache)
 
@@ -615,7 +631,9 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                       seeds={"train_buildings": seeds, "val_buildings": vseeds,
                              "reference_setting": reference_setting,
                              **({"init_from": init_card} if init_card else {}),
-                             **({"ramp": until} if ramp is not None else {})}, move_batch=False,
+                             **({"ramp": until} if ramp is not None else {}),
+                             **({"val_episodes": len(val_eps)} if val_episodes is not None else {})},
+                      move_batch=False,
                       select=SELECT["policy"])
     return trainer.fit(resume=resume), trainer
 

@@ -9,6 +9,7 @@ from dataclasses import replace
 import pytest
 import torch
 
+from learned.checkpoint import CheckpointError
 from learned.loops import (
     POLICY_PRESETS,
     PRESETS,
@@ -187,6 +188,28 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--ramp 0" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--ramp", "5", "--out", str(tmp_path / "z")]) == 2
     assert "--ramp" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--val-episodes", "0", "--out", str(tmp_path / "z")]) == 2
+    assert "--val-episodes 0" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-free-space", "--val-episodes", "200", "--out", str(tmp_path / "z")]) == 2
+    assert "--val-episodes" in capsys.readouterr().err and not (tmp_path / "z").exists()
+
+
+@pytest.mark.slow
+def test_policy_validates_on_the_episodes_asked_for(world, tmp_path):
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(3)]
+    kw = dict(buildings=[world.building.seed], episodes=eps)
+    train_policy("nearest-neighbor", "smoke", tmp_path / "v", resume=False, iterations=2, val_episodes=2,
+                 **kw)
+    card = json.loads((tmp_path / "v" / "final.json").read_text())
+    assert card["seeds"]["val_episodes"] == 2 and "val_success" in card["metrics"]
+    # a run validated on other episodes is another recipe: resuming it with the default is refused
+    with pytest.raises(CheckpointError, match="val_episodes"):
+        train_policy("nearest-neighbor", "smoke", tmp_path / "v", resume=True, iterations=3, **kw)
+    with pytest.raises(ValueError, match="val_episodes 0"):
+        train_policy("nearest-neighbor", "smoke", tmp_path / "v0", val_episodes=0, **kw)
+    train_policy("nearest-neighbor", "smoke", tmp_path / "d", resume=False, iterations=1, **kw)
+    assert "val_episodes" not in json.loads((tmp_path / "d" / "final.json").read_text())["seeds"]
 
 
 @pytest.mark.slow
