@@ -445,6 +445,8 @@ one): trainer fields over the preset's and a shorter expert-mixing ramp ``beta_u
 
 MAX_VAL_EPISODES = 2000
 """The most validation episodes a policy run evaluates (``train_policy(val_episodes=...)``)."""
+VAL_CHUNK = 32
+"""Validation episodes rolled out at once."""
 
 
 def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
@@ -608,7 +610,9 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         val_eps = list(episode_set("val", "path-following", int(val_episodes), cache=cache,
                                    progress=False).episodes)
         vseeds = sorted({e.building_seed for e in val_eps})
-    val_batcher = PathFollowBatcher(val_eps, vseeds, batch_size=len(val_eps),
+    # every val world stays loaded: with fewer slots than buildings each episode reloaded its world
+    val_batcher = PathFollowBatcher(val_eps, vseeds, batch_size=min(len(val_eps), VAL_CHUNK),
+                                    max_worlds=len(vseeds),
                                     reference_setting=reference_setting, image_res=p.image_res, cache=cache)
 
     def eval_fn(_m):
@@ -617,10 +621,14 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         from .data import dagger_rollout
 
         val_policy = BatchedPolicy(model.policy, model.synthesizer, model.encoder, device=dev)
-        val_policy.reset(val_batcher.references(val_eps))
-        r = dagger_rollout(val_eps, val_policy, np.random.default_rng(12345), val_batcher.pool, beta=0.0,
-                           fresh_noise=False)
-        d = r["distance"][:, -1]
+        d = []
+        for i in range(0, len(val_eps), VAL_CHUNK):  # each episode's own noise: chunks change nothing
+            chunk = val_eps[i:i + VAL_CHUNK]
+            val_policy.reset(val_batcher.references(chunk))
+            r = dagger_rollout(chunk, val_policy, np.random.default_rng(12345), val_batcher.pool, beta=0.0,
+                               fresh_noise=False)
+            d.append(r["distance"][:, -1])
+        d = np.concatenate(d)
         return {"val_success": float(success(d).mean()), "val_mean_distance": float(d.mean())}
 
     # a policy trained on other references is named for them (policy-ours@40-from-env), the

@@ -195,14 +195,21 @@ def test_compare_train_bad_input(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_policy_validates_on_the_episodes_asked_for(world, tmp_path):
+def test_policy_validates_on_the_episodes_asked_for(world, tmp_path, monkeypatch):
     ref = BuildingRef("test", 0, world.building.seed)
     eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(3)]
     kw = dict(buildings=[world.building.seed], episodes=eps)
-    train_policy("nearest-neighbor", "smoke", tmp_path / "v", resume=False, iterations=2, val_episodes=2,
+    train_policy("nearest-neighbor", "smoke", tmp_path / "v", resume=False, iterations=2, val_episodes=3,
                  **kw)
     card = json.loads((tmp_path / "v" / "final.json").read_text())
-    assert card["seeds"]["val_episodes"] == 2 and "val_success" in card["metrics"]
+    assert card["seeds"]["val_episodes"] == 3 and "val_success" in card["metrics"]
+    # validation rolls out a chunk at a time; each episode has its own noise, so chunks change nothing
+    monkeypatch.setattr("learned.loops.VAL_CHUNK", 2)
+    train_policy("nearest-neighbor", "smoke", tmp_path / "c", resume=False, iterations=2, val_episodes=3,
+                 **kw)
+    chunked = json.loads((tmp_path / "c" / "final.json").read_text())["metrics"]
+    assert chunked == card["metrics"]
+    monkeypatch.undo()
     # a run validated on other episodes is another recipe: resuming it with the default is refused
     with pytest.raises(CheckpointError, match="val_episodes"):
         train_policy("nearest-neighbor", "smoke", tmp_path / "v", resume=True, iterations=3, **kw)
