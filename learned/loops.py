@@ -599,17 +599,16 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     vseeds = _val_seeds(buildings)
     if buildings is not None:
         val_eps = list(episodes)[:16 if val_episodes is None else int(val_episodes)]
-    elif val_episodes is None:
+    else:
         from sim.episodes import episode_set
 
-        val_eps = list(episode_set("val", "path-following", 32, num_buildings=len(vseeds), cache=cache,
-                                   progress=False).episodes)
-    else:  # the val split's default buildings, as `compare run --split val` draws them
-        from sim.episodes import episode_set
-
-        val_eps = list(episode_set("val", "path-following", int(val_episodes), cache=cache,
-                                   progress=False).episodes)
-        vseeds = sorted({e.building_seed for e in val_eps})
+        if val_episodes is None:
+            val_eps = list(episode_set("val", "path-following", 32, num_buildings=len(vseeds), cache=cache,
+                                       progress=False).episodes)
+        else:  # the val split's default buildings, as `compare run --split val` draws them
+            val_eps = list(episode_set("val", "path-following", int(val_episodes), cache=cache,
+                                       progress=False).episodes)
+            vseeds = sorted({e.building_seed for e in val_eps})
     # every val world stays loaded: with fewer slots than buildings each episode reloaded its world
     val_batcher = PathFollowBatcher(val_eps, vseeds, batch_size=min(len(val_eps), VAL_CHUNK),
                                     max_worlds=len(vseeds),
