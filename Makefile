@@ -52,7 +52,7 @@ bench: setup
 	$(BIN)/compare bench sim --out bench/sim.json
 
 lint: setup
-	$(BIN)/ruff check sim learned classical compare tests
+	$(BIN)/ruff check sim learned classical compare tests experiments
 
 clean-cache:
 	rm -rf "$${NAVCOMPARE_CACHE:-$$HOME/.cache/navcompare}"

@@ -59,7 +59,7 @@ def main() -> None:
             fmap = m.mapper.build_map(images, origin=origin).data["map"][None]
             gate = torch.sigmoid(m.mapper.free_space_logits(fmap))[:, 0] if m.planner.cfg.gated else None
             probs.append(torch.softmax(m.planner(fmap, goal_t, None, gate)[0], dim=1))
-        for name, p in zip(names, probs + [torch.stack(probs).mean(0)]):
+        for name, p in zip(names, probs + [torch.stack(probs).mean(0)], strict=True):
             rp = read_plan(torch.log(p), s, 4 * e.steps)
             st, coll = tuple(int(v) for v in e.start), 0
             for a in rp.actions[: e.steps]:
