@@ -793,8 +793,11 @@ class LocalizationBatcher:
         self.episodes, self.pool = list(episodes), pool
         self.n_images, self.pairs, self.batch_size = n_images, int(pairs), int(batch_size)
 
-    def __call__(self, rng: np.random.Generator, it: int) -> dict[str, np.ndarray]:
-        n = int(rng.integers(self.n_images[0], self.n_images[1] + 1))
+    def __call__(self, rng: np.random.Generator, it: int, n: int | None = None) -> dict[str, np.ndarray]:
+        """One batch; ``n``: this many reference images per item instead of a draw from
+        ``n_images``."""
+        if n is None:
+            n = int(rng.integers(self.n_images[0], self.n_images[1] + 1))
         keys = ("ref_images", "ref_poses", "theta_poses", "phi_images", "near")
         out: dict[str, list] = {k: [] for k in keys}
         for _ in range(self.batch_size):
@@ -815,6 +818,74 @@ class LocalizationBatcher:
             out["phi_images"].append(wd.images(ph))
             out["near"].append(np.array([e.pairs[i][2] for i in pick], np.float32))
         return {k: np.stack(v) for k, v in out.items()}
+
+
+VAL_BATCHES_PER_COUNT = 2
+"""synthesizer-localization validation: batches (of 4 val episodes, ``pairs`` pairs each) per
+image count; until 2026-12-18 it was one batch at one drawn count (128 pairs), too noisy to
+rank checkpoints by (0.650 then 0.532 at iterations 500 and 1,000 of one run)."""
+
+LOCALIZATION_SYNTHESIZER: dict[str, Any] = {"input_norm": True, "weight_prior": 3.0, "residual": True}
+"""The localization loop's :class:`~learned.synthesizer.SynthesizerConfig` fields (besides
+``feature_dim``). The weight prior and the residual were added on 2026-12-18: without them
+the near/far loss sat at chance (ln 2) for a run-dependent 450 to over 2,000 iterations;
+with both it left chance within 100 (``experiments/scripts/localization_probe.py``; README
+"Training notes: the localization head that died")."""
+
+
+def localization_val_counts(n_images: tuple[int, int]) -> tuple[int, ...]:
+    """The image counts validation runs at: ``lo, 2 lo, 4 lo, ...`` below ``hi``, and ``hi``
+    (5, 10, 20, 40, 80 for the cpu preset's 5-80)."""
+    lo, hi = int(n_images[0]), int(n_images[1])
+    out, n = [], lo
+    while n < hi:
+        out.append(n)
+        n *= 2
+    return (*out, hi)
+
+
+def localization_val_batcher(preset: str, val_seeds, *, cache=None, episodes=None) -> LocalizationBatcher:
+    """The validation batches of ``synthesizer-localization --preset PRESET``: 16 ``val``
+    localization episodes on ``val_seeds`` (or the given ``episodes``), 4 per batch."""
+    from .data import WorldPool
+
+    p = LOCALIZATION_PRESETS[preset]
+    if episodes is None:
+        from sim.episodes import episode_set
+
+        episodes = episode_set("val", "localization", 16, num_buildings=len(val_seeds), cache=cache,
+                               progress=False).episodes
+    return LocalizationBatcher(list(episodes), WorldPool(val_seeds, image_res=p.image_res, cache=cache),
+                               n_images=p.n_images, pairs=int(p.extra["pairs"]), batch_size=4)
+
+
+def localization_val_aps(model: nn.Module, batcher: LocalizationBatcher, counts: tuple[int, ...],
+                         device: torch.device | str = "cpu") -> dict[int, float]:
+    """Average precision of ``model``'s near/far logits at each image count in ``counts``
+    (``VAL_BATCHES_PER_COUNT`` batches from ``batcher`` each, drawn from
+    ``default_rng(12345)``: the same pairs every call)."""
+    def img(x):
+        return torch.as_tensor(x).to(device).movedim(-1, -3).float().div_(255.0)
+
+    rng, aps = np.random.default_rng(12345), {}
+    with torch.no_grad():
+        for n in counts:
+            scores, near = [], []
+            for _ in range(VAL_BATCHES_PER_COUNT):
+                b = batcher(rng, 0, n=n)
+                logits, _ = model(img(b["ref_images"]), _to(b["ref_poses"], device),
+                                  _to(b["theta_poses"], device), img(b["phi_images"]))
+                scores.append(logits.cpu().numpy().ravel())
+                near.append(b["near"].ravel() > 0.5)
+            aps[int(n)] = float(average_precision(np.concatenate(scores), np.concatenate(near)))
+    return aps
+
+
+def localization_val_ap(model: nn.Module, batcher: LocalizationBatcher, counts: tuple[int, ...],
+                        device: torch.device | str = "cpu") -> float:
+    """synthesizer-localization's validation metric: :func:`localization_val_aps` averaged
+    over the counts."""
+    return float(np.mean(list(localization_val_aps(model, batcher, counts, device).values())))
 
 
 LOCALIZATION_PRESETS: dict[str, LoopPreset] = {
@@ -847,8 +918,8 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
     enc = EncoderConfig(resolution=p.image_res, norm="group")
     # the interaction head and the contrastive loss: with a plain concatenation and no auxiliary
     # loss the head died (loss ln 2, validation AP 0.5 at 750 iterations; see LocalizationHead)
-    cfg = LocalizationModelConfig(encoder=enc, synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim,
-                                                                              input_norm=True),
+    cfg = LocalizationModelConfig(encoder=enc, synthesizer=SynthesizerConfig(
+                                      feature_dim=enc.feature_dim, **LOCALIZATION_SYNTHESIZER),
                                   head_inputs="interaction", aux_loss_weight=AUX_LOSS_WEIGHT)
     _seed_model_init(tc)
     model = LocalizationModel(cfg)
@@ -882,23 +953,12 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
         return bce, parts
 
     vseeds = _val_seeds(buildings)
-    if buildings is not None:
-        val_eps = list(episodes)
-    else:
-        from sim.episodes import episode_set
-
-        val_eps = list(episode_set("val", "localization", 16, num_buildings=len(vseeds), cache=cache,
-                                   progress=False).episodes)
-    val = LocalizationBatcher(val_eps, WorldPool(vseeds, image_res=p.image_res, cache=cache),
-                              n_images=p.n_images, pairs=int(p.extra["pairs"]), batch_size=4)
+    val = localization_val_batcher(name, vseeds, cache=cache,
+                                   episodes=None if buildings is None else episodes)
+    counts = localization_val_counts(p.n_images)
 
     def eval_fn(m):
-        from sim.metrics import average_precision
-
-        b = val(np.random.default_rng(12345), 0)
-        logits, _ = m(img(b["ref_images"]), _to(b["ref_poses"], dev), _to(b["theta_poses"], dev),
-                      img(b["phi_images"]))
-        return {"val_localization_ap": average_precision(logits.cpu().numpy(), b["near"] > 0.5)}
+        return {"val_localization_ap": localization_val_ap(m, val, counts, dev)}
 
     trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="synthesizer-localization",
                       model_config=cfg, seeds={"train_buildings": seeds, "val_buildings": vseeds},

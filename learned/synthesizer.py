@@ -54,6 +54,16 @@ class SynthesizerConfig:
     shallow encoder's features are small (about 0.06 per entry, varying by about 0.02
     across images) next to the pose features (about 1), and without it ``Omega`` learned
     to ignore the image and output one mean feature for every pose."""
+    weight_prior: float = 0.0
+    """Initial gain ``g`` of a geometric prior added to the weight logits,
+    ``g * (cos dyaw - dist / pose_scale_m)``: at initialization each target pose then draws
+    on the reference images near it that look the same way, instead of an even mix of all
+    of them (which gives every pose the same feature). ``g`` is learned; 0: no prior."""
+    residual: bool = False
+    """``omega_ij = psi(I_i) + Omega(...)`` with ``Omega``'s output layer starting at zero: an
+    untrained synthesizer then returns the weighted mean of the reference features (with
+    ``weight_prior``, about the feature of the image taken nearest the pose, same heading)
+    and learns the change from there, instead of starting from a random map of them."""
 
     def __post_init__(self) -> None:
         check_range("SynthesizerConfig", "feature_dim", self.feature_dim, 1, 8192, integer=True)
@@ -62,6 +72,8 @@ class SynthesizerConfig:
         check_choice("SynthesizerConfig", "weighting", self.weighting, ("softmax", "positive"))
         check_range("SynthesizerConfig", "pose_scale_m", self.pose_scale_m, 1e-3, 1e3)
         check_choice("SynthesizerConfig", "input_norm", self.input_norm, (False, True))
+        check_range("SynthesizerConfig", "weight_prior", self.weight_prior, 0.0, 100.0)
+        check_choice("SynthesizerConfig", "residual", self.residual, (False, True))
 
 
 def _check_poses(name: str, poses: torch.Tensor) -> None:
@@ -146,7 +158,12 @@ class FeatureSynthesizer(nn.Module):
             body += [nn.Linear(h, h), nn.ReLU()]
         self.body = nn.Sequential(*body)
         self.omega = nn.Linear(h, cfg.feature_dim)
+        if cfg.residual:
+            nn.init.zeros_(self.omega.weight)
+            nn.init.zeros_(self.omega.bias)
         self.weight = nn.Linear(h, 1)
+        if cfg.weight_prior > 0:
+            self.prior_gain = nn.Parameter(torch.tensor(float(cfg.weight_prior)))
 
     def contributions(self, feats: torch.Tensor, image_poses: torch.Tensor,
                       path_poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -162,7 +179,13 @@ class FeatureSynthesizer(nn.Module):
                                        self.cfg.pose_scale_m)
         hid = torch.relu(self.feat_in(feats)[:, None] + self.pose_in(delta))  # (B, J, N, H)
         hid = self.body(hid)
-        return self.omega(hid), self.weight(hid).squeeze(-1)
+        scores = self.weight(hid).squeeze(-1)
+        if self.cfg.weight_prior > 0:  # cos dyaw - dist / pose_scale_m
+            scores = scores + self.prior_gain * (delta[..., 2] - delta[..., 6])
+        omega = self.omega(hid)
+        if self.cfg.residual:
+            omega = omega + feats[:, None]
+        return omega, scores
 
     def forward(self, feats: torch.Tensor, image_poses: torch.Tensor, path_poses: torch.Tensor,
                 image_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -454,3 +454,12 @@ def test_a_per_setting_recipe_sets_its_schedule_unless_told(monkeypatch):
     tc = preset_trainer("policy-ours@x", "cpu")
     assert tc["lr"] == 1e-5 and tc["iterations"] == 500
     assert preset_trainer("policy-ours@40-from-env", "cpu")["lr"] == 3e-4  # the schedule's
+
+
+def test_localization_validation_image_counts():
+    from learned.loops import LOCALIZATION_PRESETS, localization_val_counts
+
+    assert localization_val_counts(LOCALIZATION_PRESETS["cpu"].n_images) == (5, 10, 20, 40, 80)
+    assert localization_val_counts((5, 10)) == (5, 10)
+    assert localization_val_counts((4, 4)) == (4,)
+    assert localization_val_counts((5, 30)) == (5, 10, 20, 30)

@@ -605,3 +605,37 @@ def test_resnet_encoder_backward_returns_on_channels_last_images(threads):
     proc = subprocess.run([sys.executable, "-c", _RESNET_BACKWARD.format(threads=threads)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip() == "done", proc.stderr[-2000:]
+
+
+def test_synthesizer_weight_prior_draws_on_the_image_at_the_pose():
+    """With the prior, an untrained synthesizer weights the image taken at the target pose
+    (same place, same heading) above images far away or looking the other way; without it
+    the weights start nearly even. The gain is a learned parameter, absent when off (so
+    older checkpoints keep their state dict)."""
+    from sim.config import ConfigError
+
+    g = torch.Generator().manual_seed(0)
+    feats = torch.randn(1, 4, D, generator=g)
+    img_poses = torch.tensor([[[0.0, 0.0, 0.0], [0.0, 0.0, np.pi], [8.0, 0.0, 0.0], [0.0, 8.0, 0.0]]])
+    target = torch.tensor([[[0.0, 0.0, 0.0]]])
+    torch.manual_seed(0)
+    plain = FeatureSynthesizer(SynthesizerConfig(feature_dim=D, hidden=32))
+    torch.manual_seed(0)
+    prior = FeatureSynthesizer(SynthesizerConfig(feature_dim=D, hidden=32, weight_prior=3.0))
+    _, w0 = plain(feats, img_poses, target)
+    _, w1 = prior(feats, img_poses, target)
+    assert w0.max() < 0.5 and w1[0, 0].argmax() == 0 and w1[0, 0, 0] > 0.9
+    assert "prior_gain" in dict(prior.named_parameters())
+    assert set(prior.state_dict()) - set(plain.state_dict()) == {"prior_gain"}
+    f, _ = prior(feats, img_poses, target)
+    f.sum().backward()
+    assert prior.prior_gain.grad is not None and prior.prior_gain.grad.abs() > 0
+    with pytest.raises(ConfigError, match="weight_prior"):
+        SynthesizerConfig(weight_prior=-1.0)
+    # residual: the untrained synthesizer returns (about) the feature of that image
+    res = FeatureSynthesizer(SynthesizerConfig(feature_dim=D, hidden=32, weight_prior=3.0, residual=True))
+    f_res, w_res = res(feats, img_poses, target)
+    assert torch.allclose(f_res[0, 0], (w_res[0, 0, :, None] * feats[0]).sum(0), atol=1e-5)
+    assert (f_res[0, 0] - feats[0, 0]).norm() < 0.2 * feats[0, 0].norm()
+    f_res.square().sum().backward()
+    assert res.omega.weight.grad.abs().sum() > 0  # the zero-initialized output layer still learns
