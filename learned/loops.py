@@ -111,9 +111,13 @@ def _to(x: Any, dev: torch.device) -> torch.Tensor:
     return torch.as_tensor(x).to(dev)
 
 
+def _float_images(x: Any, dev: torch.device | str) -> torch.Tensor:
+    """``(..., R, R, 3)`` uint8 -> ``(..., 3, R, R)`` float in [0, 1] on ``dev``."""
+    return _to(x, dev).movedim(-1, -3).float().div_(255.0)
+
+
 def _images(batch, dev) -> torch.Tensor:
-    im = _to(batch["images"], dev)  # (B, N, R, R, 3) uint8
-    return im.movedim(-1, -3).float().div_(255.0)  # (B, N, 3, R, R)
+    return _float_images(batch["images"], dev)  # (B, N, R, R, 3) uint8 -> (B, N, 3, R, R)
 
 
 class FreeSpaceModel(nn.Module):
@@ -865,7 +869,7 @@ def localization_val_aps(model: nn.Module, batcher: LocalizationBatcher, counts:
     (``VAL_BATCHES_PER_COUNT`` batches from ``batcher`` each, drawn from
     ``default_rng(12345)``: the same pairs every call)."""
     def img(x):
-        return torch.as_tensor(x).to(device).movedim(-1, -3).float().div_(255.0)
+        return _float_images(x, device)
 
     rng, aps = np.random.default_rng(12345), {}
     with torch.no_grad():
@@ -935,7 +939,7 @@ def train_synthesizer_localization(name: str, out_dir: str | Path, *, resume: bo
                                   batch_size=tc.batch_size)
 
     def img(x):
-        return torch.as_tensor(x).to(dev).movedim(-1, -3).float().div_(255.0)
+        return _float_images(x, dev)
 
     def loss_fn(batch):
         from .synthesizer import contrastive_aux_loss
