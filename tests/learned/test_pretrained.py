@@ -60,6 +60,21 @@ def test_every_finished_shipped_checkpoint_is_a_run_of_the_cpu_preset():
         assert read_card(finished["policy-nearest-neighbor"])["iterations"] == 2000
 
 
+def test_the_shipped_synthesizer_is_what_its_loop_trains_now():
+    """``compare train synthesizer-localization --preset cpu`` reproduces the shipped model's
+    architecture: the residual synthesizer with the weight prior, the interaction head and
+    the contrastive loss its loop builds (the plain synthesizer shipped before did not)."""
+    from learned.checkpoint import read_card
+    from learned.loops import AUX_LOSS_WEIGHT, LOCALIZATION_SYNTHESIZER
+
+    stem = SHIPPED_DIR / "synthesizer-localization"
+    if not stem.with_suffix(".json").is_file():
+        pytest.fail(f"no synthesizer-localization shipped in {SHIPPED_DIR}")
+    cfg = read_card(stem)["config"]
+    assert {k: cfg["synthesizer"].get(k) for k in LOCALIZATION_SYNTHESIZER} == LOCALIZATION_SYNTHESIZER
+    assert cfg["head_inputs"] == "interaction" and cfg["aux_loss_weight"] == AUX_LOSS_WEIGHT
+
+
 def test_a_truncated_or_mismatched_checkpoint_is_refused(smoke_checkpoints, tmp_path):
     import shutil
 
