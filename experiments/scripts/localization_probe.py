@@ -9,8 +9,8 @@ torch threads, the synthesizer's weight prior and residual (``SynthesizerConfig`
 contrastive loss weight and its temperature set from the command line, and prints the
 near/far loss (ln 2 = 0.693 is chance), the contrastive loss and the validation AP along
 the way. The run resumes if OUT holds one. Without ``--weight-prior`` and ``--residual`` it
-trains the loop as it was before 2026-12-18 (the shipped checkpoint's config); the loop's
-default now is ``--weight-prior 3 --residual``.
+trains the loop as it was before 2026-12-18 (the config of the checkpoint shipped until
+2026-12-19); the loop's default now is ``--weight-prior 3 --residual``.
 """
 
 from __future__ import annotations
