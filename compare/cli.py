@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--image-res", type=_positive("--image-res", 32, 256), default=None, metavar="R",
                    help="mapper-free-space, mapper-planner: the encoder's input images are R x R "
                         "(default: the preset's, 64 on cpu and gpu; a multiple of 32)")
+    t.add_argument("--fuse-blocks", type=_positive("--fuse-blocks", 0, 64), default=None, metavar="N",
+                   help="mapper-free-space, mapper-planner: N residual blocks on the fused map "
+                        "before the up-convolutions (not in the paper; default 0, the paper's mapper)")
     t.add_argument("--augment", choices=["none", "perturb", "perturb-half"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
                         "signature images stay clean), the family `ours-perturbed` tests; "
@@ -464,6 +467,11 @@ def cmd_train(args) -> int:
             raise UsageError(f"--image-res {args.image_res} must be a multiple of 32 (the encoder "
                              f"halves it 5 times)")
         kw["image_res"] = args.image_res
+    if args.fuse_blocks is not None:
+        if args.model not in ("mapper-free-space", "mapper-planner"):
+            raise UsageError(f"--fuse-blocks applies to mapper-free-space and mapper-planner only, "
+                             f"not {args.model}")
+        kw["fuse_blocks"] = args.fuse_blocks
     if args.model.startswith("policy-"):
         from sim.episodes import PATH_SETTINGS
 

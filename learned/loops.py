@@ -202,10 +202,12 @@ def _train_seeds(p: LoopPreset, buildings) -> list[int]:
 def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = True, buildings=None,
                             iterations: int | None = None, cache=None,
                             encoder_norm: str = "none",
-                            image_res: int | None = None) -> tuple[list[float], Trainer]:
+                            image_res: int | None = None,
+                            fuse_blocks: int = 0) -> tuple[list[float], Trainer]:
     """The mapper-alone experiment: free space over a 32 m x 32 m area from N images.
     ``encoder_norm="group"``: the policies' normalized encoder (:class:`EncoderConfig`);
-    ``image_res``: the encoder's input resolution (None: the preset's ``image_res``)."""
+    ``image_res``: the encoder's input resolution (None: the preset's ``image_res``);
+    ``fuse_blocks``: :attr:`MapperConfig.fuse_blocks` (0: the paper's mapper)."""
     p = preset("mapper-free-space", name)
     if image_res is not None:
         p = replace(p, image_res=int(image_res))
@@ -213,7 +215,8 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
     seeds = _train_seeds(p, buildings)
     cell = 32.0 / p.map_cells
     enc = EncoderConfig(resolution=p.image_res, norm=encoder_norm)
-    mcfg = MapperConfig(encoder=enc, map_size=p.map_cells, cell_m=cell, ego_cell_m=cell)
+    mcfg = MapperConfig(encoder=enc, map_size=p.map_cells, cell_m=cell, ego_cell_m=cell,
+                        fuse_blocks=int(fuse_blocks))
     _seed_model_init(tc)
     model = FreeSpaceModel(mcfg)
     batcher = FreeSpaceBatcher(seeds, area_m=32.0, map_cells=p.map_cells, n_images=p.n_images,
@@ -251,7 +254,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
                          free_space_loss: float | None = None,
                          transition: str = "fixed", reward: str = "free",
                          vi_iterations: int | None = None,
-                         image_res: int | None = None) -> tuple[list[float], Trainer]:
+                         image_res: int | None = None,
+                         fuse_blocks: int = 0) -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
     actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
     ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight` (None: the preset's
@@ -259,7 +263,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     :attr:`learned.planner.PlannerConfig.transition`; ``reward``:
     :attr:`learned.planner.PlannerConfig.reward`; ``vi_iterations``: value iteration's K
     while training (None: the preset's ``iterations_vi``); ``image_res``: the encoder's
-    input resolution (None: the preset's ``image_res``).
+    input resolution (None: the preset's ``image_res``); ``fuse_blocks``:
+    :attr:`learned.mapper.MapperConfig.fuse_blocks` (0: the paper's mapper).
 
     Validation: greedy-optimal on a validation batch, and ``val_plan_success`` (what the
     ``best`` checkpoint is kept by) and ``val_plan_collisions`` of the full-system plans of
@@ -273,7 +278,7 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     m = p.map_cells
     cfg = MapPlanConfig(
         mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res, norm=encoder_norm), map_size=m,
-                            cell_m=16.0 / m),
+                            cell_m=16.0 / m, fuse_blocks=int(fuse_blocks)),
         planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=int(vi_iterations or p.iterations_vi),
                               transition=transition,
                               reward=reward),

@@ -64,6 +64,12 @@ class MapperConfig:
     """C: feature channels of the egocentric and allocentric maps."""
     free_space_head: bool = True
     """Build the free-space head (free_space_logits) for the mapper-alone experiment."""
+    fuse_blocks: int = 0
+    """Residual blocks (two 3 x 3 convolutions each, pre-activation) on the fused map before
+    ``U`` (not in the paper; 0, the default, is the paper's mapper). They let the map reason
+    over neighbouring cells (a block widens the view by 2 fused cells each way), where the
+    paper's ``U`` only upsamples. Each block's last convolution starts at zero, so an
+    untrained block is the identity."""
     chunk: int = 64
     """Images encoded and placed per chunk (bounds memory for large N)."""
 
@@ -87,6 +93,7 @@ class MapperConfig:
         if not isinstance(self.free_space_head, bool):
             raise ConfigError(f"{o}.free_space_head = {self.free_space_head!r} must be a bool")
         check_range(o, "chunk", self.chunk, 1, 100_000, integer=True)
+        check_range(o, "fuse_blocks", self.fuse_blocks, 0, 64, integer=True)
 
     @property
     def fuse_size(self) -> int:
@@ -151,6 +158,21 @@ def place(
     return F.grid_sample(ego, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
+class ResidualBlock(nn.Module):
+    """``x + conv(relu(conv(relu(x))))``, 3 x 3 convolutions, channels kept; the second
+    convolution starts at zero (the block starts as the identity)."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
+        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
+        nn.init.zeros_(self.conv2.weight)
+        nn.init.zeros_(self.conv2.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.conv2(F.relu(self.conv1(F.relu(x))))
+
+
 class Mapper(nn.Module):
     """``forward(images (B, N, 3, H, W), poses (B, N, 3), valid (B, N) | None) -> (B, C, M, M)``.
 
@@ -173,6 +195,8 @@ class Mapper(nn.Module):
             nn.ConvTranspose2d(max(c, h // 2), c + 1, 4, stride=2, padding=1),
         )
         cin = c + 1  # fused features + log(1 + coverage count)
+        # on the fused grid, before U (empty for the paper's mapper: no parameters, no state keys)
+        self.refine = nn.Sequential(*[ResidualBlock(cin) for _ in range(cfg.fuse_blocks)])
         if cfg.upsample == 1:
             self.U = nn.Sequential(
                 nn.Conv2d(cin, c, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(c, c, 3, padding=1)
@@ -240,7 +264,7 @@ class Mapper(nn.Module):
         self, images: torch.Tensor, poses: torch.Tensor, valid: torch.Tensor | None = None
     ) -> torch.Tensor:
         fused, cnt = self.fuse(images, poses, valid)
-        return self.U(torch.cat([fused, torch.log1p(cnt)], 1))
+        return self.U(self.refine(torch.cat([fused, torch.log1p(cnt)], 1)))
 
     def free_space_logits(self, world_map: torch.Tensor) -> torch.Tensor:
         """``(B, C, M, M)`` map -> ``(B, 1, M, M)`` free-space logits (same cells)."""

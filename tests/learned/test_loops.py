@@ -171,6 +171,10 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "100" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-free-space", "--image-res", "16", "--out", str(tmp_path / "z")]) == 2
     assert "--image-res" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--fuse-blocks", "4", "--out", str(tmp_path / "z")]) == 2
+    assert "--fuse-blocks" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-planner", "--fuse-blocks", "65", "--out", str(tmp_path / "z")]) == 2
+    assert "65" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--init", "checkpoints/policy-ours",
                  "--out", str(tmp_path / "z")]) == 2
     assert "--init" in capsys.readouterr().err and not (tmp_path / "z").exists()
@@ -410,6 +414,26 @@ def test_compare_train_vi_iterations_sets_the_trained_planners_k(world, tmp_path
                  "--vi-iterations", "9", "--out", str(tmp_path / "cli")]) == 0
     card = json.loads((tmp_path / "cli" / "final.json").read_text())
     assert card["config"]["planner"]["iterations"] == 9
+
+
+@pytest.mark.slow
+def test_compare_train_fuse_blocks_trains_and_ships_a_refined_mapper(world, tmp_path):
+    """``--fuse-blocks N`` adds N residual blocks on the fused map; they train (their zero
+    convolutions move) and the card rebuilds them."""
+    from compare.cli import main
+    from learned.pretrained import load_model
+
+    train_mapper_planner("smoke", tmp_path / "fb", resume=False, buildings=[world.building.seed],
+                         iterations=2, fuse_blocks=2)
+    card = json.loads((tmp_path / "fb" / "final.json").read_text())
+    assert card["config"]["mapper"]["fuse_blocks"] == 2
+    model, _ = load_model(tmp_path / "fb" / "final", name="mapper-planner")
+    assert len(model.mapper.refine) == 2
+    assert all(blk.conv2.weight.abs().sum() > 0 for blk in model.mapper.refine)
+    assert main(["train", "mapper-free-space", "--preset", "smoke", "--iterations", "1",
+                 "--fuse-blocks", "1", "--out", str(tmp_path / "cli")]) == 0
+    card = json.loads((tmp_path / "cli" / "final.json").read_text())
+    assert card["config"]["fuse_blocks"] == 1  # the free-space model's config is its MapperConfig
 
 
 @pytest.mark.slow

@@ -160,6 +160,30 @@ def test_mapper_is_invariant_to_image_order():
     assert torch.allclose(a, b, atol=1e-5)
 
 
+def test_fuse_blocks_start_as_the_identity_and_then_see_neighbouring_cells():
+    """An untrained refinement is the paper's mapper with the same weights; once its zero
+    convolutions move, one fused cell's output depends on cells 2 blocks x 2 cells away."""
+    plain = small_mapper()
+    deep = small_mapper(fuse_blocks=2)
+    assert sum(p.numel() for p in plain.refine.parameters()) == 0  # the paper's: no new weights
+    assert set(plain.state_dict()) < set(deep.state_dict())
+    missing = deep.load_state_dict(plain.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("refine.") for k in missing)
+    torch.manual_seed(4)
+    im, po = torch.rand(2, 3, 3, 32, 32), torch.randn(2, 3, 3)
+    with torch.no_grad():
+        assert torch.equal(plain(im, po), deep(im, po))
+        for blk in deep.refine:
+            torch.nn.init.normal_(blk.conv2.weight, std=0.3)
+    # the view on the fused grid: 2 blocks of two 3 x 3 convolutions reach 4 cells each way
+    x = torch.randn(1, 5, 16, 16, requires_grad=True)
+    deep.refine(x)[0, :, 8, 8].sum().backward()
+    reach = torch.nonzero(x.grad.abs().sum((0, 1)) > 0)
+    assert reach.min(0).values.tolist() == [4, 4] and reach.max(0).values.tolist() == [12, 12]
+    with pytest.raises(ConfigError, match="fuse_blocks"):
+        MapperConfig(fuse_blocks=-1)
+
+
 def test_mapper_valid_mask_equals_dropping_images():
     m = small_mapper()
     torch.manual_seed(3)
