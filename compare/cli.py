@@ -116,6 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policy-ours, policy-learned-action: move the pointer after each step's "
                         "action is chosen (after, the paper's; default) or at the start of each "
                         "step, having seen its observation, before acting (before; not in the paper)")
+    t.add_argument("--attention-sharpness", type=float, default=None, metavar="S",
+                   help="policy-ours, policy-learned-action: attention weights exp(-S |eta - j|) "
+                        "(not in the paper; default 1, the paper's kernel)")
+    t.add_argument("--turn-weight", type=float, default=None, metavar="W",
+                   help="policies: weight the imitation loss of steps where forward is not optimal "
+                        "(turns) W times (not in the paper; default 1)")
     t.add_argument("--encoder-norm", choices=["none", "group"], default=None,
                    help="mappers: the plain encoder (default) or the policies' normalized one "
                         "(GroupNorm after each convolution, LayerNorm on the output)")
@@ -512,6 +518,16 @@ def cmd_train(args) -> int:
         if args.pointer_update is not None:
             need_pointer("--pointer-update")
             kw["pointer_update"] = args.pointer_update
+        if args.attention_sharpness is not None:
+            if not 0.05 <= args.attention_sharpness <= 100.0:
+                raise UsageError(f"--attention-sharpness {args.attention_sharpness} is out of range "
+                                 f"[0.05, 100]")
+            need_pointer("--attention-sharpness")
+            kw["attention_sharpness"] = args.attention_sharpness
+        if args.turn_weight is not None:
+            if not 0.001 <= args.turn_weight <= 1000.0:
+                raise UsageError(f"--turn-weight {args.turn_weight} is out of range [0.001, 1000]")
+            kw["turn_weight"] = args.turn_weight
         if args.lr is not None:
             if not 0.0 < args.lr <= 1.0:
                 raise UsageError(f"--lr {args.lr} is out of range (0, 1]")
@@ -522,11 +538,12 @@ def cmd_train(args) -> int:
             kw["val_episodes"] = args.val_episodes
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
           or args.pointer_update is not None or args.references != "all-from-path" or args.augment != "none"
+          or args.attention_sharpness is not None or args.turn_weight is not None
           or args.init is not None or args.lr is not None or args.ramp is not None
           or args.val_episodes is not None):
         raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, "
-                         "--pointer-update, --references, --init, --lr, --ramp and --val-episodes apply "
-                         "to policy-* models only")
+                         "--pointer-update, --attention-sharpness, --turn-weight, --references, --init, "
+                         "--lr, --ramp and --val-episodes apply to policy-* models only")
     from learned.checkpoint import CheckpointError
 
     try:

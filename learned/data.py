@@ -523,7 +523,9 @@ def dagger_rollout(
     noisy actuation, labelling every visited TRUE state with the expert's optimal actions.
 
     ``policy(obs, t) -> actions``: ``obs`` (B, R, R, 3) uint8 observations at step ``t``;
-    returns (B,) actions (anything ``np.asarray`` takes; ``None`` policy = expert only).
+    returns (B,) actions (anything ``np.asarray`` takes; ``None`` policy = expert only). A policy
+    with an ``observe_states(states)`` method is handed the (B, 3) true states before each call
+    (for diagnostic oracles such as :class:`learned.probe.OraclePointerPolicy`).
     With probability ``beta`` (per episode and step) the expert's action (from the true
     state) is executed instead of the policy's. Forward ``t`` of an episode fails iff
     ``forward_fail_draws(noise_seed, T)[t] < p_fail``; the noise seed is drawn from ``rng``
@@ -590,6 +592,8 @@ def dagger_rollout(
             act = exp.copy()
             out["expert_used"][:, t] = True
         else:
+            if hasattr(policy, "observe_states"):  # diagnostics only (an oracle pointer): never trained on
+                policy.observe_states(out["states"][:, t])
             pa = np.asarray(policy(out["obs"][:, t], t)).astype(np.int64).reshape(-1)
             if pa.shape != (bsz,) or pa.min() < 0 or pa.max() > 3:
                 raise ValueError(f"policy returned {pa!r}; expected {bsz} actions in 0..3")

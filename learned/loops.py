@@ -463,6 +463,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
                  encoder_kind: str = "shallow", obs_augment: str = "none",
                  pointer_loss: float = 0.0, pointer_update: str = "after", init: str | Path | None = None,
+                 attention_sharpness: float = 1.0, turn_weight: float = 1.0,
                  model_name: str | None = None, lr: float | None = None,
                  ramp: int | None = None, val_episodes: int | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
@@ -477,7 +478,11 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     observations (rollouts stay clean); ``pointer_loss`` > 0 (not in the paper) adds that
     weight times :func:`learned.policy.pointer_loss` (pointer policies only);
     ``pointer_update="before"`` (not in the paper) moves the pointer at the start of each
-    step (:class:`learned.policy.PolicyConfig`); all recorded in the model config on the card.
+    step (:class:`learned.policy.PolicyConfig`); ``attention_sharpness`` (not in the paper)
+    sharpens the pointer's kernel to ``exp(-s |eta - j|)`` (pointer policies only);
+    ``turn_weight`` (not in the paper) weights the imitation loss of the steps where forward is
+    not optimal (:func:`learned.policy.turn_step_weights`); all recorded in the model config on
+    the card.
 
     ``init``: a checkpoint of the same policy (kind and architecture) to start from, trained
     on the preset's fine-tuning schedule (``extra["finetune"]``); its name and SHA-256 go on
@@ -501,6 +506,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         imitation_loss,
         pointer_targets,
         signature_from_batch,
+        turn_step_weights,
     )
     from .policy import aux_loss as aux_loss_fn
     from .policy import pointer_loss as pointer_loss_fn
@@ -529,7 +535,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     if not aux_loss:
         pcfg = replace(pcfg, aux_loss_weight=0.0)
     for what, on in (("pointer_loss", bool(pointer_loss)), (f"pointer_update={pointer_update!r}",
-                                                             pointer_update != "after")):
+                                                             pointer_update != "after"),
+                     (f"attention_sharpness={attention_sharpness!r}", float(attention_sharpness) != 1.0)):
         if on and (k["class"] != "path-signature" or pcfg.attention != "pointer"):
             raise ValueError(f"{what} needs a policy with a pointer (ours or learned-action with "
                              f"attention='pointer'), not {kind} with attention={pcfg.attention!r}")
@@ -537,6 +544,10 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         pcfg = replace(pcfg, pointer_loss_weight=float(pointer_loss))
     if pointer_update != "after":
         pcfg = replace(pcfg, pointer_update=pointer_update)
+    if float(attention_sharpness) != 1.0:
+        pcfg = replace(pcfg, attention_sharpness=float(attention_sharpness))
+    if float(turn_weight) != 1.0:
+        pcfg = replace(pcfg, turn_loss_weight=float(turn_weight))
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
                             synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True),
                             obs_augment=obs_augment)
@@ -591,7 +602,10 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
             parts["aux"] = float(loss_aux.detach())
         obs = torch.as_tensor(batch["obs"]).to(dev).movedim(-1, -3).float().div_(255.0)  # (B, T, 3, R, R)
         logits, etas = model.policy(sig, obs)
-        loss = imitation_loss(logits, torch.as_tensor(batch["optimal"]).to(dev))
+        opt = torch.as_tensor(batch["optimal"]).to(dev)
+        weights = None if cfg.policy.turn_loss_weight == 1.0 else turn_step_weights(
+            batch["optimal"], cfg.policy.turn_loss_weight).to(dev)
+        loss = imitation_loss(logits, opt, weights)
         parts["imitation"] = float(loss.detach())
         if loss_aux is not None:
             loss = loss + cfg.policy.aux_loss_weight * loss_aux
@@ -656,8 +670,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
 def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> dict[str, Any]:
     """Load ``init``'s weights into ``model`` (same kind and architecture: the configs may
-    differ only in loss weights, augmentation and the pointer's update order, none of which
-    changes a weight); ``{"sha256", "iterations"}`` for the
+    differ only in loss weights, augmentation, the pointer's update order and its kernel's
+    sharpness, none of which changes a weight); ``{"sha256", "iterations"}`` for the
     card. One-line CheckpointError otherwise."""
     from sim.config import to_dict
 
@@ -665,7 +679,8 @@ def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> 
     from .pretrained import load_model
 
     src, card = load_model(init, name=f"policy-{cfg.kind}")
-    loss_only = ("aux_loss_weight", "pointer_loss_weight", "pointer_update")
+    loss_only = ("aux_loss_weight", "pointer_loss_weight", "pointer_update", "attention_sharpness",
+                 "turn_loss_weight")
     a, b = to_dict(src.cfg), to_dict(cfg)
     for d in (a, b):
         d.pop("obs_augment", None)

@@ -26,8 +26,11 @@ executed. The same head gives both, so the weights are the paper's.
 
 ``j`` is 1-based as in the paper; the weights are normalized to sum 1 over the valid
 signature entries (``PolicyConfig.normalize_attention``; False gives the paper's literal
-unnormalized sum). ``attention="uniform"`` is the ablation without sequential pointer
-(every entry weighted ``1 / J``, independent of ``eta``). ``signature="actions"`` is the
+unnormalized sum). ``PolicyConfig.attention_sharpness`` ``s`` (not in the paper; 1 = the
+paper's) sharpens the kernel to ``exp(-s |eta_t - j|)``: with ``s = 1`` an entry's own weight
+is under half of the read-out, its two neighbours' about a third. ``attention="uniform"`` is
+the ablation without sequential pointer (every entry weighted ``1 / J``, independent of
+``eta``). ``signature="actions"`` is the
 learned action execution baseline: ``varphi`` sees only ``(a_j, rho_j)``; the poses are a
 function of the actions, so it carries no image information.
 
@@ -45,7 +48,7 @@ import torch
 from torch import nn
 
 from sim.config import ConfigError, check_choice, check_range
-from sim.types import NUM_ACTIONS, STAY, Plan, RegisteredImages
+from sim.types import FORWARD, NUM_ACTIONS, STAY, Plan, RegisteredImages
 
 from .encoder import to_tensor
 from .synthesizer import FeatureSynthesizer, encode_images, to_frame
@@ -87,6 +90,13 @@ class PolicyConfig:
     """Training only, not in the paper (0 = the paper): weight of :func:`pointer_loss`, which
     ties the pointer ``eta_t`` to the signature entry of the robot's true state while the
     robot is on the planned path."""
+    attention_sharpness: float = 1.0
+    """Not in the paper (1 = the paper's kernel): attention weights ``exp(-s |eta - j|)``. No
+    weights depend on it, so a policy can be fine-tuned to another sharpness."""
+    turn_loss_weight: float = 1.0
+    """Training only, not in the paper (1 = the paper): the imitation loss of steps where
+    forward is not an optimal action (turns, mostly) is weighted this many times
+    (:func:`turn_step_weights`)."""
 
     def __post_init__(self) -> None:
         for f in ("feature_dim", "hidden", "value_dim"):
@@ -98,6 +108,8 @@ class PolicyConfig:
         check_choice("PolicyConfig", "aux_loss", self.aux_loss, AUX_LOSSES)
         check_range("PolicyConfig", "pose_scale_m", self.pose_scale_m, 1e-3, 1e3)
         check_range("PolicyConfig", "pointer_loss_weight", self.pointer_loss_weight, 0.0, 1e3)
+        check_range("PolicyConfig", "attention_sharpness", self.attention_sharpness, 0.05, 100.0)
+        check_range("PolicyConfig", "turn_loss_weight", self.turn_loss_weight, 1e-3, 1e3)
         if not isinstance(self.normalize_attention, bool):
             raise ConfigError(f"PolicyConfig.normalize_attention = {self.normalize_attention!r} "
                               "must be True or False")
@@ -167,17 +179,17 @@ class PolicyState(NamedTuple):
 # ----------------------------------------------------------------------------- attention
 
 def attention_weights(eta: torch.Tensor, length: int, mask: torch.Tensor | None = None, *,
-                      uniform: bool = False, normalize: bool = True) -> torch.Tensor:
-    """``eta (B,)`` -> ``(B, J)`` weights ``exp(-|eta - j|)``, ``j = 1..J`` (or all equal when
-    ``uniform``), zero at masked-out entries, normalized to sum 1 over valid entries when
-    ``normalize``."""
+                      uniform: bool = False, normalize: bool = True, sharpness: float = 1.0) -> torch.Tensor:
+    """``eta (B,)`` -> ``(B, J)`` weights ``exp(-sharpness |eta - j|)``, ``j = 1..J`` (or all
+    equal when ``uniform``), zero at masked-out entries, normalized to sum 1 over valid
+    entries when ``normalize``."""
     if eta.ndim != 1:
         raise ValueError(f"eta must be (B,), got {tuple(eta.shape)}")
     j = torch.arange(1, length + 1, dtype=eta.dtype, device=eta.device)
     if uniform:
         w = torch.ones(eta.shape[0], length, dtype=eta.dtype, device=eta.device)
     else:
-        w = torch.exp(-(eta[:, None] - j[None, :]).abs())
+        w = torch.exp(-float(sharpness) * (eta[:, None] - j[None, :]).abs())
     if mask is not None:
         w = w * mask.to(w.dtype)
     if normalize:
@@ -321,7 +333,8 @@ class PathSignaturePolicy(_SequencePolicy):
     def _weights(self, eta: torch.Tensor, state: PolicyState) -> torch.Tensor:
         uniform = self.cfg.attention == "uniform"
         return attention_weights(eta, state.values.shape[1], state.mask, uniform=uniform,
-                                 normalize=self.cfg.normalize_attention)
+                                 normalize=self.cfg.normalize_attention,
+                                 sharpness=getattr(self.cfg, "attention_sharpness", 1.0))
 
 
 # ----------------------------------------------------------------------------- losses
@@ -349,11 +362,22 @@ def pointer_loss(etas: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -
     return (err * m).sum() / m.sum().clamp_min(1.0)
 
 
+def turn_step_weights(optimal: np.ndarray | torch.Tensor, weight: float) -> torch.Tensor:
+    """``optimal (B, T, 4)`` multi-hot optimal actions -> ``(B, T)`` float32 step weights:
+    ``weight`` where forward is not optimal but some action is (a turn is needed), 1
+    elsewhere (:attr:`PolicyConfig.turn_loss_weight`)."""
+    opt = torch.as_tensor(optimal).bool()
+    if opt.ndim != 3 or opt.shape[-1] != NUM_ACTIONS:
+        raise ValueError(f"optimal must be (B, T, {NUM_ACTIONS}), got {tuple(opt.shape)}")
+    turn = ~opt[..., FORWARD] & opt.any(-1)
+    return torch.where(turn, torch.tensor(float(weight)), torch.tensor(1.0))
+
+
 def imitation_loss(logits: torch.Tensor, target: torch.Tensor,
                    step_mask: torch.Tensor | None = None) -> torch.Tensor:
     """DAgger supervision. ``logits (B, T, 4)``; ``target (B, T)`` int64 actions, or
     ``(B, T, 4)`` multi-hot optimal actions (loss ``-log sum_{a optimal} p(a)``).
-    Mean over valid steps (``step_mask (B, T)``)."""
+    Weighted mean over the steps by ``step_mask (B, T)`` (a 0/1 mask or step weights)."""
     logp = torch.log_softmax(logits, -1)
     if target.ndim == logits.ndim:
         opt = target.bool()

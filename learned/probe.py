@@ -23,6 +23,9 @@
   90th percentile of ``eta_{t+1} - eta_t`` before the goal; without noise every step should
   move it by one entry): does the policy fail because it loses
   its place on the path, or because it misreads the entry it is at?
+* for the paper's pointer, ``rollout_p0.0_oracle_pointer`` / ``rollout_p0.2_oracle_pointer``:
+  the same rollouts with the pointer set to the true state's entry before every step on the
+  plan (:class:`OraclePointerPolicy`): the success a pointer that never drifts would give.
 
 ``probe_mapper(stem)`` asks the same of a mapper: its validation metric with real, gray and
 shuffled images (:func:`probe_mapper`). ``probe_plans(stem)`` executes a mapper + planner's
@@ -100,19 +103,71 @@ def probe_policy(stem, *, episodes: int = 32, split: str = "test", cache=None,
     out["logit_change_obs_shuffled"] = float((base - shuffled).abs().max())
     for p_fail in (0.0, 0.2):
         out[f"rollout_p{p_fail}"] = _rollout_probe(model, eps, refs, batcher.pool, p_fail, seed)
+    if _has_paper_pointer(model.policy):
+        for p_fail in (0.0, 0.2):
+            out[f"rollout_p{p_fail}_oracle_pointer"] = _rollout_probe(model, eps, refs, batcher.pool, p_fail,
+                                                                      seed, oracle_pointer=True)
     return out
+
+
+def _has_paper_pointer(policy) -> bool:
+    from .policy import PathSignaturePolicy
+
+    return (isinstance(policy, PathSignaturePolicy) and policy.cfg.attention == "pointer"
+            and not policy.pointer_after_step)
+
+
+class OraclePointerPolicy:
+    """A diagnostic, not a method: the pointer-policy callable of :class:`BatchedPolicy` whose
+    pointer is set, before every step the robot is on the plan, to the signature entry of its
+    TRUE state (:func:`learned.policy.pointer_targets`); off the plan it moves as the policy
+    moves it. Its success is what the policy's read-out of the signature could reach with a
+    pointer that never drifts. Paper's pointer order only (``pointer_update="after"``)."""
+
+    def __init__(self, policy, plan_states: np.ndarray) -> None:
+        if not _has_paper_pointer(policy.model):
+            raise ValueError("an oracle pointer needs a path-signature policy with the paper's pointer "
+                             "(attention 'pointer', pointer_update 'after')")
+        self.policy, self.plan_states = policy, np.asarray(plan_states)
+        self.overridden = 0
+        """Steps whose pointer was set to the true entry."""
+
+    @property
+    def eta(self) -> list[np.ndarray]:
+        return self.policy.eta
+
+    def reset(self, refs: dict) -> None:
+        self.policy.reset(refs)
+        self.plan_states = np.asarray(refs["plan_states"])
+        self.overridden = 0
+
+    def observe_states(self, states: np.ndarray) -> None:
+        from .policy import pointer_targets
+
+        st = self.policy._state
+        target, on = pointer_targets(np.asarray(states)[:, None], self.plan_states)
+        on_t = torch.as_tensor(on[:, 0])
+        eta = torch.where(on_t, torch.as_tensor(target[:, 0]).to(st.eta), st.eta)
+        self.policy._state = st._replace(eta=eta)
+        self.overridden += int(on[:, 0].sum())
+
+    def __call__(self, obs: np.ndarray, t: int) -> np.ndarray:
+        return self.policy(obs, t)
 
 
 POINTER_ERROR_BINS = (0.0, 0.25, 0.75, 1.5, float("inf"))
 
 
-def _rollout_probe(model, eps, refs, pool, p_fail: float, seed: int) -> dict[str, Any]:
+def _rollout_probe(model, eps, refs, pool, p_fail: float, seed: int, *,
+                   oracle_pointer: bool = False) -> dict[str, Any]:
     from sim.metrics import success
 
     from .data import dagger_rollout
     from .policy import BatchedPolicy, PathSignaturePolicy, pointer_targets
 
     pol = BatchedPolicy(model.policy, model.synthesizer, model.encoder)
+    if oracle_pointer:
+        pol = OraclePointerPolicy(pol, refs["plan_states"])
     pol.reset(refs)
     r = dagger_rollout(eps, pol, np.random.default_rng(seed), pool, beta=0.0, fresh_noise=False,
                        p_fail=p_fail)

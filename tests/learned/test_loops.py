@@ -150,6 +150,14 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert main(["train", "policy-ours", "--attention", "uniform", "--pointer-update", "before",
                  "--out", str(tmp_path / "z")]) == 2
     assert "uniform attention" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-gru", "--attention-sharpness", "2", "--out", str(tmp_path / "z")]) == 2
+    assert "--attention-sharpness" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--attention-sharpness", "0", "--out", str(tmp_path / "z")]) == 2
+    assert "[0.05, 100]" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--turn-weight", "-2", "--out", str(tmp_path / "z")]) == 2
+    assert "--turn-weight -2" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-planner", "--turn-weight", "2", "--out", str(tmp_path / "z")]) == 2
+    assert "--turn-weight" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-gru", "--encoder-norm", "group", "--out", str(tmp_path / "z")]) == 2
     assert "--encoder-norm" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-ours", "--free-space-loss", "1", "--out", str(tmp_path / "z")]) == 2
@@ -251,6 +259,19 @@ def test_policy_trains_with_the_pointer_loss(world, tmp_path):
     with pytest.raises(ValueError, match="pointer_update"):
         train_policy("gru", "smoke", tmp_path / "gru2", buildings=[world.building.seed], episodes=eps,
                      pointer_update="before")
+    # nor do the kernel's sharpness and the turn weight: a sharper fine-tune of the same weights
+    hist, _ = train_policy("ours", "smoke", tmp_path / "sharp", resume=False,
+                           buildings=[world.building.seed], iterations=2, episodes=eps,
+                           attention_sharpness=2.0, turn_weight=4.0, init=tmp_path / "ptr" / "final")
+    assert len(hist) == 2 and all(h == h for h in hist)
+    card = json.loads((tmp_path / "sharp" / "final.json").read_text())
+    assert card["config"]["policy"]["attention_sharpness"] == 2.0
+    assert card["config"]["policy"]["turn_loss_weight"] == 4.0
+    model, _ = load_model(tmp_path / "sharp" / "final")
+    assert model.policy.cfg.attention_sharpness == 2.0
+    with pytest.raises(ValueError, match="attention_sharpness"):
+        train_policy("gru", "smoke", tmp_path / "gru3", buildings=[world.building.seed], episodes=eps,
+                     attention_sharpness=2.0)
 
 
 @pytest.mark.slow

@@ -24,6 +24,7 @@ from learned.policy import (
     rollout_poses,
     signature_from_batch,
     signature_from_plan,
+    turn_step_weights,
 )
 from learned.synthesizer import (
     FeatureSynthesizer,
@@ -165,6 +166,40 @@ def test_attention_weights_values():
     # masked entries get nothing
     m = attention_weights(torch.tensor([5.0]), 5, torch.tensor([[1, 1, 1, 0, 0]], dtype=torch.bool))
     assert (m[0, 3:] == 0).all() and m[0].argmax() == 2
+
+
+def test_a_sharper_kernel_weights_the_pointers_own_entry_more():
+    eta = torch.tensor([3.0])
+    raw = attention_weights(eta, 5, normalize=False, sharpness=2.0)
+    assert torch.allclose(raw, torch.exp(-2.0 * torch.tensor([[2.0, 1.0, 0.0, 1.0, 2.0]])))
+    w1, w2 = attention_weights(eta, 5), attention_weights(eta, 5, sharpness=2.0)
+    assert float(w1[0, 2]) < 0.5 < float(w2[0, 2])  # the paper's kernel: under half on the own entry
+    g = torch.Generator().manual_seed(5)
+    sig, obs = _sig(2, 6, g), torch.randn(2, 4, D, generator=g)
+    pol = PathSignaturePolicy(_cfg())
+    sharp = PathSignaturePolicy(_cfg(attention_sharpness=2.0))
+    sharp.load_state_dict(pol.state_dict())  # no weight depends on the sharpness
+    _, e1, a1 = pol(sig, obs, return_attention=True)
+    _, e2, a2 = sharp(sig, obs, return_attention=True)
+    assert torch.allclose(a1[:, 0], attention_weights(e1[:, 0], 6))
+    assert torch.allclose(a2[:, 0], attention_weights(e2[:, 0], 6, sharpness=2.0))
+    with pytest.raises(ConfigError, match="attention_sharpness"):
+        _cfg(attention_sharpness=0.0)
+
+
+def test_turn_step_weights_upweight_the_steps_that_need_a_turn():
+    opt = torch.tensor([[[0, 0, 0, 1], [0, 1, 0, 0], [0, 1, 0, 1], [0, 0, 0, 0], [0, 0, 1, 0]]],
+                       dtype=torch.bool)
+    w = turn_step_weights(opt, 3.0)
+    assert w.tolist() == [[1.0, 3.0, 1.0, 1.0, 3.0]]  # forward optimal or nothing optimal: weight 1
+    opt, w = opt[:, [0, 1, 2, 4]], w[:, [0, 1, 2, 4]]  # a step with nothing optimal has no loss
+    logits = torch.randn(1, 4, 4, generator=torch.Generator().manual_seed(0))
+    plain = imitation_loss(logits, opt)
+    same = imitation_loss(logits, opt, turn_step_weights(opt, 1.0))
+    assert torch.allclose(plain, same)
+    assert not torch.allclose(imitation_loss(logits, opt, w), plain)
+    with pytest.raises(ValueError, match="optimal"):
+        turn_step_weights(opt[0], 2.0)
 
 
 def test_uniform_attention_does_not_depend_on_eta():

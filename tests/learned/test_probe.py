@@ -24,8 +24,12 @@ def test_probe_reports_feature_spread_synthesis_and_signature_use(use_smoke_chec
         bins = ro["action_optimal_by_pointer_error"]
         assert sum(b["steps"] for b in bins.values()) > 0 and ro["pointer_error"] >= 0.0
         assert 0.0 <= ro["pointer_increment"]["p10"] <= ro["pointer_increment"]["p90"] <= 1.0
+    for p in ("rollout_p0.0_oracle_pointer", "rollout_p0.2_oracle_pointer"):
+        ro = doc[p]  # the pointer is set to the true state's entry on every step on the plan
+        assert 0.0 <= ro["success"] <= 1.0 and ro["pointer_error"] == pytest.approx(0.0, abs=1e-6), ro
     gru = probe_policy(ck / "policy-gru", episodes=4, split="seeds:200000-200000")
     assert "pointer_error" not in gru["rollout_p0.2"]  # no pointer to lose
+    assert "rollout_p0.2_oracle_pointer" not in gru
     la = probe_policy(ck / "policy-learned-action", episodes=4, split="seeds:200000-200000")
     assert "synth_cos" not in la  # no features in an actions-only signature
     assert la["logit_change_refs_reversed"] == 0.0  # ... so its images cannot matter
@@ -130,3 +134,37 @@ def test_probe_sensitivity_measures_feature_change_against_a_move(use_smoke_chec
 def test_probe_refuses_what_is_not_a_policy(tmp_path, capsys):
     assert main(["probe", str(tmp_path / "nothing")]) == 2
     assert "missing" in capsys.readouterr().err
+
+
+def test_oracle_pointer_sets_the_pointer_to_the_true_entry_on_the_plan_only():
+    import numpy as np
+    import torch
+
+    from learned.policy import BatchedPolicy, PathSignaturePolicy, PolicyConfig
+    from learned.probe import OraclePointerPolicy
+
+    cfg = PolicyConfig(feature_dim=8, hidden=16, value_dim=16, signature="actions")
+    torch.manual_seed(0)
+    model = PathSignaturePolicy(cfg)
+    enc = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.LazyLinear(8))
+    refs = {"plan_actions": np.array([[3, 3, 1, 3], [3, 2, 3, -1]]), "plan_len": np.array([4, 3]),
+            "plan_states": np.array([[[0, 0, 0], [1, 0, 0], [2, 0, 0], [2, 0, 1], [2, 1, 1]],
+                                     [[5, 5, 0], [6, 5, 0], [6, 5, 3], [6, 4, 3], [-1, -1, -1]]]),
+            "start_pose": np.zeros((2, 3), np.float32), "goal_pose": np.zeros((2, 3), np.float32),
+            "ref_images": np.zeros((2, 1, 4, 4, 3), np.uint8), "ref_poses": np.zeros((2, 1, 3), np.float32),
+            "ref_mask": np.ones((2, 1), bool), "ref_states": np.zeros((2, 1, 3), np.int64)}
+    pol = OraclePointerPolicy(BatchedPolicy(model, None, enc), refs["plan_states"])
+    pol.reset(refs)
+    obs = np.zeros((2, 4, 4, 3), np.uint8)
+    pol.observe_states(np.array([[2, 0, 1], [9, 9, 0]]))  # entry 4 of the first plan; off the second
+    pol(obs, 0)
+    assert pol.eta[-1][0] == 4.0 and pol.eta[-1][1] == 1.0  # off the plan: the policy's own (eta_1 = 1)
+    assert pol.overridden == 1
+    own = float(pol.policy._state.eta[1])
+    pol.observe_states(np.array([[2, 1, 1], [9, 9, 0]]))
+    pol(obs, 1)
+    assert pol.eta[-1][0] == 5.0 and pol.eta[-1][1] == pytest.approx(own)
+    with pytest.raises(ValueError, match="oracle pointer"):
+        before = PolicyConfig(feature_dim=8, hidden=16, value_dim=16, signature="actions",
+                              pointer_update="before")
+        OraclePointerPolicy(BatchedPolicy(PathSignaturePolicy(before), None, enc), refs["plan_states"])
