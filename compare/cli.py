@@ -122,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--turn-weight", type=float, default=None, metavar="W",
                    help="policies: weight the imitation loss of steps where forward is not optimal "
                         "(turns) W times (not in the paper; default 1)")
+    t.add_argument("--stay-at-goal", action="store_true",
+                   help="policies: at the goal, STAY is the only target (not in the paper, where turning "
+                        "at the goal is as optimal as staying)")
     t.add_argument("--encoder-norm", choices=["none", "group"], default=None,
                    help="mappers: the plain encoder (default) or the policies' normalized one "
                         "(GroupNorm after each convolution, LayerNorm on the output)")
@@ -528,6 +531,8 @@ def cmd_train(args) -> int:
             if not 0.001 <= args.turn_weight <= 1000.0:
                 raise UsageError(f"--turn-weight {args.turn_weight} is out of range [0.001, 1000]")
             kw["turn_weight"] = args.turn_weight
+        if args.stay_at_goal:
+            kw["stay_at_goal"] = True
         if args.lr is not None:
             if not 0.0 < args.lr <= 1.0:
                 raise UsageError(f"--lr {args.lr} is out of range (0, 1]")
@@ -539,11 +544,13 @@ def cmd_train(args) -> int:
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
           or args.pointer_update is not None or args.references != "all-from-path" or args.augment != "none"
           or args.attention_sharpness is not None or args.turn_weight is not None
+          or args.stay_at_goal
           or args.init is not None or args.lr is not None or args.ramp is not None
           or args.val_episodes is not None):
         raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, "
-                         "--pointer-update, --attention-sharpness, --turn-weight, --references, --init, "
-                         "--lr, --ramp and --val-episodes apply to policy-* models only")
+                         "--pointer-update, --attention-sharpness, --turn-weight, --stay-at-goal, "
+                         "--references, --init, --lr, --ramp and --val-episodes apply to policy-* models "
+                         "only")
     from learned.checkpoint import CheckpointError
 
     try:

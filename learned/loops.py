@@ -463,7 +463,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                  episodes=None, attention: str | None = None, aux_loss: bool = True,
                  encoder_kind: str = "shallow", obs_augment: str = "none",
                  pointer_loss: float = 0.0, pointer_update: str = "after", init: str | Path | None = None,
-                 attention_sharpness: float = 1.0, turn_weight: float = 1.0,
+                 attention_sharpness: float = 1.0, turn_weight: float = 1.0, stay_at_goal: bool = False,
                  model_name: str | None = None, lr: float | None = None,
                  ramp: int | None = None, val_episodes: int | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
@@ -481,8 +481,9 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     step (:class:`learned.policy.PolicyConfig`); ``attention_sharpness`` (not in the paper)
     sharpens the pointer's kernel to ``exp(-s |eta - j|)`` (pointer policies only);
     ``turn_weight`` (not in the paper) weights the imitation loss of the steps where forward is
-    not optimal (:func:`learned.policy.turn_step_weights`); all recorded in the model config on
-    the card.
+    not optimal (:func:`learned.policy.turn_step_weights`); ``stay_at_goal`` (not in the paper)
+    makes ``STAY`` the only target at the goal (:func:`learned.policy.stay_at_goal_targets`); all
+    recorded in the model config on the card.
 
     ``init``: a checkpoint of the same policy (kind and architecture) to start from, trained
     on the preset's fine-tuning schedule (``extra["finetune"]``); its name and SHA-256 go on
@@ -506,6 +507,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         imitation_loss,
         pointer_targets,
         signature_from_batch,
+        stay_at_goal_targets,
         turn_step_weights,
     )
     from .policy import aux_loss as aux_loss_fn
@@ -548,6 +550,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         pcfg = replace(pcfg, attention_sharpness=float(attention_sharpness))
     if float(turn_weight) != 1.0:
         pcfg = replace(pcfg, turn_loss_weight=float(turn_weight))
+    if stay_at_goal:
+        pcfg = replace(pcfg, stay_at_goal=True)
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
                             synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True),
                             obs_augment=obs_augment)
@@ -602,9 +606,12 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
             parts["aux"] = float(loss_aux.detach())
         obs = torch.as_tensor(batch["obs"]).to(dev).movedim(-1, -3).float().div_(255.0)  # (B, T, 3, R, R)
         logits, etas = model.policy(sig, obs)
-        opt = torch.as_tensor(batch["optimal"]).to(dev)
+        opt = torch.as_tensor(batch["optimal"])
+        if cfg.policy.stay_at_goal:
+            opt = stay_at_goal_targets(opt, batch["distance"])
         weights = None if cfg.policy.turn_loss_weight == 1.0 else turn_step_weights(
-            batch["optimal"], cfg.policy.turn_loss_weight).to(dev)
+            opt, cfg.policy.turn_loss_weight).to(dev)
+        opt = opt.to(dev)
         loss = imitation_loss(logits, opt, weights)
         parts["imitation"] = float(loss.detach())
         if loss_aux is not None:
@@ -680,7 +687,7 @@ def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> 
 
     src, card = load_model(init, name=f"policy-{cfg.kind}")
     loss_only = ("aux_loss_weight", "pointer_loss_weight", "pointer_update", "attention_sharpness",
-                 "turn_loss_weight")
+                 "turn_loss_weight", "stay_at_goal")
     a, b = to_dict(src.cfg), to_dict(cfg)
     for d in (a, b):
         d.pop("obs_augment", None)

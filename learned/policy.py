@@ -97,6 +97,10 @@ class PolicyConfig:
     """Training only, not in the paper (1 = the paper): the imitation loss of steps where
     forward is not an optimal action (turns, mostly) is weighted this many times
     (:func:`turn_step_weights`)."""
+    stay_at_goal: bool = False
+    """Training only, not in the paper (False = the paper): at the goal the only target is
+    ``STAY`` (:func:`stay_at_goal_targets`). The goal is a position, so turning there is as
+    optimal as staying, and a policy that learned to turn at the goal went on to drive away."""
 
     def __post_init__(self) -> None:
         for f in ("feature_dim", "hidden", "value_dim"):
@@ -110,6 +114,8 @@ class PolicyConfig:
         check_range("PolicyConfig", "pointer_loss_weight", self.pointer_loss_weight, 0.0, 1e3)
         check_range("PolicyConfig", "attention_sharpness", self.attention_sharpness, 0.05, 100.0)
         check_range("PolicyConfig", "turn_loss_weight", self.turn_loss_weight, 1e-3, 1e3)
+        if not isinstance(self.stay_at_goal, bool):
+            raise ConfigError(f"PolicyConfig.stay_at_goal = {self.stay_at_goal!r} must be True or False")
         if not isinstance(self.normalize_attention, bool):
             raise ConfigError(f"PolicyConfig.normalize_attention = {self.normalize_attention!r} "
                               "must be True or False")
@@ -371,6 +377,22 @@ def turn_step_weights(optimal: np.ndarray | torch.Tensor, weight: float) -> torc
         raise ValueError(f"optimal must be (B, T, {NUM_ACTIONS}), got {tuple(opt.shape)}")
     turn = ~opt[..., FORWARD] & opt.any(-1)
     return torch.where(turn, torch.tensor(float(weight)), torch.tensor(1.0))
+
+
+def stay_at_goal_targets(optimal: np.ndarray | torch.Tensor,
+                         distance: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """``optimal (B, T, 4)`` multi-hot optimal actions and ``distance (B, T')`` (``T' >= T``,
+    the distance to the goal before each step) -> the same targets with ``STAY`` the only
+    optimal action at the goal (distance 0) (:attr:`PolicyConfig.stay_at_goal`)."""
+    opt = torch.as_tensor(optimal).bool()
+    d = torch.as_tensor(np.asarray(distance))
+    if opt.ndim != 3 or opt.shape[-1] != NUM_ACTIONS or d.ndim != 2 or d.shape[1] < opt.shape[1]:
+        raise ValueError(f"optimal (B, T, {NUM_ACTIONS}) and distance (B, >= T) expected, got "
+                         f"{tuple(opt.shape)} and {tuple(d.shape)}")
+    at_goal = (d[:, : opt.shape[1]] == 0).to(opt.device)
+    stay = torch.zeros_like(opt)
+    stay[..., STAY] = True
+    return torch.where(at_goal[..., None], stay, opt)
 
 
 def imitation_loss(logits: torch.Tensor, target: torch.Tensor,

@@ -158,6 +158,8 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--turn-weight -2" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--turn-weight", "2", "--out", str(tmp_path / "z")]) == 2
     assert "--turn-weight" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "synthesizer-localization", "--stay-at-goal", "--out", str(tmp_path / "z")]) == 2
+    assert "--stay-at-goal" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-gru", "--encoder-norm", "group", "--out", str(tmp_path / "z")]) == 2
     assert "--encoder-norm" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-ours", "--free-space-loss", "1", "--out", str(tmp_path / "z")]) == 2
@@ -262,11 +264,12 @@ def test_policy_trains_with_the_pointer_loss(world, tmp_path):
     # nor do the kernel's sharpness and the turn weight: a sharper fine-tune of the same weights
     hist, _ = train_policy("ours", "smoke", tmp_path / "sharp", resume=False,
                            buildings=[world.building.seed], iterations=2, episodes=eps,
-                           attention_sharpness=2.0, turn_weight=4.0, init=tmp_path / "ptr" / "final")
+                           attention_sharpness=2.0, turn_weight=4.0, stay_at_goal=True,
+                           init=tmp_path / "ptr" / "final")
     assert len(hist) == 2 and all(h == h for h in hist)
     card = json.loads((tmp_path / "sharp" / "final.json").read_text())
     assert card["config"]["policy"]["attention_sharpness"] == 2.0
-    assert card["config"]["policy"]["turn_loss_weight"] == 4.0
+    assert card["config"]["policy"]["turn_loss_weight"] == 4.0 and card["config"]["policy"]["stay_at_goal"]
     model, _ = load_model(tmp_path / "sharp" / "final")
     assert model.policy.cfg.attention_sharpness == 2.0
     with pytest.raises(ValueError, match="attention_sharpness"):

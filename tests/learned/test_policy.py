@@ -24,6 +24,7 @@ from learned.policy import (
     rollout_poses,
     signature_from_batch,
     signature_from_plan,
+    stay_at_goal_targets,
     turn_step_weights,
 )
 from learned.synthesizer import (
@@ -200,6 +201,19 @@ def test_turn_step_weights_upweight_the_steps_that_need_a_turn():
     assert not torch.allclose(imitation_loss(logits, opt, w), plain)
     with pytest.raises(ValueError, match="optimal"):
         turn_step_weights(opt[0], 2.0)
+
+
+def test_stay_at_goal_makes_stay_the_only_target_at_the_goal():
+    opt = torch.tensor([[[0, 0, 0, 1], [1, 1, 1, 0], [1, 1, 1, 1]]], dtype=torch.bool)
+    dist = np.array([[1, 0, 0, 0]])  # T + 1 distances: before each step and the final one
+    out = stay_at_goal_targets(opt, dist)
+    assert out.tolist() == [[[False, False, False, True], [True, False, False, False],
+                             [True, False, False, False]]]
+    assert torch.equal(stay_at_goal_targets(opt, np.array([[1, 2, 3, 0]])), opt)  # never at the goal
+    with pytest.raises(ValueError, match="distance"):
+        stay_at_goal_targets(opt, dist[:, :2])
+    with pytest.raises(ConfigError, match="stay_at_goal"):
+        _cfg(stay_at_goal=1)
 
 
 def test_uniform_attention_does_not_depend_on_eta():
