@@ -97,7 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a learned model (resumes an interrupted run in --out)")
     t.add_argument("model", help="mapper-free-space, mapper-planner, synthesizer-localization, policy-ours, "
-                                 "policy-learned-action, policy-gru, policy-nearest-neighbor")
+                                 "policy-learned-action, policy-gru, policy-nearest-neighbor, "
+                                 "policy-ours@{40-from-env,5-from-path,10-from-path,all-from-path}")
     t.add_argument("--preset", default="cpu", help="smoke, cpu or gpu")
     t.add_argument("--out", type=Path, required=True)
     t.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
@@ -122,6 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--turn-weight", type=float, default=None, metavar="W",
                    help="policies: weight the imitation loss of steps where forward is not optimal "
                         "(turns) W times (not in the paper; default 1)")
+    t.add_argument("--pointer-match", choices=["none", "window"], default=None,
+                   help="policy-ours: before each read, set the pointer to the entry near it whose "
+                        "synthesized feature best matches the observation (window; not in the paper) "
+                        "or not (none, the paper's; default)")
     t.add_argument("--stay-at-goal", action="store_true",
                    help="policies: at the goal, STAY is the only target (not in the paper, where turning "
                         "at the goal is as optimal as staying)")
@@ -533,6 +538,14 @@ def cmd_train(args) -> int:
             kw["turn_weight"] = args.turn_weight
         if args.stay_at_goal:
             kw["stay_at_goal"] = True
+        if args.pointer_match is not None:
+            if not args.model.startswith("policy-ours") or args.attention == "uniform" \
+                    or args.pointer_update == "before":
+                how = (" with uniform attention" if args.attention == "uniform" else
+                       " with --pointer-update before" if args.pointer_update == "before" else "")
+                raise UsageError(f"--pointer-match needs policy-ours with the paper's pointer (pointer "
+                                 f"attention, --pointer-update after), not {args.model}{how}")
+            kw["pointer_match"] = args.pointer_match
         if args.lr is not None:
             if not 0.0 < args.lr <= 1.0:
                 raise UsageError(f"--lr {args.lr} is out of range (0, 1]")
@@ -544,11 +557,12 @@ def cmd_train(args) -> int:
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
           or args.pointer_update is not None or args.references != "all-from-path" or args.augment != "none"
           or args.attention_sharpness is not None or args.turn_weight is not None
-          or args.stay_at_goal
+          or args.stay_at_goal or args.pointer_match is not None
           or args.init is not None or args.lr is not None or args.ramp is not None
           or args.val_episodes is not None):
         raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, "
                          "--pointer-update, --attention-sharpness, --turn-weight, --stay-at-goal, "
+                         "--pointer-match, "
                          "--references, --init, --lr, --ramp and --val-episodes apply to policy-* models "
                          "only")
     from learned.checkpoint import CheckpointError
@@ -635,7 +649,8 @@ def cmd_checkpoints(args) -> int:
 # first because its three fine-tunes (51-68 min) wait for it; the short ones fill in at the end.
 _TRAINING_ORDER = ("policy-ours", "policy-gru", "synthesizer-localization", "policy-learned-action",
                    "policy-ours@40-from-env", "policy-ours@5-from-path", "mapper-planner",
-                   "policy-nearest-neighbor", "policy-ours@10-from-path", "mapper-free-space")
+                   "policy-nearest-neighbor", "policy-ours@10-from-path", "policy-ours@all-from-path",
+                   "mapper-free-space")
 
 
 def run_with_dependencies(tasks, after: dict[str, str], jobs: int, run, on_done=None) -> dict[str, bool]:

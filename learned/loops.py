@@ -464,6 +464,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                  encoder_kind: str = "shallow", obs_augment: str = "none",
                  pointer_loss: float = 0.0, pointer_update: str = "after", init: str | Path | None = None,
                  attention_sharpness: float = 1.0, turn_weight: float = 1.0, stay_at_goal: bool = False,
+                 pointer_match: str = "none",
                  model_name: str | None = None, lr: float | None = None,
                  ramp: int | None = None, val_episodes: int | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
@@ -482,8 +483,10 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     sharpens the pointer's kernel to ``exp(-s |eta - j|)`` (pointer policies only);
     ``turn_weight`` (not in the paper) weights the imitation loss of the steps where forward is
     not optimal (:func:`learned.policy.turn_step_weights`); ``stay_at_goal`` (not in the paper)
-    makes ``STAY`` the only target at the goal (:func:`learned.policy.stay_at_goal_targets`); all
-    recorded in the model config on the card.
+    makes ``STAY`` the only target at the goal (:func:`learned.policy.stay_at_goal_targets`);
+    ``pointer_match="window"`` (not in the paper) sets the pointer to the best-matching entry
+    near it before each read (:func:`learned.policy.match_pointer`); all recorded in the model
+    config on the card.
 
     ``init``: a checkpoint of the same policy (kind and architecture) to start from, trained
     on the preset's fine-tuning schedule (``extra["finetune"]``); its name and SHA-256 go on
@@ -538,7 +541,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         pcfg = replace(pcfg, aux_loss_weight=0.0)
     for what, on in (("pointer_loss", bool(pointer_loss)), (f"pointer_update={pointer_update!r}",
                                                              pointer_update != "after"),
-                     (f"attention_sharpness={attention_sharpness!r}", float(attention_sharpness) != 1.0)):
+                     (f"attention_sharpness={attention_sharpness!r}", float(attention_sharpness) != 1.0),
+                     (f"pointer_match={pointer_match!r}", pointer_match != "none")):
         if on and (k["class"] != "path-signature" or pcfg.attention != "pointer"):
             raise ValueError(f"{what} needs a policy with a pointer (ours or learned-action with "
                              f"attention='pointer'), not {kind} with attention={pcfg.attention!r}")
@@ -552,6 +556,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         pcfg = replace(pcfg, turn_loss_weight=float(turn_weight))
     if stay_at_goal:
         pcfg = replace(pcfg, stay_at_goal=True)
+    if pointer_match != "none":
+        pcfg = replace(pcfg, pointer_match=pointer_match)  # ConfigError (a ValueError) if it cannot
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
                             synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True),
                             obs_augment=obs_augment)
@@ -677,8 +683,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
 
 def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> dict[str, Any]:
     """Load ``init``'s weights into ``model`` (same kind and architecture: the configs may
-    differ only in loss weights, augmentation, the pointer's update order and its kernel's
-    sharpness, none of which changes a weight); ``{"sha256", "iterations"}`` for the
+    differ only in loss weights, augmentation, the pointer's update order, its kernel's
+    sharpness and its matching, none of which changes a weight); ``{"sha256", "iterations"}`` for the
     card. One-line CheckpointError otherwise."""
     from sim.config import to_dict
 
@@ -687,7 +693,8 @@ def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> 
 
     src, card = load_model(init, name=f"policy-{cfg.kind}")
     loss_only = ("aux_loss_weight", "pointer_loss_weight", "pointer_update", "attention_sharpness",
-                 "turn_loss_weight", "stay_at_goal")
+                 "turn_loss_weight", "stay_at_goal", "pointer_match", "pointer_match_behind",
+                 "pointer_match_ahead")
     a, b = to_dict(src.cfg), to_dict(cfg)
     for d in (a, b):
         d.pop("obs_augment", None)
@@ -728,6 +735,9 @@ class PerSetting:
     ``beta_until``); see :func:`train_policy`."""
     iterations: tuple[tuple[str, int], ...] = ()
     """``(preset, iterations)`` pairs over the fine-tuning schedule's iterations."""
+    options: tuple[tuple[str, Any], ...] = ()
+    """``(name, value)`` pairs of further :func:`train_policy` arguments (``pointer_match``,
+    ``attention_sharpness``, ...), unless given."""
 
     def preset_iterations(self, preset: str) -> int | None:
         return dict(self.iterations).get(preset)
@@ -737,6 +747,12 @@ PER_SETTING: dict[str, PerSetting] = {
     "policy-ours@40-from-env": PerSetting("ours", "40-from-env"),
     "policy-ours@5-from-path": PerSetting("ours", "5-from-path"),
     "policy-ours@10-from-path": PerSetting("ours", "10-from-path"),
+    # not in the paper: the content-matched pointer and a sharper kernel (README: "Training notes:
+    # a pointer that matches what it sees"); 250 iterations at the rate policy-ours ended on
+    "policy-ours@all-from-path": PerSetting("ours", "all-from-path", lr=1e-5, ramp=1,
+                                            iterations=(("cpu", 250), ("gpu", 2500)),
+                                            options=(("pointer_match", "window"),
+                                                     ("attention_sharpness", 2.0), ("val_episodes", 200))),
 }
 """Shipped per-memory-setting policies by checkpoint name (``policy-KIND@SETTING``, which
 ``learned.pretrained.policy_checkpoint`` prefers for that setting). Each starts from
@@ -753,7 +769,8 @@ def _per_setting_loop(name: str, r: PerSetting):
             if kw.pop(k, v) != v:
                 raise ValueError(f"{name} trains with {k}={v!r} only")
         init = checkpoint_path(f"policy-{r.kind}") if init is None else init
-        for k, v in (("lr", r.lr), ("ramp", r.ramp), ("iterations", r.preset_iterations(preset))):
+        recipe = (("lr", r.lr), ("ramp", r.ramp), ("iterations", r.preset_iterations(preset)), *r.options)
+        for k, v in recipe:
             if kw.get(k) is None:
                 kw[k] = v
         return train_policy(r.kind, preset, out_dir, reference_setting=r.setting, obs_augment=r.obs_augment,

@@ -97,6 +97,18 @@ class PolicyConfig:
     """Training only, not in the paper (1 = the paper): the imitation loss of steps where
     forward is not an optimal action (turns, mostly) is weighted this many times
     (:func:`turn_step_weights`)."""
+    pointer_match: str = "none"
+    """Not in the paper ("none" = the paper's pointer): "window" sets the pointer, before each
+    step reads the signature, to the entry whose synthesized feature ``f_hat_j`` is the most
+    similar (cosine) to the observation's ``psi(o_t)`` among the entries ``floor(eta_t) -
+    pointer_match_behind .. floor(eta_t) + pointer_match_ahead`` (:func:`match_pointer`).
+    The network's own move then only centres the window. No weights depend on it.
+    Features+actions signatures and the paper's pointer order only."""
+    pointer_match_behind: int = 0
+    """Entries behind ``floor(eta_t)`` that the matching pointer may go back to."""
+    pointer_match_ahead: int = 1
+    """Entries ahead of ``floor(eta_t)`` that the matching pointer may go to (with 0 behind and
+    1 ahead, the default: it stays or moves on by one entry, as a forward that fails or not)."""
     stay_at_goal: bool = False
     """Training only, not in the paper (False = the paper): at the goal the only target is
     ``STAY`` (:func:`stay_at_goal_targets`). The goal is a position, so turning there is as
@@ -114,6 +126,15 @@ class PolicyConfig:
         check_range("PolicyConfig", "pointer_loss_weight", self.pointer_loss_weight, 0.0, 1e3)
         check_range("PolicyConfig", "attention_sharpness", self.attention_sharpness, 0.05, 100.0)
         check_range("PolicyConfig", "turn_loss_weight", self.turn_loss_weight, 1e-3, 1e3)
+        check_choice("PolicyConfig", "pointer_match", self.pointer_match, ("none", "window"))
+        check_range("PolicyConfig", "pointer_match_behind", self.pointer_match_behind, 0, 64, integer=True)
+        check_range("PolicyConfig", "pointer_match_ahead", self.pointer_match_ahead, 0, 64, integer=True)
+        plain = (self.signature, self.attention, self.pointer_update) == ("features+actions", "pointer",
+                                                                         "after")
+        if self.pointer_match != "none" and not plain:
+            raise ConfigError(f"PolicyConfig.pointer_match = {self.pointer_match!r} needs a features+actions "
+                              f"signature, pointer attention and pointer_update 'after', not "
+                              f"{self.signature!r}, {self.attention!r}, {self.pointer_update!r}")
         if not isinstance(self.stay_at_goal, bool):
             raise ConfigError(f"PolicyConfig.stay_at_goal = {self.stay_at_goal!r} must be True or False")
         if not isinstance(self.normalize_attention, bool):
@@ -180,9 +201,35 @@ class PolicyState(NamedTuple):
     mask: torch.Tensor | None = None
     attention: torch.Tensor | None = None
     actions: torch.Tensor | None = None
+    match_features: torch.Tensor | None = None
+    """``(B, J, D)`` unit-length signature features for ``PolicyConfig.pointer_match``."""
+    read: torch.Tensor | None = None
+    """``(B,)`` the pointer the last step's action read (None: ``eta`` before the step, or
+    after it with ``pointer_update="before"``)."""
 
 
 # ----------------------------------------------------------------------------- attention
+
+def match_pointer(eta: torch.Tensor, obs_feat: torch.Tensor, features: torch.Tensor,
+                  mask: torch.Tensor | None = None, *, behind: int = 0, ahead: int = 1) -> torch.Tensor:
+    """The content-matched pointer (not in the paper): for each episode, the 1-based entry
+    ``j`` in ``floor(eta) - behind .. floor(eta) + ahead`` (valid entries only) whose feature
+    ``features (B, J, D)`` (unit length) has the largest cosine with ``obs_feat (B, D)``;
+    ``eta`` itself where no entry of the window is valid. No gradient flows through it."""
+    if eta.ndim != 1 or obs_feat.ndim != 2 or features.ndim != 3:
+        raise ValueError(f"eta (B,), obs_feat (B, D) and features (B, J, D) expected, got "
+                         f"{tuple(eta.shape)}, {tuple(obs_feat.shape)}, {tuple(features.shape)}")
+    with torch.no_grad():
+        sim = torch.einsum("bd,bjd->bj", nn.functional.normalize(obs_feat.to(features.dtype), dim=-1),
+                           features)
+        j = torch.arange(1, features.shape[1] + 1, device=eta.device, dtype=eta.dtype)[None]
+        c = eta.detach().floor()[:, None]
+        ok = (j >= c - behind) & (j <= c + ahead)
+        if mask is not None:
+            ok = ok & mask.bool()
+        best = sim.masked_fill(~ok, float("-inf")).argmax(-1).to(eta.dtype) + 1
+        return torch.where(ok.any(-1), best, eta.detach())
+
 
 def attention_weights(eta: torch.Tensor, length: int, mask: torch.Tensor | None = None, *,
                       uniform: bool = False, normalize: bool = True, sharpness: float = 1.0) -> torch.Tensor:
@@ -282,7 +329,7 @@ class _SequencePolicy(nn.Module):
         for t in range(feats.shape[1]):
             pre = state.eta
             lg, state = self.step(feats[:, t], state)
-            etas.append(state.eta if self.pointer_after_step else pre)
+            etas.append(read_pointer(self, state, pre))
             logits.append(lg)
             att.append(state.attention)
         b = signature.batch
@@ -292,6 +339,13 @@ class _SequencePolicy(nn.Module):
             a = torch.stack(att, 1) if att else feats.new_zeros(b, 0, signature.length)
             return lg, et, a
         return lg, et
+
+
+def read_pointer(model: nn.Module, state: PolicyState, before: torch.Tensor | None) -> torch.Tensor | None:
+    """The pointer the step that produced ``state`` read (``before``: ``state.eta`` before it)."""
+    if getattr(state, "read", None) is not None:
+        return state.read
+    return state.eta if getattr(model, "pointer_after_step", False) else before
 
 
 class PathSignaturePolicy(_SequencePolicy):
@@ -317,12 +371,21 @@ class PathSignaturePolicy(_SequencePolicy):
         # "before": the first step's move takes the pointer from 0 to about entry 1, the start
         eta = values.new_zeros(b) if self.pointer_after_step else values.new_ones(b)
         mask = None if signature.mask is None else signature.mask.bool()
-        return PolicyState(zeta, eta, values, mask, None, signature.actions)
+        match = None
+        if getattr(self.cfg, "pointer_match", "none") != "none":
+            if signature.features is None:
+                raise ValueError("PolicyConfig.pointer_match needs Signature.features")
+            match = nn.functional.normalize(signature.features.detach().to(values.dtype), dim=-1)
+        return PolicyState(zeta, eta, values, mask, None, signature.actions, match)
 
     def step(self, obs_feat: torch.Tensor, state: PolicyState) -> tuple[torch.Tensor, PolicyState]:
         """One step: ``obs_feat (B, D)`` = ``psi(o_t)`` -> ``logits (B, 4)`` and the next state."""
         if obs_feat.ndim != 2 or obs_feat.shape[-1] != self.cfg.feature_dim:
             raise ValueError(f"obs_feat must be (B, {self.cfg.feature_dim}), got {tuple(obs_feat.shape)}")
+        if state.match_features is not None:  # the content-matched pointer reads this step
+            state = state._replace(eta=match_pointer(state.eta, obs_feat, state.match_features, state.mask,
+                                                     behind=self.cfg.pointer_match_behind,
+                                                     ahead=self.cfg.pointer_match_ahead))
         w = self._weights(state.eta, state)
         xi = torch.einsum("bj,bjd->bd", w, state.values)
         o = torch.relu(self.obs_in(obs_feat.to(xi.dtype)))
@@ -334,7 +397,8 @@ class PathSignaturePolicy(_SequencePolicy):
             w = self._weights(eta, state)
             xi = torch.einsum("bj,bjd->bd", w, state.values)
             logits = self.head(torch.cat([zeta, xi], -1))[:, :NUM_ACTIONS]
-        return logits, state._replace(zeta=zeta, eta=eta, attention=w)
+        read = eta if self.pointer_after_step else state.eta
+        return logits, state._replace(zeta=zeta, eta=eta, attention=w, read=read)
 
     def _weights(self, eta: torch.Tensor, state: PolicyState) -> torch.Tensor:
         uniform = self.cfg.attention == "uniform"
@@ -630,7 +694,7 @@ class BatchedPolicy:
         x = to_tensor(np.asarray(obs)).to(self.device)
         pre = getattr(self._state, "eta", None)
         logits, self._state = self.model.step(self.encoder(x), self._state)
-        eta = self._state.eta if getattr(self.model, "pointer_after_step", False) else pre
+        eta = read_pointer(self.model, self._state, pre)
         if eta is not None:
             self.eta.append(eta.detach().cpu().numpy().reshape(-1).copy())
         return logits.argmax(-1).cpu().numpy().astype(np.int64)

@@ -40,6 +40,7 @@ SHIPPED: tuple[str, ...] = (
     "mapper-planner", "mapper-free-space", "synthesizer-localization",
     "policy-ours", "policy-learned-action", "policy-gru", "policy-nearest-neighbor",
     "policy-ours@40-from-env", "policy-ours@5-from-path", "policy-ours@10-from-path",
+    "policy-ours@all-from-path",
 )
 """A per-setting policy (``learned.loops.PER_SETTING``) comes after the one it is
 fine-tuned from."""

@@ -1,6 +1,7 @@
 """How well does a path-signature policy read its signature? Oracle pointer and kernel sharpness.
 
     python experiments/scripts/pointer_readout.py STEM [EPISODES] [--sharpness S] [--own-pointer]
+                                                  [--match [--behind B] [--ahead A]]
 
 Rolls the policy STEM out on EPISODES (default 200) path-following episodes of the val split
 with all path images, without and with the actuation noise (the episodes' own failures), as
@@ -8,7 +9,10 @@ with all path images, without and with the actuation noise (the episodes' own fa
 pointer is set to the signature entry of the robot's true state before every step on the
 plan (:class:`learned.probe.OraclePointerPolicy`); ``--own-pointer`` lets the policy move it.
 ``--sharpness S`` evaluates the same weights with the attention kernel ``exp(-S |eta - j|)``
-(``PolicyConfig.attention_sharpness``; no retraining; default: the card's).
+(``PolicyConfig.attention_sharpness``; no retraining; default: the card's). ``--match``
+evaluates them with the content-matched pointer (``PolicyConfig.pointer_match="window"``,
+:func:`learned.policy.match_pointer`; implies ``--own-pointer``) over the entries
+``floor(eta) - B .. floor(eta) + A`` (default: the config's, 0 and 1).
 
 Prints, per noise level, the success, and for the steps on the plan the share of optimal
 actions by the plan's action at the robot's entry (and what the policy did instead), the
@@ -33,18 +37,27 @@ ACTION_NAMES = ("stay", "left", "right", "forward")
 
 def main(argv: list[str]) -> int:
     args = list(argv)
-    own = "--own-pointer" in args
-    if own:
+    match = "--match" in args
+    if match:
+        args.remove("--match")
+    own = "--own-pointer" in args or match
+    if "--own-pointer" in args:
         args.remove("--own-pointer")
-    sharp = None
-    if "--sharpness" in args:
-        i = args.index("--sharpness")
-        try:
-            sharp = float(args[i + 1])
-        except (IndexError, ValueError):
-            print("--sharpness needs a number in [0.05, 100]", file=sys.stderr)
-            return 2
-        del args[i:i + 2]
+    opts: dict[str, float] = {}
+    for flag, kind in (("--sharpness", float), ("--behind", int), ("--ahead", int)):
+        if flag in args:
+            i = args.index(flag)
+            try:
+                opts[flag] = kind(args[i + 1])
+            except (IndexError, ValueError):
+                need = "a number in [0.05, 100]" if kind is float else "an integer in [0, 64]"
+                print(f"{flag} needs {need}", file=sys.stderr)
+                return 2
+            del args[i:i + 2]
+    sharp = opts.get("--sharpness")
+    if not match and ("--behind" in opts or "--ahead" in opts):
+        print("--behind and --ahead need --match", file=sys.stderr)
+        return 2
     if not 1 <= len(args) <= 2 or (len(args) == 2 and not args[1].isdigit()):
         print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
         return 2
@@ -59,9 +72,12 @@ def main(argv: list[str]) -> int:
     torch.set_num_threads(2)
     stem, n = args[0], int(args[1]) if len(args) == 2 else 200
     model, _ = load_model(stem)
-    if sharp is not None:
+    if opts or match:
+        over = {"attention_sharpness": sharp} if sharp is not None else {}
+        over.update({"pointer_match": "window"} if match else {})
+        over.update({f"pointer_match_{k[2:]}": v for k, v in opts.items() if k != "--sharpness"})
         try:
-            model.policy.cfg = dataclasses.replace(model.policy.cfg, attention_sharpness=sharp)
+            model.policy.cfg = dataclasses.replace(model.policy.cfg, **over)
         except ConfigError as e:
             print(str(e), file=sys.stderr)
             return 2
@@ -71,7 +87,10 @@ def main(argv: list[str]) -> int:
     refs = PathFollowBatcher(eps, pool, reference_setting="all-from-path", image_res=res,
                              fresh_noise=False).references(eps)
     print(f"{stem}: {n} val episodes, all path images, kernel sharpness "
-          f"{model.policy.cfg.attention_sharpness:g}, {'own' if own else 'oracle'} pointer")
+          f"{model.policy.cfg.attention_sharpness:g}, "
+          f"{'matched' if match else 'own' if own else 'oracle'} pointer"
+          + (f" (entries -{model.policy.cfg.pointer_match_behind} .. +{model.policy.cfg.pointer_match_ahead})"
+             if match else ""))
     for p_fail in (0.0, 0.2):
         pol = BatchedPolicy(model.policy, model.synthesizer, model.encoder)
         if not own:

@@ -490,10 +490,12 @@ def test_a_per_setting_recipe_sets_its_schedule_unless_told(monkeypatch):
 
     got = {}
     monkeypatch.setattr(L, "train_policy", lambda kind, preset, out, **kw: got.update(kw, kind=kind))
-    r = L.PerSetting("ours", "all-from-path", "perturb", lr=1e-5, ramp=1, iterations=(("cpu", 500),))
+    r = L.PerSetting("ours", "all-from-path", "perturb", lr=1e-5, ramp=1, iterations=(("cpu", 500),),
+                     options=(("pointer_match", "window"), ("attention_sharpness", 2.0)))
     run = L._per_setting_loop("policy-ours@x", r)
     run("cpu", "out", init="ck", iterations=None)
     assert (got["lr"], got["ramp"], got["iterations"], got["obs_augment"]) == (1e-5, 1, 500, "perturb")
+    assert (got["pointer_match"], got["attention_sharpness"]) == ("window", 2.0)
     run("smoke", "out", init="ck", iterations=None)
     assert got["iterations"] is None  # the smoke fine-tuning schedule's
     run("cpu", "out", init="ck", iterations=7, lr=3e-4, ramp=5)

@@ -17,6 +17,7 @@ from learned.policy import (
     attention_readout,
     attention_weights,
     imitation_loss,
+    match_pointer,
     plan_signature_inputs,
     pointer_loss,
     pointer_targets,
@@ -214,6 +215,39 @@ def test_stay_at_goal_makes_stay_the_only_target_at_the_goal():
         stay_at_goal_targets(opt, dist[:, :2])
     with pytest.raises(ConfigError, match="stay_at_goal"):
         _cfg(stay_at_goal=1)
+
+
+def test_match_pointer_picks_the_most_similar_entry_in_its_window():
+    feats = torch.nn.functional.normalize(torch.eye(6)[None].repeat(2, 1, 1), dim=-1)  # entry j: axis j - 1
+    obs = torch.stack([torch.eye(6)[4], torch.eye(6)[0]])  # looks like entry 5 / entry 1
+    eta = torch.tensor([3.6, 5.2])
+    out = match_pointer(eta, obs, feats, behind=1, ahead=2)  # windows 2..5 and 4..7
+    assert out.tolist() == [5.0, 4.0]  # the second's best match (entry 1) is out of its window
+    assert match_pointer(eta, obs, feats, behind=4, ahead=2).tolist() == [5.0, 1.0]
+    mask = torch.tensor([[1, 1, 1, 1, 0, 0], [1, 1, 1, 0, 0, 0]], dtype=torch.bool)
+    out = match_pointer(eta, obs, feats, mask, behind=1, ahead=2)
+    assert out[0] in (2.0, 3.0, 4.0) and out[1] == eta[1]  # masked entries never; no valid entry: eta
+    with pytest.raises(ValueError, match="obs_feat"):
+        match_pointer(eta, obs[0], feats)
+
+
+def test_the_matched_pointer_is_what_the_policy_reads_and_needs_features():
+    g = torch.Generator().manual_seed(7)
+    sig, obs = _sig(2, 8, g), torch.randn(2, 5, D, generator=g)
+    pol = PathSignaturePolicy(_cfg())
+    matched = PathSignaturePolicy(_cfg(pointer_match="window"))
+    matched.load_state_dict(pol.state_dict())  # no weight depends on it
+    _, etas, att = matched(sig, obs, return_attention=True)
+    feats = torch.nn.functional.normalize(sig.features, dim=-1)
+    assert etas[:, 0].tolist() == match_pointer(torch.ones(2), obs[:, 0], feats).tolist()
+    assert torch.allclose(att[:, 0], attention_weights(etas[:, 0], 8))
+    assert (etas == etas.round()).all()  # always an entry
+    with pytest.raises(ConfigError, match="pointer_match"):
+        _cfg(pointer_match="window", signature="actions")
+    with pytest.raises(ConfigError, match="pointer_match"):
+        _cfg(pointer_match="window", pointer_update="before")
+    with pytest.raises(ValueError, match="features"):
+        matched.init_state(_sig(2, 8, g, features=False))
 
 
 def test_uniform_attention_does_not_depend_on_eta():
