@@ -114,7 +114,7 @@ def _has_paper_pointer(policy) -> bool:
     from .policy import PathSignaturePolicy
 
     return (isinstance(policy, PathSignaturePolicy) and policy.cfg.attention == "pointer"
-            and not policy.pointer_after_step)
+            and not policy.pointer_after_step and policy.cfg.pointer_match == "none")
 
 
 class OraclePointerPolicy:
@@ -122,12 +122,13 @@ class OraclePointerPolicy:
     pointer is set, before every step the robot is on the plan, to the signature entry of its
     TRUE state (:func:`learned.policy.pointer_targets`); off the plan it moves as the policy
     moves it. Its success is what the policy's read-out of the signature could reach with a
-    pointer that never drifts. Paper's pointer order only (``pointer_update="after"``)."""
+    pointer that never drifts. The paper's pointer only (``pointer_update="after"``, no
+    ``pointer_match``, which would override it)."""
 
     def __init__(self, policy, plan_states: np.ndarray) -> None:
         if not _has_paper_pointer(policy.model):
             raise ValueError("an oracle pointer needs a path-signature policy with the paper's pointer "
-                             "(attention 'pointer', pointer_update 'after')")
+                             "(attention 'pointer', pointer_update 'after', pointer_match 'none')")
         self.policy, self.plan_states = policy, np.asarray(plan_states)
         self.overridden = 0
         """Steps whose pointer was set to the true entry."""

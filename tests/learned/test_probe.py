@@ -164,6 +164,9 @@ def test_oracle_pointer_sets_the_pointer_to_the_true_entry_on_the_plan_only():
     pol.observe_states(np.array([[2, 1, 1], [9, 9, 0]]))
     pol(obs, 1)
     assert pol.eta[-1][0] == 5.0 and pol.eta[-1][1] == pytest.approx(own)
+    matched = PolicyConfig(feature_dim=8, hidden=16, value_dim=16, pointer_match="window")
+    with pytest.raises(ValueError, match="oracle pointer"):  # the matched pointer would override it
+        OraclePointerPolicy(BatchedPolicy(PathSignaturePolicy(matched), None, enc), refs["plan_states"])
     with pytest.raises(ValueError, match="oracle pointer"):
         before = PolicyConfig(feature_dim=8, hidden=16, value_dim=16, signature="actions",
                               pointer_update="before")
