@@ -127,6 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policy-ours: before each read, set the pointer to the entry near it whose "
                         "synthesized feature best matches the observation (window; not in the paper) "
                         "or not (none, the paper's; default)")
+    t.add_argument("--match-loss", type=float, default=None, metavar="W",
+                   help="policy-ours: add W x a cross-entropy that makes each on-path observation's "
+                        "feature pick its own signature entry's, what --pointer-match reads (not in "
+                        "the paper; default 0)")
     t.add_argument("--stay-at-goal", action="store_true",
                    help="policies: at the goal, STAY is the only target (not in the paper, where turning "
                         "at the goal is as optimal as staying)")
@@ -546,6 +550,13 @@ def cmd_train(args) -> int:
                 raise UsageError(f"--pointer-match needs policy-ours with the paper's pointer (pointer "
                                  f"attention, --pointer-update after), not {args.model}{how}")
             kw["pointer_match"] = args.pointer_match
+        if args.match_loss is not None:
+            if not 0.0 <= args.match_loss <= 1000.0:
+                raise UsageError(f"--match-loss {args.match_loss} is out of range [0, 1000]")
+            if not args.model.startswith("policy-ours"):
+                raise UsageError(f"--match-loss needs policy-ours (a features+actions signature), not "
+                                 f"{args.model}")
+            kw["match_loss"] = args.match_loss
         if args.lr is not None:
             if not 0.0 < args.lr <= 1.0:
                 raise UsageError(f"--lr {args.lr} is out of range (0, 1]")
@@ -557,12 +568,12 @@ def cmd_train(args) -> int:
     elif (args.attention or args.no_aux_loss or args.encoder != "shallow" or args.pointer_loss is not None
           or args.pointer_update is not None or args.references != "all-from-path" or args.augment != "none"
           or args.attention_sharpness is not None or args.turn_weight is not None
-          or args.stay_at_goal or args.pointer_match is not None
+          or args.stay_at_goal or args.pointer_match is not None or args.match_loss is not None
           or args.init is not None or args.lr is not None or args.ramp is not None
           or args.val_episodes is not None):
         raise UsageError("--attention, --no-aux-loss, --encoder, --augment, --pointer-loss, "
                          "--pointer-update, --attention-sharpness, --turn-weight, --stay-at-goal, "
-                         "--pointer-match, "
+                         "--pointer-match, --match-loss, "
                          "--references, --init, --lr, --ramp and --val-episodes apply to policy-* models "
                          "only")
     from learned.checkpoint import CheckpointError

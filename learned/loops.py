@@ -464,7 +464,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                  encoder_kind: str = "shallow", obs_augment: str = "none",
                  pointer_loss: float = 0.0, pointer_update: str = "after", init: str | Path | None = None,
                  attention_sharpness: float = 1.0, turn_weight: float = 1.0, stay_at_goal: bool = False,
-                 pointer_match: str = "none",
+                 pointer_match: str = "none", match_loss: float = 0.0,
                  model_name: str | None = None, lr: float | None = None,
                  ramp: int | None = None, val_episodes: int | None = None) -> tuple[list[float], Trainer]:
     """DAgger for a path-following policy (``kind``: ours, learned-action, gru,
@@ -485,8 +485,10 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
     not optimal (:func:`learned.policy.turn_step_weights`); ``stay_at_goal`` (not in the paper)
     makes ``STAY`` the only target at the goal (:func:`learned.policy.stay_at_goal_targets`);
     ``pointer_match="window"`` (not in the paper) sets the pointer to the best-matching entry
-    near it before each read (:func:`learned.policy.match_pointer`); all recorded in the model
-    config on the card.
+    near it before each read (:func:`learned.policy.match_pointer`); ``match_loss`` > 0 (not in
+    the paper) adds that weight times :func:`learned.policy.match_loss`, which trains each
+    on-path observation's feature to pick its own signature entry (features+actions signatures
+    only); all recorded in the model config on the card.
 
     ``init``: a checkpoint of the same policy (kind and architecture) to start from, trained
     on the preset's fine-tuning schedule (``extra["finetune"]``); its name and SHA-256 go on
@@ -514,6 +516,7 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         turn_step_weights,
     )
     from .policy import aux_loss as aux_loss_fn
+    from .policy import match_loss as match_loss_fn
     from .policy import pointer_loss as pointer_loss_fn
     from .synthesizer import SynthesizerConfig, encode_images, mix_features
 
@@ -558,6 +561,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         pcfg = replace(pcfg, stay_at_goal=True)
     if pointer_match != "none":
         pcfg = replace(pcfg, pointer_match=pointer_match)  # ConfigError (a ValueError) if it cannot
+    if match_loss:
+        pcfg = replace(pcfg, match_loss_weight=float(match_loss))  # ConfigError without features
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
                             synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True),
                             obs_augment=obs_augment)
@@ -611,6 +616,13 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
             sig = replace(sig, features=mixed)
             parts["aux"] = float(loss_aux.detach())
         obs = torch.as_tensor(batch["obs"]).to(dev).movedim(-1, -3).float().div_(255.0)  # (B, T, 3, R, R)
+        if cfg.policy.match_loss_weight > 0:  # the same psi(o_t) the policy reads, computed once
+            obs = encode_images(model.encoder, obs)
+            tgt, on_path = pointer_targets(batch["states"][:, : obs.shape[1]], batch["plan_states"])
+            loss_match = match_loss_fn(obs, sig.features, torch.as_tensor(tgt).to(dev),
+                                       torch.as_tensor(on_path).to(dev), sig.mask,
+                                       temperature=cfg.policy.match_temperature)
+            parts["match"] = float(loss_match.detach())
         logits, etas = model.policy(sig, obs)
         opt = torch.as_tensor(batch["optimal"])
         if cfg.policy.stay_at_goal:
@@ -622,6 +634,8 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         parts["imitation"] = float(loss.detach())
         if loss_aux is not None:
             loss = loss + cfg.policy.aux_loss_weight * loss_aux
+        if cfg.policy.match_loss_weight > 0:
+            loss = loss + cfg.policy.match_loss_weight * loss_match
         if cfg.policy.pointer_loss_weight > 0:
             tgt, on_path = pointer_targets(batch["states"][:, : etas.shape[1]], batch["plan_states"])
             loss_ptr = pointer_loss_fn(etas, torch.as_tensor(tgt).to(dev), torch.as_tensor(on_path).to(dev))
@@ -694,7 +708,7 @@ def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> 
     src, card = load_model(init, name=f"policy-{cfg.kind}")
     loss_only = ("aux_loss_weight", "pointer_loss_weight", "pointer_update", "attention_sharpness",
                  "turn_loss_weight", "stay_at_goal", "pointer_match", "pointer_match_behind",
-                 "pointer_match_ahead")
+                 "pointer_match_ahead", "match_loss_weight", "match_temperature")
     a, b = to_dict(src.cfg), to_dict(cfg)
     for d in (a, b):
         d.pop("obs_augment", None)

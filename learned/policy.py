@@ -109,6 +109,13 @@ class PolicyConfig:
     pointer_match_ahead: int = 1
     """Entries ahead of ``floor(eta_t)`` that the matching pointer may go to (with 0 behind and
     1 ahead, the default: it stays or moves on by one entry, as a forward that fails or not)."""
+    match_loss_weight: float = 0.0
+    """Training only, not in the paper (0 = the paper): weight of :func:`match_loss`, a
+    cross-entropy that makes each on-path observation's ``psi(o_t)`` pick its own signature
+    entry's feature (cosine over ``match_temperature``) out of the episode's entries: what
+    the content-matched pointer needs, trained into the encoder and synthesizer."""
+    match_temperature: float = 0.1
+    """Temperature of :func:`match_loss`'s cosine logits."""
     stay_at_goal: bool = False
     """Training only, not in the paper (False = the paper): at the goal the only target is
     ``STAY`` (:func:`stay_at_goal_targets`). The goal is a position, so turning there is as
@@ -129,6 +136,11 @@ class PolicyConfig:
         check_choice("PolicyConfig", "pointer_match", self.pointer_match, ("none", "window"))
         check_range("PolicyConfig", "pointer_match_behind", self.pointer_match_behind, 0, 64, integer=True)
         check_range("PolicyConfig", "pointer_match_ahead", self.pointer_match_ahead, 0, 64, integer=True)
+        check_range("PolicyConfig", "match_loss_weight", self.match_loss_weight, 0.0, 1e3)
+        check_range("PolicyConfig", "match_temperature", self.match_temperature, 1e-3, 10.0)
+        if self.match_loss_weight > 0 and self.signature != "features+actions":
+            raise ConfigError(f"PolicyConfig.match_loss_weight = {self.match_loss_weight} needs a "
+                              f"features+actions signature, not {self.signature!r}")
         plain = (self.signature, self.attention, self.pointer_update) == ("features+actions", "pointer",
                                                                          "after")
         if self.pointer_match != "none" and not plain:
@@ -430,6 +442,35 @@ def pointer_loss(etas: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -
     m = mask.to(etas.dtype)
     err = nn.functional.smooth_l1_loss(etas, target.to(etas.dtype), reduction="none")
     return (err * m).sum() / m.sum().clamp_min(1.0)
+
+
+def match_loss(obs_feat: torch.Tensor, features: torch.Tensor, target: torch.Tensor, on_path: torch.Tensor,
+               mask: torch.Tensor | None = None, *, temperature: float = 0.1) -> torch.Tensor:
+    """Cross-entropy of the content match (not in the paper): ``obs_feat (B, T, D)`` the
+    observations' ``psi(o_t)``, ``features (B, J, D)`` the signature's entries, ``target (B, T)``
+    the 1-based entry of each step's true state (:func:`pointer_targets`), ``on_path (B, T)``
+    the steps that have one, ``mask (B, J)`` the valid entries. The logits of step ``t`` are
+    the cosines of ``psi(o_t)`` with every valid entry over ``temperature``; the loss is the
+    mean over on-path steps (0 when there is none). Gradients reach both sides."""
+    if obs_feat.ndim != 3 or features.ndim != 3 or obs_feat.shape[0] != features.shape[0]:
+        raise ValueError(f"obs_feat (B, T, D) and features (B, J, D) expected, got {tuple(obs_feat.shape)} "
+                         f"and {tuple(features.shape)}")
+    if target.shape != obs_feat.shape[:2] or on_path.shape != obs_feat.shape[:2]:
+        raise ValueError(f"target and on_path must be (B, T) = {tuple(obs_feat.shape[:2])}, got "
+                         f"{tuple(target.shape)} and {tuple(on_path.shape)}")
+    o = nn.functional.normalize(obs_feat, dim=-1)
+    f = nn.functional.normalize(features.to(o.dtype), dim=-1)
+    logits = torch.einsum("btd,bjd->btj", o, f) / float(temperature)
+    if mask is not None:
+        logits = logits.masked_fill(~mask.bool()[:, None, :], float("-inf"))
+    idx = (target.long() - 1).clamp(0, features.shape[1] - 1)
+    on = on_path.bool()
+    if mask is not None:  # a target on a padded entry cannot be scored
+        on = on & torch.gather(mask.bool(), 1, idx)
+    if not bool(on.any()):
+        return (o.sum() + f.sum()) * 0.0  # keeps the graph, no NaN from the masked logits
+    ce = nn.functional.cross_entropy(logits[on], idx[on], reduction="mean")
+    return ce
 
 
 def turn_step_weights(optimal: np.ndarray | torch.Tensor, weight: float) -> torch.Tensor:

@@ -22,7 +22,7 @@ from learned.loops import (
 )
 from learned.mapper import MapperConfig
 from learned.planner import PlannerConfig
-from learned.pretrained import load_model
+from learned.pretrained import load_model, read_curves
 from sim.episodes import EpisodeConfig, make_episode
 from sim.splits import BuildingRef
 
@@ -85,7 +85,7 @@ def test_a_per_setting_policy_is_fine_tuned_from_the_all_from_path_one(world, tm
     from compare.cli import main
     from learned.checkpoint import read_card
     from learned.loops import LOOPS, policy_trainer
-    from learned.pretrained import load_model
+    from learned.pretrained import load_model, read_curves
 
     ref = BuildingRef("test", 0, world.building.seed)
     eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
@@ -101,7 +101,6 @@ def test_a_per_setting_policy_is_fine_tuned_from_the_all_from_path_one(world, tm
     assert card["seeds"]["init_from"]["sha256"] == base["weights"]["sha256"]
     assert card["iterations"] == len(hist) == policy_trainer("ours", "smoke", finetune=True).iterations
     assert card["trainer"]["lr"] == POLICY_PRESETS["smoke"].extra["finetune"]["lr"]
-    from learned.pretrained import read_curves
 
     assert "train/aux" in read_curves(ft)  # the synthesizer is tied to the real views of the path
     model, _ = load_model(ft / "final", name="policy-ours")  # a per-setting policy is a policy-ours
@@ -158,6 +157,12 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--turn-weight -2" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--turn-weight", "2", "--out", str(tmp_path / "z")]) == 2
     assert "--turn-weight" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--match-loss", "-1", "--out", str(tmp_path / "z")]) == 2
+    assert "--match-loss -1" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-gru", "--match-loss", "1", "--out", str(tmp_path / "z")]) == 2
+    assert "--match-loss needs policy-ours" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-planner", "--match-loss", "1", "--out", str(tmp_path / "z")]) == 2
+    assert "--match-loss" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "synthesizer-localization", "--stay-at-goal", "--out", str(tmp_path / "z")]) == 2
     assert "--stay-at-goal" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-gru", "--encoder-norm", "group", "--out", str(tmp_path / "z")]) == 2
@@ -265,11 +270,14 @@ def test_policy_trains_with_the_pointer_loss(world, tmp_path):
     hist, _ = train_policy("ours", "smoke", tmp_path / "sharp", resume=False,
                            buildings=[world.building.seed], iterations=2, episodes=eps,
                            attention_sharpness=2.0, turn_weight=4.0, stay_at_goal=True,
-                           init=tmp_path / "ptr" / "final")
+                           pointer_match="window", match_loss=1.0, init=tmp_path / "ptr" / "final")
     assert len(hist) == 2 and all(h == h for h in hist)
     card = json.loads((tmp_path / "sharp" / "final.json").read_text())
     assert card["config"]["policy"]["attention_sharpness"] == 2.0
     assert card["config"]["policy"]["turn_loss_weight"] == 4.0 and card["config"]["policy"]["stay_at_goal"]
+    assert card["config"]["policy"]["match_loss_weight"] == 1.0
+    match = read_curves(tmp_path / "sharp")["train/match"]  # logged, finite, positive (a cross-entropy)
+    assert match and all(0.0 < v < 1e3 for _, v in match)
     model, _ = load_model(tmp_path / "sharp" / "final")
     assert model.policy.cfg.attention_sharpness == 2.0
     with pytest.raises(ValueError, match="attention_sharpness"):

@@ -17,6 +17,7 @@ from learned.policy import (
     attention_readout,
     attention_weights,
     imitation_loss,
+    match_loss,
     match_pointer,
     plan_signature_inputs,
     pointer_loss,
@@ -229,6 +230,32 @@ def test_match_pointer_picks_the_most_similar_entry_in_its_window():
     assert out[0] in (2.0, 3.0, 4.0) and out[1] == eta[1]  # masked entries never; no valid entry: eta
     with pytest.raises(ValueError, match="obs_feat"):
         match_pointer(eta, obs[0], feats)
+
+
+def test_match_loss_scores_the_own_entry_against_the_others():
+    feats = torch.eye(5)[None].repeat(2, 1, 1) * 3.0  # entry j: axis j - 1 (any length)
+    target = torch.tensor([[1.0, 2.0, 4.0], [5.0, 5.0, 1.0]])
+    on = torch.tensor([[True, True, False], [True, True, True]])
+    obs = torch.stack([torch.eye(5)[target[b].long() - 1] for b in range(2)])  # each step: its entry
+    good = match_loss(obs, feats, target, on, temperature=0.1)
+    bad = match_loss(obs.roll(1, dims=-1), feats, target, on, temperature=0.1)  # like the next entry
+    assert good < 1e-3 < 5.0 < bad  # cosines 1 vs 0 over 0.1: log(1 + 4 e^-10) and about 10
+    assert torch.isclose(good, torch.log1p(4 * torch.exp(torch.tensor(-10.0))), atol=1e-6)
+    # off-path steps and steps whose entry is padding do not count; padded entries are no rivals
+    assert torch.isclose(match_loss(obs, feats, target, torch.zeros_like(on)), torch.tensor(0.0))
+    mask = torch.tensor([[1, 1, 1, 1, 1], [1, 1, 1, 0, 0]], dtype=torch.bool)
+    partial = match_loss(obs, feats, target, on, mask, temperature=0.1)  # episode 2 keeps its step 3 only
+    e10 = torch.exp(torch.tensor(-10.0))
+    expect = (2 * torch.log1p(4 * e10) + torch.log1p(2 * e10)) / 3
+    assert torch.isclose(partial, expect, atol=1e-6)
+    # gradients reach both sides
+    o, f = obs.clone().requires_grad_(), feats.clone().requires_grad_()
+    match_loss(o.roll(1, dims=-1), f, target, on).backward()
+    assert o.grad.abs().sum() > 0 and f.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="target"):
+        match_loss(obs, feats, target[:, :2], on)
+    with pytest.raises(ConfigError, match="match_loss_weight"):
+        _cfg(match_loss_weight=1.0, signature="actions")
 
 
 def test_the_matched_pointer_is_what_the_policy_reads_and_needs_features():
