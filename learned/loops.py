@@ -761,12 +761,14 @@ PER_SETTING: dict[str, PerSetting] = {
     "policy-ours@40-from-env": PerSetting("ours", "40-from-env"),
     "policy-ours@5-from-path": PerSetting("ours", "5-from-path"),
     "policy-ours@10-from-path": PerSetting("ours", "10-from-path"),
-    # not in the paper: the content-matched pointer and a sharper kernel (README: "Training notes:
-    # a pointer that matches what it sees"); 250 iterations at the rate policy-ours ended on
-    "policy-ours@all-from-path": PerSetting("ours", "all-from-path", lr=1e-5, ramp=1,
-                                            iterations=(("cpu", 250), ("gpu", 2500)),
+    # not in the paper: the content-matched pointer, a sharper kernel, and the match loss on
+    # perturbed observations so that the match holds under them (README: "Training notes: a
+    # pointer that matches what it sees", "... a match that holds under perturbation")
+    "policy-ours@all-from-path": PerSetting("ours", "all-from-path", "perturb", lr=1e-4, ramp=1,
+                                            iterations=(("cpu", 1000), ("gpu", 10000)),
                                             options=(("pointer_match", "window"),
-                                                     ("attention_sharpness", 2.0), ("val_episodes", 200))),
+                                                     ("attention_sharpness", 2.0), ("match_loss", 1.0),
+                                                     ("val_episodes", 200))),
 }
 """Shipped per-memory-setting policies by checkpoint name (``policy-KIND@SETTING``, which
 ``learned.pretrained.policy_checkpoint`` prefers for that setting). Each starts from
