@@ -96,6 +96,19 @@ def learned_executor(kind: str):
     return make
 
 
+def calibrated(factory):
+    """``factory`` behind a start-view calibration (:class:`sim.calibration.CalibratedExecutor`);
+    keeps its ``kind`` (the checkpoint it loads)."""
+    def make(ctx: Context):
+        from sim.calibration import CalibratedExecutor
+
+        return CalibratedExecutor(factory(ctx))
+
+    make.kind = factory.kind
+    make.calibrated = True
+    return make
+
+
 def _classical(variant: str):
     def make(ctx: Context):
         from classical.pipeline import ClassicalPathFollower
@@ -113,11 +126,46 @@ PATH_METHODS: dict[str, Callable[[Context], Any] | None] = {
     "learned-action": learned_executor("learned-action"),
     "gru": learned_executor("gru"),
     "nearest-neighbor": learned_executor("nearest-neighbor"),
-    "ours": learned_executor("ours"),
+    "ours": calibrated(learned_executor("ours")),
     "classical": _classical("relocalize-replan"),
     "classical-oracle-loc": _classical("oracle-loc"),
 }
 NEEDS_STATE = {"oracle", "classical-oracle-loc"}
+#: Opt-in path-following rows (not run by default): the network of ``ours`` without its
+#: start-view calibration (the paper's policy as trained).
+EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
+    "ours-uncalibrated": learned_executor("ours"),
+}
+PERTURBED = "-perturbed"
+"""``NAME-perturbed`` runs path method ``NAME`` on perturbed observations (colour changes, small
+affine warps drawn once per episode, :class:`sim.env.PerturbObservation`; the registered
+images stay clean)."""
+
+
+def base_method(name: str) -> str:
+    """``NAME-perturbed`` -> ``NAME`` for a path method ``NAME``; any other name unchanged."""
+    if name.endswith(PERTURBED):
+        base = name[: -len(PERTURBED)]
+        if PATH_METHODS.get(base) is not None or base in EXTRA_PATH_METHODS:
+            return base
+    return name
+
+
+def perturbed_methods() -> tuple[str, ...]:
+    """Every ``NAME-perturbed`` row (NAME a path method that acts)."""
+    names = [m for m, f in PATH_METHODS.items() if f is not None] + list(EXTRA_PATH_METHODS)
+    return tuple(f"{m}{PERTURBED}" for m in names)
+
+
+def path_factory(name: str) -> tuple[Callable[[Context], Any] | None, bool]:
+    """A path-following row -> ``(factory, perturbed)``; KeyError for an unknown name."""
+    base = base_method(name)
+    perturbed = base != name
+    if base in PATH_METHODS:
+        return PATH_METHODS[base], perturbed
+    if base in EXTRA_PATH_METHODS:
+        return EXTRA_PATH_METHODS[base], perturbed
+    raise KeyError(name)
 
 
 # ----------------------------------------------------------------------------- planners (full system)
@@ -191,7 +239,7 @@ PLANNERS: dict[str, Callable[[Context, Any, Any], Plan]] = {
 }
 EXECUTORS: dict[str, Callable[[Context], Any]] = {
     "open-loop": lambda ctx: OpenLoopExecutor(),
-    "ours": learned_executor("ours"),
+    "ours": calibrated(learned_executor("ours")),
     "classical": _classical("relocalize-replan"),
 }
 NO_NOISE = "learned+open-loop-no-noise"
@@ -217,7 +265,10 @@ def checkpoints_needed(method: str, task: str, setting: str, checkpoints: Path |
 
     out = []
     if task in ("path-following", "long"):
-        f = PATH_METHODS.get(method)
+        try:
+            f, _ = path_factory(method)
+        except KeyError:
+            f = None
         if f is not None and hasattr(f, "kind"):
             out.append(policy_stem(f.kind, setting, checkpoints))
     elif method in FULL_METHODS:

@@ -53,7 +53,8 @@ PATH_SETTING_ORDER: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-
 
 #: Path-following (and long-path) rows: the paper's Table 1 order, then our extra rows.
 PATH_METHODS: tuple[str, ...] = ("initial", "open-loop", "learned-action", "gru", "nearest-neighbor",
-                                 "ours", "ours-perturbed", "oracle", "classical", "classical-oracle-loc")
+                                 "ours", "ours-perturbed", "ours-uncalibrated",
+                                 "ours-uncalibrated-perturbed", "oracle", "classical", "classical-oracle-loc")
 PATH_LABELS = {
     "initial": "Initial",
     "open-loop": "Open loop action execution",
@@ -62,6 +63,8 @@ PATH_LABELS = {
     "nearest-neighbor": "Nearest neighbour",
     "ours": "Ours",
     "ours-perturbed": "Ours, perturbed observations",
+    "ours-uncalibrated": "Ours without start-view calibration",
+    "ours-uncalibrated-perturbed": "Ours without start-view calibration, perturbed",
     "oracle": "Oracle (expert from the true state)",
     "classical": "Classical (SfM + PnP + GTSAM + OMPL)",
     "classical-oracle-loc": "Classical, oracle localization",

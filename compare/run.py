@@ -47,11 +47,12 @@ from .metrics import paired_difference, summarize
 SETTINGS: tuple[str, ...] = (*PATH_SETTINGS, "40-from-env")
 """The paper's memory settings; ``N-from-env`` for any N in 1..400 is accepted too."""
 RUN_TASKS: tuple[str, ...] = ("path-following", "full-system", "long")
-RUN_VERSION = "2"
+RUN_VERSION = "3"  # 3: ours runs behind its start-view calibration (sim.calibration)
 ENV_SETTING = re.compile(r"^(\d+)-from-env$")
-EXTRA_METHODS = ("ours-perturbed",)
-"""Opt-in rows: ``ours-perturbed`` runs ours on perturbed observations (colour changes,
-small affine warps; the signature images stay fixed)."""
+EXTRA_METHODS = (*M.EXTRA_PATH_METHODS, *M.perturbed_methods())
+"""Opt-in path-following rows: ``ours-uncalibrated`` (the network of ``ours`` without its
+start-view calibration) and ``NAME-perturbed`` for every path method (perturbed observations:
+colour changes, small affine warps drawn once per episode; the registered images stay fixed)."""
 CLASSICAL_RES = 224
 
 
@@ -90,6 +91,11 @@ def default_tasks(setting: str, task: str | None) -> tuple[str, ...]:
     return (task,)
 
 
+def _allowed_text(names) -> str:
+    """The names a path task takes, with the perturbed rows as one pattern."""
+    return ", ".join((*names, *M.EXTRA_PATH_METHODS, f"NAME{M.PERTURBED} for any of them"))
+
+
 def resolve_methods(spec: str | None, task: str = "path-following", setting: str = "40-from-env",
                     checkpoints: Path | None = None, *, warn=print) -> list[str]:
     """Method names from ``--methods`` (comma-separated names or ``pkg.mod:factory``).
@@ -110,14 +116,15 @@ def resolve_methods(spec: str | None, task: str = "path-following", setting: str
         if not m:
             continue
         if m not in allowed and ":" not in m:
-            raise RunError(f"unknown method {m!r} for {task}; choose from {', '.join(allowed)} "
+            raise RunError(f"unknown method {m!r} for {task}; choose from "
+                           f"{_allowed_text(named) if task != 'full-system' else ', '.join(allowed)} "
                            f"or give a factory as pkg.module:function")
         if ":" in m:
             _load_factory(m)
         out.append(m)
     if not out:
         raise RunError("--methods is empty")
-    missing = M.missing_checkpoints([m if m != "ours-perturbed" else "ours" for m in out], task, setting,
+    missing = M.missing_checkpoints(out, task, setting,
                                     checkpoints)
     if missing:
         m, stem = next(iter(missing.items()))
@@ -137,7 +144,7 @@ def split_methods(spec: str | None, tasks: tuple[str, ...]) -> dict[str, str | N
     for m in names:
         full = m in M.FULL_METHODS
         if not full and m not in M.PATH_METHODS and m not in EXTRA_METHODS and ":" not in m:
-            allowed = ", ".join((*M.PATH_METHODS, *EXTRA_METHODS, *M.FULL_METHODS))
+            allowed = f"{_allowed_text(M.PATH_METHODS)}, {', '.join(M.FULL_METHODS)}"
             raise RunError(f"unknown method {m!r}; choose from {allowed} or give a factory as "
                            f"pkg.module:function")
         for t in tasks:
@@ -207,7 +214,7 @@ def _checkpoint_cards(cfg: RunConfig) -> dict:
     out = {}
     ck = None if cfg.checkpoints is None else Path(cfg.checkpoints)
     for m in cfg.methods:
-        for stem in M.checkpoints_needed(m if m != "ours-perturbed" else "ours", cfg.task, cfg.setting, ck):
+        for stem in M.checkpoints_needed(m, cfg.task, cfg.setting, ck):
             c = read_card(stem)
             M.load_cached(stem)  # verifies sizes, hashes, class and config before anything is written
             out[stem.name] = {"path": str(stem), "iterations": c.get("iterations"),
@@ -238,7 +245,7 @@ class _Worker:
 
             torch.set_num_threads(int(torch_threads))
         self.res = sorted({64, CLASSICAL_RES} | M.model_resolutions(
-            [m if m != "ours-perturbed" else "ours" for m in cfg.methods], cfg.task, cfg.setting, self.ckpt))
+            cfg.methods, cfg.task, cfg.setting, self.ckpt))
 
     def load(self, seed: int, render_threads: int = 0):
         if self.world is None or self.world.building.seed != seed:
@@ -279,13 +286,13 @@ class _Worker:
             return rows
         plan = episode_plan(world, e)
         for m in methods:
-            if m == "ours-perturbed":
-                factory = M.PATH_METHODS["ours"]
-            else:
-                factory = M.PATH_METHODS[m] if m in M.PATH_METHODS else _load_factory(m)
-            rows.append(self._run_one(m, factory, ctx, e, plan, images, p_fail=cfg.p_fail,
-                                      user=m not in M.PATH_METHODS and m not in EXTRA_METHODS,
-                                      perturb=m == "ours-perturbed"))
+            try:
+                factory, perturb = M.path_factory(m)
+                user = False
+            except KeyError:
+                factory, perturb, user = _load_factory(m), False, True
+            rows.append(self._run_one(m, factory, ctx, e, plan, images, p_fail=cfg.p_fail, user=user,
+                                      perturb=perturb))
         return rows
 
     def _run_one(self, method, factory, ctx, e, plan, images, *, p_fail: float, user: bool,
@@ -299,7 +306,7 @@ class _Worker:
                        wall_s=0.0, status="ok", reason=None, trajectory=None)
             return row
         world = ctx.world
-        needs_state = method in M.NEEDS_STATE or getattr(factory, "needs_state", False)
+        needs_state = M.base_method(method) in M.NEEDS_STATE or getattr(factory, "needs_state", False)
         env = NavEnv([e], resolutions=tuple(self.res), p_fail=p_fail, world_loader=lambda s: world,
                      expose_state=needs_state)
         if perturb:
@@ -354,7 +361,7 @@ class _Worker:
 
         cfg = self.cfg
         t0 = time.perf_counter()
-        kind = M.PATH_METHODS[method].kind
+        kind = M.path_factory(method)[0].kind
         model, _ = M.load_cached(M.policy_stem(kind, cfg.setting, self.ckpt), f"policy-{kind}")
         res = int(model.encoder.cfg.resolution)
         seeds = sorted({e.building_seed for e in eps})
@@ -397,10 +404,21 @@ class _Worker:
 
 
 def batched_methods(cfg: RunConfig) -> set[str]:
-    """The rows ``run`` evaluates in batches (learned policies on a given plan)."""
+    """The rows ``run`` evaluates in batches (learned policies on a given plan, clean
+    observations). A calibrated policy's start-view calibration is the identity on clean
+    observations (the first equals the start view byte for byte), so its batch skips it
+    (``tests/compare`` checks the batch against the one-episode executor)."""
     if not cfg.batched or cfg.task not in ("path-following", "long"):
         return set()
-    return {m for m in cfg.methods if hasattr(M.PATH_METHODS.get(m), "kind")}
+    out = set()
+    for m in cfg.methods:
+        try:
+            f, perturbed = M.path_factory(m)
+        except KeyError:
+            continue
+        if not perturbed and hasattr(f, "kind"):
+            out.add(m)
+    return out
 
 
 

@@ -311,8 +311,7 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
             setting = f"{n}-from-env"
             here = []
             for m in meths:
-                pol = "ours" if m == "ours-perturbed" else m
-                stems = M.checkpoints_needed(pol, "path-following", setting, ck) if ":" not in m else []
+                stems = M.checkpoints_needed(m, "path-following", setting, ck) if ":" not in m else []
                 gone = next((st for st in stems if _missing(st)), None)
                 if gone is not None:
                     skipped.setdefault(m, f"no checkpoint {gone.name} in {gone.parent} "

@@ -6,7 +6,9 @@ Runs what the bars need on one split, every row on the same episodes, and checks
 
 * **path following** (optimal plan given, the paper's Table 1): ``open-loop`` once, and
   ``ours``, ``gru``, ``learned-action``, ``nearest-neighbor`` for every memory setting
-  (5/10/all from path, 40 from env), plus ``ours-perturbed`` on all from path;
+  (5/10/all from path, 40 from env), plus ``ours-perturbed`` on all from path (and
+  ``ours-uncalibrated-perturbed``, the network without its start-view calibration, shown
+  beside the bar);
 * **full system** (the paper's Table 2): ``learned+open-loop``, ``learned+ours`` and
   ``learned+open-loop-no-noise``, plans from 40 env images;
 * **localization** and **mapping** sweeps (:func:`compare.sweep.sweep`) over 5-80 images.
@@ -71,16 +73,17 @@ def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints) -> li
             for m in POLICIES:
                 out.append((f"path-following/{s}/{m}", (s, m)))
         out.append(("path-following/all-from-path/ours-perturbed", ("all-from-path", "ours-perturbed")))
+        out.append(("path-following/all-from-path/ours-uncalibrated-perturbed",
+                    ("all-from-path", "ours-uncalibrated-perturbed")))
     else:
         for m in FULL:
             out.append((f"full-system/{m}", ("40-from-env", m)))
     rows = []
     task = cfg_kw["task"]
     for d, (s, m) in out:
-        need = "ours" if m == "ours-perturbed" else m
-        miss = M.missing_checkpoints([need], task, s, checkpoints)
+        miss = M.missing_checkpoints([m], task, s, checkpoints)
         if miss:
-            rows.append((d, f"no checkpoint {miss[need]}"))
+            rows.append((d, f"no checkpoint {miss[m]}"))
         else:
             rows.append((d, RunConfig(setting=s, methods=(m,), **common)))
     return rows
@@ -167,7 +170,16 @@ def evaluate(out: Path, seed: int = 0) -> list[dict]:
     bars.append(_bar(f"Ours (all-from-path) loses at most {PERTURBED_MAX_DROP:.0%} under perturbed "
                      "observations", "success drop (clean - perturbed)", PERTURBED_MAX_DROP, [a, b],
                      None if p is None else p["difference"], None if p is None else p["ci95"],
-                     None if p is None else bool(p["difference"] <= PERTURBED_MAX_DROP)))
+                     None if p is None else bool(p["difference"] <= PERTURBED_MAX_DROP),
+                     **({} if p is None else {"episodes": p["episodes"]})))
+    b = f"{pf}/all-from-path/ours-uncalibrated-perturbed"  # the same bar for the network alone
+    p = paired(a, b)
+    bars.append(_bar(f"(shown, not a bar of the issue) the network alone, without start-view calibration, "
+                     f"loses at most {PERTURBED_MAX_DROP:.0%}", "success drop (clean - perturbed)",
+                     PERTURBED_MAX_DROP, [a, b], None if p is None else p["difference"],
+                     None if p is None else p["ci95"],
+                     None if p is None else bool(p["difference"] <= PERTURBED_MAX_DROP),
+                     **({} if p is None else {"episodes": p["episodes"]})))
     d = f"full-system/{M.NO_NOISE}"
     v, ci = rate(d)
     bars.append(_bar(f"mapper+planner open-loop plans without noise succeed >= {NO_NOISE_BAR:.0%}",

@@ -1,6 +1,6 @@
 """Does the matched pointer's match hold under perturbed observations?
 
-    python experiments/scripts/match_accuracy.py STEM [STEM ...] [--episodes N] [--center]
+    python experiments/scripts/match_accuracy.py STEM [STEM ...] [--episodes N] [--center] [--calibrate]
 
 For the first N (default 200) path-following episodes of the val split with all path images,
 the views at the plan's own states (what a robot on the plan sees, without noise) are encoded
@@ -10,7 +10,10 @@ Prints, per checkpoint STEM: ``stay``, the share of entries ``j`` whose own view
 ``f_hat_j`` than to ``f_hat_{j+1}`` (the matched pointer at ``j`` keeps it); ``move``, the share
 closer to ``f_hat_j`` than to ``f_hat_{j-1}`` (the pointer at ``j - 1`` moves on to ``j``); and
 ``top1``, the share whose best entry over the whole signature is its own. ``--center``
-subtracts each episode's mean feature on both sides first. One torch thread, about a minute."""
+subtracts each episode's mean feature on both sides first. ``--calibrate`` adds a third row,
+the perturbed views behind the start-view calibration (:mod:`sim.calibration`, fitted on each
+episode's first view against its clean image, as ``ours`` does). One torch thread, about a
+minute."""
 
 from __future__ import annotations
 
@@ -42,6 +45,9 @@ def main(argv: list[str]) -> int:
     center = "--center" in args
     if center:
         args.remove("--center")
+    calibrate = "--calibrate" in args
+    if calibrate:
+        args.remove("--calibrate")
     n = 200
     if "--episodes" in args:
         i = args.index("--episodes")
@@ -70,6 +76,15 @@ def main(argv: list[str]) -> int:
                              fresh_noise=False).references(eps)
     views = {"clean": refs["ref_images"], "perturbed": perturb_observations(refs["ref_images"],
                                                                              np.random.default_rng(0))}
+    if calibrate:
+        from sim.calibration import StartViewCalibration
+
+        ref, seen = refs["ref_images"], views["perturbed"]
+        fixed = seen.copy()
+        for b in range(len(seen)):
+            cal = StartViewCalibration(ref[b, 0], seen[b, 0])
+            fixed[b] = np.stack([cal.apply(v) for v in seen[b]])
+        views["calibrated"] = fixed
     mask = torch.as_tensor(refs["ref_mask"]).bool()
     mf = mask[..., None].float()
 

@@ -126,3 +126,43 @@ def test_the_learned_planner_plans_with_the_cards_k_unless_asked(tmp_path, world
     assert "--vi-iterations" in capsys.readouterr().err and not out.exists()
     with pytest.raises(RunError, match="vi-iterations"):
         RunConfig(**kw, vi_iterations=5000)
+
+
+@pytest.mark.slow
+def test_perturbed_rows_and_the_start_view_calibration(tmp_path, world, use_smoke_checkpoints):
+    """``NAME-perturbed`` runs NAME on perturbed observations; ``ours`` fits its calibration on
+    the first view (the identity on clean ones), ``ours-uncalibrated`` has none."""
+    from sim.calibration import STATUSES
+
+    methods = ("ours", "ours-perturbed", "ours-uncalibrated-perturbed", "gru-perturbed")
+    run(RunConfig(setting="all-from-path", methods=methods, episodes=2, split=TEST0, batched=False),
+        tmp_path / "r", progress=False)
+    df = pd.read_parquet(tmp_path / "r" / "episodes.parquet")
+    assert sorted(set(df["method"])) == sorted(methods) and (df["status"] == "ok").all()
+    conf = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert "policy-ours@all-from-path" in conf["checkpoints"] and "policy-gru" in conf["checkpoints"]
+
+    def calib(m):
+        rows = df[df["method"] == m]["diagnostics"]
+        return [json.loads(d)["calibration"]["rgb_64"]["status"] for d in rows]
+
+    assert calib("ours") == ["identity", "identity"]
+    assert set(calib("ours-perturbed")) <= set(STATUSES) - {"identity", "no-start-view"}
+    for m in ("ours-uncalibrated-perturbed", "gru-perturbed"):
+        d = df[df["method"] == m]["diagnostics"]
+        assert d.isna().all() or not any("calibration" in json.loads(x) for x in d.dropna()), m
+
+
+def test_perturbed_names_resolve_and_unknown_ones_are_a_one_line_error(use_smoke_checkpoints):
+    from compare.methods import base_method, path_factory
+    from compare.run import resolve_methods
+
+    assert base_method("gru-perturbed") == "gru" and base_method("initial-perturbed") == "initial-perturbed"
+    assert path_factory("ours-uncalibrated-perturbed")[1] is True
+    assert path_factory("ours")[0].kind == "ours" and getattr(path_factory("ours")[0], "calibrated", False)
+    assert resolve_methods("ours-uncalibrated,classical-perturbed", "path-following", "all-from-path") == [
+        "ours-uncalibrated", "classical-perturbed"]
+    for bad in ("foo-perturbed", "ours-perturbed-perturbed"):
+        with pytest.raises(RunError, match="NAME-perturbed") as e:
+            resolve_methods(bad, "path-following", "all-from-path")
+        assert "\n" not in str(e.value)

@@ -18,7 +18,7 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     doc = targets(split=TEST0, episodes=3, out=out, parts=("path-following", "full-system"), progress=False,
                   log=lambda m: None)
     bars = {b["target"]: b for b in doc["targets"]}
-    assert len(bars) == 15
+    assert len(bars) == 16  # the issue's 15 and the network alone beside the perturbation bar
     assert all(b["status"] in ("pass", "fail", "missing") for b in bars.values())
     # a success bar is the run's own summary, and its status follows the threshold
     b = bars["Ours (all-from-path) success >= 80%"]
@@ -29,7 +29,10 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     assert g["episodes"] == 3 and g["status"] == ("pass" if g["ci95"][0] > 0 else "fail")
     # the sweeps were not asked for: their bars say missing, with a reason
     assert bars["Mapper free-space AP increases with the number of images"]["status"] == "missing"
-    assert (out / "targets.md").read_text().count("\n|") == 17
+    assert (out / "targets.md").read_text().count("\n|") == 18
+    alone = next(b for n, b in bars.items() if n.startswith("(shown, not a bar of the issue)"))
+    assert alone["runs"][1] == "path-following/all-from-path/ours-uncalibrated-perturbed"
+    assert alone["episodes"] == 3 and alone["status"] in ("pass", "fail")
     # a rerun keeps finished rows (same bytes) and a row run with other weights is run again
     before = (out / "targets.json").read_bytes()
     rows = (out / "path-following/5-from-path/gru/episodes.jsonl").read_bytes()  # wall times in it
