@@ -165,21 +165,18 @@ def evaluate(out: Path, seed: int = 0) -> list[dict]:
         beats(f"Ours beats GRU ({s})", f"{pf}/{s}/ours", f"{pf}/{s}/gru")
     beats("Learned action execution beats open-loop replay", f"{pf}/all-from-path/learned-action",
           f"{pf}/all-from-path/open-loop")
-    a, b = f"{pf}/all-from-path/ours", f"{pf}/all-from-path/ours-perturbed"
-    p = paired(a, b)
-    bars.append(_bar(f"Ours (all-from-path) loses at most {PERTURBED_MAX_DROP:.0%} under perturbed "
-                     "observations", "success drop (clean - perturbed)", PERTURBED_MAX_DROP, [a, b],
-                     None if p is None else p["difference"], None if p is None else p["ci95"],
-                     None if p is None else bool(p["difference"] <= PERTURBED_MAX_DROP),
-                     **({} if p is None else {"episodes": p["episodes"]})))
-    b = f"{pf}/all-from-path/ours-uncalibrated-perturbed"  # the same bar for the network alone
-    p = paired(a, b)
-    bars.append(_bar(f"(shown, not a bar of the issue) the network alone, without start-view calibration, "
-                     f"loses at most {PERTURBED_MAX_DROP:.0%}", "success drop (clean - perturbed)",
-                     PERTURBED_MAX_DROP, [a, b], None if p is None else p["difference"],
-                     None if p is None else p["ci95"],
-                     None if p is None else bool(p["difference"] <= PERTURBED_MAX_DROP),
-                     **({} if p is None else {"episodes": p["episodes"]})))
+    def drop(name: str, a: str, b: str) -> None:
+        p = paired(a, b)
+        bars.append(_bar(name, "success drop (clean - perturbed)", PERTURBED_MAX_DROP, [a, b],
+                         None if p is None else p["difference"], None if p is None else p["ci95"],
+                         None if p is None else bool(p["difference"] <= PERTURBED_MAX_DROP),
+                         **({} if p is None else {"episodes": p["episodes"]})))
+
+    clean = f"{pf}/all-from-path/ours"
+    drop(f"Ours (all-from-path) loses at most {PERTURBED_MAX_DROP:.0%} under perturbed observations", clean,
+         f"{pf}/all-from-path/ours-perturbed")
+    drop(f"(shown, not a bar of the issue) the network alone, without start-view calibration, loses at most "
+         f"{PERTURBED_MAX_DROP:.0%}", clean, f"{pf}/all-from-path/ours-uncalibrated-perturbed")
     d = f"full-system/{M.NO_NOISE}"
     v, ci = rate(d)
     bars.append(_bar(f"mapper+planner open-loop plans without noise succeed >= {NO_NOISE_BAR:.0%}",
