@@ -81,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--vi-iterations", type=_positive("--vi-iterations", 1, 1000), default=None, metavar="K",
                    help="full system: the learned planner's value-iteration steps at planning time "
                         "(default: the mapper-planner card's, as trained)")
+    r.add_argument("--perturbation", choices=["episode", "step"], default="episode",
+                   help="the NAME-perturbed rows: one camera change drawn per episode (episode; the "
+                        "paper's) or a new one before every step's observation (step; not in the paper)")
     r.add_argument("--out", type=Path, default=None, help="default: runs/<setting>")
     r.add_argument("--resume", action="store_true")
 
@@ -158,6 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--fuse-blocks", type=_positive("--fuse-blocks", 0, 64), default=None, metavar="N",
                    help="mapper-free-space, mapper-planner: N residual blocks on the fused map "
                         "before the up-convolutions (not in the paper; default 0, the paper's mapper)")
+    t.add_argument("--train-images", choices=["window", "path"], default=None,
+                   help="mapper-planner: training items as the paper's (window: images uniform over "
+                        "a random 16 m window; default) or laid out as the full-system episodes "
+                        "(path: window centred between start and goal, 20-60 images in the 8 m "
+                        "square around the expert path; not in the paper)")
     t.add_argument("--augment", choices=["none", "perturb", "perturb-half"], default="none",
                    help="policies: train on perturbed observations (colour, small affine; the "
                         "signature images stay clean), the family `ours-perturbed` tests; "
@@ -416,7 +424,7 @@ def cmd_run(args) -> int:
         for task in tasks:  # validate every task's config before anything is printed or run
             RunConfig(setting=args.setting, task=task, methods=("initial",), episodes=args.episodes,
                       split=args.split, p_fail=args.p_fail, seed=args.seed, checkpoints=ck,
-                      vi_iterations=args.vi_iterations)
+                      vi_iterations=args.vi_iterations, perturbation=args.perturbation)
         specs = split_methods(args.methods, tasks)
         tasks = tuple(specs)
         for task in tasks:
@@ -426,7 +434,8 @@ def cmd_run(args) -> int:
                 raise RunError(f"{task}: no method can run (every one needs a missing checkpoint)")
             cfgs.append(RunConfig(setting=args.setting, task=task, methods=tuple(methods),
                                   episodes=args.episodes, split=args.split, p_fail=args.p_fail,
-                                  seed=args.seed, checkpoints=ck, vi_iterations=args.vi_iterations))
+                                  seed=args.seed, checkpoints=ck, vi_iterations=args.vi_iterations,
+                                  perturbation=args.perturbation))
         dirs = [out if len(cfgs) == 1 else out / c.task for c in cfgs]
         if out.exists() and any(out.iterdir()) and not args.resume:
             raise RunError(f"--out {out} already holds files; pass --resume to continue that run "
@@ -490,6 +499,10 @@ def cmd_train(args) -> int:
             raise UsageError(f"--fuse-blocks applies to mapper-free-space and mapper-planner only, "
                              f"not {args.model}")
         kw["fuse_blocks"] = args.fuse_blocks
+    if args.train_images is not None:
+        if args.model != "mapper-planner":
+            raise UsageError(f"--train-images applies to mapper-planner only, not {args.model}")
+        kw["train_images"] = args.train_images
     if args.model.startswith("policy-"):
         from sim.episodes import PATH_SETTINGS
 

@@ -161,6 +161,9 @@ def _load_factory(spec: str):
         raise RunError(f"cannot load method factory {spec!r}: {e}") from None
 
 
+PERTURBATIONS = ("episode", "step")
+
+
 @dataclass(frozen=True)
 class RunConfig:
     """One ``compare run`` of one task."""
@@ -183,6 +186,9 @@ class RunConfig:
     vi_iterations: int | None = None
     """Full system: value-iteration steps K of the learned planner at planning time (None:
     the mapper-planner card's, as trained); the weights are the same."""
+    perturbation: str = "episode"
+    """The ``NAME-perturbed`` rows: one camera change per episode (``episode``, the paper's) or
+    a new one before every step's observation (``step``; :class:`sim.env.PerturbObservation`)."""
 
     def __post_init__(self) -> None:
         if self.task not in RUN_TASKS:
@@ -196,6 +202,8 @@ class RunConfig:
             raise RunError("no method to run")
         if self.vi_iterations is not None and not 1 <= self.vi_iterations <= 1000:
             raise RunError(f"--vi-iterations {self.vi_iterations} is out of range [1, 1000]")
+        if self.perturbation not in PERTURBATIONS:
+            raise RunError(f"--perturbation {self.perturbation!r} is not one of {', '.join(PERTURBATIONS)}")
         resolve_buildings(self.split, 1, for_eval=True)
 
 
@@ -203,6 +211,8 @@ def _config_doc(cfg: RunConfig) -> dict:
     d = to_dict(cfg)
     if d.get("vi_iterations") is None:  # as trained: the card (its SHA-256 is in config.json) says K;
         d.pop("vi_iterations", None)  # runs from before the field resume as they were
+    if d.get("perturbation") == "episode":  # the same: one camera change per episode
+        d.pop("perturbation", None)
     d["run_version"] = RUN_VERSION
     return d
 
@@ -310,7 +320,7 @@ class _Worker:
         env = NavEnv([e], resolutions=tuple(self.res), p_fail=p_fail, world_loader=lambda s: world,
                      expose_state=needs_state)
         if perturb:
-            env = PerturbObservation(env, seed=e.noise_seed)
+            env = PerturbObservation(env, seed=e.noise_seed, per_step=cfg.perturbation == "step")
         traj: dict[str, Any] = {"states": [list(e.start)], "actions": [], "forward_failed": [],
                                 "collided": [], "distance": [], "plan_states": [list(s) for s in plan.states],
                                 "plan_ok": bool(plan.ok), "eta": None}

@@ -348,11 +348,18 @@ class FreeSpaceBatcher:
 
 
 # ----------------------------------------------------------------------------- map + plan
+MAP_PLAN_IMAGES = ("window", "path")
+"""Where :class:`MapPlanBatcher` lays out an item: ``window`` (the paper's: a random window,
+images uniform over it) or ``path`` (as a full-system episode: window centred between start
+and goal, images in the 8 m square around the expert path)."""
+
+
 class MapPlanBatcher:
     """Mapper + planner data: an area of ``map_cells x map_cells`` planner cells, each
     one lattice node (``area_m / map_cells`` must equal the lattice step, 0.4 m), N images
     in it, a goal node in it with a start 1..``max_goal_actions`` actions away, and the
-    ground-truth optimal actions at every cell and orientation.
+    ground-truth optimal actions at every cell and orientation. ``images="path"``: the item
+    is laid out as a full-system episode instead (:data:`MAP_PLAN_IMAGES`; not in the paper).
 
     Cell ``(row, col)`` is lattice node ``(ix0 + col, iy0 + row)`` (``origin`` = (ix0,
     iy0)); distances are the building's (paths may leave the area). Arrays (B, N, M as above):
@@ -384,7 +391,14 @@ class MapPlanBatcher:
         world_loader: Callable[[int], World] | None = None,
         max_worlds: int = 4,
         render_cache: bool = True,
+        images: str = "window",
+        path_area_m: float = 8.0,
     ) -> None:
+        if images not in MAP_PLAN_IMAGES:
+            raise ValueError(f"MapPlanBatcher: images {images!r} is not one of {', '.join(MAP_PLAN_IMAGES)}")
+        if not 0.4 <= float(path_area_m) <= float(area_m):
+            raise ValueError(f"MapPlanBatcher: path_area_m = {path_area_m} must be in [0.4, {area_m}]")
+        self.images, self.path_area_m = images, float(path_area_m)
         self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
                           world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache)
         self.area_m, self.map_cells = float(area_m), int(map_cells)
@@ -410,6 +424,54 @@ class MapPlanBatcher:
             a, b = sorted((lo, hi - m + 1))
             org.append(int(np.clip(int(c[k]) - m // 2, a, b)))
         return org[0], org[1]
+
+    def _window_item(self, wd: WorldData, rng, n: int):
+        """The paper's item: a random window, a goal in it, a start in it, images uniform over it."""
+        m = self.map_cells
+        ix0, iy0 = self._origin(wd, rng)
+        v = wd.valid
+        inside = np.flatnonzero((v[:, 0] >= ix0) & (v[:, 0] < ix0 + m)
+                                & (v[:, 1] >= iy0) & (v[:, 1] < iy0 + m))
+        nodes = np.unique(v[inside, :2], axis=0)
+        for _ in range(100):
+            g = nodes[rng.integers(len(nodes))]
+            d = wd.distances((int(g[0]), int(g[1])))
+            dv = d[wd.valid_idx[inside]]
+            cand = inside[(dv >= 1) & (dv <= self.max_goal_actions)]
+            if len(cand):
+                break
+        else:
+            raise RuntimeError(f"{wd.lattice.building_id}: no start within {self.max_goal_actions} "
+                               f"actions of any goal tried in the area at ({ix0}, {iy0})")
+        start = v[cand[rng.integers(len(cand))]]
+        return (ix0, iy0), g, d, start, inside[_choose(rng, len(inside), n)]
+
+    def _path_item(self, wd: WorldData, rng, n: int):
+        """An item laid out as a full-system episode of ``compare run``: a goal node and a start
+        1..``max_goal_actions`` actions from it anywhere in the building, the window centred
+        between them (:func:`learned.planner.lattice_plan_window`), and the images random
+        states in the ``path_area_m`` square around the expert path (``N-from-env``)."""
+        from sim.episodes import path_area_box
+
+        from .planner import lattice_plan_window
+
+        lat, v = wd.lattice, wd.valid
+        for _ in range(100):
+            g = v[rng.integers(len(v)), :2]
+            d = wd.distances((int(g[0]), int(g[1])))
+            cand = np.flatnonzero((d[wd.valid_idx] >= 1) & (d[wd.valid_idx] <= self.max_goal_actions))
+            if len(cand):
+                break
+        else:
+            raise RuntimeError(f"{lat.building_id}: no start within {self.max_goal_actions} actions of "
+                               "any goal tried")
+        start = v[cand[rng.integers(len(cand))]]
+        path = lat.rollout(tuple(int(x) for x in start), lat.expert_plan(tuple(int(x) for x in start), d))
+        x0, y0, x1, y1 = path_area_box(lat, path, self.path_area_m)
+        xy = lat.node_xy(v[:, 0], v[:, 1])
+        pool = np.flatnonzero((xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1))
+        origin, _ = lattice_plan_window(lat, start, g, self.map_cells)
+        return origin, g, d, start, pool[_choose(rng, len(pool), n)]
 
     def sample(self, rng: np.random.Generator, batch_size: int | None = None,
                n_images: int | None = None) -> dict[str, np.ndarray]:
@@ -439,24 +501,9 @@ class MapPlanBatcher:
             wd = self.pool.sample(rng)
             lat = wd.lattice
             self._check_step(lat)
-            ix0, iy0 = self._origin(wd, rng)
-            v = wd.valid
-            inside = np.flatnonzero((v[:, 0] >= ix0) & (v[:, 0] < ix0 + m)
-                                    & (v[:, 1] >= iy0) & (v[:, 1] < iy0 + m))
-            nodes = np.unique(v[inside, :2], axis=0)
-            for _ in range(100):
-                g = nodes[rng.integers(len(nodes))]
-                d = wd.distances((int(g[0]), int(g[1])))
-                dv = d[wd.valid_idx[inside]]
-                cand = inside[(dv >= 1) & (dv <= self.max_goal_actions)]
-                if len(cand):
-                    break
-            else:
-                raise RuntimeError(f"{lat.building_id}: no start within {self.max_goal_actions} "
-                                   f"actions of any goal tried in the area at ({ix0}, {iy0})")
-            start = v[cand[rng.integers(len(cand))]]
-            rows = inside[_choose(rng, len(inside), n)]
-            st = v[rows]
+            item = self._path_item if self.images == "path" else self._window_item
+            (ix0, iy0), g, d, start, rows = item(wd, rng, n)
+            st = wd.valid[rows]
             # dense grids over the window: (4, M, M) states
             ny, nx = lat.shape
             ix, iy = cc + ix0, rr + iy0

@@ -142,9 +142,18 @@ class MapPlanConfig:
     """Weight of an auxiliary loss (not in the paper): binary cross-entropy of the mapper's
     free-space head, on the planner's cells, against the valid lattice nodes. 0: off (the
     paper's end-to-end planning loss alone)."""
+    train_images: str = "window"
+    """How the training items were laid out (:data:`learned.data.MAP_PLAN_IMAGES`): ``window``
+    (the paper's: images uniform over a random 16 m window) or ``path`` (not in the paper: as
+    the full-system episodes, 20-60 images in the 8 m square around the expert path)."""
 
     def __post_init__(self) -> None:
         check_range("MapPlanConfig", "free_space_loss_weight", self.free_space_loss_weight, 0.0, 1000.0)
+        from .data import MAP_PLAN_IMAGES
+
+        if self.train_images not in MAP_PLAN_IMAGES:
+            raise ConfigError(f"MapPlanConfig.train_images {self.train_images!r} is not one of "
+                              f"{', '.join(MAP_PLAN_IMAGES)}")
         if self.free_space_loss_weight > 0 and not self.mapper.free_space_head:
             raise ConfigError("MapPlanConfig.free_space_loss_weight > 0 needs MapperConfig.free_space_head")
         if self.planner.gated and not self.mapper.free_space_head:
@@ -255,7 +264,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
                          transition: str = "fixed", reward: str = "free",
                          vi_iterations: int | None = None,
                          image_res: int | None = None,
-                         fuse_blocks: int = 0) -> tuple[list[float], Trainer]:
+                         fuse_blocks: int = 0,
+                         train_images: str = "window") -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
     actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
     ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight` (None: the preset's
@@ -264,7 +274,10 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     :attr:`learned.planner.PlannerConfig.reward`; ``vi_iterations``: value iteration's K
     while training (None: the preset's ``iterations_vi``); ``image_res``: the encoder's
     input resolution (None: the preset's ``image_res``); ``fuse_blocks``:
-    :attr:`learned.mapper.MapperConfig.fuse_blocks` (0: the paper's mapper).
+    :attr:`learned.mapper.MapperConfig.fuse_blocks` (0: the paper's mapper);
+    ``train_images``: :attr:`MapPlanConfig.train_images` (``path``: the items of
+    :class:`learned.data.MapPlanBatcher` laid out as full-system episodes, with the preset's
+    ``extra["path_images"]`` images, default 20-60).
 
     Validation: greedy-optimal on a validation batch, and ``val_plan_success`` (what the
     ``best`` checkpoint is kept by) and ``val_plan_collisions`` of the full-system plans of
@@ -283,11 +296,14 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
                               transition=transition,
                               reward=reward),
         free_space_loss_weight=float(p.extra.get("free_space_loss", 0.0) if free_space_loss is None
-                                     else free_space_loss))
+                                     else free_space_loss),
+        train_images=train_images)
     _seed_model_init(tc)
     model = MapPlanModel(cfg)
-    batcher = MapPlanBatcher(seeds, area_m=16.0, map_cells=m, n_images=p.n_images, image_res=p.image_res,
-                             batch_size=tc.batch_size, cache=cache, max_worlds=len(seeds))
+    n_images = p.n_images if train_images == "window" else tuple(p.extra.get("path_images", (20, 60)))
+    batcher = MapPlanBatcher(seeds, area_m=16.0, map_cells=m, n_images=n_images, image_res=p.image_res,
+                             batch_size=tc.batch_size, cache=cache, max_worlds=len(seeds),
+                             images=train_images)
     dev = _device(tc)
 
     def loss_fn(batch):

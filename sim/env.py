@@ -215,12 +215,15 @@ class PerturbObservation(gym.ObservationWrapper):
     (``1 +- color``), a brightness shift (``+- brightness`` of 255), and an affine
     warp with rotation ``+- rotate_deg``, scale ``1 +- scale`` and translation
     ``+- translate`` of the image size. Every ``rgb_*`` key gets the same one.
+    ``per_step=True`` (not in the paper): a new one is drawn before every step's
+    observation as well, so that no two frames share a camera.
     """
 
     def __init__(self, env: gym.Env, *, seed: int = 0, color: float = 0.15,
                  brightness: float = 0.1, rotate_deg: float = 5.0, scale: float = 0.05,
-                 translate: float = 0.05) -> None:
+                 translate: float = 0.05, per_step: bool = False) -> None:
         super().__init__(env)
+        self.per_step = bool(per_step)
         for name, v, hi in (("color", color, 1.0), ("brightness", brightness, 1.0),
                             ("rotate_deg", rotate_deg, 45.0), ("scale", scale, 0.5),
                             ("translate", translate, 0.5)):
@@ -241,6 +244,11 @@ class PerturbObservation(gym.ObservationWrapper):
             self._rng = np.random.default_rng([self._base_seed, int(seed)])
         self._draw()
         return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        if self.per_step:
+            self._draw()
+        return super().step(action)
 
     def perturb(self, img: np.ndarray) -> np.ndarray:
         return apply_perturbation(img, dict(gain=self.gain, shift=self.shift, angle=self.angle,

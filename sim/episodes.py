@@ -186,10 +186,7 @@ def _path_episode(lat, rng, dist_range, area_m, cfg: EpisodeConfig, with_subsets
     start, d = _sample_start(lat, rng, lat.valid_nodes(), valid, dist_range[0], dist_range[1])
     actions = lat.expert_plan(start, d)
     states = lat.rollout(start, actions)
-    poses = lat.pose(np.array(states))
-    lo, hi = poses[:, :2].min(0), poses[:, :2].max(0)
-    cx, cy = (lo + hi) / 2
-    pool = _states_in_box(lat, _centred_box(cx, cy, area_m))
+    pool = _states_in_box(lat, path_area_box(lat, states, area_m))
     refs: dict[str, tuple[State, ...]] = {}
     if with_subsets:
         for k in (5, 10):
@@ -351,6 +348,15 @@ def episode_set(
     return c.get_or_build(name, build, EpisodeSet.to_bytes, EpisodeSet.from_bytes)
 
 
+def path_area_box(lat: Lattice, states, area_m: float) -> tuple[float, float, float, float]:
+    """The ``area_m`` square ``(xmin, ymin, xmax, ymax)`` centred on the bounding box of the
+    poses of ``states`` (a path's): where ``N-from-env`` images are drawn."""
+    poses = lat.pose(np.asarray(states, np.int64).reshape(-1, 3))
+    lo, hi = poses[:, :2].min(0), poses[:, :2].max(0)
+    cx, cy = (lo + hi) / 2
+    return _centred_box(float(cx), float(cy), float(area_m))
+
+
 def env_reference_states(
     lat: Lattice, episode: Episode, n: int, *, area_m: float = 8.0
 ) -> tuple[State, ...]:
@@ -364,11 +370,7 @@ def env_reference_states(
     """
     if n < 1:
         raise ValueError(f"n = {n} reference images must be at least 1")
-    states = episode.plan_states or (episode.start,)
-    poses = lat.pose(np.array(states))
-    lo, hi = poses[:, :2].min(0), poses[:, :2].max(0)
-    cx, cy = (lo + hi) / 2
-    pool = _states_in_box(lat, _centred_box(cx, cy, area_m))
+    pool = _states_in_box(lat, path_area_box(lat, episode.plan_states or (episode.start,), area_m))
     if len(pool) == 0:
         raise ValueError(f"episode {episode.episode_id}: no valid state within the {area_m} m area")
     rng = np.random.default_rng(np.random.SeedSequence(

@@ -153,6 +153,29 @@ def test_perturbed_rows_and_the_start_view_calibration(tmp_path, world, use_smok
         assert d.isna().all() or not any("calibration" in json.loads(x) for x in d.dropna()), m
 
 
+@pytest.mark.slow
+def test_per_step_perturbation_is_recorded_and_leaves_the_clean_rows_alone(tmp_path, world,
+                                                                            use_smoke_checkpoints):
+    """``--perturbation step`` draws a new camera change every step for the NAME-perturbed rows;
+    the clean rows are the same as with one change per episode, and config.json says which."""
+    from compare.cli import main
+
+    args = ["run", "--setting", "all-from-path", "--task", "path-following", "--methods",
+            "ours,ours-uncalibrated-perturbed", "--episodes", "3", "--split", TEST0, "--workers", "1"]
+    assert main([*args, "--out", str(tmp_path / "e")]) == 0
+    assert main([*args, "--perturbation", "step", "--out", str(tmp_path / "s")]) == 0
+    conf = {k: json.loads((tmp_path / k / "config.json").read_text()) for k in ("e", "s")}
+    assert conf["s"]["config"]["perturbation"] == "step" and "perturbation" not in conf["e"]["config"]
+    df = {k: pd.read_parquet(tmp_path / k / "episodes.parquet").set_index(["method", "episode_id"])
+          for k in ("e", "s")}
+    cols = ["final_distance", "collisions", "actions_taken"]
+    assert df["e"].loc["ours", cols].equals(df["s"].loc["ours", cols])
+    assert main([*args, "--perturbation", "frame", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(RunError, match="perturbation"):
+        RunConfig(setting="all-from-path", methods=("ours",), split=TEST0, perturbation="frame")
+
+
 def test_perturbed_names_resolve_and_unknown_ones_are_a_one_line_error(use_smoke_checkpoints):
     from compare.methods import base_method, path_factory
     from compare.run import resolve_methods

@@ -155,6 +155,41 @@ def test_map_plan_masks_match_the_lattice(world, pool, renders):
             assert np.array_equal(b["images"][i, k], renders[_row(world, st[k])])
 
 
+def test_map_plan_path_items_are_laid_out_as_full_system_episodes(world, pool, renders):
+    """images="path": the window is the one `compare run` plans a full-system episode in
+    (centred between start and goal), the images lie in the 8 m square around the expert
+    path, and the labels are as in the paper's items."""
+    from learned.planner import lattice_plan_window
+    from sim.episodes import path_area_box
+
+    mp = MapPlanBatcher(pool, area_m=16.0, map_cells=40, n_images=(10, 30), max_goal_actions=20,
+                        image_res=RES, batch_size=3, images="path")
+    b = mp(np.random.default_rng(2), 0)
+    assert mp(np.random.default_rng(2), 0)["states"].tolist() == b["states"].tolist()  # same seed, same item
+    lat = world.lattice
+    assert 10 <= b["images"].shape[1] <= 30
+    for i in range(3):
+        ix0, iy0 = b["origin"][i]
+        gr, gc = b["goal_cell"][i]
+        g = (int(ix0 + gc), int(iy0 + gr))
+        s = tuple(int(v) for v in b["start_state"][i])
+        assert lattice_plan_window(lat, s, g, 40)[0] == (ix0, iy0)
+        d = lat.distances(g)
+        assert 1 <= b["start_distance"][i] == d[lat.index(s)] <= 20
+        path = lat.rollout(s, lat.expert_plan(s, d))
+        x0, y0, x1, y1 = path_area_box(lat, path, 8.0)
+        xy = lat.node_xy(b["states"][i][:, 0], b["states"][i][:, 1])
+        assert ((xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)).all()
+        opt = lat.optimal_actions(d)
+        for th, r, c in np.argwhere(b["valid"][i]):
+            assert np.array_equal(b["optimal"][i, th, :, r, c], opt[lat.index((int(ix0 + c), int(iy0 + r),
+                                                                               int(th)))])
+        st = b["states"][i]
+        assert np.array_equal(b["images"][i, 0], renders[_row(world, st[0])])
+    with pytest.raises(ValueError, match="images 'area' is not one of window, path"):
+        MapPlanBatcher(pool, images="area")
+
+
 def test_map_plan_refuses_cells_that_are_not_lattice_nodes(pool):
     with pytest.raises(ValueError, match="lattice step"):
         MapPlanBatcher(pool, area_m=16.0, map_cells=32, image_res=RES)(np.random.default_rng(0))

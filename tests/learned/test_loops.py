@@ -193,6 +193,8 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert main(["train", "mapper-planner", "--init", "checkpoints/policy-ours",
                  "--out", str(tmp_path / "z")]) == 2
     assert "--init" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "mapper-free-space", "--train-images", "path", "--out", str(tmp_path / "z")]) == 2
+    assert "--train-images" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-ours", "--init", str(tmp_path / "nothing"),
                  "--out", str(tmp_path / "z")]) == 2
     assert "nothing" in capsys.readouterr().err and not (tmp_path / "z").exists()
@@ -466,6 +468,23 @@ def test_compare_train_fuse_blocks_trains_and_ships_a_refined_mapper(world, tmp_
                  "--fuse-blocks", "1", "--out", str(tmp_path / "cli")]) == 0
     card = json.loads((tmp_path / "cli" / "final.json").read_text())
     assert card["config"]["fuse_blocks"] == 1  # the free-space model's config is its MapperConfig
+
+
+@pytest.mark.slow
+def test_compare_train_images_path_records_its_layout_on_the_card(world, tmp_path):
+    """``--train-images path`` trains on items laid out as full-system episodes; the card
+    records it, and the loaded model plans like any other."""
+    from compare.cli import main
+    from learned.pretrained import load_model
+
+    assert main(["train", "mapper-planner", "--preset", "smoke", "--iterations", "2",
+                 "--train-images", "path", "--out", str(tmp_path / "p")]) == 0
+    card = json.loads((tmp_path / "p" / "final.json").read_text())
+    assert card["config"]["train_images"] == "path"
+    model, _ = load_model(tmp_path / "p" / "final", name="mapper-planner")
+    assert model.cfg.train_images == "path"
+    shipped, _ = load_model("checkpoints/mapper-planner", name="mapper-planner")
+    assert shipped.cfg.train_images == "window"  # a card without the field: the paper's layout
 
 
 @pytest.mark.slow

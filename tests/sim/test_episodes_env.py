@@ -187,6 +187,25 @@ def test_perturbation_changes_rgb_only_and_is_seeded(world, episodes):
         PerturbObservation(base, rotate_deg=90)
 
 
+def test_per_step_perturbation_draws_a_new_camera_every_step(world, episodes):
+    """per_step=False: one draw per episode (the paper's test); per_step=True: a new draw before
+    every step's observation, reproducible from the seed. STAY keeps the true view, so the
+    frames differ only by the draw."""
+    from sim.types import STAY
+
+    views = {}
+    for per_step in (False, True):
+        env = PerturbObservation(_env(world, episodes), seed=4, per_step=per_step)
+        o, _ = env.reset(seed=1, options={"episode": 0})
+        views[per_step] = [o["rgb_64"]] + [env.step(STAY)[0]["rgb_64"] for _ in range(3)]
+    assert all(np.array_equal(v, views[False][0]) for v in views[False])
+    assert np.array_equal(views[True][0], views[False][0])  # the reset draws as before
+    assert all(not np.array_equal(a, b) for a, b in zip(views[True], views[True][1:], strict=False))
+    env = PerturbObservation(_env(world, episodes), seed=4, per_step=True)
+    env.reset(seed=1, options={"episode": 0})
+    assert np.array_equal(env.step(STAY)[0]["rgb_64"], views[True][1])
+
+
 @pytest.mark.parametrize("field,value", [("path_distance", (18, 16)), ("env_images", 0),
                                          ("env_area_m", -1.0), ("path_steps", 2.5)])
 def test_bad_episode_config(field, value):
