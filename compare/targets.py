@@ -8,7 +8,8 @@ Runs what the bars need on one split, every row on the same episodes, and checks
   ``ours``, ``gru``, ``learned-action``, ``nearest-neighbor`` for every memory setting
   (5/10/all from path, 40 from env), plus ``ours-perturbed`` on all from path (and
   ``ours-uncalibrated-perturbed``, the network without its start-view calibration, shown
-  beside the bar);
+  beside the bar; and both again with a change drawn anew every step, ``--perturbation
+  step``, in ``...-perturbed-step``, shown as well);
 * **full system** (the paper's Table 2): ``learned+open-loop``, ``learned+ours`` and
   ``learned+open-loop-no-noise``, plans from 40 env images;
 * **localization** and **mapping** sweeps (:func:`compare.sweep.sweep`) over 5-80 images.
@@ -75,17 +76,20 @@ def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints) -> li
         out.append(("path-following/all-from-path/ours-perturbed", ("all-from-path", "ours-perturbed")))
         out.append(("path-following/all-from-path/ours-uncalibrated-perturbed",
                     ("all-from-path", "ours-uncalibrated-perturbed")))
+        for m in ("ours-perturbed", "ours-uncalibrated-perturbed"):
+            out.append((f"path-following/all-from-path/{m}-step", ("all-from-path", m, "step")))
     else:
         for m in FULL:
             out.append((f"full-system/{m}", ("40-from-env", m)))
     rows = []
     task = cfg_kw["task"]
-    for d, (s, m) in out:
+    for d, (s, m, *per) in out:
         miss = M.missing_checkpoints([m], task, s, checkpoints)
         if miss:
             rows.append((d, f"no checkpoint {miss[m]}"))
         else:
-            rows.append((d, RunConfig(setting=s, methods=(m,), **common)))
+            rows.append((d, RunConfig(setting=s, methods=(m,), **common,
+                                      **({"perturbation": per[0]} if per else {}))))
     return rows
 
 
@@ -177,6 +181,10 @@ def evaluate(out: Path, seed: int = 0) -> list[dict]:
          f"{pf}/all-from-path/ours-perturbed")
     drop(f"(shown, not a bar of the issue) the network alone, without start-view calibration, loses at most "
          f"{PERTURBED_MAX_DROP:.0%}", clean, f"{pf}/all-from-path/ours-uncalibrated-perturbed")
+    drop(f"(shown, not a bar of the issue) a change drawn anew every step: Ours loses at most "
+         f"{PERTURBED_MAX_DROP:.0%}", clean, f"{pf}/all-from-path/ours-perturbed-step")
+    drop(f"(shown, not a bar of the issue) a change drawn anew every step: the network alone loses at most "
+         f"{PERTURBED_MAX_DROP:.0%}", clean, f"{pf}/all-from-path/ours-uncalibrated-perturbed-step")
     d = f"full-system/{M.NO_NOISE}"
     v, ci = rate(d)
     bars.append(_bar(f"mapper+planner open-loop plans without noise succeed >= {NO_NOISE_BAR:.0%}",

@@ -18,7 +18,7 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     doc = targets(split=TEST0, episodes=3, out=out, parts=("path-following", "full-system"), progress=False,
                   log=lambda m: None)
     bars = {b["target"]: b for b in doc["targets"]}
-    assert len(bars) == 16  # the issue's 15 and the network alone beside the perturbation bar
+    assert len(bars) == 18  # the issue's 15, the network alone beside the perturbation bar, per-step draws
     assert all(b["status"] in ("pass", "fail", "missing") for b in bars.values())
     # a success bar is the run's own summary, and its status follows the threshold
     b = bars["Ours (all-from-path) success >= 80%"]
@@ -29,10 +29,13 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     assert g["episodes"] == 3 and g["status"] == ("pass" if g["ci95"][0] > 0 else "fail")
     # the sweeps were not asked for: their bars say missing, with a reason
     assert bars["Mapper free-space AP increases with the number of images"]["status"] == "missing"
-    assert (out / "targets.md").read_text().count("\n|") == 18
-    alone = next(b for n, b in bars.items() if n.startswith("(shown, not a bar of the issue)"))
-    assert alone["runs"][1] == "path-following/all-from-path/ours-uncalibrated-perturbed"
-    assert alone["episodes"] == 3 and alone["status"] in ("pass", "fail")
+    assert (out / "targets.md").read_text().count("\n|") == 20
+    shown = [b for n, b in bars.items() if n.startswith("(shown, not a bar of the issue)")]
+    assert [b["runs"][1].rsplit("/", 1)[1] for b in shown] == [
+        "ours-uncalibrated-perturbed", "ours-perturbed-step", "ours-uncalibrated-perturbed-step"]
+    assert all(b["episodes"] == 3 and b["status"] in ("pass", "fail") for b in shown)
+    step = json.loads((out / "path-following/all-from-path/ours-perturbed-step/config.json").read_text())
+    assert step["config"]["perturbation"] == "step" and step["config"]["methods"] == ["ours-perturbed"]
     # a rerun keeps finished rows (same bytes) and a row run with other weights is run again
     before = (out / "targets.json").read_bytes()
     rows = (out / "path-following/5-from-path/gru/episodes.jsonl").read_bytes()  # wall times in it
