@@ -16,16 +16,17 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from learned.planner import lattice_plan_window, read_plan  # noqa: E402
+from learned.planner import read_plan  # noqa: E402
 from learned.pretrained import load_model  # noqa: E402
-from sim.episodes import env_reference_states, episode_set, setting_reference_states  # noqa: E402
-from sim.metrics import SUCCESS_ACTIONS  # noqa: E402
-from sim.world import load_world, registered_images  # noqa: E402
+from sim.episodes import env_reference_states, setting_reference_states  # noqa: E402
+from sim.world import registered_images  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from plan_readoff import execute, paired_table, windows  # noqa: E402
 
 LAYOUTS = {"own 40 over 8 m": None, "20 over 8 m": (20, 8.0), "80 over 8 m": (80, 8.0),
            "40 over 12 m": (40, 12.0), "30 over 16 m": (30, 16.0), "40 over 16 m": (40, 16.0),
@@ -42,37 +43,20 @@ def main(argv: list[str]) -> int:
         print(f"{argv[0]} is {card.get('name')!r}, not a mapper-planner", file=sys.stderr)
         return 2
     m, res = int(model.planner.cfg.map_size), int(model.mapper.cfg.encoder.resolution)
-    eps = list(episode_set("val", "full-system", int(argv[1]) if len(argv) > 1 else 200,
-                           progress=False).episodes)
+    n = int(argv[1]) if len(argv) > 1 else 200
     rows: dict[str, list[tuple[bool, int]]] = {}
-    world = None
     with torch.no_grad():
-        for e in eps:
-            if world is None or world.building.seed != e.building_seed:
-                world = load_world(e.building_seed)
+        for world, e, origin, s, g in windows(n, m):
             lat = world.lattice
-            (ix0, iy0), origin = lattice_plan_window(lat, e.start, e.goal, m)
-            s = (int(e.start[2]), int(e.start[1]) - iy0, int(e.start[0]) - ix0)
-            g = (int(e.goal[1]) - iy0, int(e.goal[0]) - ix0)
-            dist = lat.distances(tuple(int(v) for v in e.goal[:2]))
             for name, spec in LAYOUTS.items():
                 refs = (setting_reference_states(lat, e, "40-from-env") if spec is None
                         else env_reference_states(lat, e, spec[0], area_m=spec[1]))
                 images = registered_images(world, refs, (res,))
                 fmap = model.mapper.build_map(images, origin=origin).data["map"]
                 rp = read_plan(model.planner(fmap[None], torch.tensor([list(g)]))[0], s, 4 * e.steps)
-                st, coll = tuple(int(v) for v in e.start), 0
-                for a in rp.actions[: e.steps]:
-                    st, c = lat.step(st, int(a))
-                    coll += int(c)
-                rows.setdefault(name, []).append((int(dist[lat.index(st)]) <= SUCCESS_ACTIONS, coll))
-    base = np.array([r[0] for r in rows["own 40 over 8 m"]], float)
-    print(f"{argv[0]}: {len(eps)} val episodes, no noise")
-    print("| images | success | collisions / episode | vs own (gained / lost) |\n|---|---|---|---|")
-    for name, v in rows.items():
-        d = np.array([r[0] for r in v], float) - base
-        print(f"| {name} | {100 * np.mean([r[0] for r in v]):.1f}% | {np.mean([r[1] for r in v]):.2f} | "
-              f"{100 * d.mean():+.1f} (+{int((d > 0).sum())} / -{int((d < 0).sum())}) |")
+                rows.setdefault(name, []).append(execute(lat, e, rp.actions))
+    print(f"{argv[0]}: {n} val episodes, no noise")
+    print(paired_table(rows, "own 40 over 8 m", "images"))
     return 0
 
 

@@ -66,6 +66,39 @@ def variants(model, fmap, goal_t, s, g) -> dict[str, tuple[torch.Tensor, torch.T
     return out
 
 
+def windows(n: int, m: int):
+    """For the first ``n`` full-system validation episodes: ``(world, episode, origin, start
+    (theta, row, col), goal (row, col))`` in the ``m x m`` window `compare run` plans in."""
+    world = None
+    for e in episode_set("val", "full-system", n, progress=False).episodes:
+        if world is None or world.building.seed != e.building_seed:
+            world = load_world(e.building_seed)
+        (ix0, iy0), origin = lattice_plan_window(world.lattice, e.start, e.goal, m)
+        s = (int(e.start[2]), int(e.start[1]) - iy0, int(e.start[0]) - ix0)
+        yield world, e, origin, s, (int(e.goal[1]) - iy0, int(e.goal[0]) - ix0)
+
+
+def execute(lat, e, actions) -> tuple[bool, int]:
+    """``(success, collisions)`` of the first ``e.steps`` of ``actions`` from the episode's
+    start on the true lattice, without noise."""
+    st, coll = tuple(int(v) for v in e.start), 0
+    for a in actions[: e.steps]:
+        st, c = lat.step(st, int(a))
+        coll += int(c)
+    return int(lat.distances(tuple(int(v) for v in e.goal[:2]))[lat.index(st)]) <= SUCCESS_ACTIONS, coll
+
+
+def paired_table(rows: dict[str, list[tuple[bool, int]]], base: str, first: str) -> str:
+    """Markdown: success, collisions and the paired change against row ``base`` per row."""
+    b = np.array([r[0] for r in rows[base]], float)
+    out = [f"| {first} | success | collisions / episode | vs {base} (gained / lost) |", "|---|---|---|---|"]
+    for name, v in rows.items():
+        d = np.array([r[0] for r in v], float) - b
+        out.append(f"| {name} | {100 * np.mean([r[0] for r in v]):.1f}% | {np.mean([r[1] for r in v]):.2f} | "
+                   f"{100 * d.mean():+.1f} (+{int((d > 0).sum())} / -{int((d < 0).sum())}) |")
+    return "\n".join(out)
+
+
 def main(argv: list[str]) -> int:
     if not 1 <= len(argv) <= 2:
         print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
@@ -76,35 +109,17 @@ def main(argv: list[str]) -> int:
         print(f"{argv[0]} is not a mapper-planner with a free-space head", file=sys.stderr)
         return 2
     m, res = int(model.planner.cfg.map_size), int(model.mapper.cfg.encoder.resolution)
-    eps = list(episode_set("val", "full-system", int(argv[1]) if len(argv) > 1 else 200,
-                           progress=False).episodes)
+    n = int(argv[1]) if len(argv) > 1 else 200
     rows: dict[str, list[tuple[bool, int]]] = {}
-    world = None
     with torch.no_grad():
-        for e in eps:
-            if world is None or world.building.seed != e.building_seed:
-                world = load_world(e.building_seed)
+        for world, e, origin, s, g in windows(n, m):
             lat = world.lattice
             images = registered_images(world, setting_reference_states(lat, e, "40-from-env"), (res,))
-            (ix0, iy0), origin = lattice_plan_window(lat, e.start, e.goal, m)
             fmap = model.mapper.build_map(images, origin=origin).data["map"][None]
-            s = (int(e.start[2]), int(e.start[1]) - iy0, int(e.start[0]) - ix0)
-            g = (int(e.goal[1]) - iy0, int(e.goal[0]) - ix0)
-            dist = lat.distances(tuple(int(v) for v in e.goal[:2]))
             for name, (sc, blk) in variants(model, fmap, torch.tensor([list(g)]), s, g).items():
-                rp = read_plan(sc, s, 4 * e.steps, blk)
-                st, coll = tuple(int(v) for v in e.start), 0
-                for a in rp.actions[: e.steps]:
-                    st, c = lat.step(st, int(a))
-                    coll += int(c)
-                rows.setdefault(name, []).append((int(dist[lat.index(st)]) <= SUCCESS_ACTIONS, coll))
-    base = np.array([r[0] for r in rows["as_trained"]], float)
-    print(f"{argv[0]}: {len(eps)} val episodes, no noise")
-    print("| variant | success | collisions / episode | vs as trained (gained / lost) |\n|---|---|---|---|")
-    for name, v in rows.items():
-        d = np.array([r[0] for r in v], float) - base
-        print(f"| {name} | {100 * np.mean([r[0] for r in v]):.1f}% | {np.mean([r[1] for r in v]):.2f} | "
-              f"{100 * d.mean():+.1f} (+{int((d > 0).sum())} / -{int((d < 0).sum())}) |")
+                rows.setdefault(name, []).append(execute(lat, e, read_plan(sc, s, 4 * e.steps, blk).actions))
+    print(f"{argv[0]}: {n} val episodes, no noise")
+    print(paired_table(rows, "as_trained", "variant"))
     return 0
 
 
