@@ -161,6 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--fuse-blocks", type=_positive("--fuse-blocks", 0, 64), default=None, metavar="N",
                    help="mapper-free-space, mapper-planner: N residual blocks on the fused map "
                         "before the up-convolutions (not in the paper; default 0, the paper's mapper)")
+    t.add_argument("--ego-projection", choices=["none", "ground"], default=None,
+                   help="mapper-free-space, mapper-planner: the egocentric top view from the image "
+                        "feature alone (none, the paper's; default) or also from the encoder's feature "
+                        "maps sampled where each cell's floor point appears in the image (ground; "
+                        "not in the paper)")
     t.add_argument("--train-images", choices=["window", "path"], default=None,
                    help="mapper-planner: training items as the paper's (window: images uniform over "
                         "a random 16 m window; default) or laid out as the full-system episodes "
@@ -499,6 +504,11 @@ def cmd_train(args) -> int:
             raise UsageError(f"--fuse-blocks applies to mapper-free-space and mapper-planner only, "
                              f"not {args.model}")
         kw["fuse_blocks"] = args.fuse_blocks
+    if args.ego_projection is not None:
+        if args.model not in ("mapper-free-space", "mapper-planner"):
+            raise UsageError(f"--ego-projection applies to mapper-free-space and mapper-planner only, "
+                             f"not {args.model}")
+        kw["ego_projection"] = args.ego_projection
     if args.train_images is not None:
         if args.model != "mapper-planner":
             raise UsageError(f"--train-images applies to mapper-planner only, not {args.model}")

@@ -96,6 +96,26 @@ class Encoder(nn.Module):
             x = x * 2.0 - 1.0
         return self.convs(x)
 
+    def forward_with_stages(self, x: torch.Tensor, stages: int) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """``forward(x)`` and the feature maps of the first ``stages`` stages (after their
+        ReLU; stage ``k`` is ``(B, channels[k], H / 2^(k+1), W / 2^(k+1))``); shallow only."""
+        if self.cfg.kind != "shallow":
+            raise ValueError(f"forward_with_stages needs the shallow encoder, not {self.cfg.kind!r}")
+        r = self.cfg.resolution
+        if x.ndim != 4 or x.shape[1:] != (3, r, r):
+            raise ValueError(f"Encoder expects (B, 3, {r}, {r}), got {tuple(x.shape)}")
+        if self.cfg.norm == "group":
+            x = x * 2.0 - 1.0
+        maps = []
+        for layer in self.convs:
+            x = layer(x)
+            if isinstance(layer, nn.ReLU) and len(maps) < stages:
+                maps.append(x)
+        y = self.fc(x.flatten(1))
+        if self.out_norm is not None:
+            y = self.out_norm(y)
+        return torch.relu(y), maps
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.fc(self.spatial(x).flatten(1))
         if self.out_norm is not None:

@@ -212,11 +212,13 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
                             iterations: int | None = None, cache=None,
                             encoder_norm: str = "none",
                             image_res: int | None = None,
-                            fuse_blocks: int = 0) -> tuple[list[float], Trainer]:
+                            fuse_blocks: int = 0,
+                            ego_projection: str = "none") -> tuple[list[float], Trainer]:
     """The mapper-alone experiment: free space over a 32 m x 32 m area from N images.
     ``encoder_norm="group"``: the policies' normalized encoder (:class:`EncoderConfig`);
     ``image_res``: the encoder's input resolution (None: the preset's ``image_res``);
-    ``fuse_blocks``: :attr:`MapperConfig.fuse_blocks` (0: the paper's mapper)."""
+    ``fuse_blocks``: :attr:`MapperConfig.fuse_blocks` (0: the paper's mapper);
+    ``ego_projection``: :attr:`MapperConfig.ego_projection` ("none": the paper's)."""
     p = preset("mapper-free-space", name)
     if image_res is not None:
         p = replace(p, image_res=int(image_res))
@@ -225,7 +227,7 @@ def train_mapper_free_space(name: str, out_dir: str | Path, *, resume: bool = Tr
     cell = 32.0 / p.map_cells
     enc = EncoderConfig(resolution=p.image_res, norm=encoder_norm)
     mcfg = MapperConfig(encoder=enc, map_size=p.map_cells, cell_m=cell, ego_cell_m=cell,
-                        fuse_blocks=int(fuse_blocks))
+                        fuse_blocks=int(fuse_blocks), ego_projection=ego_projection)
     _seed_model_init(tc)
     model = FreeSpaceModel(mcfg)
     batcher = FreeSpaceBatcher(seeds, area_m=32.0, map_cells=p.map_cells, n_images=p.n_images,
@@ -265,7 +267,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
                          vi_iterations: int | None = None,
                          image_res: int | None = None,
                          fuse_blocks: int = 0,
-                         train_images: str = "window") -> tuple[list[float], Trainer]:
+                         train_images: str = "window",
+                         ego_projection: str = "none") -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
     actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
     ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight` (None: the preset's
@@ -277,7 +280,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     :attr:`learned.mapper.MapperConfig.fuse_blocks` (0: the paper's mapper);
     ``train_images``: :attr:`MapPlanConfig.train_images` (``path``: the items of
     :class:`learned.data.MapPlanBatcher` laid out as full-system episodes, with the preset's
-    ``extra["path_images"]`` images, default 20-60).
+    ``extra["path_images"]`` images, default 20-60); ``ego_projection``:
+    :attr:`learned.mapper.MapperConfig.ego_projection` ("none": the paper's).
 
     Validation: greedy-optimal on a validation batch, and ``val_plan_success`` (what the
     ``best`` checkpoint is kept by) and ``val_plan_collisions`` of the full-system plans of
@@ -291,7 +295,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     m = p.map_cells
     cfg = MapPlanConfig(
         mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res, norm=encoder_norm), map_size=m,
-                            cell_m=16.0 / m, fuse_blocks=int(fuse_blocks)),
+                            cell_m=16.0 / m, fuse_blocks=int(fuse_blocks),
+                            ego_projection=ego_projection),
         planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=int(vi_iterations or p.iterations_vi),
                               transition=transition,
                               reward=reward),

@@ -41,6 +41,12 @@ from sim.types import MapOutput, RegisteredImages
 
 from .encoder import Encoder, EncoderConfig, to_tensor
 
+#: :attr:`MapperConfig.ego_projection` choices.
+EGO_PROJECTIONS = ("none", "ground")
+
+#: Floor samples per ego cell side for the "ground" projection.
+GROUND_SUPERSAMPLE = 4
+
 
 @dataclass(frozen=True)
 class MapperConfig:
@@ -70,6 +76,20 @@ class MapperConfig:
     over neighbouring cells (a block widens the view by 2 fused cells each way), where the
     paper's ``U`` only upsamples. Each block's last convolution starts at zero, so an
     untrained block is the identity."""
+    ego_projection: str = "none"
+    """How the egocentric top view is made. "none" (the paper's): ``phi(g(psi(I)))`` only,
+    a fully connected map from the image feature. "ground" (not in the paper): the
+    encoder's first two feature maps are also sampled where each ego cell's floor point
+    projects into the image (the floor plane ``camera_height_m`` below a horizontal pinhole
+    camera of ``hfov_deg``, :mod:`sim.render`'s camera), 4 x 4 samples per cell averaged,
+    with a mask of the samples that fall in the image; two 3 x 3 convolutions turn them into
+    features and confidence that are added to ``phi``'s. A floor point that the image shows
+    is free; one hidden behind a wall is not, so the geometry says where free space ends.
+    The last convolution starts at zero, so an untrained "ground" mapper is the paper's."""
+    camera_height_m: float = 1.2
+    """"ground" projection: height of the optical centre above the floor (metres)."""
+    hfov_deg: float = 60.0
+    """"ground" projection: field of view of the square images (degrees)."""
     chunk: int = 64
     """Images encoded and placed per chunk (bounds memory for large N)."""
 
@@ -94,6 +114,9 @@ class MapperConfig:
             raise ConfigError(f"{o}.free_space_head = {self.free_space_head!r} must be a bool")
         check_range(o, "chunk", self.chunk, 1, 100_000, integer=True)
         check_range(o, "fuse_blocks", self.fuse_blocks, 0, 64, integer=True)
+        check_choice(o, "ego_projection", self.ego_projection, EGO_PROJECTIONS)
+        check_range(o, "camera_height_m", self.camera_height_m, 0.1, 3.0)
+        check_range(o, "hfov_deg", self.hfov_deg, 10.0, 170.0)
 
     @property
     def fuse_size(self) -> int:
@@ -132,6 +155,33 @@ def allo_from_ego_theta(
     row0 = torch.stack([k * s * half, -k * c * half, k * (-s * px + c * py) + bx], dim=-1)
     row1 = torch.stack([k * c * half, k * s * half, -k * (c * px + s * py) + by], dim=-1)
     return torch.stack([row0, row1], dim=1)
+
+
+def ground_grid(resolution: int, ego_size: int, ego_cell_m: float, height_m: float, hfov_deg: float,
+                supersample: int = GROUND_SUPERSAMPLE) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where the floor under each egocentric cell appears in a ``resolution`` image.
+
+    Returns ``grid`` ``(1, S, S, 2)`` for :func:`F.grid_sample` (align_corners=False,
+    ``S = ego_size * supersample``: ``supersample`` x ``supersample`` points spread evenly
+    over each cell) and ``inside`` ``(1, 1, S, S)``, 1 where the point is ahead of the camera
+    and projects into the image, else 0. Ego point ``(forward, right)`` (module docstring)
+    on the floor is camera point ``(x, y, z) = (right, height_m, forward)`` (OpenCV frame,
+    tilt 0), pixel ``u = f x / z + W / 2``, ``v = f y / z + W / 2`` with
+    ``f = (W / 2) / tan(hfov / 2)`` (:func:`sim.render.intrinsics`)."""
+    s = ego_size * supersample
+    k = (torch.arange(s, dtype=torch.float64) + 0.5) / supersample - 0.5  # in cells, cell centres at ints
+    forward = k.view(s, 1).expand(s, s) * ego_cell_m
+    right = (k.view(1, s).expand(s, s) - ego_size // 2) * ego_cell_m
+    w = float(resolution)
+    f = (w / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    ahead = forward > 1e-6
+    z = torch.where(ahead, forward, torch.ones_like(forward))
+    u = f * right / z + w / 2.0
+    v = f * height_m / z + w / 2.0
+    inside = ahead & (u >= 0) & (u <= w) & (v >= 0) & (v <= w)
+    grid = torch.stack([2.0 * u / w - 1.0, 2.0 * v / w - 1.0], dim=-1)
+    grid = torch.where(inside.unsqueeze(-1), grid, torch.full_like(grid, -2.0))  # outside: zeros
+    return grid.float().unsqueeze(0), inside.float().view(1, 1, s, s)
 
 
 def place(
@@ -212,14 +262,58 @@ class Mapper(nn.Module):
             nn.Sequential(nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(c, 1, 1))
             if cfg.free_space_head else None
         )
+        if cfg.ego_projection == "ground":
+            grid, inside = ground_grid(cfg.encoder.resolution, cfg.ego_size, cfg.ego_cell_m,
+                                       cfg.camera_height_m, cfg.hfov_deg)
+            # Sampling a fixed grid and averaging is a fixed linear map from a stage's pixels to
+            # the ego cells: kept as the matrix over the pixels it reads (a matmul is ~10x
+            # faster than grid_sample's backward on the CPU). Buffers, not state: rebuilt from
+            # the config, so cards and weights hold none of it.
+            for k in range(2):
+                side = cfg.encoder.resolution // 2 ** (k + 1)
+                basis = torch.eye(side * side).view(side * side, 1, side, side)
+                a = F.avg_pool2d(F.grid_sample(basis, grid.expand(side * side, -1, -1, -1), mode="bilinear",
+                                               padding_mode="zeros", align_corners=False), GROUND_SUPERSAMPLE)
+                a = a.view(side * side, -1)  # (pixels, E * E)
+                used = torch.nonzero(a.abs().sum(1) > 0).flatten()
+                self.register_buffer(f"ground_pixels{k}", used, persistent=False)
+                self.register_buffer(f"ground_weights{k}", a[used].contiguous(), persistent=False)
+            self.register_buffer("ground_inside", F.avg_pool2d(inside, GROUND_SUPERSAMPLE), persistent=False)
+            cg = sum(self.psi.cfg.channels[:2]) + 1
+            self.ground = nn.Sequential(
+                nn.Conv2d(cg, 2 * c, 3, padding=1), nn.ReLU(inplace=True),
+                nn.Conv2d(2 * c, c + 1, 3, padding=1),
+            )
+            nn.init.zeros_(self.ground[-1].weight)
+            nn.init.zeros_(self.ground[-1].bias)
+        else:
+            self.ground = None
 
     # --------------------------------------------------------------- pieces
     def egocentric(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(P, 3, H, W)`` -> features ``(P, C, E, E)`` and confidence ``(P, 1, E, E)`` (> 0)."""
         e4 = self.cfg.ego_size // 4
-        z = self.g(self.psi(images)).view(images.shape[0], self.cfg.ego_hidden, e4, e4)
+        if self.ground is None:
+            feat = self.psi(images)
+        else:
+            feat, maps = self.psi.forward_with_stages(images, 2)
+        z = self.g(feat).view(images.shape[0], self.cfg.ego_hidden, e4, e4)
         out = self.phi(z)
+        if self.ground is not None:
+            out = out + self.ground(self.ground_features(maps))
         return out[:, :-1], F.softplus(out[:, -1:]) + 1e-4
+
+    def ground_features(self, maps: list[torch.Tensor]) -> torch.Tensor:
+        """"ground" projection: the encoder's feature maps sampled at each ego cell's floor
+        points, averaged per cell, with the fraction of them inside the image:
+        ``(P, C1 + C2 + 1, E, E)``."""
+        e, n = self.cfg.ego_size, maps[0].shape[0]
+        parts = []
+        for k, m in enumerate(maps):
+            px, w = getattr(self, f"ground_pixels{k}"), getattr(self, f"ground_weights{k}")
+            parts.append((m.flatten(2)[:, :, px] @ w.to(m.dtype)).view(n, m.shape[1], e, e))
+        inside = self.ground_inside.expand(n, -1, -1, -1).to(maps[0].dtype)
+        return torch.cat([*parts, inside], 1)
 
     def fuse(
         self, images: torch.Tensor, poses: torch.Tensor, valid: torch.Tensor | None = None

@@ -190,6 +190,8 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--fuse-blocks" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--fuse-blocks", "65", "--out", str(tmp_path / "z")]) == 2
     assert "65" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-ours", "--ego-projection", "ground", "--out", str(tmp_path / "z")]) == 2
+    assert "--ego-projection" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--init", "checkpoints/policy-ours",
                  "--out", str(tmp_path / "z")]) == 2
     assert "--init" in capsys.readouterr().err and not (tmp_path / "z").exists()
@@ -468,6 +470,27 @@ def test_compare_train_fuse_blocks_trains_and_ships_a_refined_mapper(world, tmp_
                  "--fuse-blocks", "1", "--out", str(tmp_path / "cli")]) == 0
     card = json.loads((tmp_path / "cli" / "final.json").read_text())
     assert card["config"]["fuse_blocks"] == 1  # the free-space model's config is its MapperConfig
+
+
+@pytest.mark.slow
+def test_compare_train_ego_projection_ground_trains_and_ships_it(world, tmp_path):
+    """``--ego-projection ground`` adds the floor-projection path to the mapper; its zero
+    convolution trains, and the card rebuilds it (mapper-planner and the free-space mapper)."""
+    from compare.cli import main
+    from learned.pretrained import load_model
+
+    train_mapper_planner("smoke", tmp_path / "gp", resume=False, buildings=[world.building.seed],
+                         iterations=2, ego_projection="ground")
+    card = json.loads((tmp_path / "gp" / "final.json").read_text())
+    assert card["config"]["mapper"]["ego_projection"] == "ground"
+    model, _ = load_model(tmp_path / "gp" / "final", name="mapper-planner")
+    assert model.mapper.ground is not None and model.mapper.ground[-1].weight.abs().sum() > 0
+    assert main(["train", "mapper-free-space", "--preset", "smoke", "--iterations", "1",
+                 "--ego-projection", "ground", "--out", str(tmp_path / "cli")]) == 0
+    card = json.loads((tmp_path / "cli" / "final.json").read_text())
+    assert card["config"]["ego_projection"] == "ground"
+    model, _ = load_model(tmp_path / "cli" / "final", name="mapper-free-space")
+    assert model.mapper.ground is not None
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from learned.encoder import EncoderConfig, to_tensor
-from learned.mapper import Mapper, MapperConfig, place
+from learned.mapper import GROUND_SUPERSAMPLE, Mapper, MapperConfig, ground_grid, place
 from learned.planner import (
     DIRS_RC,
     PlannerConfig,
@@ -158,6 +158,74 @@ def test_mapper_is_invariant_to_image_order():
         b = m(im[:, perm], po[:, perm])
     assert a.abs().max() > 0
     assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_ground_grid_is_where_the_renderers_camera_sees_the_floor():
+    """Every floor sample of the "ground" projection lands on the pixel where
+    :mod:`sim.render`'s camera (pose, height, field of view, OpenCV frame) projects that
+    floor point; samples behind the camera, above the horizon or outside the image are out."""
+    from sim.render import CameraConfig, cam_from_world, intrinsics
+
+    cam, res, e, cell = CameraConfig(), 64, 16, 0.4
+    grid, inside = ground_grid(res, e, cell, cam.height_m, cam.hfov_deg)
+    s = e * GROUND_SUPERSAMPLE
+    assert grid.shape == (1, s, s, 2) and inside.shape == (1, 1, s, s)
+    pose = np.array([3.0, -2.0, 0.7])
+    k = (np.arange(s) + 0.5) / GROUND_SUPERSAMPLE - 0.5
+    fwd, right = np.meshgrid(k * cell, (k - e // 2) * cell, indexing="ij")
+    c, si = math.cos(pose[2]), math.sin(pose[2])
+    world = np.stack([pose[0] + fwd * c + right * si, pose[1] + fwd * si - right * c,
+                      np.zeros_like(fwd), np.ones_like(fwd)], -1)
+    pc = world @ cam_from_world(pose, cam).T
+    uvw = pc[..., :3] @ intrinsics(res, cam.hfov_deg).T
+    z = pc[..., 2]
+    u, v = uvw[..., 0] / np.where(z > 0, z, 1), uvw[..., 1] / np.where(z > 0, z, 1)
+    seen = (z > 1e-6) & (u >= 0) & (u <= res) & (v >= 0) & (v <= res)
+    got = inside[0, 0].numpy() > 0
+    assert np.array_equal(got, seen) and 0.2 < seen.mean() < 0.6
+    g = grid[0].numpy()
+    np.testing.assert_allclose((g[..., 0][seen] + 1) * res / 2, u[seen], atol=1e-3)
+    np.testing.assert_allclose((g[..., 1][seen] + 1) * res / 2, v[seen], atol=1e-3)
+    assert (v[seen] >= res / 2).all()  # the floor is below the horizon (tilt 0)
+    near = cam.height_m * intrinsics(res)[0, 0] / (res / 2)  # the nearest floor the image shows
+    assert not got[fwd < near - 1e-6].any() and got[(fwd > near + 0.1) & (np.abs(right) < 0.1)].all()
+
+
+def test_ground_projection_starts_as_the_papers_mapper_and_reads_the_floor_pixels():
+    """An untrained "ground" mapper gives the paper's mapper's output with the same weights
+    (its last convolution is zero); once trained, an ego cell's output depends on the
+    image pixels where its floor appears, not on the pixels above the horizon."""
+    plain = small_mapper()
+    ground = small_mapper(ego_projection="ground")
+    assert set(plain.state_dict()) < set(ground.state_dict())
+    missing = ground.load_state_dict(plain.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("ground.") for k in missing)
+    assert not any(k.startswith("ground_") for k in ground.state_dict())  # rebuilt, not stored
+    # the precomputed matrices are grid_sample at the floor points, averaged per cell
+    grid, _ = ground_grid(32, 8, 0.4, 1.2, 60.0)
+    maps = [torch.rand(3, 8, 16, 16), torch.rand(3, 8, 8, 8)]
+    got = ground.ground_features(maps)
+    for k, m in enumerate(maps):
+        ref = torch.nn.functional.grid_sample(m, grid.expand(3, -1, -1, -1), align_corners=False)
+        torch.testing.assert_close(got[:, 8 * k : 8 * k + 8], torch.nn.functional.avg_pool2d(ref, 4))
+    torch.manual_seed(4)
+    im, po = torch.rand(2, 3, 3, 32, 32), torch.randn(2, 3, 3)
+    with torch.no_grad():
+        assert torch.equal(plain(im, po), ground(im, po))
+        torch.nn.init.normal_(ground.ground[-1].weight, std=0.3)
+        assert not torch.equal(plain(im, po), ground(im, po))
+    # through the ground path only: ego cell 6 ahead (2.4 m) on the axis
+    ground.g[0].weight.data.zero_()
+    ground.g[0].bias.data.zero_()
+    x = torch.rand(1, 3, 32, 32, requires_grad=True)
+    feat, _ = ground.egocentric(x)
+    feat[0, :, 6, 4].sum().backward()
+    rows = torch.nonzero(x.grad.abs().sum((0, 1, 3)) > 0).flatten()
+    # cells 5-7 ahead (the 3 x 3 convolutions) have their floor at rows 28-32 of 32; with the
+    # encoder stages' receptive field, nothing above row 20 (the horizon is row 16) is read
+    assert len(rows) and rows.min() >= 20 and rows.max() == 31
+    with pytest.raises(ConfigError, match="ego_projection"):
+        MapperConfig(ego_projection="depth")
 
 
 def test_fuse_blocks_start_as_the_identity_and_then_see_neighbouring_cells():
