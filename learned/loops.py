@@ -80,19 +80,22 @@ PRESETS: dict[str, dict[str, LoopPreset]] = {
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
                               checkpoint_every=1000, eval_every=2000), 24, (10, 20)),
     },
-    # the shipped mapper-planner adds the free-space loss with weight 4 (not in the paper; README: "Training
-    # notes: why the learned plans run into walls"); `--free-space-loss 0` trains the paper's
+    # the shipped mapper-planner adds the free-space loss with weight 4 and the floor projection of the
+    # encoder's feature maps (both not in the paper; README: "Training notes: why the learned plans run
+    # into walls"); `--free-space-loss 0 --ego-projection none` trains the paper's
     "mapper-planner": {
         "smoke": LoopPreset(_tc(iterations=30, lr=2e-3, lr_step=1000, batch_size=2, checkpoint_every=10,
                                 log_every=5, progress=False), 1, (6, 8), image_res=32, map_cells=40,
-                            iterations_vi=20, extra={"free_space_loss": 4.0, "val_plans": 2}),
+                            iterations_vi=20,
+                            extra={"free_space_loss": 4.0, "val_plans": 2, "ego_projection": "ground"}),
         "cpu": LoopPreset(_tc(iterations=6000, lr=1e-3, lr_step=2500, batch_size=8,
                               checkpoint_every=250, eval_every=500),
                           8, (20, 40), map_cells=40, iterations_vi=40,
-                          extra={"free_space_loss": 4.0, "val_plans": 64}),
+                          extra={"free_space_loss": 4.0, "val_plans": 64, "ego_projection": "ground"}),
         "gpu": LoopPreset(_tc(iterations=60000, lr=1e-3, lr_step=20000, batch_size=32,
                               checkpoint_every=1000, eval_every=2000), 24, (20, 40), map_cells=40,
-                          iterations_vi=40, extra={"free_space_loss": 4.0, "val_plans": 200}),
+                          iterations_vi=40,
+                          extra={"free_space_loss": 4.0, "val_plans": 200, "ego_projection": "ground"}),
     },
 }
 MODELS: tuple[str, ...] = tuple(PRESETS)
@@ -268,7 +271,7 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
                          image_res: int | None = None,
                          fuse_blocks: int = 0,
                          train_images: str = "window",
-                         ego_projection: str = "none") -> tuple[list[float], Trainer]:
+                         ego_projection: str | None = None) -> tuple[list[float], Trainer]:
     """Mapper + planner (16 m x 16 m, goals up to 20 actions): multi-hot NLL of the optimal
     actions at every cell and orientation. ``encoder_norm``: as for the free-space mapper;
     ``free_space_loss``: :attr:`MapPlanConfig.free_space_loss_weight` (None: the preset's
@@ -281,7 +284,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     ``train_images``: :attr:`MapPlanConfig.train_images` (``path``: the items of
     :class:`learned.data.MapPlanBatcher` laid out as full-system episodes, with the preset's
     ``extra["path_images"]`` images, default 20-60); ``ego_projection``:
-    :attr:`learned.mapper.MapperConfig.ego_projection` ("none": the paper's).
+    :attr:`learned.mapper.MapperConfig.ego_projection` (None: the preset's
+    ``extra["ego_projection"]``, default "none", the paper's).
 
     Validation: greedy-optimal on a validation batch, and ``val_plan_success`` (what the
     ``best`` checkpoint is kept by) and ``val_plan_collisions`` of the full-system plans of
@@ -296,7 +300,8 @@ def train_mapper_planner(name: str, out_dir: str | Path, *, resume: bool = True,
     cfg = MapPlanConfig(
         mapper=MapperConfig(encoder=EncoderConfig(resolution=p.image_res, norm=encoder_norm), map_size=m,
                             cell_m=16.0 / m, fuse_blocks=int(fuse_blocks),
-                            ego_projection=ego_projection),
+                            ego_projection=str(p.extra.get("ego_projection", "none") if ego_projection is None
+                                               else ego_projection)),
         planner=PlannerConfig(map_size=m, cell_m=16.0 / m, iterations=int(vi_iterations or p.iterations_vi),
                               transition=transition,
                               reward=reward),

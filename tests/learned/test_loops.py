@@ -475,16 +475,22 @@ def test_compare_train_fuse_blocks_trains_and_ships_a_refined_mapper(world, tmp_
 @pytest.mark.slow
 def test_compare_train_ego_projection_ground_trains_and_ships_it(world, tmp_path):
     """``--ego-projection ground`` adds the floor-projection path to the mapper; its zero
-    convolution trains, and the card rebuilds it (mapper-planner and the free-space mapper)."""
+    convolution trains, and the card rebuilds it (mapper-planner and the free-space mapper).
+    The mapper-planner presets have it (the shipped recipe); ``none`` trains the paper's."""
     from compare.cli import main
     from learned.pretrained import load_model
 
     train_mapper_planner("smoke", tmp_path / "gp", resume=False, buildings=[world.building.seed],
-                         iterations=2, ego_projection="ground")
+                         iterations=2)
+    assert {p.extra["ego_projection"] for p in PRESETS["mapper-planner"].values()} == {"ground"}
     card = json.loads((tmp_path / "gp" / "final.json").read_text())
     assert card["config"]["mapper"]["ego_projection"] == "ground"
     model, _ = load_model(tmp_path / "gp" / "final", name="mapper-planner")
     assert model.mapper.ground is not None and model.mapper.ground[-1].weight.abs().sum() > 0
+    train_mapper_planner("smoke", tmp_path / "paper", resume=False, buildings=[world.building.seed],
+                         iterations=1, ego_projection="none")
+    model, _ = load_model(tmp_path / "paper" / "final", name="mapper-planner")
+    assert model.cfg.mapper.ego_projection == "none" and model.mapper.ground is None
     assert main(["train", "mapper-free-space", "--preset", "smoke", "--iterations", "1",
                  "--ego-projection", "ground", "--out", str(tmp_path / "cli")]) == 0
     card = json.loads((tmp_path / "cli" / "final.json").read_text())
