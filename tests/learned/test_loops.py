@@ -362,8 +362,10 @@ def test_synthesizer_localization_loop_overfits_one_area(world, tmp_path):
 
     ref = BuildingRef("test", 0, world.building.seed)
     eps = [make_episode(world.lattice, ref, "localization", 0, EpisodeConfig())]
+    # 200 iterations: after 150 the loss was at 50.1% of its start on the machine of 2026-12-20
+    # (2.345 -> 1.174, still falling; 0.93 after 200), where the same bytes passed before
     hist, _ = train_synthesizer_localization("smoke", tmp_path / "loc", resume=False,
-                                             buildings=[world.building.seed], iterations=150, episodes=eps)
+                                             buildings=[world.building.seed], iterations=200, episodes=eps)
     first, last = smoke_losses(hist, k=20)
     assert last < 0.5 * first, (first, last)
     card = json.loads((tmp_path / "loc" / "final.json").read_text())
