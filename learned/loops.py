@@ -537,7 +537,6 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         PolicyConfig,
         imitation_loss,
         pointer_targets,
-        signature_from_batch,
         stay_at_goal_targets,
         turn_step_weights,
     )
@@ -627,14 +626,11 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
         return b
 
     def loss_fn(batch):
-        sig, _ = signature_from_batch(batch, uses_features=uses, encoder=model.encoder,
-                                      synthesizer=model.synthesizer, device=dev)
+        sig, f_real = training_signature(model, batch, uses_features=uses, aux=aux_ok,
+                                         path_images=path_images, device=dev)
         parts: dict[str, float] = {}
         loss_aux = None
-        if uses and aux_ok:
-            ref = torch.as_tensor(batch["path_images" if path_images else "ref_images"]).to(dev)
-            ref = ref.movedim(-1, -3).float().div_(255.0)
-            f_real = encode_images(model.encoder, ref)[:, : sig.features.shape[1]]
+        if f_real is not None:
             mask = sig.mask if sig.mask is not None else None
             real = f_real if cfg.policy.aux_loss == "contrastive" else f_real.detach()
             loss_aux = aux_loss_fn(cfg.policy, sig.features, real, mask)
@@ -719,6 +715,29 @@ def train_policy(kind: str, name: str, out_dir: str | Path, *, resume: bool = Tr
                       move_batch=False,
                       select=SELECT["policy"])
     return trainer.fit(resume=resume), trainer
+
+
+def training_signature(model: PolicyModel, batch: dict, *, uses_features: bool, aux: bool,
+                       path_images: bool, device: str | torch.device = "cpu"):
+    """A DAgger batch's training signature (with gradients) and the real features ``(B, J, D)``
+    the auxiliary loss ties its synthesized ones to (None without the aux loss): psi of the
+    path states' views (``path_images``) or, when the path's own images are the references,
+    of the references themselves. Those are what the synthesizer reads, so psi runs on them
+    once and both uses share it (the same values and, up to rounding, the same gradients as
+    encoding them twice)."""
+    from .policy import signature_from_batch
+    from .synthesizer import encode_images
+
+    f_real = None
+    if uses_features and aux:
+        ref = torch.as_tensor(batch["path_images" if path_images else "ref_images"]).to(device)
+        f_real = encode_images(model.encoder, ref.movedim(-1, -3).float().div_(255.0))
+    sig, _ = signature_from_batch(batch, uses_features=uses_features, encoder=model.encoder,
+                                  synthesizer=model.synthesizer, device=device,
+                                  ref_feats=None if path_images else f_real)
+    if f_real is not None:
+        f_real = f_real[:, : sig.features.shape[1]]
+    return sig, f_real
 
 
 def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> dict[str, Any]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
@@ -571,3 +572,51 @@ def test_localization_validation_image_counts():
     assert localization_val_counts((5, 10)) == (5, 10)
     assert localization_val_counts((4, 4)) == (4,)
     assert localization_val_counts((5, 30)) == (5, 10, 20, 30)
+
+
+@pytest.mark.parametrize("setting", ["all-from-path", "5-from-path"])
+def test_the_training_signature_encodes_the_path_images_once(setting, world):
+    """With the path's own images as references, psi runs once on them for both the synthesizer
+    and the auxiliary loss, with the values and gradients of encoding them twice; with other
+    references (the path's views rendered as well) psi runs on each set once."""
+    from learned.data import PathFollowBatcher
+    from learned.encoder import EncoderConfig
+    from learned.loops import PolicyModel, PolicyModelConfig, training_signature
+    from learned.policy import PolicyConfig, signature_from_batch
+    from learned.synthesizer import SynthesizerConfig, contrastive_aux_loss, encode_images
+
+    torch.manual_seed(0)
+    enc = EncoderConfig(resolution=32, norm="group")
+    cfg = PolicyModelConfig(kind="ours", encoder=enc,
+                            policy=PolicyConfig(feature_dim=enc.feature_dim, aux_loss="contrastive"),
+                            synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True))
+    model = PolicyModel(cfg)
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(3)]
+    path_images = setting != "all-from-path"
+    batch = PathFollowBatcher(eps, [world], batch_size=3, reference_setting=setting, image_res=32,
+                              path_images=path_images)(np.random.default_rng(0))
+    calls = []
+    hook = model.encoder.register_forward_pre_hook(lambda _m, args: calls.append(len(args[0])))
+    sig, f_real = training_signature(model, batch, uses_features=True, aux=True, path_images=path_images)
+    hook.remove()
+    k = batch["ref_images"].shape[1]
+    assert calls == ([3 * batch["path_images"].shape[1], 3 * k] if path_images else [3 * k])
+    assert f_real.shape == sig.features.shape
+
+    def grads(sig, f_real):
+        model.zero_grad()
+        (contrastive_aux_loss(sig.features, f_real, sig.mask) + sig.features.square().mean()).backward()
+        return [p.grad.clone() for p in model.encoder.parameters()]
+
+    shared = grads(sig, f_real)
+    # the reference: psi twice, once inside signature_from_batch and once for the aux loss
+    sig2, _ = signature_from_batch(batch, uses_features=True, encoder=model.encoder,
+                                   synthesizer=model.synthesizer)
+    key = "path_images" if path_images else "ref_images"
+    real2 = encode_images(model.encoder, torch.as_tensor(batch[key]).movedim(-1, -3).float() / 255.0)
+    real2 = real2[:, : sig2.features.shape[1]]
+    assert torch.allclose(sig.features, sig2.features) and torch.allclose(f_real, real2)
+    twice = grads(sig2, real2)
+    assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-7) for a, b in zip(shared, twice, strict=True))
+    assert any(a.abs().sum() > 0 for a in shared)
