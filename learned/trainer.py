@@ -393,8 +393,10 @@ class Trainer:
         if self.select is not None and self.is_main:
             self._best = self._read_best()
         stop = cfg.iterations if until is None else min(int(until), cfg.iterations)
-        writer = SummaryWriter(str(self.out_dir / "tb"), purge_step=self.iteration or None) \
-            if self.is_main else _NoWriter()
+        # a resumed run hides (purges) the old log's steps after its checkpoint, which it logs
+        # again; the checkpoint's own step (its validation) was flushed before it was saved
+        purge = self.iteration + 1 if self.iteration else None
+        writer = SummaryWriter(str(self.out_dir / "tb"), purge_step=purge) if self.is_main else _NoWriter()
         bar = tqdm(total=cfg.iterations, initial=self.iteration, desc=f"train {self.name}",
                    unit="it", disable=not (cfg.progress and self.is_main), dynamic_ncols=True)
         self.model.train()
@@ -452,6 +454,7 @@ class Trainer:
                 if cfg.checkpoint_every and done % cfg.checkpoint_every == 0 and not final:
                     self._wall += time.perf_counter() - t0
                     t0 = time.perf_counter()
+                    writer.flush()  # the log up to here goes to disk with the checkpoint
                     self.save(self.last_path)
             self._wall += time.perf_counter() - t0
             t0 = time.perf_counter()
@@ -477,6 +480,9 @@ class _NoWriter:
     """TensorBoard stand-in on the ranks that do not write."""
 
     def add_scalar(self, *a, **k) -> None:
+        pass
+
+    def flush(self) -> None:
         pass
 
     def close(self) -> None:

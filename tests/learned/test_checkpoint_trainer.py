@@ -222,6 +222,37 @@ def test_interrupted_then_resumed_training_is_exact(tmp_path):
     assert fresh.fit() != hist_ref
 
 
+def test_a_killed_run_keeps_the_curves_up_to_its_checkpoint(tmp_path):
+    """What was logged up to a checkpoint is on disk when the checkpoint is, and the resumed
+    run's log, read as TensorBoard reads a run, has every step once: the checkpoint's own
+    validation point survives the resume's purge (it was hidden when the purge began at the
+    checkpoint's step)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from learned.pretrained import read_curves
+
+    cfg = TrainerConfig(iterations=12, lr=5e-3, lr_step=8, checkpoint_every=4, eval_every=4, log_every=2,
+                        seed=3, device="cpu", progress=False)
+    seen = {}
+
+    def crashing(rng, it):
+        if it == 4:  # the checkpoint at 4 is saved: what does the log on disk hold?
+            seen.update(read_curves(tmp_path / "run"))
+        if it == 6:
+            raise Interrupt
+        return _batch(rng, it)
+
+    with pytest.raises(Interrupt):
+        _trainer(tmp_path, "run", cfg, batch_fn=crashing, eval_fn=_scripted_eval([0.1])).fit()
+    assert [s for s, _ in seen["val/val_score"]] == [4] and [s for s, _ in seen["train/loss"]] == [2, 4]
+    _trainer(tmp_path, "run", cfg, eval_fn=_scripted_eval([0.2, 0.3])).fit(resume=True)
+    acc = EventAccumulator(str(tmp_path / "run" / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    assert [e.step for e in acc.Scalars("train/loss")] == [2, 4, 6, 8, 10, 12]
+    assert [e.step for e in acc.Scalars("val/val_score")] == [4, 8, 12]
+    assert [v for _, v in read_curves(tmp_path / "run")["val/val_score"]] == pytest.approx([0.1, 0.2, 0.3])
+
+
 def _scripted_eval(values):
     """An eval_fn that reports ``values`` in turn (then the last one again)."""
     calls = []
