@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-stamp
 APT_PACKAGES := libusb-1.0-0 libgl1 libegl1 libgomp1 mesa-vulkan-drivers libvulkan1
 
-.PHONY: setup apt run test bench checkpoints clean-cache lint
+.PHONY: setup apt run test test-fast bench checkpoints clean-cache lint
 
 setup: $(STAMP)
 
@@ -45,8 +45,13 @@ checkpoints: setup
 	$(BIN)/compare checkpoints --preset $(PRESET) --out $(CHECKPOINTS_DIR) --workdir $(TRAIN_DIR) \
 		--curves $(CURVES) --jobs $(JOBS) $(ARGS)
 
+# The whole suite: what CI runs (at most 10 minutes on a 2-core machine).
 test: setup
 	$(BIN)/python -m pytest -q
+
+# Every test not marked slow (at most 3 minutes): for iterating.
+test-fast: setup
+	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: setup
 	$(BIN)/compare bench sim --out bench/sim.json

@@ -10,9 +10,8 @@ Descriptors are (K, 128) float32 **RootSIFT** (L1-normalised, square-rooted, hen
 L2 norm) for both backends, so ``a @ b`` is a cosine similarity and the squared L2
 distance is ``2 - 2 a @ b``.
 
-Backend choice (measured on this 2-core machine, 40 rendered 224x224 views of test
-building 0): OpenCV SIFT 0.33 s, pycolmap SIFT (CPU, one thread) 3.4 s, about 10x
-slower, so the default backend is ``"opencv"``.
+The default backend is ``"opencv"``: on the CPU it extracts about ten times faster than
+pycolmap's SIFT at 224 px (the measurement is in docs/design/classical.md).
 """
 
 from __future__ import annotations
@@ -232,7 +231,7 @@ def match(
     f_i: Features, f_j: Features, *, ratio: float = 0.8, mutual: bool = True
 ) -> np.ndarray:
     """(M, 2) int64 indices ``(k_i, k_j)``: Lowe's ratio test (on L2 distance) from i to j,
-    optionally kept only where the match is also j's nearest neighbour in i."""
+    optionally kept only where the match is also j's nearest neighbor in i."""
     a, b = f_i.descriptors, f_j.descriptors
     if len(a) < 1 or len(b) < 2:
         return np.zeros((0, 2), np.int64)

@@ -1,7 +1,7 @@
 """Localising one query image against a :class:`~classical.types.SparseMap` by PnP.
 
 SIFT (``classical.features``, RootSIFT) of the query against the map's observation
-descriptors (``sparse_map.desc``) with a ratio test whose second neighbour must describe
+descriptors (``sparse_map.desc``) with a ratio test whose second neighbor must describe
 a *different* 3D point (a point seen from several images has several near-identical
 descriptors), then ``pycolmap.estimate_and_refine_absolute_pose`` (LO-RANSAC + refinement)
 or ``cv2.solvePnPRansac`` (USAC_MAGSAC). The 6-DoF camera pose becomes a planar pose
@@ -42,7 +42,7 @@ class PnPConfig:
     max_height_error_m: float = 0.5
     """Reject a pose whose optical centre is further than this from the known camera height."""
     knn: int = 8
-    """Neighbours examined to find the second-best *point* for the ratio test."""
+    """Neighbors examined to find the second-best *point* for the ratio test."""
     flann_checks: int = 32
     """FLANN leaf checks for maps larger than ``BRUTE_FORCE_MAX`` descriptors."""
 
@@ -94,7 +94,7 @@ def _flann(desc: np.ndarray):
 
 
 def _knn(q: np.ndarray, desc: np.ndarray, k: int, checks: int = 32) -> tuple[np.ndarray, np.ndarray]:
-    """(Q, k) neighbour indices sorted by distance and their squared L2 distances."""
+    """(Q, k) neighbor indices sorted by distance and their squared L2 distances."""
     m = len(desc)
     k = min(k, m)
     if m <= BRUTE_FORCE_MAX:

@@ -49,7 +49,7 @@ class SfmConfig:
     ratio: float = 0.8
     """Lowe ratio of the descriptor matching."""
     mutual: bool = True
-    """Keep only mutual nearest neighbours."""
+    """Keep only mutual nearest neighbors."""
     pair_max_dist_m: float = 4.0
     """Camera centres of a matched pair at most this far apart."""
     pair_min_overlap: float = 0.15

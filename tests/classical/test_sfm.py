@@ -36,7 +36,7 @@ def _camera(world) -> CameraConfig:
 
 def _room_nodes(world, n: int) -> np.ndarray:
     """The ``n`` valid lattice nodes (ix, iy) nearest the node with the most valid nodes
-    in its 5x5 neighbourhood (the middle of an open room)."""
+    in its 5x5 neighborhood (the middle of an open room)."""
     lat = world.lattice
     valid = lat.node_valid
     score = uniform_filter(valid.astype(float), 5, mode="constant") * valid
@@ -58,7 +58,7 @@ def dense_views(world):
 
 @pytest.fixture(scope="module")
 def small_views(world):
-    """24 views: 4 orientations at 6 neighbouring nodes."""
+    """24 views: 4 orientations at 6 neighboring nodes."""
     return registered_images(world, _states(_room_nodes(world, 6)), (RES,))
 
 
@@ -99,7 +99,7 @@ def test_extract_and_epipolar_filter(small_views, world):
     f0 = feats[0]
     assert f0.keypoints.dtype == np.float64 and f0.descriptors.dtype == np.float32
     assert f0.keypoints.min() >= 0 and f0.keypoints.max() <= RES
-    # Two views at the same orientation of neighbouring nodes (states 0 and 4).
+    # Two views at the same orientation of neighboring nodes (states 0 and 4).
     cam = _camera(world)
     m = match(feats[0], feats[4])
     assert len(m) > 30
@@ -150,7 +150,7 @@ def test_select_pairs_sparse_and_adjacent(dense_views, world):
         for j in range(i + 1, n):
             d = math.hypot(*(poses[i, :2] - poses[j, :2]))
             dyaw = abs((poses[i, 2] - poses[j, 2] + math.pi) % (2 * math.pi) - math.pi)
-            if abs(d - 0.4) < 1e-6 and dyaw < 1e-6:  # same heading, neighbouring nodes
+            if abs(d - 0.4) < 1e-6 and dyaw < 1e-6:  # same heading, neighboring nodes
                 adjacent += 1
                 assert (i, j) in pset, f"adjacent views {i}, {j} not paired"
             if d < 1e-6 and abs(dyaw - math.pi) < 1e-6:  # back to back: no overlap
@@ -346,7 +346,7 @@ def test_sift_baseline_near_beats_far(small_views, world):
     """(d) a true nearby pair scores above a far pair and above a wrong relative pose."""
     cam = _camera(world)
     rgb, poses = small_views.rgb[RES], small_views.poses
-    # states 0 and 4: same heading at neighbouring nodes; state 2 at node 0 looks the other way
+    # states 0 and 4: same heading at neighboring nodes; state 2 at node 0 looks the other way
     near = pair_score(rgb[0], poses[0], rgb[4], poses[4], cam)
     far = pair_score(rgb[0], poses[0], rgb[2], poses[2], cam)
     wrong_pose = poses[4] + np.array([0.3, -0.3, math.radians(15.0)])
