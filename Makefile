@@ -56,3 +56,8 @@ lint: setup
 
 clean-cache:
 	rm -rf "$${NAVCOMPARE_CACHE:-$$HOME/.cache/navcompare}"
+
+# docs/results.md and the README's headline table, generated from the JSON in bench/.
+.PHONY: results
+results: setup
+	$(BIN)/python -m compare.results_doc

@@ -1,0 +1,411 @@
+"""``python -m compare.results_doc``: ``docs/results.md`` and the README's headline table from ``bench/``.
+
+Every measured table of the documentation is rendered here from the JSON that the
+benchmarks and ``compare targets`` wrote, so no number in ``docs/results.md`` (or in the
+README block between ``<!-- results:headline -->`` and ``<!-- /results:headline -->``) is
+typed by hand. Each table says which commit produced it (the file's own ``git_commit``)
+and with which command (the file's ``command`` field where it records one, else the
+command that writes that file, with the arguments its ``config`` records).
+
+Inputs, relative to the repository root (:data:`BENCH_FILES`, :data:`TARGETS_DIR`):
+``bench/{sim,classical,learned,compare,scale,train,train-jobs1}.json`` and
+``bench/targets-*/{test,seeds}/targets.json``.
+
+The output is a function of the input bytes only: keys are visited in a fixed order,
+numbers have fixed formats, nothing reads the clock or the environment. A file that is
+missing, is not JSON or lacks a field raises :class:`ResultsDocError` with one line that
+names the file; :func:`main` turns it into exit status 2.
+
+    python -m compare.results_doc            # write docs/results.md and the README block
+    python -m compare.results_doc --check    # exit 1 if either is not what the JSON gives
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS_MD = Path("docs/results.md")
+README = Path("README.md")
+TARGETS_DIR = Path("bench/targets-2026-12-21")
+TARGET_SPLITS = ("test", "seeds")
+HEADLINE_BEGIN = "<!-- results:headline -->"
+HEADLINE_END = "<!-- /results:headline -->"
+
+
+class ResultsDocError(Exception):
+    """A bench or targets file that cannot be rendered (missing, not JSON, a field absent)."""
+
+
+# ----------------------------------------------------------------------------- formatting
+def _f(x: Any, nd: int) -> str:
+    """A number with ``nd`` decimals and thousands separators."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise TypeError(f"expected a number, got {x!r}")
+    return f"{x:,.{nd}f}"
+
+
+def _pct(x: float) -> str:
+    return f"{_f(100 * x, 1)}%"
+
+
+def _pts(x: float) -> str:
+    return _f(100 * x, 1)
+
+
+def _commit(c: Any) -> str:
+    """A recorded git commit, shortened to 7 hex digits, its suffix (``+dirty``) kept."""
+    if not isinstance(c, str):
+        raise TypeError(f"git_commit must be a string, got {c!r}")
+    head, sep, tail = c.partition("+")
+    if len(head) == 40 and all(ch in "0123456789abcdef" for ch in head):
+        head = head[:7]
+    return f"`{head}{sep}{tail}`"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return out
+
+
+def _provenance(command: str, commit: Any, prov: dict[str, Any] | None = None) -> str:
+    line = f"*Produced by `{command}` at commit {_commit(commit)}"
+    if prov is not None:
+        torch = prov.get("versions", {}).get("torch")
+        line += f", host `{prov['host']}` ({prov['cpus']} CPUs"
+        line += f", torch {torch})" if torch else ")"
+    return line + ".*"
+
+
+# ----------------------------------------------------------------------------- targets
+def _target_value(t: dict[str, Any], *, short: bool) -> str:
+    kind, v = t["kind"], t["value"]
+    ci = t["ci95"]
+    if kind == "success rate":
+        s = _pct(v)
+        return s + (f" [{_pts(ci[0])}, {_pts(ci[1])}]" if ci else "")
+    if kind.startswith("paired difference") or kind.startswith("success drop"):
+        s = f"{_pts(v)} points"
+        return s + (f" [{_pts(ci[0])}, {_pts(ci[1])}]" if ci else "")
+    if "learned" in t and "sift" in t:
+        s = " / ".join(_f(x, 3) for x in t["learned"])
+        if short:
+            return s
+        return s + " (SIFT " + " / ".join(_f(x, 3) for x in t["sift"]) + ")"
+    if "classical" in t:
+        s = " / ".join(_f(x, 3) for x in v)
+        if short:
+            return s
+        return (s + " (SfM grid " + " / ".join(_f(x, 3) for x in t["classical"])
+                + "; RGB-D grid " + " / ".join(_f(x, 3) for x in t["classical-rgbd"]) + ")")
+    raise ValueError(f"target {t['target']!r} has an unknown kind {kind!r}")
+
+
+def _targets_command(d: dict[str, Any]) -> str:
+    return f"compare targets --split {d['split']} --episodes {d['episodes']}"
+
+
+def _targets_headline(docs: dict[str, dict[str, Any]]) -> list[str]:
+    """Every target row of the first split, one column per split."""
+    splits = [docs[s] for s in TARGET_SPLITS]
+    names = [t["target"] for t in splits[0]["targets"]]
+    by = [{t["target"]: t for t in d["targets"]} for d in splits]
+    header = ["bar"] + [f"`{d['split']}`" for d in splits] + ["status"]
+    rows = []
+    for n in names:
+        cells = [_target_value(b[n], short=True) if n in b else "missing" for b in by]
+        status = " / ".join(b[n]["status"] if n in b else "missing" for b in by)
+        rows.append([n] + cells + [status])
+    out = _table(header, rows)
+    out.append("")
+    for d in splits:
+        out.append(_provenance(_targets_command(d), d["git_commit"])[:-2]
+                   + f"; {d['episodes']:,} episodes per row, seed {d['seed']}.*")
+    return out
+
+
+def _targets_section(name: str, d: dict[str, Any]) -> list[str]:
+    out = [f"### Split `{d['split']}`", "",
+           f"Source: `{name}`. Parts: {', '.join(d['parts'])}; {d['episodes']:,} episodes per row, "
+           f"seed {d['seed']}.", ""]
+    rows = []
+    for t in d["targets"]:
+        thr = t["threshold"]
+        if thr is None:
+            bar = "-"
+        elif t["kind"] == "success rate":
+            bar = f">= {_pct(thr)}"
+        elif t["kind"].startswith("success drop"):
+            bar = f"<= {_pts(thr)} points"
+        else:
+            bar = f"> {_f(thr, 1)}"
+        rows.append([t["target"], _target_value(t, short=False), bar, t["status"]])
+    out += _table(["target", "measured [95% CI]", "bar", "status"], rows)
+    skipped = d["skipped"]
+    if skipped:
+        out += ["", "Skipped: " + "; ".join(f"{k}: {skipped[k]}" for k in sorted(skipped)) + "."]
+    out += ["", "Checkpoints evaluated:", ""]
+    ck = d["checkpoints"]
+    out += _table(["model", "iterations", "finished", "SHA-256 (first 12)"],
+                  [[f"`{m}`", f"{ck[m]['iterations']:,}", str(ck[m]["finished"]).lower(),
+                    f"`{ck[m]['sha256'][:12]}`"] for m in ck])
+    out += ["", _provenance(_targets_command(d), d["git_commit"])]
+    return out
+
+
+# ----------------------------------------------------------------------------- benches
+def _sim(d: dict[str, Any]) -> list[str]:
+    out = _table(["", "64x64", "128x128"], [
+        ["RGB+depth frames/s, 1 process", _f(d["fps_64_1proc"], 0), _f(d["fps_128_1proc"], 0)],
+        ["RGB+depth frames/s, 2 processes", _f(d["fps_64_2proc"], 0), _f(d["fps_128_2proc"], 0)],
+        ["bare `cast_rays`, same rays", _f(d["raycast_fps_64"], 0), _f(d["raycast_fps_128"], 0)],
+        ["full frame / bare cast", f"{_f(d['frame_over_raycast_64'], 2)}x",
+         f"{_f(d['frame_over_raycast_128'], 2)}x"],
+    ])
+    out += ["", f"Batches of {d['batch']} random poses, median of {d['repeats']}. One building from "
+            f"scratch: median {_f(d['building_seconds'], 2)} s, max {_f(d['building_seconds_max'], 2)} s; "
+            f"BFS over all states from one goal: {_f(1000 * d['bfs_seconds'], 1)} ms.", ""]
+    out += _table(["building seed", "geometry + textures (s)", "lattice (s)", "BFS (ms)", "total (s)",
+                   "lattice states", "triangles"],
+                  [[str(b["seed"]), _f(b["geometry_textures_s"], 2), _f(b["lattice_s"], 3),
+                    _f(1000 * b["bfs_s"], 1), _f(b["total_s"], 2), f"{b['lattice_states']:,}",
+                    f"{b['triangles']:,}"] for b in d["per_building"]])
+    return out
+
+
+def _classical(d: dict[str, Any]) -> list[str]:
+    oc = d["ompl_query_outcomes"]
+    out = _table(["measure", "value"], [
+        ["map building, 40 images (median / max)",
+         f"{_f(d['map_build_seconds_40'], 2)} s / {_f(d['map_build_seconds_40_max'], 2)} s"],
+        ["triangulated points (median)", f"{d['points_40_median']:,}"],
+        ["closed-loop step (median / 90th pct)",
+         f"{_f(d['closed_loop_step_ms'], 1)} ms / {_f(d['closed_loop_step_ms_p90'], 1)} ms"],
+        ["OMPL query, solved (median)", f"{_f(d['ompl_query_ms'], 1)} ms"],
+        ["OMPL query, failed (median)", f"{_f(d['ompl_query_ms_failed'], 1)} ms"],
+        ["OMPL query outcomes", ", ".join(f"{k}: {oc[k]}" for k in oc)],
+        ["closed-loop final distances", ", ".join(str(x) for x in d["closed_loop_final_distances"])],
+    ])
+    out += ["", "Per-map stage times (s):", ""]
+    out += _table(["map", "SfM", "occupancy", "total"],
+                  [[str(i + 1), _f(s["sfm"], 2), _f(s["occupancy"], 3), _f(s["total"], 2)]
+                   for i, s in enumerate(d["map_stage_seconds"])])
+    cfg = d["config"]
+    out += ["", f"{cfg['episodes']} path-following episodes of building {cfg['building']}."]
+    return out
+
+
+def _learned(d: dict[str, Any]) -> list[str]:
+    c = d["config"]
+    return _table(["measure", "value"], [
+        ["DAgger iterations/s", _f(d["dagger_iters_per_second"], 2)],
+        ["batched evaluation, episodes/s", _f(d["eval_episodes_per_second"], 1)],
+        ["mapper + planner, 40 images", f"{_f(d['mapper_planner_ms_40'], 1)} ms"],
+        ["rendering every lattice state at 64x64", f"{_f(d['render_all_states_64_seconds'], 2)} s"],
+    ]) + ["", f"Untrained weights; building {d['building']}; DAgger batch {c['dagger_batch']}, "
+          f"{c['steps']} steps at {c['resolution']}x{c['resolution']}, {c['eval_episodes']} evaluation "
+          f"episodes, {c['torch_threads']} torch threads."]
+
+
+def _compare(d: dict[str, Any]) -> list[str]:
+    r, e = d["default_run"], d["learned_eval"]
+    out = _table(["measure", "value"], [
+        ["default run, path following", f"{_f(r['path-following_seconds'], 1)} s"],
+        ["default run, full system", f"{_f(r['full-system_seconds'], 1)} s"],
+        ["default run, from the files' times", f"{_f(r['seconds_from_file_times'], 1)} s"],
+        [f"batched learned evaluation, {e['episodes']:,} episodes x {len(e['methods'])} methods",
+         f"{_f(e['seconds'], 1)} s ({_f(e['episodes_per_second'], 1)} episodes/s)"],
+    ])
+    out += ["", f"Default run: `{r['command']}` at commit {_commit(r['git_commit'])}; "
+            f"{len(r['methods']['path-following'])} path-following and "
+            f"{len(r['methods']['full-system'])} full-system methods. Note recorded with it: "
+            f"{r['note']}.", "", f"Learned evaluation: {', '.join(e['methods'])}."]
+    return out
+
+
+def _scale(d: dict[str, Any]) -> list[str]:
+    ev = d["eval"]
+    rows = []
+    for name, c in ev["configs"].items():
+        rows.append([f"`{name}`", c["method"], c["executor"], str(c["workers"]),
+                     _f(c["steady_eps_per_s"], 2), _f(c["eps_per_s"], 2), _f(c["seconds"], 1),
+                     _f(c["ray_startup_s"], 1) if "ray_startup_s" in c else ""])
+    out = _table(["config", "method", "executor", "workers", "episodes/s (steady)",
+                  "episodes/s (with start-up)", "seconds", "Ray start-up (s)"], rows)
+    out += ["", f"{ev['episodes']} `{ev['split']}` episodes, `{ev['setting']}`; learned checkpoint: "
+            f"{ev['learned_checkpoint']}; rows identical in every configuration: "
+            f"{str(ev['rows_identical']).lower()}.", ""]
+    tr = d["train"]
+    out += _table(["ranks", "launcher", "global batch", "samples/s", "iterations/s", "loop (s)",
+                   "process (s)"],
+                  [[str(r["ranks"]), r["launcher"], str(r["global_batch"]), _f(r["samples_per_s"], 1),
+                    _f(r["iterations_per_s"], 1), _f(r["loop_seconds"], 2), _f(r["process_seconds"], 1)]
+                   for r in tr["runs"].values()])
+    la, lb = d["loadavg_before"], d["loadavg_after"]
+    out += ["", f"Training: `{tr['model']}`, preset `{tr['preset']}`, {tr['iterations']} iterations. "
+            f"Load average before / after: {_f(la[0], 1)} / {_f(lb[0], 1)} (1 min); "
+            f"{_f(d['seconds'], 1)} s in all."]
+    return out
+
+
+def _train_command(d: dict[str, Any], out_path: str) -> str:
+    c = d["config"]
+    return (f"compare bench train --iterations {c['iterations']} --jobs {c['jobs']} "
+            f"--preset {c['preset']} --out {out_path}")
+
+
+def _train(d: dict[str, Any]) -> list[str]:
+    ms = d["models"]
+    rows = [[f"`{m}`", f"{ms[m]['iterations']:,}", str(ms[m]["evaluations"]), _f(ms[m]["s_per_iteration"], 2),
+             _f(ms[m]["eval_s"], 1), _f(ms[m]["startup_s"], 1), str(ms[m]["torch_threads"]),
+             _f(ms[m]["projected_minutes"], 1)] for m in ms]
+    out = _table(["model", "iterations", "evaluations", "s / iteration", "eval (s)", "start-up (s)",
+                  "torch threads", "projected (min)"], rows)
+    out += ["", "Scheduler replayed on those minutes:", ""]
+    out += _table(["model", "start (min)", "end (min)"],
+                  [[f"`{s['model']}`", _f(s["start_min"], 1), _f(s["end_min"], 1)] for s in d["schedule"]])
+    c = d["config"]
+    out += ["", f"{c['iterations']} timed iterations per model, {c['jobs']} job(s) at a time, preset "
+            f"`{c['preset']}`. Projected sum {_f(d['projected_sum_hours'], 2)} h, from start to end "
+            f"{_f(d['projected_makespan_hours'], 2)} h (budget {_f(d['budget_hours'], 1)} h: within "
+            f"budget {str(d['within_budget']).lower()})."]
+    return out
+
+
+def _git(d: dict[str, Any]) -> Any:
+    return d["provenance"]["git_commit"] if "provenance" in d else d["git_commit"]
+
+
+def _prov(d: dict[str, Any]) -> dict[str, Any]:
+    return d["provenance"] if "provenance" in d else d
+
+
+#: (file, section title, renderer, the command that writes the file).
+BENCH_FILES: tuple[tuple[str, str, Callable[[dict[str, Any]], list[str]], str | None], ...] = (
+    ("bench/sim.json", "Simulator speed", _sim, "compare bench sim --out bench/sim.json"),
+    ("bench/classical.json", "Classical pipeline speed", _classical,
+     "compare bench classical --out bench/classical.json"),
+    ("bench/learned.json", "Learned modules speed", _learned, "compare bench learned --out bench/learned.json"),
+    ("bench/compare.json", "Default run and batched learned evaluation", _compare,
+     "compare bench compare --out bench/compare.json"),
+    ("bench/scale.json", "Scaling with workers", _scale, "compare bench scale --out bench/scale.json"),
+    ("bench/train.json", "Training time, two jobs (`make checkpoints`)", _train, None),
+    ("bench/train-jobs1.json", "Training time, one job (`make checkpoints JOBS=1`)", _train, None),
+)
+
+
+# ----------------------------------------------------------------------------- loading
+def _load(root: Path, rel: str | Path) -> dict[str, Any]:
+    path = root / rel
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ResultsDocError(f"{rel}: file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ResultsDocError(f"{rel}: not valid JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise ResultsDocError(f"{rel}: expected a JSON object, got {type(d).__name__}")
+    return d
+
+
+def _render(rel: str | Path, fn: Callable[[], list[str]]) -> list[str]:
+    """``fn()``, with any missing field or wrong type reported as one line naming ``rel``."""
+    try:
+        return fn()
+    except KeyError as e:
+        raise ResultsDocError(f"{rel}: missing field {e}") from None
+    except (TypeError, ValueError, IndexError, AttributeError) as e:
+        raise ResultsDocError(f"{rel}: malformed ({e})") from None
+
+
+def _targets(root: Path) -> dict[str, tuple[Path, dict[str, Any]]]:
+    return {s: (TARGETS_DIR / s / "targets.json", _load(root, TARGETS_DIR / s / "targets.json"))
+            for s in TARGET_SPLITS}
+
+
+def render_headline(root: Path = ROOT) -> str:
+    """The README's headline block (between the markers, markers excluded)."""
+    t = _targets(root)
+    docs = {s: d for s, (_, d) in t.items()}
+    rels = " and ".join(f"`{p}`" for p, _ in t.values())
+    lines = _render(rels, lambda: _targets_headline(docs))
+    return "\n".join(lines) + "\n"
+
+
+def render_results(root: Path = ROOT) -> str:
+    """The whole of ``docs/results.md``."""
+    out = [
+        "# Measured results",
+        "",
+        "<!-- Generated by `python -m compare.results_doc` (`make results`) from the JSON in bench/. "
+        "Do not edit by hand: tests/compare/test_results_doc.py fails if this file differs. -->",
+        "",
+        "Every table here is rendered from a JSON file in `bench/` that a command of this suite wrote; "
+        "each says which file, command and commit. A commit with `+dirty` had uncommitted changes, "
+        "`+export` was an exported tree, `unknown` was not recorded. Measurements with no JSON behind "
+        "them are in the dated notes of their investigations (`docs/notes/`).",
+        "",
+        "## The paper's bars (`compare targets`)",
+        "",
+    ]
+    for split, (rel, d) in _targets(root).items():
+        out += _render(rel, lambda rel=rel, d=d: _targets_section(str(rel), d))
+        out.append("")
+    for rel, title, fn, command in BENCH_FILES:
+        d = _load(root, rel)
+
+        def section(rel=rel, title=title, fn=fn, command=command, d=d) -> list[str]:
+            cmd = command or _train_command(d, rel)
+            return [f"## {title}", "", f"Source: `{rel}`.", "", *fn(d), "",
+                    _provenance(cmd, _git(d), _prov(d)), ""]
+
+        out += _render(rel, section)
+    return "\n".join(out).rstrip("\n") + "\n"
+
+
+def replace_headline(readme: str, block: str) -> str:
+    """``readme`` with the text between the headline markers replaced by ``block``."""
+    i, j = readme.find(HEADLINE_BEGIN), readme.find(HEADLINE_END)
+    if i < 0 or j < i:
+        raise ResultsDocError(f"{README}: no {HEADLINE_BEGIN} ... {HEADLINE_END} block")
+    return readme[: i + len(HEADLINE_BEGIN)] + "\n" + block + readme[j:]
+
+
+def outputs(root: Path = ROOT) -> dict[Path, str]:
+    """What the generator writes: ``{path relative to root: content}``."""
+    readme = (root / README).read_text(encoding="utf-8") if (root / README).exists() else ""
+    if not readme:
+        raise ResultsDocError(f"{README}: file not found")
+    return {RESULTS_MD: render_results(root), README: replace_headline(readme, render_headline(root))}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m compare.results_doc", description=__doc__.split("\n")[0])
+    p.add_argument("--root", type=Path, default=ROOT, help="repository root (default: this checkout)")
+    p.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file is out of date")
+    a = p.parse_args(argv)
+    try:
+        outs = outputs(a.root)
+    except ResultsDocError as e:
+        print(f"results_doc: error: {e}", file=sys.stderr)
+        return 2
+    stale = [rel for rel, text in outs.items()
+             if not (a.root / rel).exists() or (a.root / rel).read_text(encoding="utf-8") != text]
+    if a.check:
+        for rel in stale:
+            print(f"results_doc: {rel} is out of date; run `make results`", file=sys.stderr)
+        return 1 if stale else 0
+    for rel in stale:
+        (a.root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (a.root / rel).write_text(outs[rel], encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

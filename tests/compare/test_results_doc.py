@@ -1,0 +1,86 @@
+"""docs/results.md and the README's headline block are what ``compare.results_doc`` renders."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from compare import results_doc
+from compare.results_doc import ResultsDocError
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _copy_inputs(tmp_path: Path) -> Path:
+    shutil.copytree(ROOT / "bench", tmp_path / "bench")
+    shutil.copy(ROOT / "README.md", tmp_path / "README.md")
+    return tmp_path
+
+
+def test_repo_docs_equal_what_the_generator_renders():
+    outs = results_doc.outputs(ROOT)
+    assert set(outs) == {results_doc.RESULTS_MD, results_doc.README}
+    for rel, text in outs.items():
+        assert (ROOT / rel).read_text(encoding="utf-8") == text, f"{rel} is out of date: run `make results`"
+
+
+def test_rendering_is_deterministic_and_reads_the_json(tmp_path):
+    root = _copy_inputs(tmp_path)
+    first = results_doc.render_results(root)
+    assert results_doc.render_results(root) == first
+    # A number changed in a bench file shows up in the document.
+    p = root / "bench" / "learned.json"
+    p.write_text(p.read_text().replace('"mapper_planner_ms_40": 13.1', '"mapper_planner_ms_40": 99.9'))
+    changed = results_doc.render_results(root)
+    assert "| mapper + planner, 40 images | 99.9" in changed
+    assert "| mapper + planner, 40 images | 99.9" not in first
+
+
+def test_headline_block_is_replaced_between_markers():
+    text = f"a\n{results_doc.HEADLINE_BEGIN}\nold\n{results_doc.HEADLINE_END}\nb\n"
+    out = results_doc.replace_headline(text, "new\n")
+    assert out == f"a\n{results_doc.HEADLINE_BEGIN}\nnew\n{results_doc.HEADLINE_END}\nb\n"
+    with pytest.raises(ResultsDocError, match="README.md"):
+        results_doc.replace_headline("no markers\n", "new\n")
+
+
+@pytest.mark.parametrize("rel, content, match", [
+    ("bench/sim.json", '{"batch": 64,', "not valid JSON"),
+    ("bench/classical.json", '{"config": {}}', "missing field"),
+    ("bench/train.json", "[1, 2]", "expected a JSON object"),
+])
+def test_malformed_file_raises_one_line_naming_it(tmp_path, rel, content, match):
+    root = _copy_inputs(tmp_path)
+    (root / rel).write_text(content)
+    with pytest.raises(ResultsDocError, match=match) as e:
+        results_doc.render_results(root)
+    msg = str(e.value)
+    assert msg.startswith(f"{rel}: ") and "\n" not in msg
+
+
+def test_malformed_targets_and_cli_exit_status(tmp_path):
+    root = _copy_inputs(tmp_path)
+    rel = results_doc.TARGETS_DIR / "seeds" / "targets.json"
+    (root / rel).write_text('{"split": "x"}')
+    with pytest.raises(ResultsDocError, match=str(rel)):
+        results_doc.render_headline(root)
+    assert results_doc.main(["--root", str(root)]) == 2
+
+
+def test_check_flags_a_hand_edit(tmp_path):
+    root = _copy_inputs(tmp_path)
+    assert results_doc.main(["--root", str(root)]) == 0
+    assert results_doc.main(["--root", str(root), "--check"]) == 0
+    md = root / results_doc.RESULTS_MD
+    md.write_text(md.read_text().replace("1,647", "1,700"))
+    assert results_doc.main(["--root", str(root), "--check"]) == 1
+
+
+def test_imports_nothing_of_the_cli():
+    code = "import sys, compare.results_doc; print(sorted(m for m in sys.modules if m.startswith('compare')))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "['compare', 'compare.results_doc']"
