@@ -291,7 +291,8 @@ BENCH_FILES: tuple[tuple[str, str, Callable[[dict[str, Any]], list[str]], str | 
     ("bench/sim.json", "Simulator speed", _sim, "compare bench sim --out bench/sim.json"),
     ("bench/classical.json", "Classical pipeline speed", _classical,
      "compare bench classical --out bench/classical.json"),
-    ("bench/learned.json", "Learned modules speed", _learned, "compare bench learned --out bench/learned.json"),
+    ("bench/learned.json", "Learned modules speed", _learned,
+     "compare bench learned --out bench/learned.json"),
     ("bench/compare.json", "Default run and batched learned evaluation", _compare,
      "compare bench compare --out bench/compare.json"),
     ("bench/scale.json", "Scaling with workers", _scale, "compare bench scale --out bench/scale.json"),
@@ -354,7 +355,7 @@ def render_results(root: Path = ROOT) -> str:
         "## The paper's bars (`compare targets`)",
         "",
     ]
-    for split, (rel, d) in _targets(root).items():
+    for rel, d in _targets(root).values():
         out += _render(rel, lambda rel=rel, d=d: _targets_section(str(rel), d))
         out.append("")
     for rel, title, fn, command in BENCH_FILES:
