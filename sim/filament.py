@@ -1,8 +1,8 @@
 """Figure-quality first-person views with Open3D's Filament ``OffscreenRenderer``.
 
-For nicer figures only, never for training data: :mod:`sim.render` is the
+For nicer figures only, never for training data: :mod:`sim.renderer` is the
 renderer of record (exact, 100-1000x faster). Same frames and camera model as
-:mod:`sim.render` (OpenCV camera, ``cam_from_world`` extrinsics); the Filament
+:mod:`sim.camera` (OpenCV camera, ``cam_from_world`` extrinsics); the Filament
 depth buffer agrees with the ray caster's z-depth.
 
 Here Filament runs on the CPU through Vulkan llvmpipe. Its quirks, handled here:
@@ -20,7 +20,7 @@ Here Filament runs on the CPU through Vulkan llvmpipe. Its quirks, handled here:
 
 The mesh is the building's (Open3D's lit material is double-sided), textured from an
 atlas of all tiles (2 px replicated border against bleeding), lit by a sun
-along :data:`sim.render.LIGHT_DIR` and ambient (image-based) light, with shadows off (the ceiling
+along :data:`sim.renderer.LIGHT_DIR` and ambient (image-based) light, with shadows off (the ceiling
 would shade everything) and linear tone mapping.
 """
 
@@ -34,7 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from .render import LIGHT_DIR, CameraConfig, cam_from_world, intrinsics
+from .camera import CameraConfig, cam_from_world, intrinsics
+from .renderer import LIGHT_DIR
 from .scene import Building
 
 #: Default canvas side in pixels (env ``NAVCOMPARE_FILAMENT_CANVAS`` overrides it).
@@ -182,7 +183,7 @@ def render_filament(
 ) -> np.ndarray:
     """(H, W, 3) uint8 Filament rendering of one first-person view ``pose = (x, y, yaw)``.
 
-    Same camera model as :meth:`sim.render.Renderer.render` (square image,
+    Same camera model as :meth:`sim.renderer.Renderer.render` (square image,
     ``camera.hfov_deg``, height, downward tilt). Rendered on the fixed canvas and
     area-resampled to ``resolution``. Raises :class:`RuntimeError` if Filament
     cannot run here. First call in a process: a few seconds (probe, engine start,

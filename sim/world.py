@@ -10,9 +10,10 @@ from pathlib import Path
 
 from .building import GENERATOR_VERSION, BuildingConfig, generate_building
 from .cache import Cache, config_key
+from .camera import CameraConfig
 from .config import to_dict
 from .lattice import LATTICE_VERSION, Lattice, LatticeConfig
-from .render import CameraConfig, Renderer
+from .renderer import Renderer
 from .scene import Building
 from .types import Plan, RegisteredImages
 

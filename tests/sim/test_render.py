@@ -11,6 +11,7 @@ import textwrap
 import numpy as np
 import pytest
 
+import sim.renderer
 from sim import render as R
 from sim.config import ConfigError
 from sim.render import CameraConfig, Renderer, cam_from_world, intrinsics, world_from_cam
@@ -291,8 +292,8 @@ def test_batched_equals_single_and_chunking(renderer, monkeypatch):
         assert one.rgb.shape == (1, 32, 32, 3)
         assert one.rgb.tobytes() == batch.rgb[i].tobytes()
         assert one.depth.tobytes() == batch.depth[i].tobytes()
-    monkeypatch.setattr(R, "MAX_RAYS_PER_CAST", 1000)
-    monkeypatch.setattr(R, "SHADE_BLOCK", 333)
+    monkeypatch.setattr(sim.renderer, "MAX_RAYS_PER_CAST", 1000)
+    monkeypatch.setattr(sim.renderer, "SHADE_BLOCK", 333)
     chunked = renderer.render(poses, 32, semantic=True)
     assert chunked.rgb.tobytes() == batch.rgb.tobytes()
     assert chunked.depth.tobytes() == batch.depth.tobytes()
