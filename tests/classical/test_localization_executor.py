@@ -225,6 +225,7 @@ def _images(world, ep):
 
 
 # ----------------------------------------------------------------------------- (c)
+@pytest.mark.slow
 def test_closed_loop_reaches_goal_where_open_loop_fails(world, episodes):
     from sim.env import NavEnv
     from sim.executors import OpenLoopExecutor, check_executor

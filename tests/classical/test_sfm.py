@@ -162,6 +162,7 @@ def test_select_pairs_sparse_and_adjacent(dense_views, world):
 # ------------------------------------------------------------------ known-pose triangulation
 
 
+@pytest.mark.slow
 def test_triangulate_small_known_poses(small_views, world, tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     sm = triangulate_known_poses(small_views)

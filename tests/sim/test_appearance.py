@@ -28,6 +28,7 @@ def test_same_seed_same_image_bytes(world):
     assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.semantic, b.semantic)
 
 
+@pytest.mark.slow
 def test_views_not_degenerate(world):
     out = _views(world.building, world.lattice)
     assert (out.semantic > 0).all()  # inside a closed building every ray hits something

@@ -107,6 +107,7 @@ def test_footprint_height_and_door_widths_in_range(fast_buildings):
         assert not any(_overlap(a, c) for i, a in enumerate(rects) for c in rects[i + 1:])
 
 
+@pytest.mark.slow
 def test_footprint_spans_its_allowed_range():
     cfg = BuildingConfig(footprint_m=(9.0, 60.0), texture_px=16, clutter=0.0)
     sizes = [generate_building(s, cfg) for s in range(8)]
@@ -189,6 +190,7 @@ def test_clutter_zero_gives_empty_rooms():
     assert not np.isin(b.tri_class, [CLASS_ID[c] for c in FURNITURE_CLASSES]).any()
 
 
+@pytest.mark.slow
 def test_more_clutter_more_furniture():
     def items(seed, clutter):
         cfg = BuildingConfig(clutter=clutter, texture_px=16)
@@ -253,6 +255,7 @@ def test_every_panel_gets_its_own_tile(default_building):
 
 
 # ----------------------------------------------------------------------------- textures
+@pytest.mark.slow
 def test_texture_richness_zero_is_flat_and_default_is_rich(default_building):
     b, lay = default_building
     rich_std = b.tiles[np.unique(b.tri_tile[_visible_wall_tris(b, lay.hidden_tile)])]

@@ -227,6 +227,7 @@ def test_open_loop_executor_passes_contract_and_follows_plan(world, episodes):
     assert np.allclose(plan.poses[-1][:2], world.lattice.pose(e.goal)[:2])
 
 
+@pytest.mark.slow
 def test_sanity_figures_match_paper_environment(world, ref):
     """Open-loop replay and the expert under p_fail = 0.2 land near PAPER.md's sanity
     figures (open loop about 6.1 / 35%, expert about 1.05 / 93% on a crude office model)."""

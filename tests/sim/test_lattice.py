@@ -167,12 +167,19 @@ def test_roundtrip_bytes(small):
         Lattice.from_bytes(b"garbage")
 
 
-def test_bfs_is_fast_enough_for_all_states(world):
-    # not a timing test: just that the result covers every state of the building
+def test_bfs_distances_satisfy_bellman_on_a_whole_building(world):
+    # Every state of a real building: 0 at the goal node, else one more than the best successor.
     lat = world.lattice
     nodes = np.argwhere(lat.node_valid)
-    d = lat.distances((int(nodes[-1, 1]), int(nodes[-1, 0])))
+    gy, gx = nodes[-1]
+    d = lat.distances((int(gx), int(gy))).astype(np.int64)
     assert d.shape == (lat.num_states,)
+    valid = lat.index(lat.valid_states())
+    goal = lat.index([(int(gx), int(gy), t) for t in range(4)])
+    assert (d[goal] == 0).all()
+    rest = np.setdiff1d(valid, goal)
+    assert (d[rest] < UNREACHABLE).all()
+    assert (d[rest] == 1 + d[lat.successors()[rest]].min(axis=1)).all()
 
 
 def test_valid_nodes_are_the_distinct_nodes_of_the_valid_states(small):
