@@ -119,14 +119,15 @@ def bench_eval(*, episodes: int = 8, workers: tuple[int, ...] = (1, 2), setting:
 def _eval_all(res, episodes, workers, setting, split, checkpoints, cache, progress) -> None:
     from sim.episodes import episode_set
 
-    from .run import RunConfig, _Worker
+    from .run import RunConfig
+    from .worker import Worker
 
     for kind, method in METHODS.items():
         cfg = RunConfig(setting=setting, task="path-following", methods=(method,), episodes=episodes,
                         split=split, batched=False, checkpoints=checkpoints)
         es = episode_set(cfg.split, cfg.task, cfg.episodes, world_config=cfg.world, cache=cache,
                          progress=False).episodes
-        w0 = _Worker(cfg, str(cache.root))
+        w0 = Worker(cfg, str(cache.root))
         for seed in sorted({e.building_seed for e in es}):  # the buildings in the cache before timing
             w0.load(seed)
         shards = [(e, [method]) for e in es]

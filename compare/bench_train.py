@@ -8,7 +8,7 @@ a time, as ``compare checkpoints --jobs`` runs them: with one torch thread each 
 runs' TensorBoard timings (``time/iteration_s``: seconds from batch to optimizer step,
 the first log interval dropped as warm-up; ``time/eval_s``: the final evaluation) every
 model's full run is projected as ``iterations x s/it + evaluations x eval_s + start-up``
-and the scheduler of :func:`compare.cli.run_with_dependencies` is replayed on those
+and the scheduler of :func:`compare.schedule.run_with_dependencies` is replayed on those
 minutes (:func:`project_schedule`): the makespan of ``make checkpoints``. A projection from
 measured speeds, not a measured end-to-end run.
 """
@@ -26,13 +26,15 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from .schedule import TRAINING_ORDER, run_with_dependencies
+
 BUDGET_HOURS = 8.0
-"""The issue's budget for retraining every shipped model on this 2-core machine."""
+"""The budget for retraining every shipped model on this 2-core machine."""
 
 
 def project_schedule(order: Sequence[str], after: Mapping[str, str], minutes: Mapping[str, float],
                      jobs: int) -> tuple[float, list[tuple[str, float, float]]]:
-    """Replay :func:`compare.cli.run_with_dependencies` on a virtual clock: when a slot
+    """Replay :func:`compare.schedule.run_with_dependencies` on a virtual clock: when a slot
     frees, the first task of ``order`` whose base (``after``) has finished starts and runs
     ``minutes[task]``. Returns the makespan and ``[(task, start, end)]`` in start order."""
     if jobs < 1:
@@ -94,8 +96,6 @@ def bench_train(*, models: Sequence[str] | None = None, iterations: int = 40, jo
     from learned.pretrained import SHIPPED, checkpoint_path, preset_trainer
     from sim.provenance import provenance
 
-    from .cli import _TRAINING_ORDER, run_with_dependencies
-
     models = tuple(models or SHIPPED)
     bad = [m for m in models if m not in SHIPPED]
     if bad:
@@ -105,7 +105,7 @@ def bench_train(*, models: Sequence[str] | None = None, iterations: int = 40, jo
     if not 1 <= int(jobs) <= 64:
         raise ValueError(f"jobs {jobs} is out of range [1, 64]")
     full = {m: preset_trainer(m, preset) for m in models}  # unknown preset: ValueError before any run
-    order = sorted(models, key=lambda m: _TRAINING_ORDER.index(m) if m in _TRAINING_ORDER else -1)
+    order = sorted(models, key=lambda m: TRAINING_ORDER.index(m) if m in TRAINING_ORDER else -1)
     after = {m: f"policy-{PER_SETTING[m].kind}" for m in order if m in PER_SETTING}
     env = dict(os.environ)
     if int(jobs) > 1:  # as compare checkpoints --jobs N > 1 starts its processes

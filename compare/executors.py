@@ -1,8 +1,8 @@
 """Where ``compare run``'s per-episode shards run: one interface, three engines.
 
 A **shard** is one episode with the methods still to run on it, ``(episode, [method,
-...])``; running it gives that episode's rows (:meth:`compare.run._Worker.episode`). An
-executor is built from the :class:`compare.run._Worker` arguments (the run config and the
+...])``; running it gives that episode's rows (:meth:`compare.worker.Worker.episode`). An
+executor is built from the :class:`compare.worker.Worker` arguments (the run config and the
 cache root) and ``map(shards)`` yields each shard's rows **as it finishes** (in any
 order: ``compare run`` appends them to ``episodes.jsonl`` at once and sorts the rows at
 the end, so the results are identical, row for row, whatever the executor and the number
@@ -16,7 +16,7 @@ of workers):
   (``pip install -e .[ray]``).
 
 Large read-only inputs are never re-sent per shard: each worker builds its
-:class:`~compare.run._Worker` once (the config is sent once; buildings and lattices are
+:class:`~compare.worker.Worker` once (the config is sent once; buildings and lattices are
 generated or read from the on-disk cache once per worker and building, checkpoints loaded
 once per worker); with Ray the checkpoint files go once through the object store, so
 workers on other machines need neither the checkpoint directory nor a shared file
@@ -122,13 +122,13 @@ class _Base:
 # ----------------------------------------------------------------------------- in process
 class InProcess(_Base):
     """Shards one after another in this process (``worker``: reuse an existing
-    :class:`compare.run._Worker`, e.g. the one that ran the batched rows)."""
+    :class:`compare.worker.Worker`, e.g. the one that ran the batched rows)."""
 
     def __init__(self, cfg, cache_root: str | None, *, worker=None) -> None:
         if worker is None:
-            from .run import _Worker
+            from .worker import Worker
 
-            worker = _Worker(cfg, cache_root)
+            worker = Worker(cfg, cache_root)
         self.worker = worker
 
     def map(self, shards: Iterable[Shard]) -> Iterator[list[dict]]:
@@ -143,9 +143,9 @@ def _pool_main(conn, cfg, cache_root, torch_threads, sys_path) -> None:
         if p not in sys.path:
             sys.path.append(p)
     try:
-        from .run import _Worker
+        from .worker import Worker
 
-        worker = _Worker(cfg, cache_root, torch_threads=torch_threads)
+        worker = Worker(cfg, cache_root, torch_threads=torch_threads)
     except BaseException:
         conn.send(("error", None, traceback.format_exc()))
         return
@@ -173,7 +173,7 @@ class _Slot:
 
 
 class LocalPool(_Base):
-    """``workers`` spawned processes, each with its own :class:`compare.run._Worker`
+    """``workers`` spawned processes, each with its own :class:`compare.worker.Worker`
     (torch at one thread) and one shard in flight. A process that dies is replaced and its
     shard retried (``retries`` times); the other processes keep their shards."""
 
@@ -273,7 +273,7 @@ class LocalPool(_Base):
 
 # ----------------------------------------------------------------------------- Ray
 class _RayWorker:
-    """A Ray actor: one :class:`compare.run._Worker`, built once. The checkpoints the run
+    """A Ray actor: one :class:`compare.worker.Worker`, built once. The checkpoints the run
     loads come once through the object store (``checkpoints``: ``{file name: bytes}``) and
     are written to a private folder, so a node needs no copy of the checkpoint
     directory."""
@@ -287,9 +287,9 @@ class _RayWorker:
             for name, data in checkpoints.items():
                 (d / name).write_bytes(data)
             cfg = dataclasses.replace(cfg, checkpoints=str(d))
-        from .run import _Worker
+        from .worker import Worker
 
-        self.worker = _Worker(cfg, cache_root, torch_threads=torch_threads)
+        self.worker = Worker(cfg, cache_root, torch_threads=torch_threads)
 
     def ready(self) -> int:
         return os.getpid()

@@ -20,29 +20,26 @@ written atomically; results do not depend on the number of workers.
 
 from __future__ import annotations
 
-import importlib
 import json
 import re
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import pandas as pd
 from tqdm import tqdm
 
 from sim.cache import Cache, atomic_write_bytes
 from sim.config import json_safe, to_dict
-from sim.env import NavEnv, PerturbObservation
-from sim.episodes import PATH_SETTINGS, episode_set, setting_reference_states
+from sim.episodes import PATH_SETTINGS, episode_set
 from sim.metrics import SUCCESS_ACTIONS
 from sim.provenance import provenance
 from sim.splits import resolve_buildings
-from sim.types import STAY
-from sim.world import WorldConfig, episode_plan, load_world, registered_images
+from sim.world import WorldConfig
 
 from . import methods as M
+from .errors import RunError
 from .metrics import paired_difference, summarize
+from .worker import Worker, load_factory
 
 SETTINGS: tuple[str, ...] = (*PATH_SETTINGS, "40-from-env")
 """The paper's memory settings; ``N-from-env`` for any N in 1..400 is accepted too."""
@@ -53,11 +50,6 @@ EXTRA_METHODS = (*M.EXTRA_PATH_METHODS, *M.perturbed_methods())
 """Opt-in path-following rows: ``ours-uncalibrated`` (the network of ``ours`` without its
 start-view calibration) and ``NAME-perturbed`` for every path method (perturbed observations:
 colour changes, small affine warps drawn once per episode; the registered images stay fixed)."""
-CLASSICAL_RES = 224
-
-
-class RunError(ValueError):
-    """Bad input to ``compare run`` (one line, names the value and what is allowed)."""
 
 
 def env_images(setting: str) -> int | None:
@@ -120,7 +112,7 @@ def resolve_methods(spec: str | None, task: str = "path-following", setting: str
                            f"{_allowed_text(named) if task != 'full-system' else ', '.join(allowed)} "
                            f"or give a factory as pkg.module:function")
         if ":" in m:
-            _load_factory(m)
+            load_factory(m)
         out.append(m)
     if not out:
         raise RunError("--methods is empty")
@@ -152,13 +144,6 @@ def split_methods(spec: str | None, tasks: tuple[str, ...]) -> dict[str, str | N
                 out[t].append(m)
     return {t: ",".join(v) for t, v in out.items() if v}
 
-
-def _load_factory(spec: str):
-    mod, _, fn = spec.partition(":")
-    try:
-        return getattr(importlib.import_module(mod), fn)
-    except (ImportError, AttributeError) as e:
-        raise RunError(f"cannot load method factory {spec!r}: {e}") from None
 
 
 PERTURBATIONS = ("episode", "step")
@@ -238,179 +223,6 @@ def stale_checkpoints(old_config: dict, cards: dict) -> list[str]:
     before = old_config.get("checkpoints") or {}
     return sorted(n for n in set(before) | set(cards)
                   if (before.get(n) or {}).get("sha256") != (cards.get(n) or {}).get("sha256"))
-
-
-# ----------------------------------------------------------------------------- one episode
-class _Worker:
-    """Per-process state: the loaded world (one building at a time) and the cache."""
-
-    def __init__(self, cfg: RunConfig, cache_root: str | None, torch_threads: int | None = None) -> None:
-        self.cfg = cfg
-        self.cache = Cache(cache_root)
-        self.world = None
-        self._pools: dict[int, Any] = {}
-        self.ckpt = None if cfg.checkpoints is None else Path(cfg.checkpoints)
-        if torch_threads:
-            import torch
-
-            torch.set_num_threads(int(torch_threads))
-        self.res = sorted({64, CLASSICAL_RES} | M.model_resolutions(
-            cfg.methods, cfg.task, cfg.setting, self.ckpt))
-
-    def load(self, seed: int, render_threads: int = 0):
-        if self.world is None or self.world.building.seed != seed:
-            self.world = None
-            self.world = load_world(seed, self.cfg.world, cache=self.cache, render_threads=render_threads)
-        return self.world
-
-    def references(self, world, e):
-        return setting_reference_states(world.lattice, e, self.cfg.setting)
-
-    def episode(self, e, methods) -> list[dict]:
-        cfg = self.cfg
-        world = self.load(e.building_seed)
-        ctx = M.Context(world, self.cache, cfg.setting, self.ckpt, cfg.vi_iterations)
-        depth = cfg.task == "full-system" and any(m.startswith("classical-rgbd+") for m in methods)
-        images = registered_images(world, self.references(world, e), self.res, depth=depth)
-        rows = []
-        if cfg.task == "full-system":
-            plans: dict[str, Any] = {}
-            for m in methods:
-                p, ex, noisy = M.split_full(m) if m in M.FULL_METHODS else ("gt-map", None, True)
-                if p not in plans:
-                    t0 = time.perf_counter()
-                    try:
-                        plans[p] = (M.PLANNERS[p](ctx, e, images), time.perf_counter() - t0)
-                    except Exception as err:  # a planning stack's failure is data
-                        from sim.types import Plan
-
-                        plans[p] = (Plan.failure(f"{type(err).__name__}: {err}"), time.perf_counter() - t0)
-                plan, plan_s = plans[p]
-                factory = M.EXECUTORS[ex] if ex is not None else _load_factory(m)
-                row = self._run_one(m, factory, ctx, e, plan, images, p_fail=cfg.p_fail if noisy else 0.0,
-                                    user=ex is None)
-                row.update(planner=p, executor=ex or m, plan_ok=bool(plan.ok), plan_reason=plan.reason,
-                           plan_length=len(plan.actions), plan_s=plan_s,
-                           plan_info=json.dumps(json_safe(plan.info)))
-                rows.append(row)
-            return rows
-        plan = episode_plan(world, e)
-        for m in methods:
-            try:
-                factory, perturb = M.path_factory(m)
-                user = False
-            except KeyError:
-                factory, perturb, user = _load_factory(m), False, True
-            rows.append(self._run_one(m, factory, ctx, e, plan, images, p_fail=cfg.p_fail, user=user,
-                                      perturb=perturb))
-        return rows
-
-    def _run_one(self, method, factory, ctx, e, plan, images, *, p_fail: float, user: bool,
-                 perturb: bool = False) -> dict:
-        cfg = self.cfg
-        t0 = time.perf_counter()
-        row: dict[str, Any] = {"method": method, "episode_id": e.episode_id, "building_seed": e.building_seed,
-                               "start_distance": e.start_distance, "setting": cfg.setting, "task": cfg.task}
-        if factory is None:  # initial
-            row.update(final_distance=e.start_distance, actions_taken=0, collisions=0, forward_failures=0,
-                       wall_s=0.0, status="ok", reason=None, trajectory=None)
-            return row
-        world = ctx.world
-        needs_state = M.base_method(method) in M.NEEDS_STATE or getattr(factory, "needs_state", False)
-        env = NavEnv([e], resolutions=tuple(self.res), p_fail=p_fail, world_loader=lambda s: world,
-                     expose_state=needs_state)
-        if perturb:
-            env = PerturbObservation(env, seed=e.noise_seed, per_step=cfg.perturbation == "step")
-        traj: dict[str, Any] = {"states": [list(e.start)], "actions": [], "forward_failed": [],
-                                "collided": [], "distance": [], "plan_states": [list(s) for s in plan.states],
-                                "plan_ok": bool(plan.ok), "eta": None}
-        info: dict[str, Any] = {"distance": e.start_distance}
-        try:
-            ex = factory() if user else factory(ctx)
-            obs, info = env.reset(options={"episode": 0})
-            traj["distance"].append(int(info["distance"]))
-            ex.reset(plan, images, seed=cfg.seed)
-            taken = fails = 0
-            for _ in range(e.steps):
-                a = int(ex.act(obs))
-                obs, _, _, _, info = env.step(a)
-                taken += int(a != STAY)
-                fails += int(info["forward_failed"])
-                traj["actions"].append(a)
-                traj["forward_failed"].append(bool(info["forward_failed"]))
-                traj["collided"].append(bool(info["collision"]))
-                traj["states"].append([int(v) for v in info["state"]])
-                traj["distance"].append(int(info["distance"]))
-            tr = getattr(ex, "trace", None)
-            if isinstance(tr, list) and tr and isinstance(tr[0], dict) and "eta" in tr[0]:
-                traj["eta"] = [float(t["eta"]) for t in tr]
-            row.update(final_distance=int(info["distance"]), actions_taken=taken,
-                       collisions=env.unwrapped.collisions, forward_failures=fails, status="ok", reason=None)
-        except Exception as err:  # a method's failure on a hard scene is data, never a crash
-            row.update(final_distance=int(info["distance"]), actions_taken=0, collisions=0,
-                       forward_failures=0, status="error", reason=f"{type(err).__name__}: {err}")
-            ex = locals().get("ex")
-        diag = getattr(ex, "diagnostics", None) if ex is not None else None
-        if isinstance(diag, dict):
-            row["diagnostics"] = json.dumps(json_safe(diag))
-        row["trajectory"] = json.dumps(traj)
-        row["wall_s"] = time.perf_counter() - t0
-        return row
-
-
-    def batch(self, method: str, eps) -> list[dict]:
-        """A learned path-following row for a batch of episodes at once: the policy steps
-        all of them together on the lattice (:func:`learned.data.dagger_rollout` with the
-        episodes' own noise draws, no expert)."""
-        import dataclasses
-
-        import numpy as np
-
-        from learned.data import PathFollowBatcher, WorldPool, dagger_rollout
-        from learned.policy import BatchedPolicy
-
-        cfg = self.cfg
-        t0 = time.perf_counter()
-        kind = M.path_factory(method)[0].kind
-        model, _ = M.load_cached(M.policy_stem(kind, cfg.setting, self.ckpt), f"policy-{kind}")
-        res = int(model.encoder.cfg.resolution)
-        seeds = sorted({e.building_seed for e in eps})
-        pool = self._pools.get(res)
-        if pool is None or not set(seeds) <= set(pool.seeds):
-            # one pool per resolution for the whole run: worlds and their cached renders of
-            # every state are loaded once, not once per batch
-            known = set(pool.seeds) if pool is not None else set()
-            pool = WorldPool(sorted(known | set(seeds)), image_res=res, cache=self.cache,
-                             world_config=cfg.world, max_worlds=64)
-            self._pools[res] = pool
-        key = f"_run:{cfg.setting}"
-        eps = [dataclasses.replace(e, references={
-            **e.references, key: tuple(self.references(pool[e.building_seed].world, e))}) for e in eps]
-        batcher = PathFollowBatcher(eps, pool, reference_setting=key, image_res=res, p_fail=cfg.p_fail,
-                                    fresh_noise=False)
-        policy = BatchedPolicy(model.policy, model.synthesizer, model.encoder)
-        policy.reset(batcher.references(eps))
-        r = dagger_rollout(eps, policy, np.random.default_rng(0), pool, p_fail=cfg.p_fail, beta=0.0,
-                           fresh_noise=False)
-        wall = (time.perf_counter() - t0) / len(eps)
-        eta = np.stack(policy.eta, 1) if policy.eta else None  # (B, T)
-        rows = []
-        for b, e in enumerate(eps):
-            t = e.steps
-            acts = r["actions"][b, :t]
-            traj = {"states": r["states"][b, : t + 1].tolist(), "actions": acts.tolist(),
-                    "forward_failed": r["forward_failed"][b, :t].tolist(),
-                    "collided": r["collided"][b, :t].tolist(), "distance": r["distance"][b, : t + 1].tolist(),
-                    "plan_states": [list(x) for x in e.plan_states], "plan_ok": True,
-                    "eta": None if eta is None else [float(x) for x in eta[b, :t]]}
-            rows.append({"method": method, "episode_id": e.episode_id, "building_seed": e.building_seed,
-                         "start_distance": e.start_distance, "setting": cfg.setting, "task": cfg.task,
-                         "final_distance": int(r["distance"][b, t]),
-                         "actions_taken": int((acts != STAY).sum()),
-                         "collisions": int(r["collided"][b, :t].sum()),
-                         "forward_failures": int(r["forward_failed"][b, :t].sum()), "status": "ok",
-                         "reason": None, "trajectory": json.dumps(traj), "wall_s": wall})
-        return rows
 
 
 def batched_methods(cfg: RunConfig) -> set[str]:
@@ -507,7 +319,7 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
 
         # -- dispatch: batched learned rows here, then the per-episode shards on the executor
         # (compare/executors.py: inprocess, local pool, ray); rows are written as each finishes
-        w = _Worker(cfg, str(cache.root)) if chunks else None
+        w = Worker(cfg, str(cache.root)) if chunks else None
         for m, c in chunks:
             write(w.batch(m, c))
         if todo:

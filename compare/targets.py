@@ -41,6 +41,7 @@ from sim.metrics import SUCCESS_ACTIONS
 from sim.provenance import provenance
 
 from . import methods as M
+from .errors import TargetsError
 from .metrics import paired_difference
 
 SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
@@ -54,10 +55,6 @@ OURS_BARS: dict[str, float] = {"all-from-path": 0.80, "10-from-path": 0.52, "5-f
 PERTURBED_MAX_DROP = 0.10
 NO_NOISE_BAR = 0.70
 FULL_OURS_BAR = 0.27
-
-
-class TargetsError(ValueError):
-    """Bad input to ``compare targets``; the message names the value and what is allowed."""
 
 
 def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints) -> list[tuple[str, Any]]:
