@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 from compare.bench_train import project_schedule  # noqa: E402
-from compare.cli import _TRAINING_ORDER  # noqa: E402
+from compare.schedule import TRAINING_ORDER as _TRAINING_ORDER  # noqa: E402
 from learned.loops import PER_SETTING  # noqa: E402
 
 

@@ -15,12 +15,12 @@ import pandas as pd
 import pytest
 
 from compare import cli
-from compare.cli import UsageError
+from compare.commands.report import add_arguments
+from compare.commands.report import run as cmd
 from compare.metrics import summarize
 from compare.report import (
-    add_arguments,
+    ReportError,
     choose_episodes,
-    cmd,
     crossovers,
     full_order,
     path_order,
@@ -296,7 +296,7 @@ def test_same_inputs_same_bytes_and_rerun_in_place(inputs, world, tmp_path):
     assert len(a["figures"]) == 2  # the sweep and one trajectory
     report(dirs, tmp_path / "a", episodes_per_figure=1, gif=False)  # a report of the same inputs: replaced
     assert (tmp_path / "a" / "report.md").read_bytes() == (tmp_path / "b" / "report.md").read_bytes()
-    with pytest.raises(UsageError, match="other inputs"):
+    with pytest.raises(ReportError, match="other inputs"):
         report(dirs[:1], tmp_path / "a", gif=False)
 
 
@@ -304,7 +304,7 @@ def test_out_with_other_files_is_refused(inputs, tmp_path):
     out = tmp_path / "busy"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    with pytest.raises(UsageError, match="not a compare report"):
+    with pytest.raises(ReportError, match="not a compare report"):
         report([inputs / "mapping"], out)
     assert [p.name for p in out.iterdir()] == ["notes.txt"]
 
@@ -351,7 +351,7 @@ def _corrupt(kind: str, root):
 def test_bad_input_is_one_line_and_writes_nothing(kind, needle, tmp_path):
     bad = _corrupt(kind, tmp_path / "in")
     out = tmp_path / "out"
-    with pytest.raises(UsageError) as e:
+    with pytest.raises(ReportError) as e:
         report([bad], out)
     msg = str(e.value)
     assert "\n" not in msg and needle in msg and str(bad) in msg
@@ -369,13 +369,11 @@ def test_command_line(inputs, tmp_path, capsys):
     assert cmd(args) == 0 and (out / "report.html").exists()
     assert "wrote" in capsys.readouterr().out
     bad = parser.parse_args([str(tmp_path / "missing"), "--out", str(tmp_path / "r2")])
-    if "report" in cli.COMMANDS:  # wired into the CLI: exit status 2 and one line
-        assert cli.main(["report", str(tmp_path / "missing"), "--out", str(tmp_path / "r2")]) == 2
-        err = capsys.readouterr().err.strip()
-        assert "\n" not in err and "missing" in err
-    else:
-        with pytest.raises(UsageError, match="is not a directory"):
-            cmd(bad)
+    with pytest.raises(ReportError, match="is not a directory"):
+        cmd(bad)
+    assert cli.main(["report", str(tmp_path / "missing"), "--out", str(tmp_path / "r2")]) == 2  # one line
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith("compare: error: ") and "missing" in err
     assert not (tmp_path / "r2").exists()
 
 

@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from compare.cli import _TRAINING_ORDER, run_with_dependencies
+from compare.schedule import TRAINING_ORDER, run_with_dependencies
 from learned.loops import PER_SETTING
 from learned.pretrained import SHIPPED
 
@@ -65,9 +65,9 @@ def test_a_base_not_being_trained_does_not_hold_its_dependent():
 
 
 def test_the_training_order_names_every_shipped_model_once_with_bases_first():
-    assert sorted(_TRAINING_ORDER) == sorted(SHIPPED)
+    assert sorted(TRAINING_ORDER) == sorted(SHIPPED)
     for m, r in PER_SETTING.items():
-        assert _TRAINING_ORDER.index(f"policy-{r.kind}") < _TRAINING_ORDER.index(m)
+        assert TRAINING_ORDER.index(f"policy-{r.kind}") < TRAINING_ORDER.index(m)
 
 
 def test_a_chain_after_a_failed_base_is_settled_and_a_cycle_is_refused():

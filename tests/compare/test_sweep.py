@@ -7,8 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from compare.cli import UsageError, _Parser
-from compare.sweep import add_arguments, cmd, crossover, sweep
+from compare.commands.common import Parser, UsageError
+from compare.commands.sweep import add_arguments
+from compare.commands.sweep import run as cmd
+from compare.sweep import SweepError, crossover, sweep
 from sim.cache import Cache
 
 SPLIT = "seeds:200000-200000"  # test building 0 (sim.splits.building_seed("test", 0))
@@ -58,7 +60,7 @@ BAD = [
 @pytest.mark.parametrize(("kind", "kw"), BAD)
 def test_bad_input_raises_one_line_and_writes_nothing(tmp_path, kind, kw):
     out = tmp_path / "out"
-    with pytest.raises(UsageError) as e:
+    with pytest.raises(SweepError) as e:
         sweep(kind, out=out, progress=False, **{"split": SPLIT, **kw})
     msg = str(e.value)
     assert msg and "\n" not in msg
@@ -66,13 +68,13 @@ def test_bad_input_raises_one_line_and_writes_nothing(tmp_path, kind, kw):
 
 
 def test_cli_options_reach_the_same_checks(tmp_path):
-    p = _Parser(prog="compare sweep")
+    p = Parser(prog="compare sweep")
     add_arguments(p)
     out = tmp_path / "out"
     for argv in (["mapping", "--images", "0,5"], ["mapping", "--episodes", "two"],
                  ["path-following", "--p-fail", "0.1,2"], ["nope"]):
         args = p.parse_args([*argv, "--split", SPLIT, "--out", str(out)])
-        with pytest.raises(UsageError, match=r"^[^\n]+$"):
+        with pytest.raises((UsageError, SweepError), match=r"^[^\n]+$"):  # the CLI: exit 2, one line
             cmd(args)
     assert not out.exists()
 
@@ -82,7 +84,7 @@ def test_corrupt_checkpoint_is_refused(tmp_path):
     ck.mkdir()
     (ck / "mapper-free-space.json").write_text("{not json")
     (ck / "mapper-free-space.pt").write_bytes(b"garbage")
-    with pytest.raises(UsageError, match=r"^checkpoint [^\n]*mapper-free-space[^\n]*$"):
+    with pytest.raises(SweepError, match=r"^checkpoint [^\n]*mapper-free-space[^\n]*$"):
         sweep("mapping", images="5", split=SPLIT, episodes=1, out=tmp_path / "out", checkpoints=ck,
               progress=False)
     assert not (tmp_path / "out").exists()
@@ -122,12 +124,12 @@ def test_mapping_sweep_is_deterministic_and_guards_its_directory(tmp_path, use_s
     sweep("mapping", out=b, **kw)
     assert (a / "sweep.json").read_bytes() == (b / "sweep.json").read_bytes()  # same seed, same bytes
     before = (a / "sweep.json").read_bytes()
-    with pytest.raises(UsageError, match="different sweep"):
+    with pytest.raises(SweepError, match="different sweep"):
         sweep("mapping", out=a, **{**kw, "images": "5,20"})
     assert (a / "sweep.json").read_bytes() == before
     (tmp_path / "c").mkdir()
     (tmp_path / "c" / "notes.txt").write_text("mine")
-    with pytest.raises(UsageError, match="not a sweep"):
+    with pytest.raises(SweepError, match="not a sweep"):
         sweep("mapping", out=tmp_path / "c", **kw)
 
 

@@ -1,0 +1,95 @@
+"""``compare checkpoints``: train (resuming) and ship every model the comparison loads, what
+``make checkpoints`` runs (``--jobs``: in processes, :mod:`compare.schedule`)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from sim.cache import Cache
+
+from ..schedule import train_in_processes as _train_in_processes
+from .common import UsageError
+from .common import positive as _positive
+
+HELP = "train (resuming) and ship every model the comparison loads: what `make checkpoints` runs"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    ck = parser
+    ck.add_argument("--preset", default="cpu", help="smoke, cpu or gpu")
+    ck.add_argument("--models", default=None, help="comma-separated subset (default: all shipped models)")
+    ck.add_argument("--out", type=Path, default=Path("checkpoints"), help="where NAME.pt/.json go")
+    ck.add_argument("--workdir", type=Path, default=Path("runs/train"),
+                    help="training runs (resumable) go to WORKDIR/MODEL")
+    ck.add_argument("--curves", type=Path, default=None, help="also plot the training curves here (PNG)")
+    ck.add_argument("--jobs", type=_positive("--jobs", 1, 64), default=1,
+                    help="train this many models at once, each in its own process with one torch "
+                         "thread and its log in WORKDIR/MODEL.log (default 1: in this process)")
+    ck.add_argument("--unfinished", action="store_true",
+                    help="only the models whose checkpoint in --out is missing or unfinished (the "
+                         "finished ones stay as shipped); unfinished ones continue from their state")
+    ck.add_argument("--select", default="final",
+                    help="what a finished run ships: final (its last iteration, the default) or best "
+                         "(its best validation checkpoint, `best` in the run)")
+    ck.add_argument("--ship-only", action="store_true",
+                    help="train nothing: ship what WORKDIR holds now (finished runs, and unfinished "
+                         "ones with their training state, so that a later `compare checkpoints` on "
+                         "any machine continues them exactly)")
+
+
+def run(args) -> int:
+    from learned.checkpoint import CheckpointError
+    from learned.loops import LOCALIZATION_PRESETS, POLICY_PRESETS
+    from learned.pretrained import SHIPPED, plot_curves, seed_run, ship_current, train_shipped
+
+    models = tuple(m.strip() for m in args.models.split(",")) if args.models else SHIPPED
+    bad = [m for m in models if m not in SHIPPED]
+    if bad:
+        raise UsageError(f"unknown model {bad[0]!r}; choose from {', '.join(SHIPPED)}")
+    if args.preset not in POLICY_PRESETS or args.preset not in LOCALIZATION_PRESETS:
+        raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(POLICY_PRESETS)}")
+    from learned.pretrained import SELECTIONS
+
+    if args.select not in SELECTIONS:
+        raise UsageError(f"unknown --select {args.select!r}; choose one of {', '.join(SELECTIONS)}")
+    if args.unfinished:
+        from learned.pretrained import checkpoint_path, is_finished
+
+        done = [m for m in models if is_finished(checkpoint_path(m, args.out), args.preset)]
+        for m in done:
+            print(f"{m}: finished in {args.out}; left as it is")
+        models = tuple(m for m in models if m not in done)
+        if not models:
+            return 0
+    try:
+        if args.ship_only:
+            got = ship_current(args.workdir, models, args.out, select=args.select)
+            for m in models:
+                if m in got:
+                    stem, done = got[m]
+                    print(f"{m}: {stem}.pt ({'finished' if done else 'unfinished, with its training state'})")
+                else:
+                    print(f"{m}: no run in {args.workdir / m}; left as it is")
+        else:
+            if args.jobs > 1:
+                for m in models:  # continue unfinished shipped runs (the processes then resume)
+                    seed_run(m, args.workdir / m, args.out, preset=args.preset)
+                _train_in_processes(models, args)
+            # with --jobs the runs are finished: this resumes each (no training left) and ships it
+            shipped = train_shipped(args.preset, args.out, workdir=args.workdir, models=models,
+                                    cache=Cache(args.cache_dir), select=args.select)
+            for m, p in shipped.items():
+                print(f"{m}: {p}.pt")
+    except CheckpointError as e:
+        raise UsageError(str(e)) from None
+    if args.curves:
+        from learned.pretrained import checkpoint_path
+
+        runs = {m: args.workdir / m if (args.workdir / m / "tb").is_dir() else checkpoint_path(m, args.out)
+                for m in models}
+        try:
+            print(f"wrote {plot_curves(runs, args.curves)}")
+        except ValueError as e:
+            raise UsageError(f"--curves {args.curves}: {e}") from None
+    return 0

@@ -1,0 +1,50 @@
+"""What every ``compare`` subcommand shares: the one-line usage error, the parser that
+raises it and the bounded-integer argument type."""
+
+from __future__ import annotations
+
+import argparse
+
+
+class UsageError(Exception):
+    """Bad command-line input (exit status 2)."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one-line :class:`UsageError` (no usage block, no exit)."""
+
+    def error(self, message: str):  # one line, exit 2
+        raise UsageError(message)
+
+
+def positive(name: str, lo: int = 1, hi: int = 10**6):
+    """An argparse ``type``: an integer in ``[lo, hi]``, else an error naming ``name``."""
+
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {s!r} is not an integer") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} {v} is out of range [{lo}, {hi}]")
+        return v
+
+    return parse
+
+
+def world_config(args):
+    """The default :class:`sim.world.WorldConfig` with ``--texture-richness`` and
+    ``--texture-repetition`` applied where given."""
+    from dataclasses import replace
+
+    from sim.world import WorldConfig
+
+    cfg = WorldConfig()
+    changes = {}
+    if getattr(args, "texture_richness", None) is not None:
+        changes["texture_richness"] = args.texture_richness
+    if getattr(args, "texture_repetition", None) is not None:
+        changes["texture_repetition"] = args.texture_repetition
+    if changes:
+        cfg = replace(cfg, building=replace(cfg.building, **changes))
+    return cfg
