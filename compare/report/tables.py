@@ -23,7 +23,7 @@ PATH_LABELS = {
     "open-loop": "Open loop action execution",
     "learned-action": "Learned action execution",
     "gru": "GRU",
-    "nearest-neighbor": "Nearest neighbour",
+    "nearest-neighbor": "Nearest neighbor",
     "ours": "Ours",
     "ours-perturbed": "Ours, perturbed observations",
     "ours-uncalibrated": "Ours without start-view calibration",

@@ -49,7 +49,7 @@ CLASSICAL_ROWS: tuple[str, ...] = ("classical", "classical-rgbd", "classical-ora
 DEFAULT_IMAGES: tuple[int, ...] = (5, 10, 20, 40, 80, 160)
 #: images when another axis is swept (path following)
 FIXED_IMAGES = 40
-#: episodes per value: each default sweep takes 1.5-4 minutes on the 2-core machine (test building)
+#: episodes per value: each default sweep runs in a few minutes on a 2-core CPU (test building)
 DEFAULT_EPISODES: dict[str, int] = {"mapping": 3, "planning": 6, "localization": 4, "path-following": 4}
 DEFAULT_P_FAIL = 0.2
 MAX_IMAGES = 400
