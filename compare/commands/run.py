@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="path-following, full-system, long or all (default: path-following, plus "
                         "full-system for env settings)")
     r.add_argument("--methods", default=None,
-                   help="comma-separated names (see README) or pkg.module:factory (default: every "
+                   help="comma-separated names (see docs/cli.md) or pkg.module:factory (default: every "
                         "method of the task whose checkpoints exist)")
     r.add_argument("--episodes", type=positive("--episodes", 1, 100_000), default=50)
     r.add_argument("--split", default="test", help="val, test or seeds:A-B (not overlapping train)")
