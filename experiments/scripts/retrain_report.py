@@ -4,7 +4,7 @@
 
 NEW_DIR is either a checkpoints directory (`MODEL.json` cards, as `compare checkpoints
 --out` writes) or a `--workdir` (`MODEL/final.json`, or `MODEL/last.json` for a run still
-going). For every model of `compare.cli._TRAINING_ORDER` it prints the iterations, the
+going). For every model of `compare.schedule.TRAINING_ORDER` it prints the iterations, the
 wall time on the card (minutes) and the final validation metrics of both sets, then the
 sum of the wall times and the makespan `compare.bench_train.project_schedule` replays on
 the new cards' minutes (a replay, not the measured time from start to end, which the

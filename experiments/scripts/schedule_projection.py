@@ -2,8 +2,8 @@
 
     python experiments/scripts/schedule_projection.py [JOBS] [CHECKPOINTS_DIR]
 
-Replays the scheduler of `compare.cli.run_with_dependencies` on a virtual clock: when a
-slot frees, the first model of `compare.cli._TRAINING_ORDER` whose base has trained
+Replays the scheduler of `compare.schedule.run_with_dependencies` on a virtual clock: when a
+slot frees, the first model of `compare.schedule.TRAINING_ORDER` whose base has trained
 starts, and it takes the `wall_time_s` on its shipped card (measured on one torch
 thread with the other core busy, as `--jobs 2` runs them). Prints each model's start
 and end and the makespan, against the old scheduler (the per-setting policies only
