@@ -3,7 +3,7 @@
 
 * :class:`VanillaGRUPolicy`: a GRU encodes the whole signature into one fixed vector;
   a policy GRU cell uses it with the current observation's features (no pointer).
-* :class:`NearestNeighbourPolicy`: a learned, differentiable nearest neighbour. The
+* :class:`NearestNeighborPolicy`: a learned, differentiable nearest neighbor. The
   observation's features and the signature views' features go through a learned linear
   map; a softmax over their cosine similarities (learned temperature) picks the
   signature step, and the action distribution is the same soft mixture of the steps'
@@ -28,7 +28,7 @@ from sim.types import NUM_ACTIONS
 from .policy import PolicyConfig, PolicyState, Signature, SignatureEmbedding, _SequencePolicy
 from .synthesizer import normalized_weights
 
-__all__ = ["VanillaGRUPolicy", "NearestNeighbourPolicy", "OpenLoopExecutor"]
+__all__ = ["VanillaGRUPolicy", "NearestNeighborPolicy", "OpenLoopExecutor"]
 
 
 class VanillaGRUPolicy(_SequencePolicy):
@@ -68,7 +68,7 @@ class VanillaGRUPolicy(_SequencePolicy):
         return self.head(torch.cat([zeta, c], -1)), state._replace(zeta=zeta)
 
 
-class NearestNeighbourPolicy(_SequencePolicy):
+class NearestNeighborPolicy(_SequencePolicy):
     """``p_j = softmax_j(s * cos(g(psi(o_t)), g(f_j)))``; action probabilities
     ``sum_j p_j onehot(a_j)``; logits are their logs. ``g`` is a learned linear map
     (``feature_dim -> value_dim``), ``s = exp(log_scale)`` a learned inverse temperature.
@@ -82,7 +82,7 @@ class NearestNeighbourPolicy(_SequencePolicy):
         super().__init__()
         self.cfg = cfg = cfg or PolicyConfig()
         if not cfg.uses_features:
-            raise ConfigError('NearestNeighbourPolicy needs PolicyConfig.signature = "features+actions"')
+            raise ConfigError('NearestNeighborPolicy needs PolicyConfig.signature = "features+actions"')
         self.encoder = encoder
         self.proj = nn.Linear(cfg.feature_dim, cfg.value_dim)
         self.log_scale = nn.Parameter(torch.tensor(math.log(init_scale)))
@@ -92,7 +92,7 @@ class NearestNeighbourPolicy(_SequencePolicy):
 
     def init_state(self, signature: Signature) -> PolicyState:
         if signature.features is None:
-            raise ValueError("NearestNeighbourPolicy needs Signature.features")
+            raise ValueError("NearestNeighborPolicy needs Signature.features")
         z = self.proj(signature.features.to(self.proj.weight.dtype))  # (B, J, V)
         mask = None if signature.mask is None else signature.mask.bool()
         m = torch.ones_like(z[..., 0]) if mask is None else mask.to(z.dtype)

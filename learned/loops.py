@@ -404,7 +404,7 @@ class PolicyModel(nn.Module):
     """Encoder psi, feature synthesizer and a policy (ours or a baseline) trained together."""
 
     def __init__(self, cfg: PolicyModelConfig) -> None:
-        from .baselines import NearestNeighbourPolicy, VanillaGRUPolicy
+        from .baselines import NearestNeighborPolicy, VanillaGRUPolicy
         from .encoder import Encoder
         from .policy import PathSignaturePolicy
         from .synthesizer import FeatureSynthesizer
@@ -413,7 +413,7 @@ class PolicyModel(nn.Module):
         self.cfg = cfg
         self.encoder = Encoder(cfg.encoder)
         cls = {"path-signature": PathSignaturePolicy, "gru": VanillaGRUPolicy,
-               "nearest-neighbor": NearestNeighbourPolicy}[POLICY_KINDS[cfg.kind]["class"]]
+               "nearest-neighbor": NearestNeighborPolicy}[POLICY_KINDS[cfg.kind]["class"]]
         self.policy = cls(cfg.policy, self.encoder)
         self.synthesizer = FeatureSynthesizer(cfg.synthesizer) if cfg.policy.uses_features else None
 

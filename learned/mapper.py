@@ -73,7 +73,7 @@ class MapperConfig:
     fuse_blocks: int = 0
     """Residual blocks (two 3 x 3 convolutions each, pre-activation) on the fused map before
     ``U`` (not in the paper; 0, the default, is the paper's mapper). They let the map reason
-    over neighbouring cells (a block widens the view by 2 fused cells each way), where the
+    over neighboring cells (a block widens the view by 2 fused cells each way), where the
     paper's ``U`` only upsamples. Each block's last convolution starts at zero, so an
     untrained block is the identity."""
     ego_projection: str = "none"

@@ -28,7 +28,7 @@ executed. The same head gives both, so the weights are the paper's.
 signature entries (``PolicyConfig.normalize_attention``; False gives the paper's literal
 unnormalized sum). ``PolicyConfig.attention_sharpness`` ``s`` (not in the paper; 1 = the
 paper's) sharpens the kernel to ``exp(-s |eta_t - j|)``: with ``s = 1`` an entry's own weight
-is under half of the read-out, its two neighbours' about a third. ``attention="uniform"`` is
+is under half of the read-out, its two neighbors' about a third. ``attention="uniform"`` is
 the ablation without sequential pointer (every entry weighted ``1 / J``, independent of
 ``eta``). ``signature="actions"`` is the
 learned action execution baseline: ``varphi`` sees only ``(a_j, rho_j)``; the poses are a
@@ -59,7 +59,7 @@ SIGNATURE_POSE_FEATURES = 4
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    """Path-signature policy settings (also used by the GRU and nearest-neighbour baselines)."""
+    """Path-signature policy settings (also used by the GRU and nearest-neighbor baselines)."""
 
     feature_dim: int = 256
     """Length of ``psi(o_t)`` and of the signature features ``f_hat_j``."""
@@ -201,11 +201,11 @@ class Signature:
 
 
 class PolicyState(NamedTuple):
-    """Recurrent state: ``zeta (B, H)`` (the nearest-neighbour baseline keeps its feature
+    """Recurrent state: ``zeta (B, H)`` (the nearest-neighbor baseline keeps its feature
     centre here), pointer ``eta (B,)`` (1-based), the signature memory
     ``values`` (model-specific: ``varphi(Xi) (B, J, V)`` here), ``mask (B, J)`` or None,
     ``attention (B, J)`` the weights of the last read-out (None before the first step), and
-    ``actions (B, J)`` the signature actions (used by the nearest-neighbour baseline)."""
+    ``actions (B, J)`` the signature actions (used by the nearest-neighbor baseline)."""
 
     zeta: torch.Tensor
     eta: torch.Tensor

@@ -37,7 +37,7 @@ of its feature under small image changes (blur, sub-pixel shifts, the perturbati
 of :class:`sim.env.PerturbObservation` and its colour and warp parts), against the change
 between two views one action apart on a path (:func:`probe_sensitivity`).
 
-``compare probe CHECKPOINT`` prints them (README: "Training notes").
+``compare probe CHECKPOINT`` prints them (docs/design/learned.md).
 """
 
 from __future__ import annotations
@@ -47,16 +47,18 @@ from typing import Any
 import numpy as np
 import torch
 
+from .evaluation import execute_plans, plan_success  # noqa: F401 (plan_success: importable from here)
+
 
 @torch.no_grad()
 def probe_policy(stem, *, episodes: int = 32, split: str = "test", cache=None,
                  seed: int = 0) -> dict[str, Any]:
     from sim.episodes import episode_set
 
+    from .catalog import load_model
     from .data import PathFollowBatcher, WorldPool
     from .encoder import to_tensor
     from .policy import BatchedPolicy, signature_from_batch
-    from .pretrained import load_model
     from .synthesizer import encode_images
 
     model, card = load_model(stem)
@@ -209,8 +211,8 @@ def probe_mapper(stem, *, batches: int = 6, batch_size: int = 8, split: str = "t
     from sim.metrics import average_precision
     from sim.splits import resolve_buildings
 
-    from .data import FreeSpaceBatcher, MapPlanBatcher
-    from .pretrained import load_model
+    from .catalog import load_model
+    from .mapper_data import FreeSpaceBatcher, MapPlanBatcher
 
     model, card = load_model(stem)
     name = str(card.get("name", ""))
@@ -274,7 +276,7 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
     (:attr:`learned.planner.PlannerConfig.iterations`; the weights stay as trained)."""
     from sim.episodes import episode_set
 
-    from .pretrained import load_model
+    from .catalog import load_model
 
     model, card = load_model(stem)
     if card.get("name") != "mapper-planner":
@@ -286,7 +288,7 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
         if fcard.get("name") != "mapper-free-space":
             raise ValueError(f"--free-space {free_space} is {fcard.get('name')!r}, not mapper-free-space")
     eps = list(episode_set(split, "full-system", int(episodes), cache=cache, progress=False).episodes)
-    rows, node_ap = _execute_plans(model, eps, fsm=fsm, thresholds=thresholds, cache=cache)
+    rows, node_ap = execute_plans(model, eps, fsm=fsm, thresholds=thresholds, cache=cache)
     out: dict[str, Any] = {"checkpoint": str(stem), "iterations": card.get("iterations"), "split": split,
                            "episodes": len(eps),
                            "free_space": None if free_space is None else str(free_space),
@@ -298,101 +300,6 @@ def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=No
                            "reached_goal_imagined": float(np.mean([r[2] for r in v]))}
                        for n, v in rows.items()}
     out["node_ap"] = {n: float(np.mean(v)) for n, v in node_ap.items()}
-    return out
-
-
-def _execute_plans(model, eps, *, fsm=None, thresholds: tuple[float, ...] = (0.5,), cache=None,
-                   oracles: bool = True) -> tuple[dict[str, list[tuple[bool, int, bool]]],
-                                                  dict[str, list[float]]]:
-    """:func:`probe_plans`' core on a loaded mapper-planner: per variant, per episode
-    ``(success, collisions, reached_goal_imagined)``; and the free-space sources' node APs.
-    ``oracles=False``: the plan as trained only."""
-    from sim.episodes import setting_reference_states
-    from sim.metrics import SUCCESS_ACTIONS, average_precision
-    from sim.world import load_world, registered_images
-
-    from .planner import (
-        blocked_from_grid,
-        lattice_plan_window,
-        lattice_window,
-        node_mask_blocked,
-        read_plan,
-    )
-
-    own = oracles and float(getattr(model.cfg, "free_space_loss_weight", 0.0)) > 0
-    m = int(model.planner.cfg.map_size)
-    res = int(model.mapper.cfg.encoder.resolution)
-    rows: dict[str, list[tuple[bool, int, bool]]] = {}
-    node_ap: dict[str, list[float]] = {}
-    world = None
-    for e in eps:
-        if world is None or world.building.seed != e.building_seed:
-            world = load_world(e.building_seed, cache=cache)
-        lat = world.lattice
-        refs = setting_reference_states(lat, e, "40-from-env")
-        sizes = {res} | ({int(fsm.mapper.cfg.encoder.resolution)} if fsm is not None else set())
-        images = registered_images(world, refs, tuple(sorted(sizes)))
-        (ix0, iy0), origin = lattice_plan_window(lat, e.start, e.goal, m)
-        fmap = model.mapper.build_map(images, origin=origin).data["map"][None]
-        s = (int(e.start[2]), int(e.start[1]) - iy0, int(e.start[0]) - ix0)
-        g = (int(e.goal[1]) - iy0, int(e.goal[0]) - ix0)
-        keep = (s[1:], g)
-        fo, nv = lattice_window(lat, (ix0, iy0), m)
-        variants: dict[str, torch.Tensor | None] = {"as_trained": None}
-        if oracles:
-            variants.update(walls_known=blocked_from_grid(fo, nv),
-                            nodes_known=blocked_from_grid(np.ones_like(fo), nv))
-        probs: dict[str, np.ndarray] = {}
-        if own:
-            probs["own_head"] = torch.sigmoid(model.mapper.free_space_logits(fmap))[0, 0].numpy()
-        if fsm is not None:
-            fm = fsm.mapper.build_map(images, origin=origin)
-            probs["free_space_mapper"] = _sample_grid(fm.free_space, fm.free_space_extent, lat, ix0, iy0, m)
-        for name, pr in probs.items():
-            if nv.any() and (~nv).any():
-                node_ap.setdefault(name, []).append(average_precision(pr.ravel(), nv.ravel()))
-            for t in thresholds:
-                variants[f"{name}@{t:g}"] = node_mask_blocked(pr, t, keep)
-        dist = lat.distances(tuple(int(v) for v in e.goal[:2]))
-        goal_t = torch.tensor([list(g)])
-        gate = (torch.sigmoid(model.mapper.free_space_logits(fmap))[:, 0] if model.planner.cfg.gated
-                else None)
-        for name, blk in variants.items():
-            logits = model.planner(fmap, goal_t, blk, gate)[0]
-            rp = read_plan(logits, s, 4 * e.steps, None if blk is None else blk[0])
-            st, coll = tuple(int(v) for v in e.start), 0
-            for a in rp.actions[: e.steps]:
-                st, c = lat.step(st, int(a))
-                coll += int(c)
-            ok = int(dist[lat.index(st)]) <= SUCCESS_ACTIONS
-            rows.setdefault(name, []).append((ok, coll, rp.states[-1][1:] == g))
-    return rows, node_ap
-
-
-@torch.no_grad()
-def plan_success(model, episodes, *, cache=None) -> dict[str, float]:
-    """Success (final distance <= 3 actions after the episode's steps, no noise) and
-    collisions per episode of a loaded mapper-planner's full-system plans, as trained, on
-    ``episodes`` (its validation metric in :func:`learned.loops.train_mapper_planner`)."""
-    rows, _ = _execute_plans(model, list(episodes), thresholds=(), cache=cache, oracles=False)
-    r = rows.get("as_trained", [])
-    return {"success": float(np.mean([x[0] for x in r])) if r else float("nan"),
-            "collisions": float(np.mean([x[1] for x in r])) if r else float("nan")}
-
-
-def _sample_grid(free, extent, lat, ix0: int, iy0: int, m: int) -> np.ndarray:
-    """A ``MapOutput.free_space`` grid (rows along +y over ``extent``) at the lattice nodes of
-    an ``m x m`` window (nearest cell; outside the grid: 0)."""
-    xe0, ye0, xe1, ye1 = extent
-    h, w = free.shape
-    cols, rows = np.meshgrid(np.arange(m), np.arange(m))
-    xy = np.asarray(lat.node_xy(ix0 + cols, iy0 + rows), np.float64)  # (m, m, 2)
-    x, y = xy[..., 0], xy[..., 1]
-    c = np.floor((x - xe0) / ((xe1 - xe0) / w)).astype(int)
-    r = np.floor((y - ye0) / ((ye1 - ye0) / h)).astype(int)
-    inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
-    out = np.zeros((m, m), np.float64)
-    out[inside] = free[r[inside], c[inside]]
     return out
 
 
@@ -427,9 +334,9 @@ def probe_sensitivity(stem, *, episodes: int = 32, split: str = "test", cache=No
     from sim.env import PERTURBATION_AMOUNTS, apply_perturbation, draw_perturbation
     from sim.episodes import episode_set
 
+    from .catalog import load_model
     from .data import PathFollowBatcher, WorldPool
     from .encoder import to_tensor
-    from .pretrained import load_model
 
     model, card = load_model(stem)
     enc = _encoder_of(model).eval()

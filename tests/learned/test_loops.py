@@ -406,7 +406,7 @@ def test_policy_trains_on_perturbed_observations_reproducibly(world, tmp_path):
         train_policy("learned-action", "smoke", tmp_path / "c", obs_augment="blur", **kw)
 
 
-def test_the_nearest_neighbour_trains_with_clipped_gradients_on_every_preset():
+def test_the_nearest_neighbor_trains_with_clipped_gradients_on_every_preset():
     from learned.pretrained import preset_trainer
 
     for name in POLICY_PRESETS:
@@ -416,7 +416,7 @@ def test_the_nearest_neighbour_trains_with_clipped_gradients_on_every_preset():
 
 
 def test_policy_trainer_applies_the_kind_and_preset_overrides():
-    """The nearest neighbour trains 2,000 iterations on the cpu preset (clipped on every
+    """The nearest neighbor trains 2,000 iterations on the cpu preset (clipped on every
     preset); the other kinds and presets keep the preset's schedule; fine-tuning and an
     explicit count still win."""
     from learned.loops import POLICY_PRESETS, policy_trainer

@@ -228,7 +228,7 @@ def test_ground_projection_starts_as_the_papers_mapper_and_reads_the_floor_pixel
         MapperConfig(ego_projection="depth")
 
 
-def test_fuse_blocks_start_as_the_identity_and_then_see_neighbouring_cells():
+def test_fuse_blocks_start_as_the_identity_and_then_see_neighboring_cells():
     """An untrained refinement is the paper's mapper with the same weights; once its zero
     convolutions move, one fused cell's output depends on cells 2 blocks x 2 cells away."""
     plain = small_mapper()

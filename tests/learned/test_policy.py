@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from learned.baselines import NearestNeighbourPolicy, OpenLoopExecutor, VanillaGRUPolicy
+from learned.baselines import NearestNeighborPolicy, OpenLoopExecutor, VanillaGRUPolicy
 from learned.encoder import Encoder, EncoderConfig, to_tensor
 from learned.policy import (
     BatchedPolicy,
@@ -66,9 +66,9 @@ def test_bad_configs(cls, field, value):
         cls(**{field: value})
 
 
-def test_nearest_neighbour_needs_features():
+def test_nearest_neighbor_needs_features():
     with pytest.raises(ConfigError):
-        NearestNeighbourPolicy(_cfg(signature="actions"))
+        NearestNeighborPolicy(_cfg(signature="actions"))
 
 
 # ----------------------------------------------------------------------------- synthesizer
@@ -299,7 +299,7 @@ def test_uniform_attention_does_not_depend_on_eta():
 def test_policy_shapes(model, b, j, t):
     g = torch.Generator().manual_seed(b * 10 + j)
     cls = {"ours": PathSignaturePolicy, "actions": PathSignaturePolicy,
-           "gru": VanillaGRUPolicy, "nn": NearestNeighbourPolicy}[model]
+           "gru": VanillaGRUPolicy, "nn": NearestNeighborPolicy}[model]
     pol = cls(_cfg(signature="actions" if model == "actions" else "features+actions"))
     sig = _sig(b, j, g, features=model != "actions")
     logits, etas = pol(sig, torch.randn(b, t, D, generator=g))
@@ -391,19 +391,19 @@ def test_signature_mask_equals_shorter_signature():
                     torch.cat([short.poses, torch.randn(1, 2, 3, generator=g)], 1),
                     torch.cat([short.features, torch.randn(1, 2, D, generator=g)], 1),
                     torch.tensor([[True] * 4 + [False] * 2]))
-    for cls in (PathSignaturePolicy, VanillaGRUPolicy, NearestNeighbourPolicy):
+    for cls in (PathSignaturePolicy, VanillaGRUPolicy, NearestNeighborPolicy):
         pol = cls(_cfg())
         assert torch.allclose(pol(short, obs)[0], pol(pad, obs)[0], atol=1e-5), cls.__name__
 
 
-def test_nearest_neighbour_picks_action_of_matching_view():
+def test_nearest_neighbor_picks_action_of_matching_view():
     enc = Encoder(EncoderConfig(feature_dim=D))
     g = torch.Generator().manual_seed(8)
     views = torch.rand(1, 6, 3, 64, 64, generator=g)
     feats = encode_images(enc, views).detach()
     actions = torch.tensor([[3, 3, 1, 3, 2, 0]])
     sig = Signature(actions, torch.zeros(1, 6, 3), feats)
-    pol = NearestNeighbourPolicy(_cfg())
+    pol = NearestNeighborPolicy(_cfg())
     for k in range(6):
         logits, etas = pol(sig, encode_images(enc, views[:, [k, k]]))  # observe view k twice
         assert int(logits[0, 0].argmax()) == int(actions[0, k]), k
@@ -521,7 +521,7 @@ def test_learned_executor_passes_contract(episode_env, kind):
     from sim.executors import check_executor
 
     _, env, plan, images = episode_env
-    cls = {"gru": VanillaGRUPolicy, "nn": NearestNeighbourPolicy}.get(kind, PathSignaturePolicy)
+    cls = {"gru": VanillaGRUPolicy, "nn": NearestNeighborPolicy}.get(kind, PathSignaturePolicy)
     model, syn, enc = _modules("actions" if kind == "actions" else "features+actions", cls)
     ex = LearnedExecutor(model, syn if kind != "actions" else None, enc)
     acts = check_executor(ex, env, plan, images, episode=0)

@@ -49,7 +49,7 @@ def test_every_shipped_checkpoint_loads_through_its_card_and_acts(world, tmp_pat
 def test_every_finished_shipped_checkpoint_is_a_run_of_the_cpu_preset():
     """``compare checkpoints --unfinished`` leaves the shipped models alone: every card
     marked finished was trained with the cpu preset's trainer config, per-kind and
-    per-preset overrides included (the nearest neighbour's 2,000 iterations)."""
+    per-preset overrides included (the nearest neighbor's 2,000 iterations)."""
     from learned.pretrained import is_finished, read_card
 
     got = available(SHIPPED_DIR)

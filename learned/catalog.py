@@ -1,0 +1,154 @@
+"""The checkpoint catalog: where the shipped checkpoints live and how a model is rebuilt from
+its card.
+
+Checkpoints live in ``checkpoints/`` at the repository root (``NAVCOMPARE_CHECKPOINTS``
+or an explicit ``directory`` overrides it) as ``NAME.pt`` + ``NAME.json`` (see
+:mod:`learned.checkpoint`). Names: the ``compare train`` model names
+(``mapper-planner``, ``mapper-free-space``, ``synthesizer-localization``,
+``policy-ours``, ``policy-learned-action``, ``policy-gru``, ``policy-nearest-neighbor``),
+and optionally a per-memory-setting policy ``policy-ours@10-from-path`` that
+:func:`policy_checkpoint` prefers over the generic one for that setting.
+
+A model is rebuilt from the config on its card (so ablations a researcher trained load
+too); :func:`learned.checkpoint.load_checkpoint` then verifies the files' sizes and
+hashes, the model class and the state-dict keys and shapes, and refuses anything else
+with a one-line :class:`~learned.checkpoint.CheckpointError`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+
+from .checkpoint import CheckpointError, checkpoint_exists, checkpoint_paths, load_checkpoint, read_card
+from .encoder import EncoderConfig
+from .mapper import MapperConfig
+from .models import (
+    FreeSpaceModel,
+    LocalizationModel,
+    LocalizationModelConfig,
+    MapPlanConfig,
+    MapPlanModel,
+    PolicyModel,
+    PolicyModelConfig,
+)
+from .planner import PlannerConfig
+from .policy import PolicyConfig
+from .synthesizer import SynthesizerConfig
+
+#: Every model the comparison uses, by checkpoint name.
+SHIPPED: tuple[str, ...] = (
+    "mapper-planner", "mapper-free-space", "synthesizer-localization",
+    "policy-ours", "policy-learned-action", "policy-gru", "policy-nearest-neighbor",
+    "policy-ours@40-from-env", "policy-ours@5-from-path", "policy-ours@10-from-path",
+    "policy-ours@all-from-path",
+)
+"""A per-setting policy (:data:`learned.configs.PER_SETTING`) comes after the one it is
+fine-tuned from."""
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def checkpoint_dir(directory: str | Path | None = None) -> Path:
+    """The checkpoint directory: ``directory``, else ``$NAVCOMPARE_CHECKPOINTS``, else
+    ``checkpoints/`` in the repository."""
+    if directory is not None:
+        return Path(directory)
+    env = os.environ.get("NAVCOMPARE_CHECKPOINTS")
+    return Path(env) if env else REPO_ROOT / "checkpoints"
+
+
+def checkpoint_path(name: str, directory: str | Path | None = None) -> Path:
+    """The stem of checkpoint ``name`` (no check that it exists)."""
+    return checkpoint_dir(directory) / name
+
+
+def available(directory: str | Path | None = None) -> dict[str, Path]:
+    """``{name: stem}`` of the checkpoints present in the directory."""
+    d = checkpoint_dir(directory)
+    if not d.is_dir():
+        return {}
+    return {p.stem: d / p.stem for p in sorted(d.glob("*.json")) if checkpoint_exists(d / p.stem)}
+
+
+def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Path | None = None) -> Path:
+    """The policy checkpoint for ``kind`` (ours, gru, ...): ``policy-KIND@SETTING`` when that
+    exists, else ``policy-KIND``."""
+    if setting is not None:
+        p = checkpoint_path(f"policy-{kind}@{setting}", directory)
+        if checkpoint_exists(p):
+            return p
+    return checkpoint_path(f"policy-{kind}", directory)
+
+
+# ----------------------------------------------------------------------------- configs from cards
+def _tuples(v: Any) -> Any:
+    if isinstance(v, list):
+        return tuple(_tuples(x) for x in v)
+    if isinstance(v, dict):
+        return {k: _tuples(x) for k, x in v.items()}
+    return v
+
+
+def _build(cls, d: dict, nested: dict[str, Any] | None = None):
+    """``cls(**d)`` with nested dataclass fields built by ``nested[name]`` (a class or a
+    callable on the dict) and lists as tuples; unknown or missing keys -> ValueError."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{cls.__name__}: expected an object, got {type(d).__name__}")
+    names = {f.name for f in fields(cls)}
+    extra = set(d) - names
+    if extra:
+        raise ValueError(f"{cls.__name__} has no field(s) {', '.join(sorted(extra))}")
+    kw = {}
+    for k, v in d.items():
+        sub = (nested or {}).get(k)
+        if sub is not None and v is not None:
+            kw[k] = sub(v) if not (isinstance(sub, type) and is_dataclass(sub)) else _build(sub, v)
+        else:
+            kw[k] = _tuples(v)
+    return cls(**kw)
+
+
+def config_from_card(name: str, config: dict) -> tuple[Any, Any]:
+    """``(model_config, model_factory)`` of model ``name`` from its card's ``config``."""
+    def mapper(d):
+        return _build(MapperConfig, d, {"encoder": EncoderConfig})
+
+    if name == "mapper-free-space":
+        cfg = mapper(config)
+        return cfg, lambda: FreeSpaceModel(cfg)
+    if name == "mapper-planner":
+        cfg = _build(MapPlanConfig, config, {"mapper": mapper, "planner": PlannerConfig})
+        return cfg, lambda: MapPlanModel(cfg)
+    if name == "synthesizer-localization":
+        cfg = _build(LocalizationModelConfig, config, {"encoder": EncoderConfig,
+                                                        "synthesizer": SynthesizerConfig})
+        return cfg, lambda: LocalizationModel(cfg)
+    if name.startswith("policy-"):
+        cfg = _build(PolicyModelConfig, config, {"encoder": EncoderConfig, "policy": PolicyConfig,
+                                                  "synthesizer": SynthesizerConfig})
+        return cfg, lambda: PolicyModel(cfg)
+    raise CheckpointError(f"unknown model {name!r} on the card; known: {', '.join(SHIPPED)}")
+
+
+def load_model(path: str | Path, *, name: str | None = None, device: str = "cpu") -> tuple[nn.Module, dict]:
+    """Load the checkpoint at ``path`` (a stem, ``.pt`` or ``.json``) into the model its card
+    describes, in eval mode; ``name``: the expected model name (a policy name matches
+    ``policy-KIND``). Returns ``(model, card)``; one-line CheckpointError otherwise."""
+    wpath, cpath, _ = checkpoint_paths(path)
+    if not cpath.is_file() or not wpath.is_file():
+        raise CheckpointError(f"checkpoint {wpath} is missing (its card {cpath.name} and weights "
+                              f"{wpath.name} are both needed); train it with `make checkpoints`")
+    card = read_card(path)
+    cname = str(card.get("name"))
+    if name is not None and cname != name and not cname.startswith(f"{name}@"):
+        raise CheckpointError(f"checkpoint {wpath} is model {cname!r}, expected {name!r}")
+    try:
+        cfg, factory = config_from_card(cname, card.get("config") or {})
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {wpath}: its config does not fit the code ({e})") from None
+    model, card = load_checkpoint(path, factory, cfg, name=cname, new_fields_ok=True)
+    return model.to(device).eval(), card
