@@ -32,30 +32,19 @@ from .checkpoint import (  # noqa: F401
     remove_training_state,
     write_training_state,
 )
+from .configs import PER_SETTING
+from .loops import LOOPS, train, trainer_config
 
 
 # ----------------------------------------------------------------------------- make checkpoints
 def preset_trainer(model: str, preset: str, iterations: int | None = None) -> dict[str, Any]:
     """The trainer config (plain data, as on a card) that ``compare train MODEL --preset
     PRESET`` trains with; ``iterations`` overrides the preset's."""
-    from dataclasses import replace
-
     from sim.config import to_dict
 
-    from .loops import LOCALIZATION_PRESETS, PER_SETTING, POLICY_PRESETS, PRESETS, policy_trainer
-
-    if model.startswith("policy-") and preset in POLICY_PRESETS:
-        if model in PER_SETTING:
-            r = PER_SETTING[model]
-            its = r.preset_iterations(preset) if iterations is None else iterations
-            return to_dict(policy_trainer(r.kind, preset, its, finetune=True, lr=r.lr))
-        return to_dict(policy_trainer(model.removeprefix("policy-"), preset, iterations))
-    presets = (POLICY_PRESETS if model.startswith("policy-") else LOCALIZATION_PRESETS
-               if model == "synthesizer-localization" else PRESETS[model])
-    if preset not in presets:
-        raise ValueError(f"unknown preset {preset!r} for {model}; choose one of {', '.join(presets)}")
-    tc = presets[preset].trainer
-    return to_dict(tc if iterations is None else replace(tc, iterations=int(iterations)))
+    if model not in LOOPS:
+        raise ValueError(f"unknown model {model!r}; choose one of {', '.join(LOOPS)}")
+    return to_dict(trainer_config(model, preset, iterations))
 
 
 #: trainer fields that do not change what a run computes (a resumed run may differ in them)
@@ -83,7 +72,7 @@ def ship(run_dir: str | Path, name: str, directory: str | Path | None = None, *,
     card's file entries, with the run's curves (:func:`summarize_curves`) on the card.
 
     ``stem="best"``: the weights of a finished run that were best on validation (the
-    trainer's selection, :data:`learned.loops.SELECT`); the card keeps their iteration and
+    trainer's selection, :data:`learned.configs.SELECT`); the card keeps their iteration and
     metrics, and takes the whole run's wall time and iterations (``selected.run_iterations``).
     ``stem="last"``: the latest checkpoint of an unfinished run, shipped *with* its training
     state (``DIR/NAME.state.pt``, card ``finished: false``) so that :func:`seed_run` lets
@@ -248,8 +237,6 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
     from sim.episodes import EpisodeConfig, make_episode
     from sim.splits import BuildingRef
 
-    from .loops import LOOPS, PER_SETTING
-
     unknown = [m for m in models if m not in LOOPS]
     if unknown:
         raise ValueError(f"unknown model(s) {', '.join(unknown)}; choose from {', '.join(LOOPS)}")
@@ -271,9 +258,9 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
                 kw["episodes"] = eps
         run_dir = Path(workdir) / m
         if m in PER_SETTING:  # fine-tuned from the model shipped (just now) in `directory`
-            kw["init"] = checkpoint_path(f"policy-{PER_SETTING[m].kind}", directory)
+            kw["init"] = str(checkpoint_path(f"policy-{PER_SETTING[m].kind}", directory))
         seed_run(m, run_dir, directory, preset=preset, iterations=iterations)
-        LOOPS[m](preset, run_dir, resume=True, **kw)
+        train(m, preset, run_dir, resume=True, **kw)
         out[m] = ship(run_dir, m, directory, stem=_finished_stem(run_dir, select))
     return out
 

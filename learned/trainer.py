@@ -178,12 +178,14 @@ class Trainer:
         move_batch: bool = True,
         parameters: Any = None,
         select: tuple[str, str] | None = None,
+        training_config: Any = None,
     ) -> None:
         """``name``: the model name on the card (default: the class name);
         ``model_config``: the model's config recorded on (and checked against) the card;
         ``seeds``: train/val data seeds for the card; ``parameters``: what Adam optimizes
         (default all of ``model.parameters()``); ``select``: ``(metric, "max" | "min")``,
-        keep the best weights on validation as ``out_dir/best``."""
+        keep the best weights on validation as ``out_dir/best``; ``training_config``: the
+        run's training config (a dataclass), recorded on the card as ``training_config``."""
         if select is not None:
             metric, mode = select
             check_choice("Trainer", "select mode", mode, ("max", "min"))
@@ -197,6 +199,7 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.name = name or type(model).__name__
         self.model_config = model_config
+        self.training_config = training_config
         self.seeds = {**dict(seeds or {}), "trainer": cfg.seed}
         self.move_batch = move_batch
         params = list(parameters) if parameters is not None else list(self.model.parameters())
@@ -251,6 +254,8 @@ class Trainer:
         # the thread count sets the order of floating-point sums, and so the bytes of a run
         extra = {"trainer": to_dict(self.cfg), "loss_final": self.history[-1] if self.history else None,
                  "torch_threads": torch.get_num_threads()}
+        if self.training_config is not None:
+            extra["training_config"] = to_dict(self.training_config)
         if self.dist is not None:
             extra["distributed"] = {"world_size": self.dist.world_size, "backend": self.dist.backend,
                                     "global_batch_size": self.cfg.batch_size * self.dist.world_size}
