@@ -79,6 +79,14 @@ def _check_image_res(owner: str, res: int) -> None:
                                   f"it 5 times)")
 
 
+def _check_lr(owner: str, lr: float | None) -> None:
+    """A learning rate in (0, 1] (None passes: the schedule's)."""
+    if lr is None:
+        return
+    if isinstance(lr, bool) or not isinstance(lr, int | float) or not 0.0 < lr <= 1.0:
+        raise TrainingConfigError(f"{owner}.lr = {lr!r} is out of range (0, 1]")
+
+
 def _tc(**kw) -> TrainerConfig:
     return TrainerConfig(**kw)
 
@@ -163,7 +171,7 @@ class MapPlanTrainConfig:
     vi_iterations: int = 40
     """Value-iteration steps K while training, in [1, 1000]."""
     free_space_loss: float = 4.0
-    """Weight W in [0, 1000] of the free-space head's cross-entropy against the valid nodes (0: the paper's)."""
+    """Weight W in [0, 1000] of the free-space head's loss against the valid nodes (0: the paper's)."""
     val_plans: int = 64
     """Validation full-system episodes whose plans are executed (val_plan_success), in [1, 10000]."""
     ego_projection: Literal["none", "ground"] = "ground"
@@ -196,8 +204,8 @@ class MapPlanTrainConfig:
 
 
 MAP_PLAN_PRESETS: dict[str, MapPlanTrainConfig] = {
-    "smoke": MapPlanTrainConfig(_tc(**_SMOKE_TRAINER), 1, (6, 8), image_res=32, map_cells=40, vi_iterations=20,
-                                val_plans=2),
+    "smoke": MapPlanTrainConfig(_tc(**_SMOKE_TRAINER), 1, (6, 8), image_res=32, map_cells=40,
+                                vi_iterations=20, val_plans=2),
     "cpu": MapPlanTrainConfig(_tc(**_CPU_TRAINER), 8, (20, 40), val_plans=64),
     "gpu": MapPlanTrainConfig(_tc(**_GPU_TRAINER), 24, (20, 40), val_plans=200),
 }
@@ -241,7 +249,7 @@ class LocalizationTrainConfig:
     head_inputs: Literal["concat", "interaction"] = "interaction"
     """The near/far head's inputs (LocalizationHead): a plain concatenation or with their interaction."""
     aux_loss_weight: float = AUX_LOSS_WEIGHT
-    """Weight in [0, 1000] of the contrastive loss tying each near pair's synthesized feature to its real one."""
+    """Weight in [0, 1000] of the contrastive loss tying near pairs' synthesized features to real ones."""
 
     def __post_init__(self) -> None:
         _check_fields(self, {"buildings": (1, 1000, True), "episodes": (1, 10**6, True),
@@ -295,7 +303,8 @@ class FinetuneConfig:
     """Iterations over which the expert mixing falls to 0, in [1, 10**8]."""
 
     def __post_init__(self) -> None:
-        _check_fields(self, {"iterations": (1, 10**8, True), "lr": (1e-12, 1.0, False),
+        _check_lr("FinetuneConfig", self.lr)
+        _check_fields(self, {"iterations": (1, 10**8, True),
                              "lr_step": (0, 10**8, True), "eval_every": (0, 10**8, True),
                              "beta_until": (1, 10**8, True)})
 
@@ -375,25 +384,26 @@ class PolicyTrainConfig:
             object.__setattr__(self, "init", str(self.init))
         _check_fields(self, {"buildings": (1, 1000, True), "episodes": (1, 10**7, True),
                              "beta_until": (1, 10**8, True), "pointer_loss": (0.0, 1000.0, False),
-                             "attention_sharpness": (0.05, 100.0, False), "turn_weight": (0.001, 1000.0, False),
-                             "match_loss": (0.0, 1000.0, False), "lr": (1e-12, 1.0, False),
+                             "attention_sharpness": (0.05, 100.0, False),
+                             "turn_weight": (0.001, 1000.0, False), "match_loss": (0.0, 1000.0, False),
                              "ramp": (1, 10**8, True), "iterations": (1, 10**8, True),
                              "val_episodes": (1, MAX_VAL_EPISODES, True)})
-        if self.lr is not None and self.lr <= 0:
-            raise TrainingConfigError(f"PolicyTrainConfig.lr = {self.lr!r} is out of range (0, 1]")
+        _check_lr("PolicyTrainConfig", self.lr)
         _check_image_res("PolicyTrainConfig", self.image_res)
         pointer = self.kind in ("ours", "learned-action") and self.attention != "uniform"
-        for name, on in (("pointer_loss", bool(self.pointer_loss)), ("pointer_update", self.pointer_update != "after"),
+        for name, on in (("pointer_loss", bool(self.pointer_loss)),
+                         ("pointer_update", self.pointer_update != "after"),
                          ("attention_sharpness", float(self.attention_sharpness) != 1.0),
                          ("pointer_match", self.pointer_match != "none")):
             if on and not pointer:
                 raise TrainingConfigError(
-                    f"PolicyTrainConfig.{name} = {getattr(self, name)!r} needs a policy with a pointer (ours or "
-                    f"learned-action with pointer attention), not {self.kind} with attention "
+                    f"PolicyTrainConfig.{name} = {getattr(self, name)!r} needs a policy with a pointer (ours "
+                    f"or learned-action with pointer attention), not {self.kind} with attention "
                     f"{self.attention or 'pointer'}")
         if self.pointer_match != "none" and (self.kind != "ours" or self.pointer_update != "after"):
-            raise TrainingConfigError(f"PolicyTrainConfig.pointer_match = {self.pointer_match!r} needs ours with "
-                                      f"the paper's pointer (pointer_update after), not {self.kind} with "
+            raise TrainingConfigError(f"PolicyTrainConfig.pointer_match = {self.pointer_match!r} needs ours "
+                                      f"with the paper's pointer (pointer_update after), not {self.kind} "
+                                      f"with "
                                       f"pointer_update {self.pointer_update}")
         if self.match_loss and self.kind != "ours":
             raise TrainingConfigError(f"PolicyTrainConfig.match_loss = {self.match_loss!r} needs ours (a "
@@ -435,8 +445,8 @@ POLICY_PRESETS: dict[str, PolicyTrainConfig] = {
                              finetune=FinetuneConfig(iterations=1500, lr=3e-4, lr_step=1000, eval_every=250,
                                                      beta_until=250)),
     "gpu": PolicyTrainConfig(trainer=_POLICY_TRAINER["gpu"], buildings=24, episodes=80000, beta_until=20000,
-                             finetune=FinetuneConfig(iterations=15000, lr=3e-4, lr_step=10000, eval_every=1000,
-                                                     beta_until=2500)),
+                             finetune=FinetuneConfig(iterations=15000, lr=3e-4, lr_step=10000,
+                                                     eval_every=1000, beta_until=2500)),
 }
 """The policy presets of ``policy-ours`` (the other kinds: :data:`POLICY_KIND_PRESETS`)."""
 

@@ -106,7 +106,8 @@ def configure(model: str, name: str, **overrides: Any):
         given["trainer"] = replace(given.get("trainer", cfg.trainer), iterations=int(given.pop("iterations")))
     unknown = sorted(set(given) - names)
     if unknown:
-        raise ValueError(f"{model} has no option(s) {', '.join(unknown)}; its options: {', '.join(sorted(names))}")
+        raise ValueError(f"{model} has no option(s) {', '.join(unknown)}; its options: "
+                         f"{', '.join(sorted(names))}")
     return replace(cfg, **given)
 
 
@@ -130,7 +131,8 @@ __all__ = [
     "MAP_PLAN_PRESETS", "MAX_VAL_EPISODES", "MODELS", "PER_SETTING", "PER_SETTING_PRESETS", "POLICY_KINDS",
     "POLICY_KIND_PRESETS", "POLICY_PRESETS", "PRESETS", "SELECT", "VAL_CHUNK", "FinetuneConfig",
     "FreeSpaceModel", "FreeSpaceTrainConfig", "LocalizationBatcher", "LocalizationModel",
-    "LocalizationModelConfig", "LocalizationTrainConfig", "MapPlanConfig", "MapPlanModel", "MapPlanTrainConfig",
+    "LocalizationModelConfig", "LocalizationTrainConfig", "MapPlanConfig", "MapPlanModel",
+    "MapPlanTrainConfig",
     "PerSetting", "PolicyModel", "PolicyModelConfig", "PolicyTrainConfig", "TrainingConfigError", "configure",
     "localization_val_ap", "localization_val_aps", "localization_val_batcher", "localization_val_counts",
     "policy_trainer", "preset", "smoke_losses", "train", "train_mapper_free_space", "train_mapper_planner",

@@ -79,7 +79,8 @@ def localization_val_batcher(preset: str | LocalizationTrainConfig, val_seeds, *
 
 
 def train_synthesizer_localization(config: LocalizationTrainConfig, out_dir: str | Path, *,
-                                   resume: bool = True, buildings=None, cache=None, episodes=None) -> tuple[list[float], Trainer]:
+                                   resume: bool = True, buildings=None, cache=None,
+                                   episodes=None) -> tuple[list[float], Trainer]:
     """The paper's feature-synthesis experiment, trained discriminatively: an MLP on
     ``[f_hat_theta; f_phi]`` predicts whether theta and phi are near (same orientation,
     within ``EpisodeConfig.near_m``), with 5-80 reference images of a 32 m area; the
