@@ -7,14 +7,13 @@ import numpy as np
 import pytest
 
 from learned.data import (
-    FreeSpaceBatcher,
-    MapPlanBatcher,
     PathFollowBatcher,
     WorldPool,
     dagger_rollout,
     expert_action,
     worker_generator,
 )
+from learned.mapper_data import FreeSpaceBatcher, MapPlanBatcher
 from sim.episodes import EpisodeConfig, make_episode
 from sim.splits import BuildingRef, building_seed
 from sim.types import FORWARD, LEFT, RIGHT, STAY

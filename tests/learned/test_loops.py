@@ -17,15 +17,33 @@ from learned.loops import (
     MapPlanConfig,
     MapPlanModel,
     smoke_losses,
-    train_mapper_free_space,
-    train_mapper_planner,
-    train_policy,
+    train,
 )
 from learned.mapper import MapperConfig
 from learned.planner import PlannerConfig
 from learned.pretrained import load_model, read_curves
 from sim.episodes import EpisodeConfig, make_episode
 from sim.splits import BuildingRef
+
+_RENAMED = {"encoder_kind": "encoder", "obs_augment": "augment", "reference_setting": "references",
+            "transition": "planner_transition", "reward": "planner_reward"}
+
+
+def _kw(kw):
+    return {_RENAMED.get(k, k): v for k, v in kw.items()}
+
+
+def train_policy(kind, preset, out, **kw):
+    """``policy-KIND`` on ``preset`` with config overrides (the old keyword names too)."""
+    return train(f"policy-{kind}", preset, out, **_kw(kw))
+
+
+def train_mapper_free_space(preset, out, **kw):
+    return train("mapper-free-space", preset, out, **_kw(kw))
+
+
+def train_mapper_planner(preset, out, **kw):
+    return train("mapper-planner", preset, out, **_kw(kw))
 
 
 @pytest.fixture(autouse=True)
@@ -85,7 +103,7 @@ def test_a_per_setting_policy_is_fine_tuned_from_the_all_from_path_one(world, tm
     card), on the fine-tuning schedule, with the aux loss against the path's real views."""
     from compare.cli import main
     from learned.checkpoint import read_card
-    from learned.loops import LOOPS, policy_trainer
+    from learned.loops import policy_trainer
     from learned.pretrained import load_model, read_curves
 
     ref = BuildingRef("test", 0, world.building.seed)
@@ -94,14 +112,16 @@ def test_a_per_setting_policy_is_fine_tuned_from_the_all_from_path_one(world, tm
     train_policy("ours", "smoke", tmp_path / "base", buildings=b, iterations=4, episodes=eps)
     base = read_card(tmp_path / "base" / "final")
     ft = tmp_path / "ft"
-    hist, _ = LOOPS["policy-ours@40-from-env"]("smoke", ft, buildings=b, episodes=eps,
-                                                     init=tmp_path / "base" / "final")
+    hist, _ = train("policy-ours@40-from-env", "smoke", ft, buildings=b, episodes=eps,
+                    init=str(tmp_path / "base" / "final"))
     card = read_card(ft / "final")
     assert card["name"] == "policy-ours@40-from-env"
     assert card["seeds"]["reference_setting"] == "40-from-env"
     assert card["seeds"]["init_from"]["sha256"] == base["weights"]["sha256"]
     assert card["iterations"] == len(hist) == policy_trainer("ours", "smoke", finetune=True).iterations
-    assert card["trainer"]["lr"] == POLICY_PRESETS["smoke"].extra["finetune"]["lr"]
+    assert card["trainer"]["lr"] == POLICY_PRESETS["smoke"].finetune.lr
+    assert card["training_config"]["model_name"] == "policy-ours@40-from-env"  # the card carries the config
+    assert card["training_config"]["init"] == str(tmp_path / "base" / "final")
 
     assert "train/aux" in read_curves(ft)  # the synthesizer is tied to the real views of the path
     model, _ = load_model(ft / "final", name="policy-ours")  # a per-setting policy is a policy-ours
@@ -123,7 +143,7 @@ def test_presets_exist_and_bad_names_refused(tmp_path):
     assert {"smoke", "cpu", "gpu"} <= set(POLICY_PRESETS)
     with pytest.raises(ValueError, match="preset"):
         train_mapper_planner("huge", tmp_path)
-    with pytest.raises(ValueError, match="policy"):
+    with pytest.raises(ValueError, match="model"):
         train_policy("transformer", "smoke", tmp_path)
 
 
@@ -228,7 +248,7 @@ def test_policy_validates_on_the_episodes_asked_for(world, tmp_path, monkeypatch
     card = json.loads((tmp_path / "v" / "final.json").read_text())
     assert card["seeds"]["val_episodes"] == 3 and "val_success" in card["metrics"]
     # validation rolls out a chunk at a time; each episode has its own noise, so chunks change nothing
-    monkeypatch.setattr("learned.loops.VAL_CHUNK", 2)
+    monkeypatch.setattr("learned.loops_policy.VAL_CHUNK", 2)
     train_policy("nearest-neighbor", "smoke", tmp_path / "c", resume=False, iterations=2, val_episodes=3,
                  **kw)
     chunked = json.loads((tmp_path / "c" / "final.json").read_text())["metrics"]
@@ -237,7 +257,7 @@ def test_policy_validates_on_the_episodes_asked_for(world, tmp_path, monkeypatch
     # a run validated on other episodes is another recipe: resuming it with the default is refused
     with pytest.raises(CheckpointError, match="val_episodes"):
         train_policy("nearest-neighbor", "smoke", tmp_path / "v", resume=True, iterations=3, **kw)
-    with pytest.raises(ValueError, match="val_episodes 0"):
+    with pytest.raises(ValueError, match="val_episodes = 0"):
         train_policy("nearest-neighbor", "smoke", tmp_path / "v0", val_episodes=0, **kw)
     train_policy("nearest-neighbor", "smoke", tmp_path / "d", resume=False, iterations=1, **kw)
     assert "val_episodes" not in json.loads((tmp_path / "d" / "final.json").read_text())["seeds"]
@@ -262,7 +282,7 @@ def test_policy_trains_with_the_pointer_loss(world, tmp_path):
     # the pointer's update order changes no weight: a run in the other order starts from these
     hist, _ = train_policy("ours", "smoke", tmp_path / "before", resume=False,
                            buildings=[world.building.seed], iterations=2, episodes=eps, pointer_loss=1.0,
-                           pointer_update="before", init=tmp_path / "ptr" / "final")
+                           pointer_update="before", init=str(tmp_path / "ptr" / "final"))
     assert len(hist) == 2 and all(h == h for h in hist)
     card = json.loads((tmp_path / "before" / "final.json").read_text())
     assert card["config"]["policy"]["pointer_update"] == "before" and card["seeds"]["init_from"]["sha256"]
@@ -275,7 +295,7 @@ def test_policy_trains_with_the_pointer_loss(world, tmp_path):
     hist, _ = train_policy("ours", "smoke", tmp_path / "sharp", resume=False,
                            buildings=[world.building.seed], iterations=2, episodes=eps,
                            attention_sharpness=2.0, turn_weight=4.0, stay_at_goal=True,
-                           pointer_match="window", match_loss=1.0, init=tmp_path / "ptr" / "final")
+                           pointer_match="window", match_loss=1.0, init=str(tmp_path / "ptr" / "final"))
     assert len(hist) == 2 and all(h == h for h in hist)
     card = json.loads((tmp_path / "sharp" / "final.json").read_text())
     assert card["config"]["policy"]["attention_sharpness"] == 2.0
@@ -298,7 +318,7 @@ def test_a_mapper_trains_with_the_normalized_encoder(world, tmp_path):
     card = json.loads((tmp_path / "mp" / "final.json").read_text())
     assert card["config"]["mapper"]["encoder"]["norm"] == "group"
     # no free_space_loss given: the preset's, the shipped recipe (on every preset)
-    assert {p.extra["free_space_loss"] for p in PRESETS["mapper-planner"].values()} == {4.0}
+    assert {p.free_space_loss for p in PRESETS["mapper-planner"].values()} == {4.0}
     assert card["config"]["free_space_loss_weight"] == 4.0
 
 
@@ -359,13 +379,11 @@ def test_map_plan_config_checks_the_free_space_weight():
 
 @pytest.mark.slow
 def test_synthesizer_localization_loop_overfits_one_area(world, tmp_path):
-    from learned.loops import train_synthesizer_localization
-
     ref = BuildingRef("test", 0, world.building.seed)
     eps = [make_episode(world.lattice, ref, "localization", 0, EpisodeConfig())]
     # 200 iterations: after 150 the loss was at 50.1% of its start on the machine of 2026-12-20
     # (2.345 -> 1.174, still falling; 0.93 after 200), where the same bytes passed before
-    hist, _ = train_synthesizer_localization("smoke", tmp_path / "loc", resume=False,
+    hist, _ = train("synthesizer-localization", "smoke", tmp_path / "loc", resume=False,
                                              buildings=[world.building.seed], iterations=200, episodes=eps)
     first, last = smoke_losses(hist, k=20)
     assert last < 0.5 * first, (first, last)
@@ -431,7 +449,7 @@ def test_policy_trainer_applies_the_kind_and_preset_overrides():
         tc = policy_trainer(kind, "cpu")
         assert (tc.iterations, tc.grad_clip) == (6000, POLICY_PRESETS["cpu"].trainer.grad_clip)
     assert policy_trainer("nearest-neighbor", "cpu", 300).iterations == 300
-    ft = POLICY_PRESETS["cpu"].extra["finetune"]["iterations"]
+    ft = POLICY_PRESETS["cpu"].finetune.iterations
     assert policy_trainer("nearest-neighbor", "cpu", finetune=True).iterations == ft
 
 
@@ -485,7 +503,7 @@ def test_compare_train_ego_projection_ground_trains_and_ships_it(world, tmp_path
 
     train_mapper_planner("smoke", tmp_path / "gp", resume=False, buildings=[world.building.seed],
                          iterations=2)
-    assert {p.extra["ego_projection"] for p in PRESETS["mapper-planner"].values()} == {"ground"}
+    assert {p.ego_projection for p in PRESETS["mapper-planner"].values()} == {"ground"}
     card = json.loads((tmp_path / "gp" / "final.json").read_text())
     assert card["config"]["mapper"]["ego_projection"] == "ground"
     model, _ = load_model(tmp_path / "gp" / "final", name="mapper-planner")
@@ -541,27 +559,25 @@ def test_compare_train_image_res_sets_the_mappers_input_resolution(world, tmp_pa
     assert 0.0 <= r["success"] <= 1.0 and r["collisions"] >= 0.0
 
 
-def test_a_per_setting_recipe_sets_its_schedule_unless_told(monkeypatch):
-    """``PerSetting.lr / ramp / iterations`` reach ``train_policy`` (and the trainer config
-    that ``make checkpoints`` compares a run with); explicit arguments win."""
+def test_a_per_setting_recipe_sets_its_schedule_unless_told():
+    """``PerSetting.lr / ramp / iterations / options`` reach the per-setting config (and the
+    trainer config that ``make checkpoints`` compares a run with); explicit overrides win."""
     import learned.loops as L
     from learned.pretrained import preset_trainer
 
-    got = {}
-    monkeypatch.setattr(L, "train_policy", lambda kind, preset, out, **kw: got.update(kw, kind=kind))
     r = L.PerSetting("ours", "all-from-path", "perturb", lr=1e-5, ramp=1, iterations=(("cpu", 500),),
                      options=(("pointer_match", "window"), ("attention_sharpness", 2.0)))
-    run = L._per_setting_loop("policy-ours@x", r)
-    run("cpu", "out", init="ck", iterations=None)
-    assert (got["lr"], got["ramp"], got["iterations"], got["obs_augment"]) == (1e-5, 1, 500, "perturb")
-    assert (got["pointer_match"], got["attention_sharpness"]) == ("window", 2.0)
-    run("smoke", "out", init="ck", iterations=None)
-    assert got["iterations"] is None  # the smoke fine-tuning schedule's
-    run("cpu", "out", init="ck", iterations=7, lr=3e-4, ramp=5)
-    assert (got["lr"], got["ramp"], got["iterations"]) == (3e-4, 5, 7)
-    monkeypatch.setitem(L.PER_SETTING, "policy-ours@x", r)
-    tc = preset_trainer("policy-ours@x", "cpu")
-    assert tc["lr"] == 1e-5 and tc["iterations"] == 500
+    got = r.config("policy-ours@x", "cpu")
+    assert (got.lr, got.ramp, got.iterations, got.augment) == (1e-5, 1, 500, "perturb")
+    assert (got.pointer_match, got.attention_sharpness) == ("window", 2.0)
+    assert got.base == "policy-ours" and got.finetunes and got.model_name == "policy-ours@x"
+    assert got.run_trainer.lr == 1e-5 and got.run_trainer.iterations == 500
+    smoke = r.config("policy-ours@x", "smoke").run_trainer
+    assert smoke.iterations == POLICY_PRESETS["smoke"].finetune.iterations
+    cfg = L.configure("policy-ours@all-from-path", "cpu", iterations=7, lr=3e-4, ramp=5)
+    assert (cfg.lr, cfg.ramp, cfg.iterations, cfg.run_ramp) == (3e-4, 5, 7, 5)
+    tc = preset_trainer("policy-ours@all-from-path", "cpu")
+    assert tc["lr"] == 1e-4 and tc["iterations"] == 1000
     assert preset_trainer("policy-ours@40-from-env", "cpu")["lr"] == 3e-4  # the schedule's
 
 

@@ -132,13 +132,13 @@ def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_on
 
     from compare.cli import main
     from learned.checkpoint import checkpoint_paths, read_card
-    from learned.loops import LOOPS
+    from learned.loops import train
     from learned.pretrained import read_curves, seed_run, train_shipped
     from sim.cache import Cache
 
     m, b = "mapper-free-space", [world.building.seed]
     whole = tmp_path / "whole"
-    LOOPS[m]("smoke", whole, buildings=b, cache=Cache(cache_dir))
+    train(m, "smoke", whole, buildings=b, cache=Cache(cache_dir))
     assert read_card(whole / "final")["iterations"] == 30 and read_card(whole / "last")["iterations"] == 20
 
     stopped = tmp_path / "runs" / m  # the same run, cut after its checkpoint at 20
@@ -201,4 +201,4 @@ def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_on
     from learned.checkpoint import CheckpointError
 
     with pytest.raises(CheckpointError, match="other data"):
-        LOOPS[m]("smoke", stopped, buildings=b + b, cache=Cache(cache_dir))
+        train(m, "smoke", stopped, buildings=b + b, cache=Cache(cache_dir))

@@ -1,0 +1,98 @@
+"""The typed training configs: presets build, ranges are checked in one place, the CLI
+derives its flags from them (a flag of another model is an unknown flag), and the card
+records the config."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, fields
+
+import pytest
+
+from learned.configs import (
+    PER_SETTING,
+    FreeSpaceTrainConfig,
+    LocalizationTrainConfig,
+    MapPlanTrainConfig,
+    PolicyTrainConfig,
+    TrainingConfigError,
+)
+from learned.loops import LOOPS, configure
+
+
+def test_every_model_has_its_presets_and_they_build():
+    assert set(LOOPS) >= {"mapper-free-space", "mapper-planner", "synthesizer-localization", "policy-ours",
+                          "policy-gru", *PER_SETTING}
+    for model, (cls, presets, fn) in LOOPS.items():
+        assert set(presets) == {"smoke", "cpu", "gpu"}, model
+        for cfg in presets.values():
+            assert type(cfg) is cls and callable(fn)
+            assert type(cfg)(**{f.name: getattr(cfg, f.name) for f in fields(cfg)}) == cfg  # checks pass
+            json.dumps(asdict(cfg))  # plain data for the card
+    assert LOOPS["policy-nearest-neighbor"][1]["cpu"].run_trainer.iterations == 2000
+    assert configure("policy-ours@all-from-path", "cpu").run_trainer.iterations == 1000
+
+
+@pytest.mark.parametrize(("cls", "kw", "name"), [
+    (FreeSpaceTrainConfig, {"image_res": 48}, "image_res"),
+    (FreeSpaceTrainConfig, {"fuse_blocks": 65}, "fuse_blocks"),
+    (MapPlanTrainConfig, {"free_space_loss": -1.0}, "free_space_loss"),
+    (MapPlanTrainConfig, {"planner_transition": "teleport"}, "planner_transition"),
+    (LocalizationTrainConfig, {"pairs": 0}, "pairs"),
+    (PolicyTrainConfig, {"attention_sharpness": 0.0}, "attention_sharpness"),
+    (PolicyTrainConfig, {"lr": 0.0}, "lr"),
+    (PolicyTrainConfig, {"kind": "gru", "pointer_loss": 1.0}, "pointer_loss"),
+    (PolicyTrainConfig, {"kind": "gru", "match_loss": 1.0}, "match_loss"),
+])
+def test_an_out_of_range_value_is_a_one_line_error_naming_it(cls, kw, name):
+    with pytest.raises(TrainingConfigError, match=f"{cls.__name__}.{name} = ") as e:
+        cls(**kw)
+    assert isinstance(e.value, ValueError) and "\n" not in str(e.value)
+
+
+def test_a_flag_of_another_model_is_an_unknown_flag(tmp_path, capsys):
+    from compare.cli import main
+
+    for argv in (["mapper-planner", "--augment", "perturb"], ["policy-ours", "--vi-iterations", "9"],
+                 ["synthesizer-localization", "--stay-at-goal"],
+                 ["mapper-free-space", "--train-images", "path"]):
+        assert main(["train", *argv, "--out", str(tmp_path / "z")]) == 2
+        err = capsys.readouterr().err
+        assert "unrecognized arguments" in err and argv[1] in err and err.count("\n") == 1, err
+    assert not (tmp_path / "z").exists()
+
+
+def test_an_out_of_range_flag_names_the_flag_and_the_field(tmp_path, capsys):
+    from compare.cli import main
+
+    assert main(["train", "mapper-planner", "--free-space-loss", "-2", "--out", str(tmp_path / "z")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("compare: error: --free-space-loss -2: MapPlanTrainConfig.free_space_loss = -2.0")
+    assert err.count("\n") == 1 and not (tmp_path / "z").exists()
+
+
+def test_flags_override_the_preset_and_unset_flags_keep_it():
+    from compare.train_args import parse_train
+
+    run, cfg = parse_train("mapper-planner", ["--preset", "smoke", "--out", "x", "--vi-iterations", "9",
+                                              "--iterations", "3"])
+    want = configure("mapper-planner", "smoke")
+    assert (run.preset, cfg.vi_iterations, cfg.trainer.iterations) == ("smoke", 9, 3)
+    assert cfg.free_space_loss == want.free_space_loss and cfg.image_res == want.image_res
+    _, cfg = parse_train("policy-ours@all-from-path", ["--out", "x", "--no-aux-loss", "--lr", "1e-3"])
+    assert not cfg.aux_loss and cfg.lr == 1e-3 and cfg.pointer_match == "window"  # the recipe's
+    _, cfg = parse_train("policy-gru", ["--out", "x", "--encoder", "resnet", "--augment", "perturb-half"])
+    assert (cfg.encoder, cfg.augment, cfg.kind) == ("resnet", "perturb-half", "gru")
+
+
+@pytest.mark.slow
+def test_the_card_carries_the_training_config(world, tmp_path):
+    from compare.cli import main
+    from learned.checkpoint import read_card
+
+    assert main(["train", "mapper-free-space", "--preset", "smoke", "--iterations", "2", "--fuse-blocks", "1",
+                 "--out", str(tmp_path / "fs")]) == 0
+    card = read_card(tmp_path / "fs" / "final")
+    want = asdict(configure("mapper-free-space", "smoke", iterations=2, fuse_blocks=1))
+    assert card["training_config"] == json.loads(json.dumps(want))
+    assert card["trainer"] == card["training_config"]["trainer"] and card["config"]["fuse_blocks"] == 1
