@@ -27,6 +27,10 @@ NOT_FLAGS = ("kind", "trainer", "finetune", "base", "model_name")
 """Fields set by the model name or the preset, not by a flag (``--iterations`` sets
 ``trainer.iterations`` where a config has no ``iterations`` field)."""
 
+PRESET_ONLY: dict[str, tuple[str, ...]] = {"PolicyTrainConfig": ("image_res",),
+                                           "LocalizationTrainConfig": ("image_res",)}
+"""Per config class, fields only a preset sets (``--image-res`` is the mappers' flag)."""
+
 
 class TrainArgsError(ValueError):
     """Bad ``compare train`` input (one line; the CLI exits 2)."""
@@ -84,7 +88,7 @@ def options_parser(model: str) -> tuple[argparse.ArgumentParser, dict[str, str]]
     flags: dict[str, str] = {}
     names = {f.name for f in fields(cls)}
     for f in fields(cls):
-        if f.name in NOT_FLAGS:
+        if f.name in NOT_FLAGS or f.name in PRESET_ONLY.get(cls.__name__, ()):
             continue
         tp, choices = _scalar(hints[f.name])
         if tp is None or is_dataclass(tp):

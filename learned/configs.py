@@ -191,7 +191,7 @@ class MapPlanTrainConfig:
 
     def __post_init__(self) -> None:
         _check_fields(self, {"buildings": (1, 1000, True), "map_cells": (8, 512, True),
-                             "vi_iterations": (1, 1000, True), "free_space_loss": (0.0, 1000.0, False),
+                             "vi_iterations": (1, 1000, True), "free_space_loss": (0, 1000, False),
                              "val_plans": (1, 10000, True), "fuse_blocks": (0, 64, True)})
         for name in ("n_images", "path_images"):
             _checked(check_pair, "MapPlanTrainConfig", name, getattr(self, name), 1, 1000)
@@ -253,8 +253,8 @@ class LocalizationTrainConfig:
 
     def __post_init__(self) -> None:
         _check_fields(self, {"buildings": (1, 1000, True), "episodes": (1, 10**6, True),
-                             "pairs": (1, 4096, True), "weight_prior": (0.0, 100.0, False),
-                             "aux_loss_weight": (0.0, 1000.0, False)})
+                             "pairs": (1, 4096, True), "weight_prior": (0, 100, False),
+                             "aux_loss_weight": (0, 1000, False)})
         _checked(check_pair, "LocalizationTrainConfig", "n_images", self.n_images, 1, 1000)
         _check_image_res("LocalizationTrainConfig", self.image_res)
 
@@ -383,9 +383,9 @@ class PolicyTrainConfig:
         if self.init is not None and not isinstance(self.init, str):  # a Path: plain data on the card
             object.__setattr__(self, "init", str(self.init))
         _check_fields(self, {"buildings": (1, 1000, True), "episodes": (1, 10**7, True),
-                             "beta_until": (1, 10**8, True), "pointer_loss": (0.0, 1000.0, False),
-                             "attention_sharpness": (0.05, 100.0, False),
-                             "turn_weight": (0.001, 1000.0, False), "match_loss": (0.0, 1000.0, False),
+                             "beta_until": (1, 10**8, True), "pointer_loss": (0, 1000, False),
+                             "attention_sharpness": (0.05, 100, False),
+                             "turn_weight": (0.001, 1000, False), "match_loss": (0, 1000, False),
                              "ramp": (1, 10**8, True), "iterations": (1, 10**8, True),
                              "val_episodes": (1, MAX_VAL_EPISODES, True)})
         _check_lr("PolicyTrainConfig", self.lr)
@@ -398,8 +398,8 @@ class PolicyTrainConfig:
             if on and not pointer:
                 raise TrainingConfigError(
                     f"PolicyTrainConfig.{name} = {getattr(self, name)!r} needs a policy with a pointer (ours "
-                    f"or learned-action with pointer attention), not {self.kind} with attention "
-                    f"{self.attention or 'pointer'}")
+                    f"or learned-action with pointer attention), not {self.kind} with "
+                    f"{self.attention or 'pointer'} attention")
         if self.pointer_match != "none" and (self.kind != "ours" or self.pointer_update != "after"):
             raise TrainingConfigError(f"PolicyTrainConfig.pointer_match = {self.pointer_match!r} needs ours "
                                       f"with the paper's pointer (pointer_update after), not {self.kind} "

@@ -181,7 +181,7 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert main(["train", "policy-ours", "--match-loss", "-1", "--out", str(tmp_path / "z")]) == 2
     assert "--match-loss -1" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-gru", "--match-loss", "1", "--out", str(tmp_path / "z")]) == 2
-    assert "--match-loss needs policy-ours" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert "match_loss = 1.0 needs ours" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "mapper-planner", "--match-loss", "1", "--out", str(tmp_path / "z")]) == 2
     assert "--match-loss" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "synthesizer-localization", "--stay-at-goal", "--out", str(tmp_path / "z")]) == 2
