@@ -167,7 +167,7 @@ def bench_learned(*, dagger_iters: int = 4, eval_episodes: int = 64, repeats: in
 
     from learned.data import WorldPool, dagger_rollout
     from learned.encoder import EncoderConfig
-    from learned.loops import MapPlanConfig, MapPlanModel, PolicyModel, PolicyModelConfig, train_policy
+    from learned.loops import MapPlanConfig, MapPlanModel, PolicyModel, PolicyModelConfig, train
     from learned.mapper import MapperConfig
     from learned.planner import PlannerConfig
     from learned.policy import BatchedPolicy, PolicyConfig
@@ -190,8 +190,8 @@ def bench_learned(*, dagger_iters: int = 4, eval_episodes: int = 64, repeats: in
 
         def timed(n):
             s = time.perf_counter()
-            train_policy("ours", "cpu", f"{d}/{n}", resume=False, buildings=[ref.seed], iterations=n,
-                         episodes=eps)
+            train("policy-ours", "cpu", f"{d}/{n}", resume=False, buildings=[ref.seed], iterations=n,
+                  episodes=eps)
             t[n] = time.perf_counter() - s
 
         timed(1)

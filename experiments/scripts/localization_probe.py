@@ -9,8 +9,8 @@ torch threads, the synthesizer's weight prior and residual (``SynthesizerConfig`
 contrastive loss weight and its temperature set from the command line, and prints the
 near/far loss (ln 2 = 0.693 is chance), the contrastive loss and the validation AP along
 the way. The run resumes if OUT holds one. Without ``--weight-prior`` and ``--residual`` it
-trains the loop as it was before 2026-12-18 (the config of the checkpoint shipped until
-2026-12-19); the loop's default now is ``--weight-prior 3 --residual``.
+trains the synthesizer without its weight prior and residual (the loop's default is
+``--weight-prior 3 --residual``; docs/notes/2026-12-16-localization-head.md).
 """
 
 from __future__ import annotations
@@ -36,22 +36,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--temperature", type=float, default=None, help="default: contrastive_aux_loss's")
     args = ap.parse_args(argv)
 
-    import learned.loops as loops
-    import learned.synthesizer as synth
+    import learned.loops_localization as loop
+    from learned.configs import LOCALIZATION_PRESETS
     from learned.pretrained import read_curves
 
     torch.set_num_threads(args.threads)
-    p = loops.LOCALIZATION_PRESETS["cpu"]
+    p = LOCALIZATION_PRESETS["cpu"]
     tc = replace(p.trainer, seed=args.seed, iterations=args.iterations, eval_every=args.eval_every)
-    loops.LOCALIZATION_PRESETS["probe"] = replace(p, trainer=tc)
-    loops.LOCALIZATION_SYNTHESIZER = {**loops.LOCALIZATION_SYNTHESIZER, "weight_prior": args.weight_prior,
-                                      "residual": args.residual}
-    if args.aux_weight is not None:
-        loops.AUX_LOSS_WEIGHT = args.aux_weight
-    if args.temperature is not None:  # the loop imports it from the module at each call
-        synth.contrastive_aux_loss = functools.partial(synth.contrastive_aux_loss,
-                                                       temperature=args.temperature)
-    loops.train_synthesizer_localization("probe", args.out)
+    cfg = replace(p, trainer=tc, weight_prior=args.weight_prior, residual=args.residual,
+                  **({} if args.aux_weight is None else {"aux_loss_weight": args.aux_weight}))
+    if args.temperature is not None:  # the loop calls the function it imported at each iteration
+        loop.contrastive_aux_loss = functools.partial(loop.contrastive_aux_loss, temperature=args.temperature)
+    loop.train_synthesizer_localization(cfg, args.out)
 
     c = read_curves(args.out)
     bce, aux = dict(c["train/bce"]), dict(c.get("train/aux", []))
