@@ -63,6 +63,14 @@ def _scalar(tp: Any) -> tuple[type | None, tuple]:
     return None, ()
 
 
+def _int_pair(tp: Any) -> bool:
+    """Whether an annotation is ``tuple[int, int]`` (a flag taking two integers)."""
+    if typing.get_origin(tp) is not tuple:  # Optional[tuple[int, int]] unwrapped
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        tp = args[0] if len(args) == 1 else tp
+    return typing.get_origin(tp) is tuple and typing.get_args(tp) == (int, int)
+
+
 def flag_of(name: str, tp: Any, default: Any) -> str:
     if name in FLAG_NAMES:
         return FLAG_NAMES[name]
@@ -90,12 +98,18 @@ def options_parser(model: str) -> tuple[argparse.ArgumentParser, dict[str, str]]
     for f in fields(cls):
         if f.name in NOT_FLAGS or f.name in PRESET_ONLY.get(cls.__name__, ()):
             continue
+        flag = flag_of(f.name, hints[f.name], f.default)
+        doc = docs.get(f.name, "")
+        pair = _int_pair(hints[f.name])
+        if pair:
+            flags[f.name] = flag
+            p.add_argument(flag, dest=f.name, type=_typed(flag, int), nargs=2, metavar=("A", "B"),
+                           default=argparse.SUPPRESS, help=doc)
+            continue
         tp, choices = _scalar(hints[f.name])
         if tp is None or is_dataclass(tp):
             continue
-        flag = flag_of(f.name, hints[f.name], f.default)
         flags[f.name] = flag
-        doc = docs.get(f.name, "")
         if tp is bool:
             store = "store_false" if flag.startswith("--no-") else "store_true"
             p.add_argument(flag, dest=f.name, action=store, default=argparse.SUPPRESS, help=doc)
@@ -148,6 +162,7 @@ def parse_train(model: str, argv: list[str]) -> tuple[argparse.Namespace, Any]:
         raise TrainArgsError(f"unknown preset {run.preset!r}; choose one of {', '.join(presets)}")
     if "init" in given:
         given["init"] = str(given["init"])
+    given = {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
     try:
         return run, configure(model, run.preset, **given)
     except TrainingConfigError as e:

@@ -57,7 +57,7 @@ class PlannerConfig:
     ``"free-space-gated"`` (not in the paper): a forward reaches it with the probability
     that the next cell is free and stays otherwise (:func:`successor_values`' ``forward_gate``),
     the probability coming from the mapper's free-space head, so that the planner knows where
-    walls are (see the README's "why the learned plans run into walls")."""
+    walls are (docs/notes/2026-12-17-learned-plans-run-into-walls.md)."""
     reward: str = "free"
     """``"free"`` (the paper's): the reward network's output, of any sign. ``"cost"`` (not in
     the paper): ``-softplus`` of it, so every action costs, and 0 for every action at the goal

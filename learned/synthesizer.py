@@ -263,9 +263,8 @@ class LocalizationHead(nn.Module):
     (the paper's localization experiment). Inputs ``(..., D)`` each, output ``(...)``.
 
     ``inputs="interaction"``: each feature is layer-normalized (no affine) and the MLP sees
-    ``[a; b; a * b; |a - b|]``. With the plain concatenation the head's ReLUs died within
-    750 iterations on the cpu preset (99% of the first layer inactive, validation AP 0.5):
-    the comparison it must learn is then one layer away instead of two."""
+    ``[a; b; a * b; |a - b|]``, so the comparison it must learn is one layer away instead of
+    two (with the plain concatenation its ReLUs can die: docs/notes/2026-12-16-localization-head.md)."""
 
     def __init__(self, feature_dim: int = 256, hidden: int = 256, layers: int = 2,
                  inputs: str = "concat") -> None:

@@ -85,6 +85,18 @@ def test_flags_override_the_preset_and_unset_flags_keep_it():
     assert (cfg.encoder, cfg.augment, cfg.kind) == ("resnet", "perturb-half", "gru")
 
 
+
+def test_a_range_field_takes_two_integers_and_keeps_its_checks():
+    from compare.train_args import TrainArgsError, parse_train
+
+    _, cfg = parse_train("mapper-planner", ["--out", "x", "--n-images", "5", "30"])
+    assert cfg.n_images == (5, 30) and isinstance(cfg.n_images, tuple)
+    with pytest.raises(TrainArgsError, match="n_images"):
+        parse_train("mapper-planner", ["--out", "x", "--n-images", "30", "5"])
+    with pytest.raises(TrainArgsError, match="expected 2 arguments"):
+        parse_train("mapper-planner", ["--out", "x", "--n-images", "30"])
+
+
 @pytest.mark.slow
 def test_the_card_carries_the_training_config(world, tmp_path):
     from compare.cli import main
