@@ -111,7 +111,8 @@ def options_parser(model: str) -> tuple[argparse.ArgumentParser, dict[str, str]]
             continue
         flags[f.name] = flag
         if tp is bool:
-            store = "store_false" if flag.startswith("--no-") else "store_true"
+            # --no-X for a True-by-default field named in FLAG_NAMES; else --X / --no-X
+            store = "store_false" if flag.startswith("--no-") else argparse.BooleanOptionalAction
             p.add_argument(flag, dest=f.name, action=store, default=argparse.SUPPRESS, help=doc)
         else:
             conv = Path if f.name == "init" else tp

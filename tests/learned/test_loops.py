@@ -64,13 +64,14 @@ def test_mapper_loops_lower_their_loss(loop, world, tmp_path):
     card = json.loads((tmp_path / "run" / "final.json").read_text())
     assert card["iterations"] == 60 and card["config"]
     key = {"train_mapper_free_space": "val_free_space_ap", "train_mapper_planner": "val_greedy_optimal"}
-    v = card["metrics"][key[loop.__name__]]
-    assert 0.0 <= v <= 1.0
+    curves = read_curves(tmp_path / "run")
+    k = key[loop.__name__]
+    assert card["metrics"][k] == pytest.approx(curves[f"val/{k}"][-1][1], rel=1e-6)  # the last validation
     if loop is train_mapper_planner:  # the plans' success, what its best checkpoint is kept by
-        m = card["metrics"]
-        assert 0.0 <= m["val_plan_success"] <= 1.0 and m["val_plan_collisions"] >= 0
         best = json.loads((tmp_path / "run" / "best.json").read_text())
         assert best["selected"]["metric"] == "val_plan_success"
+        top = max(v for _, v in curves["val/val_plan_success"])
+        assert best["selected"]["value"] == pytest.approx(top, rel=1e-6)
 
 
 @pytest.mark.slow
@@ -82,7 +83,9 @@ def test_policy_dagger_loop_overfits_two_episodes(world, tmp_path):
     first, last = smoke_losses(hist)
     assert last < 0.7 * first, (first, last)
     card = json.loads((tmp_path / "pol" / "final.json").read_text())
-    assert 0.0 <= card["metrics"]["val_success"] <= 1.0 and card["metrics"]["val_mean_distance"] >= 0
+    curves = read_curves(tmp_path / "pol")
+    for k in ("val_success", "val_mean_distance"):  # what the card says is the last validation's
+        assert card["metrics"][k] == pytest.approx(curves[f"val/{k}"][-1][1], rel=1e-6), k
 
 
 @pytest.mark.slow
@@ -556,7 +559,7 @@ def test_compare_train_image_res_sets_the_mappers_input_resolution(world, tmp_pa
     eps = list(episode_set(f"seeds:{world.building.seed}-{world.building.seed}", "full-system", 2,
                            num_buildings=1, progress=False).episodes)
     r = plan_success(mp, eps)
-    assert 0.0 <= r["success"] <= 1.0 and r["collisions"] >= 0.0
+    assert (r["success"] * 2) % 1 == 0 and (r["collisions"] * 2) % 1 == 0, r  # means over 2 episodes
 
 
 def test_a_per_setting_recipe_sets_its_schedule_unless_told():

@@ -15,18 +15,24 @@ def test_probe_reports_feature_spread_synthesis_and_signature_use(use_smoke_chec
 
     ck = use_smoke_checkpoints
     doc = probe_policy(ck / "policy-ours", episodes=4, split="seeds:200000-200000")
-    assert doc["episodes"] == 4 and doc["feature_std"] >= 0
-    for k in ("synth_var", "real_var", "synth_cos", "synth_cos_other", "logit_change_refs_reversed"):
-        assert k in doc and doc[k] == doc[k], k  # present, not NaN
+    assert doc["episodes"] == 4
+    # distinct views give distinct features, and so do their syntheses
+    assert doc["feature_std"] > 0 and doc["real_var"] > 0 and doc["synth_var"] > 0
+    assert -1.0 <= doc["synth_cos"] <= 1.0 and -1.0 <= doc["synth_cos_other"] <= 1.0
+    assert doc["logit_change_refs_reversed"] > 0  # ours reads its reference images
     for p in ("rollout_p0.0", "rollout_p0.2"):
         ro = doc[p]
-        assert 0.0 <= ro["success"] <= 1.0 and 0.0 <= ro["action_optimal"] <= 1.0, ro
+        assert (ro["success"] * 4) % 1 == pytest.approx(0.0, abs=1e-9), ro  # a share of 4 episodes
         bins = ro["action_optimal_by_pointer_error"]
-        assert sum(b["steps"] for b in bins.values()) > 0 and ro["pointer_error"] >= 0.0
+        steps = sum(b["steps"] for b in bins.values())
+        assert steps > 0 and ro["pointer_error"] >= 0.0
+        # the bins split the on-path steps: with none off the path, they average to the whole
+        binned = sum(b["steps"] * b["action_optimal"] for b in bins.values() if b["steps"]) / steps
+        assert ro["off_path"] > 0 or ro["action_optimal"] == pytest.approx(binned), (ro, bins)
         assert 0.0 <= ro["pointer_increment"]["p10"] <= ro["pointer_increment"]["p90"] <= 1.0
     for p in ("rollout_p0.0_oracle_pointer", "rollout_p0.2_oracle_pointer"):
         ro = doc[p]  # the pointer is set to the true state's entry on every step on the plan
-        assert 0.0 <= ro["success"] <= 1.0 and ro["pointer_error"] == pytest.approx(0.0, abs=1e-6), ro
+        assert ro["pointer_error"] == pytest.approx(0.0, abs=1e-6), ro
     gru = probe_policy(ck / "policy-gru", episodes=4, split="seeds:200000-200000")
     assert "pointer_error" not in gru["rollout_p0.2"]  # no pointer to lose
     assert "rollout_p0.2_oracle_pointer" not in gru
@@ -66,9 +72,9 @@ def test_probe_executes_a_planners_plans_with_and_without_blocked_forwards(use_s
     # the smoke mapper-planner is trained with the free-space loss (as every preset): its own head too
     assert set(doc["variants"]) == {"as_trained", "walls_known", "nodes_known", "free_space_mapper@0.3",
                                     "free_space_mapper@0.6", "own_head@0.3", "own_head@0.6"}
-    for v in doc["variants"].values():
-        assert 0.0 <= v["success"] <= 1.0 and v["collisions"] >= 0.0
-        assert 0.0 <= v["reached_goal_imagined"] <= 1.0
+    for v in doc["variants"].values():  # shares of 2 episodes, collisions a mean count over them
+        assert (v["success"] * 2) % 1 == 0 and (v["reached_goal_imagined"] * 2) % 1 == 0, v
+        assert (v["collisions"] * 2) % 1 == 0 and v["collisions"] >= 0.0, v
     # with the true walls the read-off stops at its first blocked forward: one collision at most
     assert doc["variants"]["walls_known"]["collisions"] <= 1.0
     # the training loop's validation metric is the probe's as-trained row on the same episodes
