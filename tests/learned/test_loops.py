@@ -423,7 +423,7 @@ def test_policy_trains_on_perturbed_observations_reproducibly(world, tmp_path):
     assert runs["a"][0] != runs["clean"][0] and sha["a"] != sha["clean"]  # it does change the inputs
     assert read_card(tmp_path / "half" / "final")["config"]["obs_augment"] == "perturb-half"
     assert len({sha["a"], sha["clean"], sha["half"]}) == 3
-    with pytest.raises(Exception, match="obs_augment"):
+    with pytest.raises(Exception, match="augment = .blur. is not allowed"):
         train_policy("learned-action", "smoke", tmp_path / "c", obs_augment="blur", **kw)
 
 
