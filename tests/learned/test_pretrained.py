@@ -93,24 +93,34 @@ def test_a_truncated_or_mismatched_checkpoint_is_refused(smoke_checkpoints, tmp_
         load_model(ck / "policy-teleport")
 
 
+#: A base model, a fine-tune that depends on it and a mapper: what ``make checkpoints`` must
+#: order, ship and resume (every shipped model's smoke training runs in the
+#: ``smoke_checkpoints`` fixture, in-process).
+MAKE_MODELS = ("mapper-free-space", "policy-ours", "policy-ours@5-from-path")
+
+
 @pytest.mark.slow
 def test_make_checkpoints_on_the_smoke_preset(tmp_path, cache_dir):
     env = {**os.environ, "NAVCOMPARE_CACHE": str(cache_dir)}
     out, work, curves = tmp_path / "ck", tmp_path / "runs", tmp_path / "curves.png"
     cmd = ["make", "--no-print-directory", "checkpoints", "PRESET=smoke", f"CHECKPOINTS_DIR={out}",
-           f"TRAIN_DIR={work}", f"CURVES={curves}", f"BIN={Path(sys.executable).parent}"]
+           f"TRAIN_DIR={work}", f"CURVES={curves}", f"BIN={Path(sys.executable).parent}",
+           f"ARGS=--models {','.join(MAKE_MODELS)}"]
     r = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    assert set(available(out)) == set(SHIPPED)
+    assert set(available(out)) == set(MAKE_MODELS)
     for name, stem in available(out).items():
         _, card = load_model(stem)
         assert card["training_state"] is None and card["iterations"] > 0, name
     assert curves.stat().st_size > 0
-    # every run kept its best on validation by its loop's metric (the smoke runs evaluate once)
+    # the fine-tune started from the base trained in this run, not from the repository's
     from learned.checkpoint import read_card
     from learned.loops import SELECT
 
-    for name in SHIPPED:
+    base, tuned = read_card(out / "policy-ours"), read_card(out / "policy-ours@5-from-path")
+    assert tuned["seeds"]["init_from"]["sha256"] == base["weights"]["sha256"]
+    # every run kept its best on validation by its loop's metric (the smoke runs evaluate once)
+    for name in MAKE_MODELS:
         best, final = read_card(work / name / "best"), read_card(work / name / "final")
         metric, mode = SELECT["policy" if name.startswith("policy-") else name]
         assert best["selected"] == {"metric": metric, "mode": mode, "value": final["metrics"][metric]}, name
