@@ -29,3 +29,7 @@ class ReportError(Exception):
 
 class TrainingError(RuntimeError):
     """A training run that ``compare checkpoints --jobs`` started failed (its log says why)."""
+
+
+class MetricsError(ValueError):
+    """Inputs to :mod:`compare.metrics` that do not match (e.g. a building per episode missing)."""

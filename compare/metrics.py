@@ -1,10 +1,19 @@
-"""Episode metrics, defined once for every method (formulas in the docstrings)."""
+"""Episode metrics, defined once for every method (formulas in the docstrings), and their
+intervals: a two-stage bootstrap that resamples buildings, then episodes within them."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from sim.metrics import SUCCESS_ACTIONS
+
+from .errors import MetricsError
+
+BOOTSTRAP_RESAMPLES = 2000
+"""Resamples of every interval (:func:`bootstrap_ci`)."""
+BOOTSTRAP_UNIT = "building"
+"""What the first stage of the bootstrap resamples."""
+_DRAWS_PER_CHUNK = 4_000_000  # episode draws held at once (about 32 MB of indices)
 
 
 def spl(success: np.ndarray, shortest: np.ndarray, taken: np.ndarray) -> np.ndarray:
@@ -18,21 +27,64 @@ def spl(success: np.ndarray, shortest: np.ndarray, taken: np.ndarray) -> np.ndar
     return np.where(lo > 0, s * lo / den, s)
 
 
-def bootstrap_ci(values: np.ndarray, *, n: int = 2000, seed: int = 0, q: float = 0.95) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean (``n`` resamples, seeded)."""
-    v = np.asarray(values, float)
+def _checked(values, groups) -> tuple[np.ndarray, np.ndarray]:
+    v = np.asarray(values, float).ravel()
+    g = np.asarray(groups).ravel()
+    if g.shape != v.shape:
+        raise MetricsError(f"groups has {g.size} entries for {v.size} values; give one building per episode")
+    return v, g
+
+
+def bootstrap_means(values, groups, *, n: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> np.ndarray:
+    """``(n,)`` means of a two-stage bootstrap: each resample draws the ``B`` buildings
+    (distinct ``groups``) with replacement, then within each drawn building as many of its
+    episodes as it has, with replacement; the statistic is the mean over all drawn episodes
+    (buildings weighted by their episode counts). With one building it is the episode
+    bootstrap. ``groups``: the building of each value. Seeded: same inputs and seed, same
+    bytes (episodes within a building keep their input order)."""
+    v, g = _checked(values, groups)
     if v.size == 0:
-        return (float("nan"), float("nan"))
+        return np.full(int(n), np.nan)
+    order = np.argsort(g, kind="stable")
+    v, g = v[order], g[order]
+    _, start, count = np.unique(g, return_index=True, return_counts=True)
+    b = start.size
     rng = np.random.default_rng(seed)
-    means = v[rng.integers(0, v.size, size=(n, v.size))].mean(axis=1)
+    means = np.empty(int(n))
+    per = max(1, _DRAWS_PER_CHUNK // v.size)  # resamples per chunk (each draws about v.size episodes)
+    for r0 in range(0, int(n), per):
+        k = min(per, int(n) - r0)
+        drawn = rng.integers(0, b, size=(k, b))  # stage 1: (k, B) buildings
+        c = count[drawn].ravel()  # (k * B,) episodes to draw in each drawn building
+        first = np.repeat(start[drawn].ravel(), c)
+        idx = first + rng.integers(0, np.repeat(c, c))  # stage 2: episodes within each building
+        tot = count[drawn].sum(axis=1)  # (k,) episodes of each resample
+        offsets = np.concatenate(([0], np.cumsum(tot)[:-1]))
+        means[r0: r0 + k] = np.add.reduceat(v[idx], offsets) / tot
+    return means
+
+
+def bootstrap_ci(values, groups, *, n: int = BOOTSTRAP_RESAMPLES, seed: int = 0,
+                 q: float = 0.95) -> tuple[float, float]:
+    """Percentile interval (level ``q``) of the mean from :func:`bootstrap_means`
+    (buildings, then episodes within them); ``(nan, nan)`` without values."""
+    means = bootstrap_means(values, groups, n=n, seed=seed)
+    if not np.isfinite(means).all():
+        return (float("nan"), float("nan"))
     a = (1 - q) / 2
     return float(np.quantile(means, a)), float(np.quantile(means, 1 - a))
 
 
-def summarize(final_distance, start_distance, taken, collisions, wall_s, *, seed: int = 0) -> dict:
+def bootstrap_info(groups, *, n: int = BOOTSTRAP_RESAMPLES) -> dict:
+    """What every interval of a result file was computed with, as the file records it:
+    ``{"unit": "building", "resamples": n, "buildings": B}``."""
+    return {"unit": BOOTSTRAP_UNIT, "resamples": int(n), "buildings": int(np.unique(np.asarray(groups)).size)}
+
+
+def summarize(final_distance, start_distance, taken, collisions, wall_s, *, groups, seed: int = 0) -> dict:
     """Per-method summary: mean and 75th-percentile final distance, success rate (final
-    distance <= 3 actions) with its 95% bootstrap interval, SPL, collisions, path length
-    and wall time per episode."""
+    distance <= 3 actions) with its 95% interval (:func:`bootstrap_ci`; ``groups``: the
+    building of each episode), SPL, collisions, path length and wall time per episode."""
     d = np.asarray(final_distance, float)
     succ = d <= SUCCESS_ACTIONS
     return {
@@ -40,7 +92,7 @@ def summarize(final_distance, start_distance, taken, collisions, wall_s, *, seed
         "mean_distance": float(d.mean()),
         "p75_distance": float(np.percentile(d, 75)),
         "success_rate": float(succ.mean()),
-        "success_ci95": list(bootstrap_ci(succ, seed=seed)),
+        "success_ci95": list(bootstrap_ci(succ, groups, seed=seed)),
         "spl": float(spl(succ, start_distance, taken).mean()),
         "collisions": float(np.mean(collisions)),
         "path_length": float(np.mean(taken)),
@@ -48,8 +100,16 @@ def summarize(final_distance, start_distance, taken, collisions, wall_s, *, seed
     }
 
 
-def paired_difference(a_success, b_success, *, seed: int = 0) -> dict:
-    """Success of A minus B over the same episodes, with a paired bootstrap 95% interval."""
+def significant(ci) -> bool:
+    """A paired difference is significant when its interval excludes 0."""
+    lo, hi = ci
+    return bool(lo > 0 or hi < 0)
+
+
+def paired_difference(a_success, b_success, *, groups, seed: int = 0) -> dict:
+    """Success of A minus B over the same episodes (``groups``: the building of each), with
+    the 95% interval of :func:`bootstrap_ci` over the per-episode differences (buildings,
+    then episodes, resampled together for A and B) and whether it excludes 0."""
     diff = np.asarray(a_success, float) - np.asarray(b_success, float)
-    lo, hi = bootstrap_ci(diff, seed=seed)
-    return {"difference": float(diff.mean()), "ci95": [lo, hi]}
+    lo, hi = bootstrap_ci(diff, groups, seed=seed)
+    return {"difference": float(diff.mean()), "ci95": [lo, hi], "significant": significant((lo, hi))}

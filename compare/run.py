@@ -38,7 +38,7 @@ from sim.world import WorldConfig
 
 from . import methods as M
 from .errors import RunError
-from .metrics import paired_difference, summarize
+from .metrics import bootstrap_info, paired_difference, summarize
 from .worker import Worker, load_factory
 
 SETTINGS: tuple[str, ...] = (*PATH_SETTINGS, "40-from-env")
@@ -357,21 +357,24 @@ def _finish(rows: list[dict], cfg: RunConfig, out: Path, prov: dict) -> dict:
         d = df[df["method"] == m]
         if len(d):
             methods[m] = summarize(d["final_distance"], d["start_distance"], d["actions_taken"],
-                                   d["collisions"], d["wall_s"], seed=cfg.seed)
+                                   d["collisions"], d["wall_s"], groups=d["building_seed"], seed=cfg.seed)
             methods[m]["errors"] = int((d["status"] != "ok").sum())
             if "plan_ok" in d and d["plan_ok"].notna().all():
                 methods[m]["plan_failures"] = int((~d["plan_ok"].astype(bool)).sum())
     ref = next((r for r in REFERENCE[cfg.task] if r in methods), None)
     if ref:
-        a = df[df["method"] == ref].set_index("episode_id")["success"]
+        r = df[df["method"] == ref].set_index("episode_id")
+        a, where = r["success"], r["building_seed"]
         for m in methods:
             if m != ref:
                 b = df[df["method"] == m].set_index("episode_id")["success"].reindex(a.index)
                 if b.notna().all():
                     methods[m]["vs_reference"] = {"reference": ref, **paired_difference(
-                        b.astype(float), a.astype(float), seed=cfg.seed)}
+                        b.astype(float), a.astype(float), groups=where, seed=cfg.seed)}
     summary = {"setting": cfg.setting, "task": cfg.task, "split": cfg.split,
-               "episodes": int(df["episode_id"].nunique()), "config": json_safe(_config_doc(cfg)),
+               "episodes": int(df["episode_id"].nunique()),
+               "bootstrap": bootstrap_info(df["building_seed"]),
+               "config": json_safe(_config_doc(cfg)),
                "versions": prov["versions"], "git_commit": prov["git_commit"], "methods": methods}
     atomic_write_bytes(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     return summary

@@ -17,12 +17,18 @@ Runs what the bars need on one split, every row on the same episodes, and checks
 Each row is its own :func:`compare.run.run` directory (``DIR/path-following/SETTING/METHOD``,
 ``DIR/full-system/METHOD``), so rows whose checkpoint arrives later are added by a rerun
 with ``--resume`` and finished rows are not run again. A row whose checkpoint is missing is
-skipped and its bars say ``missing``. Paired differences (bootstrap over the same
-episodes) are computed here from the rows' ``episodes.parquet``.
+skipped and its bars say ``missing``. Paired differences are computed here from the rows'
+``episodes.parquet``, over the episodes both rows ran.
+
+Every interval is a two-stage bootstrap (:func:`compare.metrics.bootstrap_ci`): buildings
+are resampled, then episodes within each drawn building; a paired difference resamples
+both rows' episodes together and is *significant* only when its interval excludes 0.
 
 Output: ``DIR/targets.json`` (each bar: measured value, its 95% interval, the threshold,
-``pass``/``fail``/``missing``, and the run directories behind it; the checkpoint cards
-and versions) and ``DIR/targets.md`` (the same as a table). Same seed, same bytes.
+``pass``/``fail``/``missing``, the run directories behind it and, for a paired difference,
+``significant``; ``bootstrap``: ``{"unit": "building", "resamples": N, "buildings": B}``;
+the checkpoint cards and versions) and ``DIR/targets.md`` (the same as a table). Same
+seed, same bytes.
 """
 
 from __future__ import annotations
@@ -42,7 +48,7 @@ from sim.provenance import provenance
 
 from . import methods as M
 from .errors import TargetsError
-from .metrics import paired_difference
+from .metrics import bootstrap_info, paired_difference
 
 SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
 POLICIES: tuple[str, ...] = ("ours", "gru", "learned-action", "nearest-neighbor")
@@ -105,12 +111,24 @@ def _drop_if_stale(run_dir: Path, cfg, log) -> None:
         shutil.rmtree(run_dir)
 
 
-def _success(run_dir: Path) -> pd.Series | None:
+def _success(run_dir: Path) -> pd.DataFrame | None:
+    """A row's episodes: ``success`` (0/1) and ``building_seed``, indexed and sorted by episode id."""
     f = run_dir / "episodes.parquet"
     if not f.exists():
         return None
-    df = pd.read_parquet(f, columns=["episode_id", "final_distance"])
-    return (df.set_index("episode_id")["final_distance"] <= SUCCESS_ACTIONS).astype(float).sort_index()
+    df = pd.read_parquet(f, columns=["episode_id", "building_seed", "final_distance"])
+    df["success"] = (df["final_distance"] <= SUCCESS_ACTIONS).astype(float)
+    return df.set_index("episode_id")[["success", "building_seed"]].sort_index()
+
+
+def _buildings(out: Path, dirs) -> list[int]:
+    """The buildings of the episodes of the rows under ``out`` that ran (``dirs``: relative)."""
+    seen: set[int] = set()
+    for d in dirs:
+        f = out / d / "episodes.parquet"
+        if f.exists():
+            seen |= {int(x) for x in pd.read_parquet(f, columns=["building_seed"])["building_seed"]}
+    return sorted(seen)
 
 
 def _summary(run_dir: Path) -> dict | None:
@@ -144,7 +162,8 @@ def evaluate(out: Path, seed: int = 0) -> list[dict]:
         common = sa.index.intersection(sb.index)
         if len(common) == 0:
             return None
-        return paired_difference(sa[common].to_numpy(), sb[common].to_numpy(), seed=seed) | {
+        return paired_difference(sa.loc[common, "success"].to_numpy(), sb.loc[common, "success"].to_numpy(),
+                                 groups=sa.loc[common, "building_seed"].to_numpy(), seed=seed) | {
             "episodes": int(len(common))}
 
     def beats(name: str, a: str, b: str) -> None:
@@ -154,7 +173,8 @@ def evaluate(out: Path, seed: int = 0) -> list[dict]:
                              why="a row is missing"))
             return
         bars.append(_bar(name, "paired difference > 0 (95% CI excludes 0)", 0.0, [a, b], p["difference"],
-                         p["ci95"], bool(p["ci95"][0] > 0), episodes=p["episodes"]))
+                         p["ci95"], bool(p["ci95"][0] > 0), episodes=p["episodes"],
+                         significant=p["significant"]))
 
     pf = "path-following"
     for s, thr in OURS_BARS.items():
@@ -171,7 +191,8 @@ def evaluate(out: Path, seed: int = 0) -> list[dict]:
         bars.append(_bar(name, "success drop (clean - perturbed)", PERTURBED_MAX_DROP, [a, b],
                          None if p is None else p["difference"], None if p is None else p["ci95"],
                          None if p is None else bool(p["difference"] <= PERTURBED_MAX_DROP),
-                         **({} if p is None else {"episodes": p["episodes"]})))
+                         **({} if p is None else {"episodes": p["episodes"],
+                                                  "significant": p["significant"]})))
 
     clean = f"{pf}/all-from-path/ours"
     drop(f"Ours (all-from-path) loses at most {PERTURBED_MAX_DROP:.0%} under perturbed observations", clean,
@@ -238,14 +259,28 @@ def _fmt(x, pct: bool) -> str:
     return f"{100 * x:.1f}%" if pct else f"{x:.3f}"
 
 
-def markdown(bars: list[dict], header: str) -> str:
-    lines = [header, "", "| target | measured | 95% CI | bar | status |", "|---|---|---|---|---|"]
+def caption(bootstrap: dict | None) -> str:
+    """The table's caption: how its intervals were computed and what ``significant`` means."""
+    how = ("two-stage bootstrap: buildings resampled, then episodes within each drawn building"
+           if bootstrap is None else
+           f"two-stage bootstrap over {bootstrap['buildings']} building(s), {bootstrap['resamples']} "
+           f"resamples: "
+           f"buildings resampled, then episodes within each drawn building")
+    return (f"95% CI: {how}. significant: a paired difference (or drop) whose interval excludes 0 "
+            f"(yes/no); - where the bar is no paired difference.")
+
+
+def markdown(bars: list[dict], header: str, bootstrap: dict | None = None) -> str:
+    """``targets.md``: ``header``, the caption (:func:`caption`) and one table row per bar."""
+    lines = [header, "", caption(bootstrap), "",
+             "| target | measured | 95% CI | significant | bar | status |", "|---|---|---|---|---|---|"]
     for b in bars:
         pct = b["kind"] != "AP non-decreasing over counts, last > first" and not b["kind"].startswith("AP(")
         ci = "-" if b["ci95"] is None else f"[{_fmt(b['ci95'][0], pct)}, {_fmt(b['ci95'][1], pct)}]"
         thr = "-" if b["threshold"] is None else _fmt(b["threshold"], pct)
         status = b["status"] + (f" ({b['why']})" if b.get("why") else "")
-        lines.append(f"| {b['target']} | {_fmt(b['value'], pct)} | {ci} | {thr} | {status} |")
+        sig = "-" if "significant" not in b else ("yes" if b["significant"] else "no")
+        lines.append(f"| {b['target']} | {_fmt(b['value'], pct)} | {ci} | {sig} | {thr} | {status} |")
     return "\n".join(lines) + "\n"
 
 
@@ -311,6 +346,7 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
         sweep(kind, images=SWEEP_IMAGES, split=split, episodes=sweep_episodes, seed=seed, out=d, cache=cache,
               checkpoints=checkpoints, progress=progress)
     bars = evaluate(out, seed=seed)
+    boot = bootstrap_info(_buildings(out, [d for d, _ in plans]))
     prov = provenance()
     cards = {}
     for name in SHIPPED:
@@ -320,10 +356,10 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
             cards[name] = {"sha256": card.get("weights", {}).get("sha256"),
                            "iterations": card.get("iterations"), "finished": card.get("finished")}
     doc = json_safe({"split": split, "episodes": int(episodes), "seed": seed, "parts": list(parts),
-                     "targets": bars, "skipped": skipped, "checkpoints": cards,
+                     "bootstrap": boot, "targets": bars, "skipped": skipped, "checkpoints": cards,
                      "versions": prov["versions"], "git_commit": prov["git_commit"]})
     header = (f"# Targets on split `{split}` ({episodes} episodes per row, seed {seed})\n\n"
               f"Produced by `compare targets --split {split} --episodes {episodes} --out {out}`.")
-    atomic_write_bytes(out / "targets.md", markdown(bars, header).encode())
+    atomic_write_bytes(out / "targets.md", markdown(bars, header, boot).encode())
     atomic_write_bytes(out / "targets.json", (json.dumps(doc, indent=2) + "\n").encode())
     return doc

@@ -24,7 +24,7 @@ from .figures import (
     sweep_table,
     trajectory_figure,
 )
-from .format import _g, _is_num
+from .format import _g, _is_num, interval_unit
 from .load import TASK_ORDER, Inputs, _error, _slug, load_inputs
 from .tables import (
     MD_HEADER,
@@ -161,8 +161,10 @@ def _figure_blocks(inputs: Inputs, figdir: Path, episodes_per_figure: int, gif: 
     if inputs.sweeps:
         blocks.append(Heading(2, "Factored experiments (sweeps)"))
         for sw in inputs.sweeps:
-            blocks += [Heading(3, f"{sw.name} sweep ({sw.label})"), sweep_table(sw.doc),
-                       sweep_figure(sw, figdir)]
+            blocks += [Heading(3, f"{sw.name} sweep ({sw.label})"),
+                       Para(f"Mean per method and axis value with its 95% interval "
+                            f"({interval_unit(sw.doc)})."),
+                       sweep_table(sw.doc), sweep_figure(sw, figdir)]
             cs = crossovers(sw.doc)
             if cs:
                 blocks.append(Para("Crossover: " + "; ".join(

@@ -14,7 +14,7 @@ import pandas as pd
 from sim.metrics import SUCCESS_ACTIONS
 
 from .document import Figure, Table
-from .format import _finite, _g, _is_num, _num, _setting_label
+from .format import _finite, _g, _is_num, _num, _setting_label, interval_unit
 from .load import RunDir, SweepDir, _slug
 from .tables import full_order, path_order
 
@@ -133,7 +133,7 @@ def sweep_figure(sw: SweepDir, figdir: Path) -> Figure:
     fig.tight_layout()
     path = save_figure(fig, figdir, f"sweep-{sw.label}")
     cap = (f"{sw.name} sweep ({sw.label}): {doc.get('metric', 'metric')} against {doc['axis']} per method"
-           + ("; shaded: 95% intervals" if doc.get("ci95") else "")
+           + (f"; shaded: 95% intervals ({interval_unit(doc)})" if doc.get("ci95") else "")
            + ("; dashed: crossover" if any(x is not None for _, x in crossovers(doc)) else "")
            + (f"; right: {', '.join(f'{m} {c}' for m, c in counters)}" if counters else "") + ".")
     return Figure(path, cap)

@@ -37,6 +37,17 @@ def _g(v: Any) -> str:
     return str(int(v)) if float(v).is_integer() else f"{v:.3g}"
 
 
+def interval_unit(doc: dict) -> str:
+    """How a sweep's (or run's) intervals were resampled, from its ``bootstrap`` record
+    (absent: files from before the clustered bootstrap, over episodes)."""
+    b = doc.get("bootstrap")
+    if isinstance(b, dict) and b.get("unit") == "building":
+        n = b.get("buildings")
+        return (f"two-stage bootstrap: {_g(n)} building{'' if n == 1 else 's'} resampled, then episodes "
+                f"within them, {_g(b.get('resamples'))} resamples")
+    return "bootstrap over episodes"
+
+
 def _setting_label(s: str) -> str:
     return s.replace("-", " ")
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from sim.metrics import SUCCESS_ACTIONS
 
-from .format import _ci, _finite, _g, _is_num, _latex_escape, _num, _pct, _setting_label
+from .format import _ci, _finite, _g, _is_num, _latex_escape, _num, _pct, _setting_label, interval_unit
 from .load import RunDir
 
 PATH_SETTING_ORDER: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path")
@@ -134,14 +134,22 @@ def full_rows(runs: list[RunDir]) -> list[Row]:
     return rows
 
 
-def _paired(s: dict) -> str:
+SIGNIFICANT = "*"
+"""Marks a paired difference whose interval excludes 0 (the summary's ``significant``)."""
+
+
+def _paired(s: dict, with_reference: bool = True) -> str:
     """The paired success difference to the run's reference row (``vs_reference``, or the
-    older ``vs_open_loop``), in percentage points with its 95% interval."""
+    older ``vs_open_loop``), in percentage points with its 95% interval, followed by
+    :data:`SIGNIFICANT` where the summary calls it significant (its interval excludes 0;
+    files from before the clustered bootstrap record no ``significant`` and get no mark)."""
     v = s.get("vs_reference") or s.get("vs_open_loop")
     if not isinstance(v, dict) or not _finite(v.get("difference")):
         return ""
     ref = v.get("reference", "open-loop" if "vs_open_loop" in s else None)
-    return (f"{100 * v['difference']:+.1f} {_ci(v.get('ci95'))}".strip() + (f" vs {ref}" if ref else ""))
+    mark = SIGNIFICANT if v.get("significant") is True else ""
+    return (f"{100 * v['difference']:+.1f} {_ci(v.get('ci95'))}".strip() + mark
+            + (f" vs {ref}" if ref and with_reference else ""))
 
 
 MD_HEADER = ["Method", "Mean", "75th", "Success % [95% CI]", "SPL", "Collisions", "Errors",
@@ -180,17 +188,24 @@ def _caption(runs: list[RunDir], what: str) -> str:
         p_fail = r.config.get("p_fail")
         parts.append(f"{r.label}: {r.summary.get('episodes', '?')} {r.summary.get('split', '?')} episodes, "
                      f"{_setting_label(r.setting) or 'setting unknown'}"
-                     + (f", p_fail {p_fail}" if _is_num(p_fail) else ""))
+                     + (f", p_fail {p_fail}" if _is_num(p_fail) else "")
+                     + f", intervals: {interval_unit(r.summary)}")
     return (f"{what}. Final distance to the goal in actions (mean, 75th percentile) and success "
-            f"(final distance of at most {SUCCESS_ACTIONS} actions) with its 95% bootstrap interval. "
+            f"(final distance of at most {SUCCESS_ACTIONS} actions) with its 95% bootstrap interval "
+            f"(two-stage: buildings resampled, then episodes within each drawn building). Paired "
+            f"difference: success minus the run's reference row over the same episodes, in points; "
+            f"{SIGNIFICANT} marks a significant one (its interval excludes 0). "
             + "; ".join(parts) + ".")
 
 
 def latex_table(rows: list[Row], caption: str, label: str) -> str:
-    """A booktabs table ``Method | Mean | 75th | Success`` (success in % with its 95% CI)."""
+    """A booktabs table ``Method | Mean | 75th | Success | Paired diff.`` (success in % with its
+    95% CI; the paired difference to the run's reference row in points, :data:`SIGNIFICANT`
+    where significant)."""
     lines = [r"\begin{table}[t]", r"\centering", r"\small",
              rf"\caption{{{_latex_escape(caption)}}}", rf"\label{{{label}}}",
-             r"\begin{tabular}{lrrr}", r"\toprule", r"Method & Mean & 75th & Success (\%) \\", r"\midrule"]
+             r"\begin{tabular}{lrrrr}", r"\toprule",
+             r"Method & Mean & 75th & Success (\%) & Paired diff. (pts) \\", r"\midrule"]
     prev = None
     for r in rows:
         if prev is not None and r.group != prev:
@@ -198,8 +213,9 @@ def latex_table(rows: list[Row], caption: str, label: str) -> str:
         prev = r.group
         s = r.stats
         succ = f"{_pct(s.get('success_rate'))} {_ci(s.get('success_ci95'))}".strip()
+        diff = _paired(s, with_reference=False) or "--"
         lines.append(f"{_latex_escape(r.label)} & {_num(s.get('mean_distance'))} & "
-                     f"{_num(s.get('p75_distance'), 1)} & {_latex_escape(succ)} \\\\")
+                     f"{_num(s.get('p75_distance'), 1)} & {_latex_escape(succ)} & {_latex_escape(diff)} \\\\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
     return "\n".join(lines)
 

@@ -36,8 +36,10 @@ the area tasks' episodes with that many references instead (same areas, other re
 * **path-following**: success rate from :func:`compare.run.run` per axis value (setting
   ``"<n>-from-env"``), each run stored under ``DIR/runs/<axis>=<value>/``.
 
-Output: ``DIR/sweep.json`` (same seed, same bytes: no wall times in it; they go to
-``DIR/timings.json``), ``DIR/figures/<sweep>.png`` and ``.pdf``, ``DIR/config.json``
+Output: ``DIR/sweep.json`` (per method and value the metric's mean and its 95% interval,
+``ci95``, from a two-stage bootstrap over buildings, then episodes within them, recorded as
+``bootstrap``: :func:`compare.metrics.bootstrap_ci`; same seed, same bytes: no wall times in
+it; they go to ``DIR/timings.json``), ``DIR/figures/<sweep>.png`` and ``.pdf``, ``DIR/config.json``
 (written first: a later run into the same DIR must be the same sweep). A learned method
 without its checkpoint gets null values and a ``skipped`` reason; a corrupt checkpoint
 is refused (:class:`compare.errors.SweepError`) before anything is written.
@@ -62,6 +64,7 @@ from sim.config import json_safe
 from sim.provenance import provenance
 
 from ..errors import SweepError
+from ..metrics import bootstrap_info
 from .common import (
     AXES,
     CHECKPOINT,
@@ -135,7 +138,7 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, split: 
             eps, scores, counters, extra = _sweep_planning(cfg, models, cache, progress, checkpoints)
         else:
             eps, scores, counters, extra = _sweep_localization(cfg, models, cache, progress)
-        vals, cis = _summarize(cfg, scores)
+        vals, cis = _summarize(cfg, scores, [int(e.building_seed) for e in eps])
         counters = {m: {k: [_r(x) for x in np.asarray(ys, float)] for k, ys in c.items()}
                     for m, c in counters.items()}
         ep_ids = [e.episode_id for e in eps]
@@ -147,6 +150,7 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, split: 
         "sweep": kind, "axis": cfg.axis, "values": values, "metric": METRIC[kind],
         "methods": {m: vals.get(m, [None] * len(values)) for m in cfg.methods},
         "ci95": {m: cis.get(m, [None] * len(values)) for m in cfg.methods},
+        "bootstrap": bootstrap_info(seeds_b),
         "crossover": crossover(values, vals, ref, ch),
         "diagnostics": counters,
         "skipped": dict(skipped),

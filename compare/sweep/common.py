@@ -419,16 +419,20 @@ def _r(x: float | None, nd: int = 6) -> float | None:
     return round(float(x), nd)
 
 
-def _summarize(cfg: SweepConfig, scores: dict[str, np.ndarray]) -> tuple[dict, dict]:
-    """Per method: the mean over episodes per value (NaN episodes left out) and its 95% bootstrap interval."""
+def _summarize(cfg: SweepConfig, scores: dict[str, np.ndarray], groups: Sequence[int]) -> tuple[dict, dict]:
+    """Per method: the mean over episodes per value (NaN episodes left out) and its 95% interval
+    (:func:`compare.metrics.bootstrap_ci`: buildings, then episodes; ``groups``: the building of
+    each episode, in the order of the scores' columns)."""
     vals: dict[str, list] = {m: [None] * len(cfg.values) for m in cfg.methods}
     cis: dict[str, list] = {m: [None] * len(cfg.values) for m in cfg.methods}
+    g = np.asarray(groups)
     for m, s in scores.items():
         for vi in range(len(cfg.values)):
-            x = s[vi][np.isfinite(s[vi])]
+            ok = np.isfinite(s[vi])
+            x = s[vi][ok]
             if x.size:
                 vals[m][vi] = _r(x.mean())
-                lo, hi = bootstrap_ci(x, seed=cfg.seed)
+                lo, hi = bootstrap_ci(x, g[ok], seed=cfg.seed)
                 cis[m][vi] = [_r(lo), _r(hi)]
     return vals, cis
 

@@ -1,7 +1,17 @@
 import numpy as np
 import pytest
 
-from compare.metrics import bootstrap_ci, paired_difference, spl, summarize
+from compare import metrics
+from compare.metrics import (
+    BOOTSTRAP_RESAMPLES,
+    MetricsError,
+    bootstrap_ci,
+    bootstrap_info,
+    bootstrap_means,
+    paired_difference,
+    spl,
+    summarize,
+)
 
 
 def test_spl_formula():
@@ -10,7 +20,7 @@ def test_spl_formula():
 
 
 def test_summary_percentiles_and_success():
-    s = summarize([0, 2, 3, 4, 10], [17] * 5, [17] * 5, [0, 1, 0, 0, 2], [0.1] * 5)
+    s = summarize([0, 2, 3, 4, 10], [17] * 5, [17] * 5, [0, 1, 0, 0, 2], [0.1] * 5, groups=[7, 7, 8, 8, 8])
     assert s["success_rate"] == pytest.approx(0.6)
     assert s["p75_distance"] == pytest.approx(4.0)
     assert s["mean_distance"] == pytest.approx(3.8)
@@ -18,18 +28,69 @@ def test_summary_percentiles_and_success():
     assert lo <= 0.6 <= hi
 
 
-def test_bootstrap_interval_shrinks_with_n_and_is_seeded():
-    rng = np.random.default_rng(0)
-    small = rng.random(20) < 0.5
-    big = rng.random(2000) < 0.5
-    w_small = np.diff(bootstrap_ci(small))[0]
-    w_big = np.diff(bootstrap_ci(big))[0]
-    assert w_big < w_small / 4
-    assert bootstrap_ci(small, seed=3) == bootstrap_ci(small, seed=3)
+def _fractions(means: np.ndarray) -> dict[float, float]:
+    vals, counts = np.unique(means, return_counts=True)
+    return {float(v): c / means.size for v, c in zip(vals, counts, strict=True)}
+
+
+def test_two_stage_bootstrap_against_a_hand_computed_case():
+    # building 0: four successes, building 1: four failures. A resample draws two buildings with
+    # replacement: (0, 0) -> mean 1, (1, 1) -> 0, one of each -> 0.5 (episodes within a building
+    # are all alike): P = 1/4, 1/4, 1/2, so the 95% interval is [0, 1].
+    v = [1, 1, 1, 1, 0, 0, 0, 0]
+    g = [0, 0, 0, 0, 1, 1, 1, 1]
+    f = _fractions(bootstrap_means(v, g))
+    assert set(f) == {0.0, 0.5, 1.0}
+    assert f[0.0] == pytest.approx(0.25, abs=0.04) and f[0.5] == pytest.approx(0.5, abs=0.04)
+    assert bootstrap_ci(v, g) == (0.0, 1.0)
+    # unequal sizes: the mean is over all drawn episodes (one success in building 0, three
+    # failures in building 1): (0, 0) -> 1, (1, 1) -> 0, one of each -> 1 / 4
+    f = _fractions(bootstrap_means([1, 0, 0, 0], [0, 1, 1, 1]))
+    assert set(f) == {0.0, 0.25, 1.0}
+    assert f[0.25] == pytest.approx(0.5, abs=0.04)
+    # one building: the episode bootstrap within it (two episodes: 0, 0.5, 1 with 1/4, 1/2, 1/4)
+    f = _fractions(bootstrap_means([1, 0], [5, 5]))
+    assert set(f) == {0.0, 0.5, 1.0} and f[0.5] == pytest.approx(0.5, abs=0.04)
+
+
+def test_the_interval_widens_when_buildings_differ():
+    v = np.array([1] * 20 + [0] * 20)
+    one = bootstrap_ci(v, [0] * 40)  # the same episodes in one building
+    apart = bootstrap_ci(v, [0] * 20 + [1] * 20)  # buildings that differ
+    mixed = bootstrap_ci(v, [0, 1] * 20)  # buildings alike (half successes each)
+    w = {k: hi - lo for k, (lo, hi) in {"one": one, "apart": apart, "mixed": mixed}.items()}
+    assert w["apart"] > 2 * w["one"]
+    assert w["mixed"] == pytest.approx(w["one"], rel=0.35)
+    for lo, hi in (one, apart, mixed):
+        assert lo <= 0.5 <= hi
 
 
 def test_paired_difference():
     a = np.array([1, 1, 1, 0] * 25)
     b = np.array([0, 1, 1, 0] * 25)
-    r = paired_difference(a, b)
-    assert r["difference"] == pytest.approx(0.25) and r["ci95"][0] > 0
+    r = paired_difference(a, b, groups=np.arange(100) % 5)
+    assert r["difference"] == pytest.approx(0.25) and r["ci95"][0] > 0 and r["significant"] is True
+
+
+def test_paired_difference_of_identical_rows_is_exactly_zero():
+    a = np.random.default_rng(1).random(60) < 0.4
+    r = paired_difference(a, a, groups=np.arange(60) // 6)
+    assert r == {"difference": 0.0, "ci95": [0.0, 0.0], "significant": False}
+
+
+def test_same_seed_same_interval_and_bad_groups(monkeypatch):
+    rng = np.random.default_rng(0)
+    v, g = rng.random(300) < 0.3, rng.integers(0, 12, 300)
+    assert bootstrap_ci(v, g, seed=3) == bootstrap_ci(v, g, seed=3)
+    assert bootstrap_means(v, g, seed=3).tobytes() == bootstrap_means(v, g, seed=3).tobytes()
+    assert bootstrap_ci(v, g, seed=3) != bootstrap_ci(v, g, seed=4)
+    # many resamples at once or a few per chunk: the same kind of interval, within the values
+    monkeypatch.setattr(metrics, "_DRAWS_PER_CHUNK", 1000)
+    lo, hi = bootstrap_ci(v, g, seed=3)
+    assert 0 <= lo < v.mean() < hi <= 1
+    assert bootstrap_info(g) == {"unit": "building", "resamples": BOOTSTRAP_RESAMPLES, "buildings": 12}
+    assert np.isnan(bootstrap_ci([], [])).all()
+    with pytest.raises(MetricsError, match="one building per episode"):
+        bootstrap_ci([1, 0], [0])
+    with pytest.raises(TypeError):
+        paired_difference([1], [0])  # the buildings are required

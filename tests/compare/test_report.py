@@ -17,7 +17,7 @@ import pytest
 from compare import cli
 from compare.commands.report import add_arguments
 from compare.commands.report import run as cmd
-from compare.metrics import summarize
+from compare.metrics import bootstrap_info, summarize
 from compare.report import (
     ReportError,
     choose_episodes,
@@ -117,14 +117,16 @@ def _write_run(path, rows: list[dict], *, task: str, setting: str = "40-from-env
     for m in dict.fromkeys(df["method"]):
         d = df[df["method"] == m]
         methods[m] = summarize(d["final_distance"], d["start_distance"], d["actions_taken"], d["collisions"],
-                               d["wall_s"])
+                               d["wall_s"], groups=d["building_seed"])
         methods[m]["errors"] = 0
     if "ours" in methods:
-        methods["ours"]["vs_reference"] = {"reference": "open-loop", "difference": 0.25, "ci95": [0.0, 0.5]}
+        methods["ours"]["vs_reference"] = {"reference": "open-loop", "difference": 0.25, "ci95": [0.05, 0.5],
+                                           "significant": True}
     config = {"setting": setting, "task": task, "episodes": int(df["episode_id"].nunique()), "split": "test",
               "p_fail": 0.2, "seed": 0}
     summary = {"setting": setting, "task": task, "split": "test", "episodes": config["episodes"],
-               "config": config, "versions": {"python": "3.11", "numpy": np.__version__},
+               "bootstrap": bootstrap_info(df["building_seed"]), "config": config,
+               "versions": {"python": "3.11", "numpy": np.__version__},
                "git_commit": "0123abc", "methods": methods}
     (path / "summary.json").write_text(json.dumps(summary, indent=2))
     (path / "config.json").write_text(json.dumps({"config": config, "versions": summary["versions"],
@@ -250,7 +252,8 @@ def test_tables_tex_follow_the_paper(full_report):
                       "Classical (SfM + PnP + GTSAM + OMPL) (10 from path)",
                       "Classical (SfM + PnP + GTSAM + OMPL) (40 from env)",
                       r"my\_pkg.mod:make (10 from path)", r"my\_pkg.mod:make (40 from env)"]
-    assert re.search(r"Initial & 1\d\.\d\d & 1\d\.\d & 0\.0 \[0\.0, 0\.0\] \\\\", t1)
+    assert re.search(r"Initial & 1\d\.\d\d & 1\d\.\d & 0\.0 \[0\.0, 0\.0\] & -- \\\\", t1)
+    assert re.search(r"Ours \(10 from path\) & .* & \+25\.0 \[5\.0, 50\.0\]\* \\\\", t1)
     t2 = tex.split(r"\label{tab:full-system}")[1].split(r"\end{table}")[0]
     assert t2.index("Initial") < t2.index("Learned mapper + planner / open loop") < t2.index(
         "Classical map (SfM) / classical") < t2.index("Ground-truth map / ours") < t2.index("(no noise)")
@@ -267,7 +270,9 @@ def test_markdown_states_where_geometry_breaks(full_report):
                     "## Where geometry breaks"):
         assert section in md
     assert "0123abc" in md and "40-from-env" in md
-    assert "+25.0 [0.0, 50.0] vs open-loop" in md  # the paired difference to the reference row
+    assert "+25.0 [5.0, 50.0]* vs open-loop" in md  # the paired difference to the reference row, significant
+    assert "* marks a significant one (its interval excludes 0)" in md
+    assert "intervals: two-stage bootstrap: 1 building resampled" in md
     breaks = md.split("## Where geometry breaks")[1]
     # planted: classical's map failed in episode 1 of 3; fixes 12/8, 0/20, 12/8 -> 36 of 60 failed
     assert "classical (all-path-following): the map failed in 1 of 3 episodes (33.3%), most often: " \

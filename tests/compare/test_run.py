@@ -34,7 +34,29 @@ def test_run_writes_files_and_is_deterministic(tmp_path, world):
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert {"setting", "task", "split", "episodes", "config", "versions", "methods"} <= set(s)
     assert s["methods"]["initial"]["success_rate"] == 0.0
+    assert s["bootstrap"] == {"unit": "building", "resamples": 2000,
+                              "buildings": int(df["building_seed"].nunique())}
+    assert {"difference", "ci95", "significant"} <= set(s["methods"]["oracle"]["vs_reference"])
     assert s["methods"]["oracle"]["mean_distance"] <= s["methods"]["open-loop"]["mean_distance"]
+
+
+def test_summary_records_the_building_bootstrap(tmp_path):
+    from compare.run import _finish
+
+    rows = [{"method": m, "episode_id": f"e{k:03d}", "building_seed": 200000 + k % 3, "final_distance": k % 5,
+             "start_distance": 12, "actions_taken": 12, "collisions": 0, "wall_s": 0.1, "status": "ok"}
+            for m in ("open-loop", "initial") for k in range(30)]
+    cfg = _cfg(methods=("open-loop", "initial"))
+    prov = {"versions": {}, "git_commit": "0" * 40}
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    s = _finish(rows, cfg, tmp_path / "a", prov)
+    assert s["bootstrap"] == {"unit": "building", "resamples": 2000, "buildings": 3}
+    # the same episodes in both rows: a difference of exactly 0 with a zero-width interval
+    assert s["methods"]["initial"]["vs_reference"] == {"reference": "open-loop", "difference": 0.0,
+                                                       "ci95": [0.0, 0.0], "significant": False}
+    _finish(rows[::-1], cfg, tmp_path / "b", prov)  # rows in another order: same bytes
+    assert (tmp_path / "a" / "summary.json").read_bytes() == (tmp_path / "b" / "summary.json").read_bytes()
 
 
 def _strip_wall(summary):

@@ -15,11 +15,13 @@ from sim.cache import Cache
 
 SPLIT = "seeds:200000-200000"  # test building 0 (sim.splits.building_seed("test", 0))
 KEYS = {"sweep", "axis", "values", "metric", "methods", "ci95", "crossover", "diagnostics", "config",
-        "versions", "git_commit", "seeds", "skipped"}
+        "versions", "git_commit", "seeds", "skipped", "bootstrap"}
 
 
 def _check_doc(doc: dict, out, n_values: int) -> None:
     assert KEYS <= set(doc)
+    assert doc["bootstrap"] == {"unit": "building", "resamples": 2000,
+                                "buildings": len(doc["seeds"]["buildings"])}
     assert len(doc["values"]) == n_values
     for m, ys in doc["methods"].items():
         assert len(ys) == n_values and len(doc["ci95"][m]) == n_values
