@@ -84,6 +84,19 @@ def _provenance(command: str, commit: Any, prov: dict[str, Any] | None = None) -
 
 
 # ----------------------------------------------------------------------------- targets
+def _bootstrap(d: dict[str, Any]) -> str:
+    """Which bootstrap a targets file's intervals came from: its ``bootstrap`` record, or,
+    in files from before it was recorded, the bootstrap over episodes."""
+    b = d.get("bootstrap")
+    if b is None:
+        return "95% bootstrap over episodes (the file records no `bootstrap`)"
+    if b["unit"] != "building":
+        return f"95% bootstrap over {b['unit']}s, {b['resamples']:,} resamples"
+    return (f"95% two-stage bootstrap over {b['buildings']:,} building{'' if b['buildings'] == 1 else 's'}, "
+            f"then episodes within each drawn building, {b['resamples']:,} resamples; `*`: a paired "
+            f"difference whose interval excludes 0")
+
+
 def _target_value(t: dict[str, Any], *, short: bool) -> str:
     kind, v = t["kind"], t["value"]
     ci = t["ci95"]
@@ -92,7 +105,7 @@ def _target_value(t: dict[str, Any], *, short: bool) -> str:
         return s + (f" [{_pts(ci[0])}, {_pts(ci[1])}]" if ci else "")
     if kind.startswith("paired difference") or kind.startswith("success drop"):
         s = f"{_pts(v)} points"
-        return s + (f" [{_pts(ci[0])}, {_pts(ci[1])}]" if ci else "")
+        return s + (f" [{_pts(ci[0])}, {_pts(ci[1])}]" if ci else "") + ("*" if t.get("significant") else "")
     if "learned" in t and "sift" in t:
         s = " / ".join(_f(x, 3) for x in t["learned"])
         if short:
@@ -126,14 +139,14 @@ def _targets_headline(docs: dict[str, dict[str, Any]]) -> list[str]:
     out.append("")
     for d in splits:
         out.append(_provenance(_targets_command(d), d["git_commit"])[:-2]
-                   + f"; {d['episodes']:,} episodes per row, seed {d['seed']}.*")
+                   + f"; {d['episodes']:,} episodes per row, seed {d['seed']}; intervals: {_bootstrap(d)}.*")
     return out
 
 
 def _targets_section(name: str, d: dict[str, Any]) -> list[str]:
     out = [f"### Split `{d['split']}`", "",
            f"Source: `{name}`. Parts: {', '.join(d['parts'])}; {d['episodes']:,} episodes per row, "
-           f"seed {d['seed']}.", ""]
+           f"seed {d['seed']}. Intervals: {_bootstrap(d)}.", ""]
     rows = []
     for t in d["targets"]:
         thr = t["threshold"]

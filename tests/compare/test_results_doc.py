@@ -40,6 +40,27 @@ def test_rendering_is_deterministic_and_reads_the_json(tmp_path):
     assert "| mapper + planner, 40 images | 99.9" not in first
 
 
+def test_targets_say_which_bootstrap_their_intervals_came_from(tmp_path):
+    import json
+
+    root = _copy_inputs(tmp_path)
+    before = results_doc.render_results(root)
+    assert before.count("Intervals: 95% bootstrap over episodes (the file records no `bootstrap`).") == 2
+    p = root / results_doc.TARGETS_DIR / "test" / "targets.json"
+    d = json.loads(p.read_text())
+    d["bootstrap"] = {"unit": "building", "resamples": 2000, "buildings": 50}
+    paired = next(t for t in d["targets"] if t["kind"].startswith("paired difference"))
+    paired["significant"] = True
+    p.write_text(json.dumps(d))
+    after = results_doc.render_results(root)
+    assert "Intervals: 95% two-stage bootstrap over 50 buildings, then episodes within each drawn building, " \
+           "2,000 resamples" in after
+    assert after.count("Intervals: 95% bootstrap over episodes") == 1  # the other split's file
+    lo, hi = paired["ci95"]
+    assert f"[{100 * lo:.1f}, {100 * hi:.1f}]*" in after
+    assert "; intervals: 95% two-stage bootstrap over 50 buildings" in results_doc.render_headline(root)
+
+
 def test_headline_block_is_replaced_between_markers():
     text = f"a\n{results_doc.HEADLINE_BEGIN}\nold\n{results_doc.HEADLINE_END}\nb\n"
     out = results_doc.replace_headline(text, "new\n")

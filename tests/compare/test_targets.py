@@ -27,6 +27,7 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     # a paired bar is over the same episodes
     g = bars["Ours beats GRU (5-from-path)"]
     assert g["episodes"] == 3 and g["status"] == ("pass" if g["ci95"][0] > 0 else "fail")
+    assert doc["bootstrap"] == {"unit": "building", "resamples": 2000, "buildings": 1}
     # the sweeps were not asked for: their bars say missing, with a reason
     assert bars["Mapper free-space AP increases with the number of images"]["status"] == "missing"
     assert (out / "targets.md").read_text().count("\n|") == 20
@@ -49,6 +50,33 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     assert json.loads(conf.read_text())["checkpoints"] != c["checkpoints"]
     assert (out / "targets.json").read_bytes() == before
     assert again["targets"] == doc["targets"]
+
+
+def _row(path, success, buildings):
+    import pandas as pd
+
+    path.mkdir(parents=True)
+    pd.DataFrame({"episode_id": [f"e{k:03d}" for k in range(len(success))], "building_seed": buildings,
+                  "final_distance": [0 if s else 9 for s in success]}).to_parquet(path / "episodes.parquet")
+
+
+def test_a_paired_bar_resamples_buildings_and_says_whether_it_is_significant(tmp_path):
+    pf = tmp_path / "path-following"
+    # ours wins in building 0 and ties in building 1
+    _row(pf / "5-from-path/ours", [1] * 10 + [1, 0] * 5, [0] * 10 + [1] * 10)
+    _row(pf / "5-from-path/gru", [0] * 10 + [1, 0] * 5, [0] * 10 + [1] * 10)
+    _row(pf / "10-from-path/ours", [1, 0] * 10, [0] * 10 + [1] * 10)
+    _row(pf / "10-from-path/gru", [1, 0] * 10, [0] * 10 + [1] * 10)
+    bars = {b["target"]: b for b in evaluate(tmp_path)}
+    b5, b10 = bars["Ours beats GRU (5-from-path)"], bars["Ours beats GRU (10-from-path)"]
+    assert b5["value"] == pytest.approx(0.5) and b5["episodes"] == 20
+    # two buildings, 0 or 1 of them won: the clustered interval reaches 0, the episode one would not
+    assert b5["ci95"][0] == pytest.approx(0.0) and b5["significant"] is False and b5["status"] == "fail"
+    assert b10["value"] == 0.0 and b10["ci95"] == [0.0, 0.0] and b10["significant"] is False
+    assert "significant" not in bars["Ours beats GRU (all-from-path)"]  # missing rows
+    md = markdown(list(bars.values()), "# t", {"unit": "building", "resamples": 2000, "buildings": 2})
+    assert "two-stage bootstrap over 2 building(s), 2000 resamples" in md
+    assert "| significant |" in md and "| 50.0% | [0.0%, 100.0%] | no |" in md
 
 
 def test_missing_rows_make_missing_bars_not_errors(tmp_path):
