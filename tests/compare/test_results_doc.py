@@ -53,8 +53,8 @@ def test_targets_say_which_bootstrap_their_intervals_came_from(tmp_path):
     paired["significant"] = True
     p.write_text(json.dumps(d))
     after = results_doc.render_results(root)
-    assert "Intervals: 95% two-stage bootstrap over 50 buildings, then episodes within each drawn building, " \
-           "2,000 resamples" in after
+    assert ("Intervals: 95% two-stage bootstrap over 50 buildings, then episodes within each drawn "
+            "building, 2,000 resamples") in after
     assert after.count("Intervals: 95% bootstrap over episodes") == 1  # the other split's file
     lo, hi = paired["ci95"]
     assert f"[{100 * lo:.1f}, {100 * hi:.1f}]*" in after
