@@ -264,8 +264,7 @@ def caption(bootstrap: dict | None) -> str:
     how = ("two-stage bootstrap: buildings resampled, then episodes within each drawn building"
            if bootstrap is None else
            f"two-stage bootstrap over {bootstrap['buildings']} building(s), {bootstrap['resamples']} "
-           f"resamples: "
-           f"buildings resampled, then episodes within each drawn building")
+           f"resamples: buildings resampled, then episodes within each drawn building")
     return (f"95% CI: {how}. significant: a paired difference (or drop) whose interval excludes 0 "
             f"(yes/no); - where the bar is no paired difference.")
 

@@ -192,7 +192,7 @@ def _caption(runs: list[RunDir], what: str) -> str:
                      + f", intervals: {interval_unit(r.summary)}")
     return (f"{what}. Final distance to the goal in actions (mean, 75th percentile) and success "
             f"(final distance of at most {SUCCESS_ACTIONS} actions) with its 95% bootstrap interval "
-            f"(two-stage: buildings resampled, then episodes within each drawn building). Paired "
+            f"(each run below says what was resampled). Paired "
             f"difference: success minus the run's reference row over the same episodes, in points; "
             f"{SIGNIFICANT} marks a significant one (its interval excludes 0). "
             + "; ".join(parts) + ".")
