@@ -106,7 +106,7 @@ def bench_train(*, models: Sequence[str] | None = None, iterations: int = 40, jo
         raise ValueError(f"jobs {jobs} is out of range [1, 64]")
     full = {m: preset_trainer(m, preset) for m in models}  # unknown preset: ValueError before any run
     order = sorted(models, key=lambda m: TRAINING_ORDER.index(m) if m in TRAINING_ORDER else -1)
-    after = {m: f"policy-{PER_SETTING[m].kind}" for m in order if m in PER_SETTING}
+    after = {m: PER_SETTING[m].base_model for m in order if m in PER_SETTING}
     env = dict(os.environ)
     if int(jobs) > 1:  # as compare checkpoints --jobs N > 1 starts its processes
         env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
@@ -125,7 +125,7 @@ def bench_train(*, models: Sequence[str] | None = None, iterations: int = 40, jo
             cmd += ["--cache-dir", str(cache_dir)]
         cmd += ["train", m, "--preset", preset, "--iterations", str(int(iterations)), "--out", str(out)]
         if m in PER_SETTING:  # from the bench's own short run of its base, as make checkpoints does
-            base = f"policy-{PER_SETTING[m].kind}"
+            base = PER_SETTING[m].base_model
             init = work / base / "final" if base in order else checkpoint_path(base, checkpoints)
             cmd += ["--init", str(init)]
         t0 = time.perf_counter()

@@ -74,37 +74,64 @@ def load_cached(stem: Path, name: str | None = None):
     return _MODELS[key]
 
 
-POLICY_OF = {"ours": "ours", "learned-action": "learned-action", "gru": "gru",
+POLICY_OF = {"ours": "ours", "ours-paper": "ours-paper", "learned-action": "learned-action", "gru": "gru",
              "nearest-neighbor": "nearest-neighbor"}
-"""Method name -> policy kind (checkpoint ``policy-KIND``)."""
+"""Method name -> policy checkpoint family (``policy-KIND``, ``policy-KIND@SETTING``)."""
 
 
 def policy_stem(kind: str, setting: str, checkpoints: Path | None) -> Path:
+    """``policy-KIND@SETTING`` when it exists in ``checkpoints``, else ``policy-KIND``."""
     from learned.pretrained import policy_checkpoint
 
     return policy_checkpoint(kind, setting, checkpoints)
 
 
-def learned_executor(kind: str):
+class PolicyParts:
+    """A loaded policy checkpoint's modules as a method evaluates them: ``policy`` (with the
+    method's evaluation-time options over its config), ``synthesizer`` and ``encoder``."""
+
+    def __init__(self, policy, synthesizer, encoder) -> None:
+        self.policy, self.synthesizer, self.encoder = policy, synthesizer, encoder
+
+
+def policy_parts(factory, setting: str, checkpoints: Path | None) -> PolicyParts:
+    """The modules a learned path factory (``factory.kind``, ``factory.policy_options``) runs
+    in ``setting``: the cached checkpoint's, its policy with the options over its config (the
+    weights shared, the cached model unchanged). The one-episode executor and the batched
+    rows of :mod:`compare.worker` both take them from here."""
+    from learned.policy import with_options
+
+    kind = factory.kind
+    model, _ = load_cached(policy_stem(kind, setting, checkpoints), f"policy-{kind}")
+    policy = with_options(model.policy, **getattr(factory, "policy_options", {}))
+    return PolicyParts(policy, model.synthesizer, model.encoder)
+
+
+def learned_executor(kind: str, **policy_options):
+    """The factory of a learned policy row: checkpoint ``policy-KIND[@SETTING]``;
+    ``policy_options``: :class:`learned.policy.PolicyConfig` fields that act at evaluation
+    time set over the card's (``pointer_match="none"``: without the matched pointer)."""
     def make(ctx: Context):
         from learned.policy import LearnedExecutor
 
-        model, _ = load_cached(policy_stem(kind, ctx.setting, ctx.checkpoints), f"policy-{kind}")
-        return LearnedExecutor(model.policy, model.synthesizer, model.encoder)
+        parts = policy_parts(make, ctx.setting, ctx.checkpoints)
+        return LearnedExecutor(parts.policy, parts.synthesizer, parts.encoder)
 
     make.kind = kind
+    make.policy_options = dict(policy_options)
     return make
 
 
 def calibrated(factory):
     """``factory`` behind a start-view calibration (:class:`sim.calibration.CalibratedExecutor`);
-    keeps its ``kind`` (the checkpoint it loads)."""
+    keeps its ``kind`` and ``policy_options`` (the checkpoint it loads and how)."""
     def make(ctx: Context):
         from sim.calibration import CalibratedExecutor
 
         return CalibratedExecutor(factory(ctx))
 
     make.kind = factory.kind
+    make.policy_options = dict(getattr(factory, "policy_options", {}))
     make.calibrated = True
     return make
 
@@ -127,13 +154,22 @@ PATH_METHODS: dict[str, Callable[[Context], Any] | None] = {
     "gru": learned_executor("gru"),
     "nearest-neighbor": learned_executor("nearest-neighbor"),
     "ours": calibrated(learned_executor("ours")),
+    # the paper's policy (policy-ours-paper[@SETTING]): no matched pointer, no match loss, no
+    # stay-at-goal, no start-view calibration
+    "ours-paper": learned_executor("ours-paper"),
     "classical": _classical("relocalize-replan"),
     "classical-oracle-loc": _classical("oracle-loc"),
 }
 NEEDS_STATE = {"oracle", "classical-oracle-loc"}
-#: Opt-in path-following rows (not run by default): the network of ``ours`` without its
-#: start-view calibration (the paper's policy as trained).
+#: Opt-in path-following rows (not run by default): ``ours`` with one addition that acts at
+#: evaluation time switched off, for the ablation from ``ours-paper`` to ``ours``:
+#: ``ours-no-calibration`` (its network without the start-view calibration; ``ours-uncalibrated``
+#: is the same row under its older name) and ``ours-no-match`` (calibrated, the pointer not
+#: matched to the observation: the paper's sequential pointer on the same weights).
 EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
+    "ours-no-calibration": learned_executor("ours"),
+    "ours-no-match": calibrated(learned_executor("ours", pointer_match="none")),
+    "ours-no-match-no-calibration": learned_executor("ours", pointer_match="none"),
     "ours-uncalibrated": learned_executor("ours"),
 }
 PERTURBED = "-perturbed"
@@ -207,12 +243,17 @@ def _classical_planner(source: str):
     return plan
 
 
-def plan_learned(ctx: Context, episode, images) -> Plan:
-    """Learned mapper + value-iteration planner: the map window is aligned with the lattice
-    (one planner cell per node, as in training) and centred between start and goal."""
+PLANNER_CHECKPOINTS: dict[str, str] = {"learned": "mapper-planner", "learned-paper": "mapper-planner-paper"}
+"""The learned planners' checkpoints: the shipped mapper-planner and the paper's (no free-space
+loss, no floor projection, no residual blocks: :data:`learned.configs.PAPER_MAP_PLAN`)."""
+
+
+def plan_learned(ctx: Context, episode, images, *, checkpoint: str = "mapper-planner") -> Plan:
+    """Learned mapper + value-iteration planner (``checkpoint``): the map window is aligned with
+    the lattice (one planner cell per node, as in training) and centred between start and goal."""
     from learned.pretrained import checkpoint_path
 
-    model, _ = load_cached(checkpoint_path("mapper-planner", ctx.checkpoints), "mapper-planner")
+    model, _ = load_cached(checkpoint_path(checkpoint, ctx.checkpoints), checkpoint)
     from learned.planner import lattice_plan_window
 
     planner = model.planner.with_iterations(ctx.vi_iterations)  # the cached model's weights
@@ -231,8 +272,14 @@ def plan_learned(ctx: Context, episode, images) -> Plan:
     return p
 
 
+def plan_learned_paper(ctx: Context, episode, images) -> Plan:
+    """:func:`plan_learned` with the paper's mapper + planner (``mapper-planner-paper``)."""
+    return plan_learned(ctx, episode, images, checkpoint=PLANNER_CHECKPOINTS["learned-paper"])
+
+
 PLANNERS: dict[str, Callable[[Context, Any, Any], Plan]] = {
     "learned": plan_learned,
+    "learned-paper": plan_learned_paper,
     "classical": _classical_planner("sfm"),
     "classical-rgbd": _classical_planner("rgbd"),
     "gt-map": plan_gt_map,
@@ -241,9 +288,15 @@ EXECUTORS: dict[str, Callable[[Context], Any]] = {
     "open-loop": lambda ctx: OpenLoopExecutor(),
     "ours": calibrated(learned_executor("ours")),
     "classical": _classical("relocalize-replan"),
+    "ours-paper": learned_executor("ours-paper"),
 }
+GRID_EXECUTORS: tuple[str, ...] = ("open-loop", "ours", "classical")
+"""The executors every planner is paired with; ``ours-paper`` runs behind the paper's planner
+only (``learned-paper+ours-paper``: the paper's full system)."""
 NO_NOISE = "learned+open-loop-no-noise"
-FULL_METHODS: tuple[str, ...] = (*(f"{p}+{e}" for p in PLANNERS for e in EXECUTORS), NO_NOISE)
+PAPER_FULL = "learned-paper+ours-paper"
+FULL_METHODS: tuple[str, ...] = (*(f"{p}+{e}" for p in PLANNERS for e in GRID_EXECUTORS), NO_NOISE,
+                                 PAPER_FULL)
 
 
 def split_full(name: str) -> tuple[str, str, bool]:
@@ -273,10 +326,11 @@ def checkpoints_needed(method: str, task: str, setting: str, checkpoints: Path |
             out.append(policy_stem(f.kind, setting, checkpoints))
     elif method in FULL_METHODS:
         p, e, _ = split_full(method)
-        if p == "learned":
-            out.append(checkpoint_path("mapper-planner", checkpoints))
-        if e == "ours":
-            out.append(policy_stem("ours", setting, checkpoints))
+        if p in PLANNER_CHECKPOINTS:
+            out.append(checkpoint_path(PLANNER_CHECKPOINTS[p], checkpoints))
+        kind = getattr(EXECUTORS.get(e), "kind", None)
+        if kind is not None:
+            out.append(policy_stem(kind, setting, checkpoints))
     return out
 
 

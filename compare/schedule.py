@@ -17,13 +17,17 @@ from pathlib import Path
 
 from .errors import TrainingError
 
-# Start order when a slot frees (the first whose base is trained goes): the longest chain of
-# work first. policy-ours goes first because its three per-setting fine-tunes wait for it;
-# the short runs fill in at the end.
-TRAINING_ORDER = ("policy-ours", "policy-gru", "synthesizer-localization", "policy-learned-action",
-                  "policy-ours@40-from-env", "policy-ours@5-from-path", "mapper-planner",
-                  "policy-nearest-neighbor", "policy-ours@10-from-path", "policy-ours@all-from-path",
-                  "mapper-free-space")
+# Start order when a slot frees (the first whose base is trained goes): the longest chains
+# of work first. The four bases with per-setting fine-tunes go first (policy-ours, then the
+# baselines that get the same fine-tunes and the paper's policy), each setting's fine-tunes
+# right behind them so that they start as soon as their base is done; the runs without
+# dependants fill in at the end, the longest first.
+_FINETUNED = ("ours", "gru", "ours-paper", "nearest-neighbor")
+TRAINING_ORDER = (*(f"policy-{k}" for k in _FINETUNED),
+                  *(f"policy-{k}@{s}" for s in ("40-from-env", "5-from-path", "10-from-path", "all-from-path")
+                    for k in _FINETUNED),
+                  "synthesizer-localization", "mapper-planner", "policy-learned-action",
+                  "mapper-planner-paper", "mapper-free-space")
 
 
 def run_with_dependencies(tasks, after: dict[str, str], jobs: int, run, on_done=None) -> dict[str, bool]:
@@ -85,7 +89,7 @@ def train_in_processes(models: tuple[str, ...], args) -> None:
     from learned.pretrained import checkpoint_path
 
     order = sorted(models, key=lambda m: TRAINING_ORDER.index(m) if m in TRAINING_ORDER else -1)
-    after = {m: f"policy-{PER_SETTING[m].kind}" for m in order if m in PER_SETTING}
+    after = {m: PER_SETTING[m].base_model for m in order if m in PER_SETTING}
     args.workdir.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -95,7 +99,7 @@ def train_in_processes(models: tuple[str, ...], args) -> None:
             cmd += ["--cache-dir", str(args.cache_dir)]
         cmd += ["train", m, "--preset", args.preset, "--out", str(args.workdir / m), "--resume"]
         if m in PER_SETTING:
-            base = f"policy-{PER_SETTING[m].kind}"
+            base = PER_SETTING[m].base_model
             run = args.workdir / base / "final"
             cmd += ["--init", str(run if (args.workdir / base / "final.json").is_file()
                                   else checkpoint_path(base, args.out))]

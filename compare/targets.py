@@ -5,13 +5,14 @@
 Runs what the bars need on one split, every row on the same episodes, and checks each bar:
 
 * **path following** (optimal plan given, the paper's Table 1): ``open-loop`` once, and
-  ``ours``, ``gru``, ``learned-action``, ``nearest-neighbor`` for every memory setting
-  (5/10/all from path, 40 from env), plus ``ours-perturbed`` on all from path (and
+  ``ours``, ``ours-paper``, ``gru``, ``learned-action``, ``nearest-neighbor`` for every memory
+  setting (5/10/all from path, 40 from env), plus ``ours-perturbed`` on all from path (and
   ``ours-uncalibrated-perturbed``, the network without its start-view calibration, shown
   beside the bar; and both again with a change drawn anew every step, ``--perturbation
-  step``, in ``...-perturbed-step``, shown as well);
+  step``, in ``...-perturbed-step``, shown as well), and the ablation rows :data:`ABLATION`;
 * **full system** (the paper's Table 2): ``learned+open-loop``, ``learned+ours`` and
-  ``learned+open-loop-no-noise``, plans from 40 env images;
+  ``learned+open-loop-no-noise``, and the paper's planner ``learned-paper+open-loop``,
+  ``learned-paper+ours``, ``learned-paper+ours-paper`` (shown, no bar), plans from 40 env images;
 * **localization** and **mapping** sweeps (:func:`compare.sweep.sweep`) over 5-80 images.
 
 Each row is its own :func:`compare.run.run` directory (``DIR/path-following/SETTING/METHOD``,
@@ -45,8 +46,17 @@ from .errors import TargetsError
 from .metrics import paired_difference
 
 SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
-POLICIES: tuple[str, ...] = ("ours", "gru", "learned-action", "nearest-neighbor")
-FULL: tuple[str, ...] = ("learned+open-loop", "learned+ours", M.NO_NOISE)
+POLICIES: tuple[str, ...] = ("ours", "ours-paper", "gru", "learned-action", "nearest-neighbor")
+"""The policies run in every memory setting (``ours-paper``: the paper's policy, shown beside ``ours``)."""
+ABLATION: tuple[str, ...] = ("ours-no-match", "ours-paper-perturbed", "ours-no-match-perturbed")
+"""Rows shown (no bar) on all from path, where every evaluation-time addition of ``ours`` acts:
+with the matched pointer switched off, and perturbed (the paper's policy, without the match;
+``ours-uncalibrated-perturbed`` is without the calibration), for the ablation from
+``ours-paper`` to ``ours``."""
+FULL: tuple[str, ...] = ("learned+open-loop", "learned+ours", M.NO_NOISE, "learned-paper+open-loop",
+                         "learned-paper+ours", M.PAPER_FULL)
+"""The full-system rows: the shipped planner and the paper's (``learned-paper``), each with
+open-loop replay and ``ours``, and the paper's whole system (``learned-paper+ours-paper``)."""
 PARTS: tuple[str, ...] = ("path-following", "full-system", "localization", "mapping")
 SWEEP_IMAGES = "5,10,20,40,80"
 #: the paper's success bars for Ours (path following), per memory setting
@@ -75,6 +85,8 @@ def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints) -> li
                     ("all-from-path", "ours-uncalibrated-perturbed")))
         for m in ("ours-perturbed", "ours-uncalibrated-perturbed"):
             out.append((f"path-following/all-from-path/{m}-step", ("all-from-path", m, "step")))
+        for m in ABLATION:
+            out.append((f"path-following/all-from-path/{m}", ("all-from-path", m)))
     else:
         for m in FULL:
             out.append((f"full-system/{m}", ("40-from-env", m)))

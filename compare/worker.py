@@ -166,8 +166,7 @@ class Worker:
 
         cfg = self.cfg
         t0 = time.perf_counter()
-        kind = M.path_factory(method)[0].kind
-        model, _ = M.load_cached(M.policy_stem(kind, cfg.setting, self.ckpt), f"policy-{kind}")
+        model = M.policy_parts(M.path_factory(method)[0], cfg.setting, self.ckpt)  # options as the executor's
         res = int(model.encoder.cfg.resolution)
         seeds = sorted({e.building_seed for e in eps})
         pool = self._pools.get(res)

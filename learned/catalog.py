@@ -4,9 +4,10 @@ its card.
 Checkpoints live in ``checkpoints/`` at the repository root (``NAVCOMPARE_CHECKPOINTS``
 or an explicit ``directory`` overrides it) as ``NAME.pt`` + ``NAME.json`` (see
 :mod:`learned.checkpoint`). Names: the ``compare train`` model names
-(``mapper-planner``, ``mapper-free-space``, ``synthesizer-localization``,
-``policy-ours``, ``policy-learned-action``, ``policy-gru``, ``policy-nearest-neighbor``),
-and optionally a per-memory-setting policy ``policy-ours@10-from-path`` that
+(``mapper-planner``, ``mapper-planner-paper``, ``mapper-free-space``,
+``synthesizer-localization``, ``policy-ours``, ``policy-ours-paper``,
+``policy-learned-action``, ``policy-gru``, ``policy-nearest-neighbor``), and per-memory-setting
+policies ``policy-KIND@SETTING`` (``policy-gru@10-from-path``, ...) that
 :func:`policy_checkpoint` prefers over the generic one for that setting.
 
 A model is rebuilt from the config on its card (so ablations a researcher trained load
@@ -42,13 +43,13 @@ from .synthesizer import SynthesizerConfig
 
 #: Every model the comparison uses, by checkpoint name.
 SHIPPED: tuple[str, ...] = (
-    "mapper-planner", "mapper-free-space", "synthesizer-localization",
-    "policy-ours", "policy-learned-action", "policy-gru", "policy-nearest-neighbor",
-    "policy-ours@40-from-env", "policy-ours@5-from-path", "policy-ours@10-from-path",
-    "policy-ours@all-from-path",
+    "mapper-planner", "mapper-planner-paper", "mapper-free-space", "synthesizer-localization",
+    "policy-ours", "policy-ours-paper", "policy-learned-action", "policy-gru", "policy-nearest-neighbor",
+    *(f"policy-{k}@{s}" for k in ("ours", "gru", "nearest-neighbor", "ours-paper")
+      for s in ("40-from-env", "5-from-path", "10-from-path", "all-from-path")),
 )
 """A per-setting policy (:data:`learned.configs.PER_SETTING`) comes after the one it is
-fine-tuned from."""
+fine-tuned from (its ``base_model``)."""
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -120,7 +121,7 @@ def config_from_card(name: str, config: dict) -> tuple[Any, Any]:
     if name == "mapper-free-space":
         cfg = mapper(config)
         return cfg, lambda: FreeSpaceModel(cfg)
-    if name == "mapper-planner":
+    if name in ("mapper-planner", "mapper-planner-paper"):
         cfg = _build(MapPlanConfig, config, {"mapper": mapper, "planner": PlannerConfig})
         return cfg, lambda: MapPlanModel(cfg)
     if name == "synthesizer-localization":

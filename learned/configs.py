@@ -11,12 +11,18 @@ from these fields (:mod:`compare.train_args`); the card of every run records its
 * :class:`FreeSpaceTrainConfig`: ``mapper-free-space``, the mapper alone predicting free
   space over a 32 m area;
 * :class:`MapPlanTrainConfig`: ``mapper-planner``, mapper + value iteration trained jointly
-  on the optimal actions at every cell and orientation of a 16 m area;
+  on the optimal actions at every cell and orientation of a 16 m area, and the paper's
+  ``mapper-planner-paper`` (:data:`MAP_PLAN_PAPER_PRESETS`);
 * :class:`LocalizationTrainConfig`: ``synthesizer-localization``, the feature synthesizer
   trained on near/far pairs;
 * :class:`PolicyTrainConfig`: every ``policy-*`` model (DAgger), with its
   :class:`FinetuneConfig` for a run that starts from trained weights; the shipped
-  per-memory-setting policies are presets too (:data:`PER_SETTING`).
+  per-memory-setting policies are presets too (:data:`PER_SETTING`), and so is the paper's
+  policy ``policy-ours-paper`` (:data:`POLICY_PAPER_PRESETS`).
+
+Equal budget: within a memory setting every policy trains as many iterations in total as
+``ours`` (its base plus its fine-tune for that setting), on the same schedule and data
+(:data:`POLICY_PRESET_OVERRIDES`, :func:`total_iterations`).
 """
 
 from __future__ import annotations
@@ -188,6 +194,8 @@ class MapPlanTrainConfig:
     """Residual blocks on the fused map before the up-convolutions, in [0, 64] (0: the paper's)."""
     train_images: Literal["window", "path"] = "window"
     """Items uniform over a random 16 m window (window, the paper's) or laid out as full-system episodes."""
+    model_name: str | None = None
+    """The name on the card (None: mapper-planner; the paper's preset: mapper-planner-paper)."""
 
     def __post_init__(self) -> None:
         _check_fields(self, {"buildings": (1, 1000, True), "map_cells": (8, 512, True),
@@ -209,6 +217,20 @@ MAP_PLAN_PRESETS: dict[str, MapPlanTrainConfig] = {
     "cpu": MapPlanTrainConfig(_tc(**_CPU_TRAINER), 8, (20, 40), val_plans=64),
     "gpu": MapPlanTrainConfig(_tc(**_GPU_TRAINER), 24, (20, 40), val_plans=200),
 }
+
+PAPER_MAP_PLAN: dict[str, Any] = {"free_space_loss": 0.0, "ego_projection": "none", "fuse_blocks": 0,
+                                  "encoder_norm": "none", "planner_transition": "fixed",
+                                  "planner_reward": "free", "train_images": "window"}
+"""The :class:`MapPlanTrainConfig` fields of the paper's mapper + planner: no free-space loss,
+no floor projection, no residual blocks on the fused map, the plain encoder, value iteration
+as the network gives it, items over random windows."""
+
+MAP_PLAN_PAPER_PRESETS: dict[str, MapPlanTrainConfig] = {
+    n: replace(p, **PAPER_MAP_PLAN, model_name="mapper-planner-paper") for n, p in MAP_PLAN_PRESETS.items()
+}
+"""``mapper-planner-paper`` (the ``learned-paper`` planner of ``compare run``): each preset of
+``mapper-planner`` (the same trainer: iterations, schedule, batch, buildings, images) with
+:data:`PAPER_MAP_PLAN`."""
 
 
 # ----------------------------------------------------------------------------- localization
@@ -456,37 +478,38 @@ POLICY_TRAINER_OVERRIDES: dict[str, dict[str, Any]] = {
 }
 """Trainer fields a policy kind sets over every preset's."""
 
-POLICY_PRESET_OVERRIDES: dict[tuple[str, str], dict[str, Any]] = {
-    # its validation success is flat from iteration 500 on, and 2,000 iterations equal 6,000 on the
-    # test episodes of every memory setting; its learning rate never drops (lr_step 2,000)
-    ("nearest-neighbor", "cpu"): {"iterations": 2000},
-}
-"""Trainer fields a policy kind sets over one preset's, after :data:`POLICY_TRAINER_OVERRIDES`."""
+PAPER_POLICY: dict[str, Any] = {"attention": None, "pointer_update": "after", "attention_sharpness": 1.0,
+                                "pointer_match": "none", "match_loss": 0.0, "pointer_loss": 0.0,
+                                "turn_weight": 1.0, "stay_at_goal": False, "augment": "none"}
+"""The :class:`PolicyTrainConfig` fields of the paper's policy (``policy-ours-paper``): soft
+attention ``exp(-|eta - j|)`` with the pointer moved after each step's action, no matched
+pointer, no match loss, no pointer loss, no turn weighting, no stay-at-goal target, clean
+observations."""
+
+OURS_ONLY: tuple[str, ...] = ("pointer_match", "match_loss", "attention_sharpness", "pointer_loss",
+                              "pointer_update")
+"""Options of ``ours``' per-setting recipes that act on its pointer (or its pointer's
+loss): architecture-specific, so a baseline's fine-tune of the same recipe leaves them out."""
 
 
-def _kind_preset(kind: str, name: str) -> PolicyTrainConfig:
+def _kind_preset(kind: str, name: str, overrides: dict[str, Any] | None = None) -> PolicyTrainConfig:
     p = POLICY_PRESETS[name]
-    tc = replace(p.trainer, **{**POLICY_TRAINER_OVERRIDES.get(kind, {}),
-                               **POLICY_PRESET_OVERRIDES.get((kind, name), {})})
+    tc = replace(p.trainer, **{**POLICY_TRAINER_OVERRIDES.get(kind, {}), **(overrides or {})})
     return replace(p, kind=kind, trainer=tc)
-
-
-POLICY_KIND_PRESETS: dict[str, dict[str, PolicyTrainConfig]] = {
-    f"policy-{k}": {n: _kind_preset(k, n) for n in POLICY_PRESETS}
-    for k in ("ours", "learned-action", "gru", "nearest-neighbor")
-}
-"""``policy-KIND``'s presets: :data:`POLICY_PRESETS` with the kind's trainer overrides."""
 
 
 @dataclass(frozen=True)
 class PerSetting:
     """A shipped per-memory-setting policy: fine-tuned from the shipped all-from-path
-    ``policy-KIND`` on ``setting``'s references (and ``obs_augment``), on the preset's
-    fine-tuning schedule."""
+    ``base`` (default ``policy-KIND``) on ``setting``'s references (and ``obs_augment``), on
+    the preset's fine-tuning schedule."""
 
     kind: str
+    """The policy kind: ours, gru or nearest-neighbor."""
     setting: str
+    """The memory setting whose references it trains on (:data:`REFERENCE_SETTINGS`)."""
     obs_augment: str = "none"
+    """PolicyTrainConfig.augment: none, perturb or perturb-half."""
     lr: float | None = None
     """The initial learning rate over the fine-tuning schedule's (None: the schedule's)."""
     ramp: int | None = None
@@ -497,19 +520,31 @@ class PerSetting:
     options: tuple[tuple[str, Any], ...] = ()
     """``(field, value)`` pairs of further :class:`PolicyTrainConfig` fields (``pointer_match``,
     ``attention_sharpness``, ...)."""
+    base: str | None = None
+    """The checkpoint it is fine-tuned from, a key of :data:`BASE_PRESETS` (None: ``policy-KIND``)."""
+
+    @property
+    def base_model(self) -> str:
+        """The name of the shipped model it starts from."""
+        return self.base or f"policy-{self.kind}"
 
     def preset_iterations(self, preset: str) -> int | None:
         return dict(self.iterations).get(preset)
 
+    def finetune_iterations(self, preset: str) -> int:
+        """Its fine-tuning iterations on ``preset`` (the recipe's, else the schedule's)."""
+        n = self.preset_iterations(preset)
+        return int(POLICY_PRESETS[preset].finetune.iterations if n is None else n)
+
     def config(self, name: str, preset: str) -> PolicyTrainConfig:
-        """Its training config on ``preset``: ``policy-KIND``'s, started from ``policy-KIND``."""
-        base = POLICY_KIND_PRESETS[f"policy-{self.kind}"][preset]
+        """Its training config on ``preset``: ``base``'s, started from ``base``."""
+        base = BASE_PRESETS[self.base_model][preset]
         return replace(base, references=self.setting, augment=self.obs_augment, lr=self.lr, ramp=self.ramp,
-                       iterations=self.preset_iterations(preset), base=f"policy-{self.kind}", model_name=name,
+                       iterations=self.preset_iterations(preset), base=self.base_model, model_name=name,
                        **dict(self.options))
 
 
-PER_SETTING: dict[str, PerSetting] = {
+_OURS: dict[str, PerSetting] = {
     "policy-ours@40-from-env": PerSetting("ours", "40-from-env"),
     "policy-ours@5-from-path": PerSetting("ours", "5-from-path"),
     "policy-ours@10-from-path": PerSetting("ours", "10-from-path"),
@@ -521,14 +556,91 @@ PER_SETTING: dict[str, PerSetting] = {
                                                      ("attention_sharpness", 2.0), ("match_loss", 1.0),
                                                      ("val_episodes", 200))),
 }
+
+
+def ours_total_iterations(preset: str) -> dict[str, int]:
+    """``{setting: iterations}`` of ``ours`` on ``preset``: its base's (``policy-ours``) plus
+    its per-setting fine-tune's, the budget every other policy gets in that setting."""
+    base = POLICY_PRESETS[preset].trainer.iterations
+    return {r.setting: base + r.finetune_iterations(preset) for r in _OURS.values()}
+
+
+POLICY_PRESET_OVERRIDES: dict[tuple[str, str], dict[str, Any]] = {
+    (k, n): {"iterations": max(ours_total_iterations(n).values())}
+    for k in ("learned-action",) for n in POLICY_PRESETS
+}
+"""Trainer fields a policy kind sets over one preset's, after :data:`POLICY_TRAINER_OVERRIDES`.
+
+The equal-budget rule: within a memory setting every policy trains as many iterations in
+total (base + fine-tune) as ``ours``. The baselines that read images (gru,
+nearest-neighbor) get ``ours``' base schedule and its per-setting fine-tunes
+(:data:`PER_SETTING`), so no override; the nearest neighbor's base therefore trains 6,000
+cpu iterations like ``ours``' (it stopped at 2,000 before, when its validation success was
+flat from iteration 500, which left it with less training than ``ours`` in every setting).
+Learned action execution reads no images, so one model serves every setting: it trains as
+long as ``ours`` does in total in the setting where ``ours`` trains longest (base + the
+longest fine-tune: 7,500 cpu, 75,000 gpu iterations), never less than ``ours`` anywhere."""
+
+POLICY_KIND_PRESETS: dict[str, dict[str, PolicyTrainConfig]] = {
+    f"policy-{k}": {n: _kind_preset(k, n, POLICY_PRESET_OVERRIDES.get((k, n))) for n in POLICY_PRESETS}
+    for k in ("ours", "learned-action", "gru", "nearest-neighbor")
+}
+"""``policy-KIND``'s presets: :data:`POLICY_PRESETS` with the kind's trainer overrides."""
+
+POLICY_PAPER_PRESETS: dict[str, PolicyTrainConfig] = {
+    n: replace(POLICY_KIND_PRESETS["policy-ours"][n], **PAPER_POLICY, model_name="policy-ours-paper")
+    for n in POLICY_PRESETS
+}
+"""``policy-ours-paper`` (the base of the ``ours-paper`` row): ``policy-ours``' presets (the
+same schedule and data) with :data:`PAPER_POLICY` pinned, so that it stays the paper's
+policy whatever options ``policy-ours`` takes on."""
+
+BASE_PRESETS: dict[str, dict[str, PolicyTrainConfig]] = {**POLICY_KIND_PRESETS,
+                                                         "policy-ours-paper": POLICY_PAPER_PRESETS}
+"""Every all-from-path policy a per-setting policy can start from, by checkpoint name."""
+
+
+def _baseline(kind: str, r: PerSetting) -> PerSetting:
+    """``ours``' recipe ``r`` for the baseline ``kind``: the same references, augmentation,
+    learning rate, ramp, iterations and validation episodes, without :data:`OURS_ONLY`."""
+    return replace(r, kind=kind, options=tuple((k, v) for k, v in r.options if k not in OURS_ONLY))
+
+
+def _paper(r: PerSetting) -> PerSetting:
+    """``ours``' recipe ``r`` for the paper's policy: the same references, learning rate, ramp,
+    iterations and validation episodes from ``policy-ours-paper``, with :data:`PAPER_POLICY`
+    (clean observations, none of :data:`OURS_ONLY`)."""
+    keep = tuple((k, v) for k, v in r.options if k not in OURS_ONLY and k not in PAPER_POLICY)
+    return replace(r, obs_augment="none", base="policy-ours-paper", options=keep)
+
+
+PER_SETTING: dict[str, PerSetting] = {
+    **_OURS,
+    **{m.replace("policy-ours@", f"policy-{k}@"): _baseline(k, r) for k in ("gru", "nearest-neighbor")
+       for m, r in _OURS.items()},
+    **{m.replace("policy-ours@", "policy-ours-paper@"): _paper(r) for m, r in _OURS.items()},
+}
 """Shipped per-memory-setting policies by checkpoint name (``policy-KIND@SETTING``, which
-``learned.catalog.policy_checkpoint`` prefers for that setting). Each starts from
-``init`` (default: ``policy-KIND`` in the default checkpoint directory)."""
+``learned.catalog.policy_checkpoint`` prefers for that setting). Each starts from ``init``
+(default: its ``base_model`` in the default checkpoint directory). ``ours``' recipes come
+first; ``policy-gru@SETTING`` and ``policy-nearest-neighbor@SETTING`` fine-tune the same
+recipe from their own base (equal treatment: the same iterations, schedule and data, without
+``ours``' pointer options); ``policy-ours-paper@SETTING`` does from ``policy-ours-paper``."""
 
 PER_SETTING_PRESETS: dict[str, dict[str, PolicyTrainConfig]] = {
     m: {n: r.config(m, n) for n in POLICY_PRESETS} for m, r in PER_SETTING.items()
 }
 """Each per-setting policy's presets (:meth:`PerSetting.config`)."""
+
+
+def total_iterations(model: str, preset: str) -> int:
+    """Iterations a policy checkpoint has trained on ``preset`` in all: its own run, plus its
+    base's for a per-setting policy (what :func:`ours_total_iterations` compares)."""
+    r = PER_SETTING.get(model)
+    if r is None:
+        return BASE_PRESETS[model][preset].run_trainer.iterations
+    return BASE_PRESETS[r.base_model][preset].run_trainer.iterations + \
+        PER_SETTING_PRESETS[model][preset].run_trainer.iterations
 
 
 def check_per_setting(cfg: PolicyTrainConfig) -> None:

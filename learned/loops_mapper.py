@@ -142,7 +142,8 @@ def train_mapper_planner(config: MapPlanTrainConfig, out_dir: str | Path, *, res
             out["val_node_free_ap"] = parts["node_free_ap"]
         return out
 
-    trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="mapper-planner", model_config=cfg,
+    trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name=p.model_name or "mapper-planner",
+                      model_config=cfg,
                       seeds={"train_buildings": seeds, "val_buildings": vseeds}, move_batch=False,
                       select=SELECT["mapper-planner"], training_config=config)
     return trainer.fit(resume=resume), trainer

@@ -263,9 +263,13 @@ def training_signature(model: PolicyModel, batch: dict, *, uses_features: bool, 
 def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> dict[str, Any]:
     """Load ``init``'s weights into ``model`` (same kind and architecture: the configs may
     differ only in loss weights, augmentation, the pointer's update order, its kernel's
-    sharpness and its matching, none of which changes a weight); ``{"sha256", "iterations"}`` for the
-    card. One-line CheckpointError otherwise."""
-    src, card = load_model(init, name=f"policy-{cfg.kind}")
+    sharpness and its matching, none of which changes a weight; any policy checkpoint of the
+    kind, e.g. ``policy-ours-paper`` for ``policy-ours-paper@5-from-path``); ``{"name",
+    "sha256", "iterations"}`` for the card (``name``: the base's model name). One-line
+    CheckpointError otherwise."""
+    src, card = load_model(init)
+    if not str(card.get("name", "")).startswith("policy-"):
+        raise CheckpointError(f"init checkpoint {init} is model {card.get('name')!r}, not a policy")
     loss_only = ("aux_loss_weight", "pointer_loss_weight", "pointer_update", "attention_sharpness",
                  "turn_loss_weight", "stay_at_goal", "pointer_match", "pointer_match_behind",
                  "pointer_match_ahead", "match_loss_weight", "match_temperature")
@@ -280,4 +284,5 @@ def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> 
                               f"{', '.join(diff)}")
     model.load_state_dict(src.state_dict())
     # by content, not path: a resumed run may find the same weights elsewhere (make checkpoints)
-    return {"sha256": (card.get("weights") or {}).get("sha256"), "iterations": card.get("iterations")}
+    return {"name": card.get("name"), "sha256": (card.get("weights") or {}).get("sha256"),
+            "iterations": card.get("iterations")}

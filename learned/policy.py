@@ -592,6 +592,34 @@ def signature_from_plan(plan: Plan, images: RegisteredImages | None, *, uses_fea
     return Signature(actions, poses, f_hat), w
 
 
+EVAL_OPTIONS: tuple[str, ...] = ("pointer_match",)
+"""The :class:`PolicyConfig` fields :func:`with_options` may set on a trained policy: they act
+at evaluation time only and change no weight."""
+
+
+def with_options(policy: nn.Module, **options) -> nn.Module:
+    """``policy`` evaluated with :data:`EVAL_OPTIONS` over its config (``pointer_match="none"``:
+    the paper's sequential pointer on the same weights): a shallow copy sharing every
+    parameter, ``policy`` itself unchanged; ``policy`` itself when nothing changes. ValueError
+    for another field or a policy without that field."""
+    bad = sorted(set(options) - set(EVAL_OPTIONS))
+    if bad:
+        raise ValueError(f"with_options: {', '.join(bad)} is not an evaluation-time option; "
+                         f"choose from {', '.join(EVAL_OPTIONS)}")
+    cfg = getattr(policy, "cfg", None)
+    missing = [k for k in options if not hasattr(cfg, k)]
+    if missing:
+        raise ValueError(f"with_options: {type(policy).__name__} has no option {', '.join(missing)}")
+    if all(getattr(cfg, k) == v for k, v in options.items()):
+        return policy
+    import copy
+    from dataclasses import replace
+
+    out = copy.copy(policy)  # a new __dict__: setting cfg here leaves `policy` as it is
+    object.__setattr__(out, "cfg", replace(cfg, **options))
+    return out
+
+
 class LearnedExecutor:
     """:class:`~sim.types.Executor` for a trained policy (:class:`PathSignaturePolicy` or a
     baseline from :mod:`learned.baselines`): ``reset`` builds the signature from the plan

@@ -64,7 +64,7 @@ def main() -> None:
           f"cards sum {total:.1f} min ({total / 60:.2f} h); "
           f"shipped cards sum {shipped_sum:.1f} min ({shipped_sum / 60:.2f} h)")
     if len(minutes) == len(_TRAINING_ORDER):
-        after = {m: f"policy-{r.kind}" for m, r in PER_SETTING.items()}
+        after = {m: r.base_model for m, r in PER_SETTING.items()}
         end, _ = project_schedule(_TRAINING_ORDER, after, minutes, 2)
         print(f"replayed makespan with two jobs on the new cards: {end:.1f} min ({end / 60:.2f} h)")
 

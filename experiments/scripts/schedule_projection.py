@@ -47,7 +47,7 @@ def main() -> None:
     jobs = int(sys.argv[1]) if len(sys.argv) > 1 else 2
     ck = Path(sys.argv[2]) if len(sys.argv) > 2 else REPO / "checkpoints"
     minutes = {m: json.loads((ck / f"{m}.json").read_text())["wall_time_s"] / 60 for m in _TRAINING_ORDER}
-    after = {m: f"policy-{r.kind}" for m, r in PER_SETTING.items()}
+    after = {m: r.base_model for m, r in PER_SETTING.items()}
     end, rows = project_schedule(_TRAINING_ORDER, after, minutes, jobs)
     for m, s, e in rows:
         print(f"{m:28s} {s:6.1f} -> {e:6.1f} min")

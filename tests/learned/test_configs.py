@@ -29,7 +29,7 @@ def test_every_model_has_its_presets_and_they_build():
             assert type(cfg) is cls and callable(fn)
             assert type(cfg)(**{f.name: getattr(cfg, f.name) for f in fields(cfg)}) == cfg  # checks pass
             json.dumps(asdict(cfg))  # plain data for the card
-    assert LOOPS["policy-nearest-neighbor"][1]["cpu"].run_trainer.iterations == 2000
+    assert LOOPS["policy-nearest-neighbor"][1]["cpu"].run_trainer.iterations == 6000
     assert configure("policy-ours@all-from-path", "cpu").run_trainer.iterations == 1000
 
 
@@ -108,3 +108,64 @@ def test_the_card_carries_the_training_config(world, tmp_path):
     want = asdict(configure("mapper-free-space", "smoke", iterations=2, fuse_blocks=1))
     assert card["training_config"] == json.loads(json.dumps(want))
     assert card["trainer"] == card["training_config"]["trainer"] and card["config"]["fuse_blocks"] == 1
+
+
+# ----------------------------------------------------------------------------- issue 40: equal budget
+@pytest.mark.parametrize("preset", ["cpu", "gpu"])
+def test_every_policy_trains_as_long_as_ours_in_every_setting_on_its_schedule_and_data(preset):
+    """Within a memory setting, base + fine-tune of every baseline that reads images (and of
+    the paper's policy) equals ours', with ours' schedule (learning rate, its drops, ramp) and
+    data (references, augmentation, validation episodes); learned action execution, one model
+    for every setting, trains as long as ours does where ours trains longest."""
+    from learned.configs import (
+        OURS_ONLY,
+        PER_SETTING_PRESETS,
+        POLICY_KIND_PRESETS,
+        ours_total_iterations,
+        total_iterations,
+    )
+
+    ours = ours_total_iterations(preset)
+    assert set(ours) == {"5-from-path", "10-from-path", "all-from-path", "40-from-env"}
+    for kind in ("ours", "gru", "nearest-neighbor", "ours-paper"):
+        assert total_iterations(f"policy-{kind}", preset) == POLICY_KIND_PRESETS["policy-ours"][
+            preset].run_trainer.iterations, kind
+    for setting, n in ours.items():
+        want = PER_SETTING_PRESETS[f"policy-ours@{setting}"][preset]
+        for kind in ("gru", "nearest-neighbor", "ours-paper"):
+            m = f"policy-{kind}@{setting}"
+            got = PER_SETTING_PRESETS[m][preset]
+            assert total_iterations(m, preset) == n, m
+            a, b = got.run_trainer, want.run_trainer
+            sched = ("iterations", "lr", "lr_step", "lr_gamma", "batch_size")
+            assert [getattr(a, k) for k in sched] == [getattr(b, k) for k in sched], m
+            assert (got.run_ramp, got.references, got.val_episodes, got.episodes, got.buildings) == (
+                want.run_ramp, want.references, want.val_episodes, want.episodes, want.buildings), m
+            assert got.base == f"policy-{kind}" and got.model_name == m
+            if kind != "ours-paper":
+                assert got.augment == want.augment and got.kind == kind
+                for f in OURS_ONLY:  # the pointer options of ours are not theirs
+                    assert getattr(got, f) == getattr(PolicyTrainConfig(), f), (m, f)
+    la = POLICY_KIND_PRESETS["policy-learned-action"][preset].run_trainer.iterations
+    assert la == max(ours.values()) >= min(ours.values())
+    assert all(LOOPS[m][1][preset] == PER_SETTING_PRESETS[m][preset] for m in PER_SETTING)
+
+
+@pytest.mark.parametrize("preset", ["smoke", "cpu", "gpu"])
+def test_the_paper_presets_are_the_papers_methods_on_the_shipped_budget(preset):
+    from learned.configs import MAP_PLAN_PAPER_PRESETS, PAPER_MAP_PLAN, PAPER_POLICY
+
+    ours = LOOPS["policy-ours"][1][preset]
+    for m in ("policy-ours-paper", *(f"policy-ours-paper@{s}" for s in
+                                     ("5-from-path", "10-from-path", "all-from-path", "40-from-env"))):
+        cfg = LOOPS[m][1][preset]
+        assert {k: getattr(cfg, k) for k in PAPER_POLICY} == PAPER_POLICY, m
+        assert cfg.kind == "ours" and cfg.model_name == m and cfg.trainer == ours.trainer
+    assert LOOPS["policy-ours-paper"][1][preset].base is None  # from scratch, as policy-ours
+    mp = LOOPS["mapper-planner-paper"][1][preset]
+    assert mp is MAP_PLAN_PAPER_PRESETS[preset] and mp.model_name == "mapper-planner-paper"
+    assert {k: getattr(mp, k) for k in PAPER_MAP_PLAN} == PAPER_MAP_PLAN
+    shipped = LOOPS["mapper-planner"][1][preset]
+    assert (mp.trainer, mp.buildings, mp.n_images, mp.map_cells, mp.vi_iterations) == (
+        shipped.trainer, shipped.buildings, shipped.n_images, shipped.map_cells, shipped.vi_iterations)
+    assert shipped.free_space_loss > 0 and shipped.ego_projection == "ground"  # what the paper's leaves out

@@ -437,20 +437,21 @@ def test_the_nearest_neighbor_trains_with_clipped_gradients_on_every_preset():
 
 
 def test_policy_trainer_applies_the_kind_and_preset_overrides():
-    """The nearest neighbor trains 2,000 iterations on the cpu preset (clipped on every
-    preset); the other kinds and presets keep the preset's schedule; fine-tuning and an
-    explicit count still win."""
+    """The nearest neighbor trains as long as ours (clipped on every preset), learned action
+    execution as long as ours' base and longest fine-tune together; the other kinds keep the
+    preset's schedule; fine-tuning and an explicit count still win."""
     from learned.loops import POLICY_PRESETS, policy_trainer
 
     nn = policy_trainer("nearest-neighbor", "cpu")
-    assert (nn.iterations, nn.grad_clip) == (2000, 1.0)
+    assert (nn.iterations, nn.grad_clip) == (6000, 1.0)
     assert nn.lr_step == POLICY_PRESETS["cpu"].trainer.lr_step
     for preset in ("gpu", "smoke"):
         want = POLICY_PRESETS[preset].trainer.iterations
         assert policy_trainer("nearest-neighbor", preset).iterations == want
-    for kind in ("ours", "gru", "learned-action"):
+    for kind in ("ours", "gru"):
         tc = policy_trainer(kind, "cpu")
         assert (tc.iterations, tc.grad_clip) == (6000, POLICY_PRESETS["cpu"].trainer.grad_clip)
+    assert policy_trainer("learned-action", "cpu").iterations == 6000 + 1500
     assert policy_trainer("nearest-neighbor", "cpu", 300).iterations == 300
     ft = POLICY_PRESETS["cpu"].finetune.iterations
     assert policy_trainer("nearest-neighbor", "cpu", finetune=True).iterations == ft
