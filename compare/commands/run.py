@@ -22,7 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "full-system for env settings)")
     r.add_argument("--methods", default=None,
                    help="comma-separated names (see docs/cli.md) or pkg.module:factory (default: every "
-                        "method of the task whose checkpoints exist)")
+                        "method of the task whose checkpoints exist, the paper's ours-paper and "
+                        "learned-paper+... included; the others are named on stderr; opt-in: ours-no-match, "
+                        "ours-no-calibration, NAME-perturbed)")
     r.add_argument("--episodes", type=positive("--episodes", 1, 100_000), default=50)
     r.add_argument("--split", default="test", help="val, test or seeds:A-B (not overlapping train)")
     r.add_argument("--p-fail", type=float, default=0.2)
