@@ -109,10 +109,11 @@ SELECT: dict[str, tuple[str, str]] = {
     # plan success rather than the greedy-optimal share: what `compare run` measures of the plans
     # (the two rank checkpoints differently; docs/design/learned.md)
     "mapper-planner": ("val_plan_success", "max"),
+    "mapper-planner-paper": ("val_plan_success", "max"),
     "synthesizer-localization": ("val_localization_ap", "max"),
     "policy": ("val_success", "max"),
 }
-"""The validation metric each loop keeps its ``best`` checkpoint by (every policy:
+"""The validation metric each model keeps its ``best`` checkpoint by (every policy:
 ``policy``); :func:`learned.pretrained.ship` ships ``final`` unless told ``best``."""
 
 

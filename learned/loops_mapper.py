@@ -145,5 +145,5 @@ def train_mapper_planner(config: MapPlanTrainConfig, out_dir: str | Path, *, res
     trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name=p.model_name or "mapper-planner",
                       model_config=cfg,
                       seeds={"train_buildings": seeds, "val_buildings": vseeds}, move_batch=False,
-                      select=SELECT["mapper-planner"], training_config=config)
+                      select=SELECT[p.model_name or "mapper-planner"], training_config=config)
     return trainer.fit(resume=resume), trainer
