@@ -102,11 +102,15 @@ def test_a_truncated_or_mismatched_checkpoint_is_refused(smoke_checkpoints, tmp_
 def test_make_checkpoints_on_the_smoke_preset(tmp_path, cache_dir):
     env = {**os.environ, "NAVCOMPARE_CACHE": str(cache_dir)}
     out, work, curves = tmp_path / "ck", tmp_path / "runs", tmp_path / "curves.png"
+    from tests.conftest import smoke_models
+
+    models = smoke_models()  # every loop and every base with its fine-tunes; the suite's time
     cmd = ["make", "--no-print-directory", "checkpoints", "PRESET=smoke", f"CHECKPOINTS_DIR={out}",
-           f"TRAIN_DIR={work}", f"CURVES={curves}", f"BIN={Path(sys.executable).parent}"]
+           f"TRAIN_DIR={work}", f"CURVES={curves}", f"BIN={Path(sys.executable).parent}",
+           f"ARGS=--models {','.join(models)}"]
     r = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    assert set(available(out)) == set(SHIPPED)
+    assert set(available(out)) == set(models)
     for name, stem in available(out).items():
         _, card = load_model(stem)
         assert card["training_state"] is None and card["iterations"] > 0, name
@@ -115,7 +119,7 @@ def test_make_checkpoints_on_the_smoke_preset(tmp_path, cache_dir):
     from learned.checkpoint import read_card
     from learned.loops import SELECT
 
-    for name in SHIPPED:
+    for name in models:
         best, final = read_card(work / name / "best"), read_card(work / name / "final")
         metric, mode = SELECT["policy" if name.startswith("policy-") else name]
         assert best["selected"] == {"metric": metric, "mode": mode, "value": final["metrics"][metric]}, name
