@@ -280,8 +280,8 @@ def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> 
             d["policy"].pop(f, None)
     if a != b:
         diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-        raise CheckpointError(f"init checkpoint {init}: its model differs from the one trained here in "
-                              f"{', '.join(diff)}")
+        raise CheckpointError(f"init checkpoint {init} (model {card.get('name')!r}): its model differs from "
+                              f"the one trained here in {', '.join(diff)}")
     model.load_state_dict(src.state_dict())
     # by content, not path: a resumed run may find the same weights elsewhere (make checkpoints)
     return {"name": card.get("name"), "sha256": (card.get("weights") or {}).get("sha256"),
