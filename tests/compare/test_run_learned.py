@@ -87,6 +87,7 @@ def test_missing_or_corrupt_checkpoint_is_a_one_line_error(tmp_path, capsys, smo
     ck = tmp_path / "ck"
     shutil.copytree(smoke_checkpoints, ck)
     (ck / "policy-gru.pt").unlink()
+    (ck / "policy-gru@10-from-path.pt").unlink()  # what gru loads for 10-from-path when it is there
     out = tmp_path / "o"
     argv = ["run", "--setting", "10-from-path", "--episodes", "1", "--split", TEST0, "--checkpoints", str(ck)]
     assert main([*argv, "--methods", "gru", "--out", str(out)]) == 2
