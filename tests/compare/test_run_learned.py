@@ -141,7 +141,8 @@ def test_perturbed_rows_and_the_start_view_calibration(tmp_path, world, use_smok
     df = pd.read_parquet(tmp_path / "r" / "episodes.parquet")
     assert sorted(set(df["method"])) == sorted(methods) and (df["status"] == "ok").all()
     conf = json.loads((tmp_path / "r" / "config.json").read_text())
-    assert "policy-ours@all-from-path" in conf["checkpoints"] and "policy-gru" in conf["checkpoints"]
+    # every image-reading policy loads its own per-setting fine-tune (issue 40)
+    assert {"policy-ours@all-from-path", "policy-gru@all-from-path"} <= set(conf["checkpoints"])
 
     def calib(m):
         rows = df[df["method"] == m]["diagnostics"]
