@@ -87,6 +87,7 @@ def test_missing_or_corrupt_checkpoint_is_a_one_line_error(tmp_path, capsys, smo
     ck = tmp_path / "ck"
     shutil.copytree(smoke_checkpoints, ck)
     (ck / "policy-gru.pt").unlink()
+    (ck / "policy-gru@10-from-path.pt").unlink()  # what gru loads for 10-from-path when it is there
     out = tmp_path / "o"
     argv = ["run", "--setting", "10-from-path", "--episodes", "1", "--split", TEST0, "--checkpoints", str(ck)]
     assert main([*argv, "--methods", "gru", "--out", str(out)]) == 2
@@ -140,7 +141,8 @@ def test_perturbed_rows_and_the_start_view_calibration(tmp_path, world, use_smok
     df = pd.read_parquet(tmp_path / "r" / "episodes.parquet")
     assert sorted(set(df["method"])) == sorted(methods) and (df["status"] == "ok").all()
     conf = json.loads((tmp_path / "r" / "config.json").read_text())
-    assert "policy-ours@all-from-path" in conf["checkpoints"] and "policy-gru" in conf["checkpoints"]
+    # every image-reading policy loads its own per-setting fine-tune (issue 40)
+    assert {"policy-ours@all-from-path", "policy-gru@all-from-path"} <= set(conf["checkpoints"])
 
     def calib(m):
         rows = df[df["method"] == m]["diagnostics"]
