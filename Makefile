@@ -45,9 +45,11 @@ checkpoints: setup
 	$(BIN)/compare checkpoints --preset $(PRESET) --out $(CHECKPOINTS_DIR) --workdir $(TRAIN_DIR) \
 		--curves $(CURVES) --jobs $(JOBS) $(ARGS)
 
-# The whole suite: what CI runs (at most 10 minutes on a 2-core machine).
+# The whole suite: what CI runs (at most 10 minutes on a 2-core machine), one pytest-xdist
+# worker per core (TEST_WORKERS=0: in one process).
+TEST_WORKERS ?= auto
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 # Every test not marked slow (at most 3 minutes): for iterating.
 test-fast: setup
