@@ -46,10 +46,11 @@ checkpoints: setup
 		--curves $(CURVES) --jobs $(JOBS) $(ARGS)
 
 # The whole suite: what CI runs (at most 10 minutes on a 2-core machine), one pytest-xdist
-# worker per core (TEST_WORKERS=0: in one process).
+# worker per core (TEST_WORKERS=0: in one process); the slow tests are dealt out first
+# (tests/conftest.py) and the tests of one xdist_group share a worker.
 TEST_WORKERS ?= auto
 test: setup
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 # Every test not marked slow (at most 3 minutes): for iterating.
 test-fast: setup

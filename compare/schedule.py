@@ -2,7 +2,8 @@
 
 :func:`run_with_dependencies` runs tasks at most ``jobs`` at a time, each after the task
 it depends on (a per-setting policy after its all-from-path base); :func:`train_in_processes`
-runs ``compare train MODEL --resume`` for every model that way, each in its own process.
+runs ``compare train MODEL --resume`` for every model that way, each in its own process
+(none for a run that has finished on the preset).
 :mod:`compare.bench_train` replays the same scheduler on measured iteration times.
 """
 
@@ -86,14 +87,17 @@ def train_in_processes(models: tuple[str, ...], args) -> None:
     from tqdm import tqdm
 
     from learned.loops import PER_SETTING
-    from learned.pretrained import checkpoint_path
+    from learned.pretrained import checkpoint_path, is_finished
 
     order = sorted(models, key=lambda m: TRAINING_ORDER.index(m) if m in TRAINING_ORDER else -1)
     after = {m: PER_SETTING[m].base_model for m in order if m in PER_SETTING}
     args.workdir.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
-    def one(m: str) -> tuple[bool, float, Path]:
+    def one(m: str) -> tuple[bool, float | None, Path]:
+        log = args.workdir / f"{m}.log"
+        if is_finished(args.workdir / m / "final", args.preset):  # what `train --resume` would find
+            return True, None, log
         cmd = [sys.executable, "-m", "compare.cli"]
         if args.cache_dir is not None:
             cmd += ["--cache-dir", str(args.cache_dir)]
@@ -103,7 +107,6 @@ def train_in_processes(models: tuple[str, ...], args) -> None:
             run = args.workdir / base / "final"
             cmd += ["--init", str(run if (args.workdir / base / "final.json").is_file()
                                   else checkpoint_path(base, args.out))]
-        log = args.workdir / f"{m}.log"
         t0 = time.perf_counter()
         with open(log, "a") as f:
             rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
@@ -118,7 +121,10 @@ def train_in_processes(models: tuple[str, ...], args) -> None:
                 failed.append(f"{m} (after {after[m]})")
             else:
                 _, dt, log = res
-                bar.write(f"{m}: {'done' if ok else 'FAILED'} in {dt / 60:.1f} min; log {log}")
+                if dt is None:
+                    bar.write(f"{m}: finished in {args.workdir / m} before; nothing to train")
+                else:
+                    bar.write(f"{m}: {'done' if ok else 'FAILED'} in {dt / 60:.1f} min; log {log}")
                 if not ok:
                     failed.append(f"{m} (see {log})")
             bar.update()

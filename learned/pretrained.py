@@ -260,7 +260,8 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
         if m in PER_SETTING:  # fine-tuned from the model shipped (just now) in `directory`
             kw["init"] = str(checkpoint_path(PER_SETTING[m].base_model, directory))
         seed_run(m, run_dir, directory, preset=preset, iterations=iterations)
-        train(m, preset, run_dir, resume=True, **kw)
+        if iterations is not None or not is_finished(run_dir / "final", preset):  # else nothing to train
+            train(m, preset, run_dir, resume=True, **kw)
         out[m] = ship(run_dir, m, directory, stem=_finished_stem(run_dir, select))
     return out
 

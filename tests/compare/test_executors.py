@@ -105,9 +105,12 @@ def test_executor_choices_and_bad_input(tmp_path, world, monkeypatch, capsys):
 
 
 @pytest.mark.slow
-def test_local_pool_retries_a_killed_worker_and_matches_in_process(tmp_path, world, monkeypatch):
-    methods = ("open-loop", KILLER, "oracle")
-    cfg = RunConfig(setting="10-from-path", methods=methods, episodes=3, split=TEST0)
+def test_local_pool_retries_a_killed_worker_and_matches_in_process(tmp_path, world, monkeypatch,
+                                                                   use_smoke_checkpoints):
+    """Two pool workers give the in-process rows, the learned policy and the classical
+    pipeline included (one episode at a time), though a worker dies mid-shard once."""
+    methods = ("open-loop", KILLER, "ours", "classical", "oracle")
+    cfg = RunConfig(setting="10-from-path", methods=methods, episodes=3, split=TEST0, batched=False)
     run(cfg, tmp_path / "inproc", progress=False, executor="inprocess")
     marker = tmp_path / "killed"
     monkeypatch.setenv(KILL_ENV, str(marker))
@@ -175,32 +178,15 @@ def ray_cluster(tmp_path_factory):
                 os.environ[k] = v
 
 
-@pytest.fixture(scope="module")
-def ours_checkpoint(world, cache_dir, tmp_path_factory):
-    """policy-ours on its smoke preset (a few iterations on test building 0)."""
-    import torch
-
-    from learned.pretrained import train_shipped
-    from sim.cache import Cache
-
-    root = tmp_path_factory.mktemp("ours_ckpt")
-    n = torch.get_num_threads()
-    try:
-        train_shipped("smoke", root / "checkpoints", workdir=root / "runs", models=("policy-ours",),
-                      buildings=[world.building.seed], episodes=2, cache=Cache(cache_dir), iterations=3)
-    finally:
-        torch.set_num_threads(n)
-    return root / "checkpoints"
-
-
 @pytest.mark.slow
-def test_ray_matches_in_process_and_retries_a_killed_worker(tmp_path, world, ray_cluster, ours_checkpoint):
+@pytest.mark.xdist_group("ray")  # one cluster: both on one worker (make test: --dist loadgroup)
+def test_ray_matches_in_process_and_retries_a_killed_worker(tmp_path, world, ray_cluster, smoke_checkpoints):
     """open-loop, the learned policy (its checkpoint goes through Ray's object store) and
     the classical pipeline, one-episode-at-a-time; a Ray worker dies mid-shard once."""
     address, marker = ray_cluster
     methods = ("open-loop", "ours", KILLER, "classical")
     cfg = RunConfig(setting="10-from-path", methods=methods, episodes=2, split=TEST0, batched=False,
-                    checkpoints=str(ours_checkpoint))
+                    checkpoints=str(smoke_checkpoints))
     import torch
 
     n = torch.get_num_threads()
@@ -217,6 +203,7 @@ def test_ray_matches_in_process_and_retries_a_killed_worker(tmp_path, world, ray
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one cluster: both on one worker (make test: --dist loadgroup)
 def test_compare_run_on_ray_gives_the_in_process_summary_and_resumes_across_executors(
         tmp_path, world, ray_cluster):
     address, _ = ray_cluster

@@ -41,7 +41,7 @@ def test_batched_learned_rows_equal_the_one_episode_executor(tmp_path, world, us
 def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkpoints, capsys):
     out = tmp_path / "run"
     argv = ["run", "--setting", "40-from-env", "--task", "all", "--episodes", "2",
-            "--split", "seeds:200000-200001", "--workers", "2", "--out", str(out)]
+            "--split", "seeds:200000-200001", "--out", str(out)]  # in process: the pool has its own tests
     assert main(argv) == 0
     for task, names in (("path-following", PATH_METHODS), ("full-system", FULL_METHODS),
                         ("long", PATH_METHODS)):
@@ -69,16 +69,6 @@ def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkp
     for f in ("report.md", "report.html", "tables.tex"):
         assert (rep / f).stat().st_size > 0, f
     assert list((rep / "figures").glob("*.png")) and list((rep / "figures").glob("*.pdf"))
-
-
-@pytest.mark.slow
-def test_one_and_two_workers_give_the_same_rows(tmp_path, world, use_smoke_checkpoints):
-    kw = dict(setting="40-from-env", methods=("open-loop", "ours", "classical"), episodes=3, split=TEST0,
-              batched=False)
-    run(RunConfig(**kw), tmp_path / "w1", progress=False, workers=1)
-    run(RunConfig(**kw), tmp_path / "w2", progress=False, workers=2)
-    a, b = _rows(tmp_path / "w1"), _rows(tmp_path / "w2")
-    pd.testing.assert_frame_equal(a, b)
 
 
 def test_missing_or_corrupt_checkpoint_is_a_one_line_error(tmp_path, capsys, smoke_checkpoints):

@@ -49,7 +49,7 @@ def train_mapper_planner(preset, out, **kw):
 @pytest.fixture(autouse=True)
 def _threads():
     n = torch.get_num_threads()
-    torch.set_num_threads(2)
+    torch.set_num_threads(min(2, n))  # at most 2; 1 in a pytest-xdist worker (tests/conftest.py)
     yield
     torch.set_num_threads(n)
 

@@ -133,6 +133,11 @@ def test_make_checkpoints_on_the_smoke_preset(tmp_path, cache_dir):
     # a second run resumes every finished run instead of training again
     r2 = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert r2.returncode == 0
+    said = r2.stdout + r2.stderr
+    for m in MAKE_MODELS:
+        assert f"{m}: finished in {work / m} before; nothing to train" in said, said[-2000:]
+    assert all(read_card(out / m)["weights"]["sha256"] == read_card(work / m / "final")["weights"]["sha256"]
+               for m in MAKE_MODELS)  # shipped again, unchanged
 
 
 def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_one(world, cache_dir,
