@@ -120,6 +120,18 @@ def _target_value(t: dict[str, Any], *, short: bool) -> str:
     raise ValueError(f"target {t['target']!r} has an unknown kind {kind!r}")
 
 
+OLD_TEST = "seeds:200000-200009"
+"""The buildings the test split was while the suite was built (``sim.splits``)."""
+
+
+def _split_md(d: dict[str, Any]) -> str:
+    """A targets file's split as it reads today (Markdown): a file on ``test`` that does not
+    record its buildings (written before ``building_seeds`` existed) ran on :data:`OLD_TEST`."""
+    if d["split"] == "test" and "building_seeds" not in d:
+        return f"`{OLD_TEST}` (the test split until 2026-12-21)"
+    return f"`{d['split']}`"
+
+
 def _targets_command(d: dict[str, Any]) -> str:
     return f"compare targets --split {d['split']} --episodes {d['episodes']}"
 
@@ -129,7 +141,7 @@ def _targets_headline(docs: dict[str, dict[str, Any]]) -> list[str]:
     splits = [docs[s] for s in TARGET_SPLITS]
     names = [t["target"] for t in splits[0]["targets"]]
     by = [{t["target"]: t for t in d["targets"]} for d in splits]
-    header = ["bar"] + [f"`{d['split']}`" for d in splits] + ["status"]
+    header = ["bar"] + [_split_md(d) for d in splits] + ["status"]
     rows = []
     for n in names:
         cells = [_target_value(b[n], short=True) if n in b else "missing" for b in by]
@@ -144,7 +156,7 @@ def _targets_headline(docs: dict[str, dict[str, Any]]) -> list[str]:
 
 
 def _targets_section(name: str, d: dict[str, Any]) -> list[str]:
-    out = [f"### Split `{d['split']}`", "",
+    out = [f"### Split {_split_md(d)}", "",
            f"Source: `{name}`. Parts: {', '.join(d['parts'])}; {d['episodes']:,} episodes per row, "
            f"seed {d['seed']}. Intervals: {_bootstrap(d)}.", ""]
     rows = []

@@ -357,7 +357,8 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
         sweep(kind, images=SWEEP_IMAGES, split=split, episodes=sweep_episodes, seed=seed, out=d, cache=cache,
               checkpoints=checkpoints, progress=progress)
     bars = evaluate(out, seed=seed)
-    boot = bootstrap_info(_buildings(out, [d for d, _ in plans]))
+    seen = _buildings(out, [d for d, _ in plans])
+    boot = bootstrap_info(seen)
     prov = provenance()
     cards = {}
     for name in SHIPPED:
@@ -366,7 +367,8 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
             card = json.loads(c.read_text())
             cards[name] = {"sha256": card.get("weights", {}).get("sha256"),
                            "iterations": card.get("iterations"), "finished": card.get("finished")}
-    doc = json_safe({"split": split, "episodes": int(episodes), "seed": seed, "parts": list(parts),
+    doc = json_safe({"split": split, "building_seeds": seen, "episodes": int(episodes), "seed": seed,
+                     "parts": list(parts),
                      "bootstrap": boot, "targets": bars, "skipped": skipped, "checkpoints": cards,
                      "versions": prov["versions"], "git_commit": prov["git_commit"]})
     header = (f"# Targets on split `{split}` ({episodes} episodes per row, seed {seed})\n\n"

@@ -371,6 +371,14 @@ class PolicyTrainConfig:
     """Soft pointer attention or the uniform ablation (None: the kind's, pointer)."""
     aux_loss: bool = True
     """The auxiliary feature loss (False: the ablation without it)."""
+    aux_form: Literal["contrastive", "mse"] = "contrastive"
+    """The auxiliary loss: contrastive (InfoNCE; not in the paper) or mse (the paper's squared error)."""
+    encoder_norm: Literal["group", "none"] = "group"
+    """GroupNorm after each shallow-encoder convolution (group; not in the paper) or none (the paper's)."""
+    synthesizer_input_norm: bool = True
+    """Normalize the synthesizer's input features (not in the paper; False: the paper's)."""
+    normalize_attention: bool = True
+    """Attention weights sum to 1 (not in the paper; False: the paper's sum of exp(-|eta - j|) as written)."""
     encoder: Literal["shallow", "resnet"] = "shallow"
     """The paper's shallow CNN or the ResNet-style ablation."""
     pointer_loss: float = 0.0
@@ -480,12 +488,16 @@ POLICY_TRAINER_OVERRIDES: dict[str, dict[str, Any]] = {
 """Trainer fields a policy kind sets over every preset's."""
 
 PAPER_POLICY: dict[str, Any] = {"attention": None, "pointer_update": "after", "attention_sharpness": 1.0,
-                                "pointer_match": "none", "match_loss": 0.0, "pointer_loss": 0.0,
-                                "turn_weight": 1.0, "stay_at_goal": False, "augment": "none"}
+                                "normalize_attention": False, "pointer_match": "none", "match_loss": 0.0,
+                                "pointer_loss": 0.0, "turn_weight": 1.0, "stay_at_goal": False,
+                                "augment": "none", "aux_form": "mse", "encoder_norm": "none",
+                                "synthesizer_input_norm": False}
 """The :class:`PolicyTrainConfig` fields of the paper's policy (``policy-ours-paper``): soft
-attention ``exp(-|eta - j|)`` with the pointer moved after each step's action, no matched
-pointer, no match loss, no pointer loss, no turn weighting, no stay-at-goal target, clean
-observations."""
+attention ``exp(-|eta - j|)`` summed as written (not renormalized) with the pointer moved
+after each step's action, no matched pointer, no match loss, no pointer loss, no turn
+weighting, no stay-at-goal target, clean observations, the auxiliary loss as a plain squared
+error between real and synthesized features, the shallow encoder without normalization layers
+and the synthesizer on raw features."""
 
 OURS_ONLY: tuple[str, ...] = ("pointer_match", "match_loss", "attention_sharpness", "pointer_loss",
                               "pointer_update")

@@ -51,6 +51,11 @@ VAL_CHUNK = 32
 """Validation episodes rolled out at once."""
 
 
+VAL_EPISODE_BUILDINGS = 5
+"""The val buildings a ``val_episodes`` validation spreads its episodes over (the val split's
+first five: all there were when the shipped recipes were set; every val world stays loaded)."""
+
+
 def policy_trainer(kind: str, name: str, iterations: int | None = None, *,
                    finetune: bool = False, lr: float | None = None) -> TrainerConfig:
     """The trainer config of policy ``kind`` on preset ``name`` (with the kind's overrides):
@@ -98,12 +103,13 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
     k = POLICY_KINDS[kind]
     encoder_kind = p.encoder
     enc = EncoderConfig(kind=encoder_kind, resolution=p.image_res,
-                        norm="group" if encoder_kind == "shallow" else "none")
-    # contrastive aux loss, normalized encoder and synthesizer input: with a plain MSE the
-    # synthesizer learns one mean feature and the policy ignores the signature's features
+                        norm=p.encoder_norm if encoder_kind == "shallow" else "none")
+    # the defaults (contrastive aux loss, normalized encoder and synthesizer input) are not the
+    # paper's: with a plain MSE the synthesizer learned one mean feature and the policy ignored
+    # the signature's features (docs/notes); PAPER_POLICY keeps the paper's
     pcfg = PolicyConfig(feature_dim=enc.feature_dim, signature=k["signature"],
-                        attention=p.attention or k["attention"], aux_loss="contrastive",
-                        aux_loss_weight=AUX_LOSS_WEIGHT)
+                        attention=p.attention or k["attention"], aux_loss=p.aux_form,
+                        aux_loss_weight=AUX_LOSS_WEIGHT, normalize_attention=p.normalize_attention)
     if not p.aux_loss:
         pcfg = replace(pcfg, aux_loss_weight=0.0)
     if p.pointer_loss:
@@ -121,7 +127,8 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
     if p.match_loss:
         pcfg = replace(pcfg, match_loss_weight=float(p.match_loss))  # ConfigError without features
     cfg = PolicyModelConfig(kind=kind, encoder=enc, policy=pcfg,
-                            synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim, input_norm=True),
+                            synthesizer=SynthesizerConfig(feature_dim=enc.feature_dim,
+                                                          input_norm=p.synthesizer_input_norm),
                             obs_augment=p.augment)
     seed_model_init(tc)
     model = PolicyModel(cfg)
@@ -204,8 +211,9 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
         if p.val_episodes is None:
             val_eps = list(episode_set("val", "path-following", 32, num_buildings=len(vseeds), cache=cache,
                                        progress=False).episodes)
-        else:  # the val split's default buildings, as `compare run --split val` draws them
-            val_eps = list(episode_set("val", "path-following", int(p.val_episodes), cache=cache,
+        else:  # spread over the val split's first VAL_EPISODE_BUILDINGS buildings
+            val_eps = list(episode_set("val", "path-following", int(p.val_episodes),
+                                       num_buildings=VAL_EPISODE_BUILDINGS, cache=cache,
                                        progress=False).episodes)
             vseeds = sorted({e.building_seed for e in val_eps})
     # every val world stays loaded: with fewer slots than buildings each episode reloaded its world

@@ -51,7 +51,7 @@ from .evaluation import execute_plans, plan_success  # noqa: F401 (plan_success:
 
 
 @torch.no_grad()
-def probe_policy(stem, *, episodes: int = 32, split: str = "test", cache=None,
+def probe_policy(stem, *, episodes: int = 32, split: str = "val", cache=None,
                  seed: int = 0) -> dict[str, Any]:
     from sim.episodes import episode_set
 
@@ -200,7 +200,7 @@ def _rollout_probe(model, eps, refs, pool, p_fail: float, seed: int, *,
 
 
 @torch.no_grad()
-def probe_mapper(stem, *, batches: int = 6, batch_size: int = 8, split: str = "test", buildings: int = 2,
+def probe_mapper(stem, *, batches: int = 6, batch_size: int = 8, split: str = "val", buildings: int = 2,
                  cache=None, seed: int = 0) -> dict[str, Any]:
     """Does a mapper use its images, or only where they were taken? The metric the mapper
     was validated on (``mapper-planner``: share of states whose greedy action is optimal;
@@ -253,7 +253,7 @@ def probe_mapper(stem, *, batches: int = 6, batch_size: int = 8, split: str = "t
 
 
 @torch.no_grad()
-def probe_plans(stem, *, episodes: int = 100, split: str = "test", free_space=None,
+def probe_plans(stem, *, episodes: int = 100, split: str = "val", free_space=None,
                 thresholds: tuple[float, ...] = (0.5,), vi_iterations: int | None = None,
                 cache=None) -> dict[str, Any]:
     """Why do the learned plans fail? A ``mapper-planner`` checkpoint plans every
@@ -320,7 +320,7 @@ action further on the path, the start view of another episode)."""
 
 
 @torch.no_grad()
-def probe_sensitivity(stem, *, episodes: int = 32, split: str = "test", cache=None,
+def probe_sensitivity(stem, *, episodes: int = 32, split: str = "val", cache=None,
                       seed: int = 0) -> dict[str, Any]:
     """The relative squared change ``|f(T x) - f(x)|^2 / |f(x)|^2`` of the checkpoint's
     encoder feature ``f`` (a policy's, or a mapper's) over the start views ``x`` of

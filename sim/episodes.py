@@ -266,7 +266,7 @@ def make_episode(
 
 
 # ----------------------------------------------------------------------------- sets
-DEFAULT_BUILDINGS: dict[str, int] = {"train": 50, "val": 5, "test": 10}
+DEFAULT_BUILDINGS: dict[str, int] = {"train": 50, "val": 20, "test": 50}
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,10 @@
 """Disjoint building splits, addressed by ``(split, index)`` or explicit seeds.
 
 Seed ranges (half-open): train ``[0, 100000)``, val ``[100000, 110000)``,
-test ``[200000, 210000)``. ``seeds:A-B`` (inclusive) addresses any seeds
-directly, e.g. ``seeds:300000-300009`` for buildings nobody tuned to. Seeds
-that overlap the train range are refused for evaluation.
+test ``[200010, 210000)``. Seeds 200000-200009 were the test split while the suite was
+built and decisions were read off them, so they are no longer test buildings; they stay
+addressable as ``seeds:200000-200009``. ``seeds:A-B`` (inclusive) addresses any seeds
+directly. Seeds that overlap the train range are refused for evaluation.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dataclasses import dataclass
 SPLITS: dict[str, range] = {
     "train": range(0, 100_000),
     "val": range(100_000, 110_000),
-    "test": range(200_000, 210_000),
+    "test": range(200_010, 210_000),
 }
 _SEEDS_RE = re.compile(r"^seeds:(\d+)-(\d+)$")
 

@@ -44,12 +44,12 @@ def _isolated_cache(cache_dir, monkeypatch):
 
 @pytest.fixture(scope="session")
 def world(cache_dir):
-    """Test building 0 with its lattice (generated once, then cached)."""
+    """Building ``WORLD_SEED`` (``tests.seeds``) with its lattice (generated once, then cached)."""
     from sim.cache import Cache
-    from sim.splits import building_seed
     from sim.world import load_world
+    from tests.seeds import WORLD_SEED
 
-    return load_world(building_seed("test", 0), cache=Cache(cache_dir))
+    return load_world(WORLD_SEED, cache=Cache(cache_dir))
 
 
 def smoke_models() -> tuple[str, ...]:

@@ -21,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     pb.add_argument("checkpoint", type=Path, help="a policy or mapper checkpoint stem, .pt or .json")
     pb.add_argument("--episodes", type=positive("--episodes", 2, 4096), default=32,
                     help="policies: episodes; mappers: items (in batches of 8)")
-    pb.add_argument("--split", default="test")
+    pb.add_argument("--split", default="val",
+                    help="val (default: probes inform decisions, which are made on val), test or seeds:A-B")
     pb.add_argument("--plans", action="store_true",
                     help="mapper-planner: execute its full-system plans (no noise) as trained and with "
                          "blocked forwards from the true walls, the true nodes, a free-space estimate")

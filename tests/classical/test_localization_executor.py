@@ -12,6 +12,7 @@ from classical.localization import LocalizerConfig, Pose2Localizer
 from sim.config import ConfigError
 from sim.lattice import DIRS, LatticeConfig
 from sim.types import FORWARD, LEFT, RIGHT, STAY, Plan
+from tests.seeds import WORLD_SEED
 
 P_FAIL = 0.2
 
@@ -143,9 +144,9 @@ def test_yaw_wraps_and_rotation_odometry():
 @pytest.fixture(scope="module")
 def episodes(world):
     from sim.episodes import EpisodeConfig, make_episode
-    from sim.splits import BuildingRef, building_seed
+    from sim.splits import BuildingRef
 
-    ref = BuildingRef("test", 0, building_seed("test", 0))
+    ref = BuildingRef("seeds", 0, WORLD_SEED)
     return [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(24)]
 
 

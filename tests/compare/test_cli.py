@@ -39,7 +39,8 @@ def test_console_script_exit_status(tmp_path):
 @pytest.mark.slow
 def test_scenes_writes_files(world, tmp_path, capsys):
     out = tmp_path / "scenes"
-    assert main(["scenes", "--split", "test", "--count", "1", "--out", str(out)]) == 0
+    s = world.building.seed
+    assert main(["scenes", "--split", f"seeds:{s}-{s}", "--count", "1", "--out", str(out)]) == 0
     d = out / world.building.building_id
     assert (d / "topdown.png").stat().st_size > 10_000
     assert (d / "views.png").stat().st_size > 10_000
@@ -59,7 +60,8 @@ def test_scenes_writes_files(world, tmp_path, capsys):
 @pytest.mark.slow
 def test_episodes_with_sanity(world, tmp_path, capsys):
     out = tmp_path / "eps.json.gz"
-    assert main(["episodes", "--split", "test", "--buildings", "1", "--count", "30", "--sanity",
+    s = world.building.seed
+    assert main(["episodes", "--split", f"seeds:{s}-{s}", "--buildings", "1", "--count", "30", "--sanity",
                  "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "30 path-following episodes over 1 buildings" in text

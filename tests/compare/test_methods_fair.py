@@ -44,6 +44,26 @@ def test_a_per_setting_baseline_loads_through_its_card_and_is_picked_for_its_set
         assert set(conf["checkpoints"]) == {want}, conf["checkpoints"]
 
 
+def test_the_paper_policy_is_built_and_trained_as_the_paper_says(smoke_checkpoints):
+    """``policy-ours-paper`` (and its fine-tunes): a plain shallow encoder (no GroupNorm), the
+    synthesizer on raw features, the auxiliary loss a squared error, attention summed as
+    written; ``policy-ours`` keeps the engineered versions of all four."""
+    import torch.nn as nn
+
+    from learned.pretrained import load_model
+
+    def built(name):
+        model, card = load_model(smoke_checkpoints / name, name=name.split("@")[0])
+        c = card["config"]
+        norms = sum(isinstance(m, nn.GroupNorm) for m in model.encoder.modules())
+        return (norms > 0, c["encoder"]["norm"], c["synthesizer"]["input_norm"], c["policy"]["aux_loss"],
+                c["policy"]["normalize_attention"], card["training_config"]["aux_form"])
+
+    assert built("policy-ours") == (True, "group", True, "contrastive", True, "contrastive")
+    for name in ("policy-ours-paper", "policy-ours-paper@all-from-path", "policy-ours-paper@40-from-env"):
+        assert built(name) == (False, "none", False, "mse", False, "mse"), name
+
+
 @pytest.mark.slow
 def test_ours_paper_uses_neither_the_matched_pointer_nor_the_calibration(tmp_path, world,
                                                                         use_smoke_checkpoints, monkeypatch):

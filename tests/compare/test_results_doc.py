@@ -61,6 +61,23 @@ def test_targets_say_which_bootstrap_their_intervals_came_from(tmp_path):
     assert "; intervals: 95% two-stage bootstrap over 50 buildings" in results_doc.render_headline(root)
 
 
+def test_a_test_file_without_its_buildings_is_shown_as_the_old_test_buildings(tmp_path):
+    """The shipped targets on ``test`` ran when test was seeds 200000-200009 (they record no
+    ``building_seeds``): they are labelled so, never as today's test split."""
+    import json
+
+    root = _copy_inputs(tmp_path)
+    old = results_doc.render_results(root)
+    label = "`seeds:200000-200009` (the test split until 2026-12-21)"
+    assert f"### Split {label}" in old and label in results_doc.render_headline(root)
+    p = root / results_doc.TARGETS_DIR / "test" / "targets.json"
+    d = json.loads(p.read_text())
+    d["building_seeds"] = list(range(200010, 200060))
+    p.write_text(json.dumps(d))
+    new = results_doc.render_results(root)
+    assert "### Split `test`" in new and f"### Split {label}" not in new
+
+
 def test_headline_block_is_replaced_between_markers():
     text = f"a\n{results_doc.HEADLINE_BEGIN}\nold\n{results_doc.HEADLINE_END}\nb\n"
     out = results_doc.replace_headline(text, "new\n")

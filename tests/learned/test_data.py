@@ -15,9 +15,10 @@ from learned.data import (
 )
 from learned.mapper_data import FreeSpaceBatcher, MapPlanBatcher
 from sim.episodes import EpisodeConfig, make_episode
-from sim.splits import BuildingRef, building_seed
+from sim.splits import BuildingRef
 from sim.types import FORWARD, LEFT, RIGHT, STAY
 from sim.world import state_renders
+from tests.seeds import WORLD_SEED
 
 RES = 32  # the tests render at 32 px (the models use 64): same code path, quarter the cost
 
@@ -34,7 +35,7 @@ def renders(world, cache_dir):
 
 @pytest.fixture(scope="module")
 def episodes(world):
-    ref = BuildingRef("test", 0, building_seed("test", 0))
+    ref = BuildingRef("seeds", 0, WORLD_SEED)
     return [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(8)]
 
 

@@ -189,7 +189,10 @@ def test_compare_train_bad_input(tmp_path, capsys):
     assert "--match-loss" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "synthesizer-localization", "--stay-at-goal", "--out", str(tmp_path / "z")]) == 2
     assert "--stay-at-goal" in capsys.readouterr().err and not (tmp_path / "z").exists()
-    assert main(["train", "policy-gru", "--encoder-norm", "group", "--out", str(tmp_path / "z")]) == 2
+    assert main(["train", "synthesizer-localization", "--encoder-norm", "group",
+                 "--out", str(tmp_path / "z")]) == 2
+    assert "--encoder-norm" in capsys.readouterr().err and not (tmp_path / "z").exists()
+    assert main(["train", "policy-gru", "--encoder-norm", "batch", "--out", str(tmp_path / "z")]) == 2
     assert "--encoder-norm" in capsys.readouterr().err and not (tmp_path / "z").exists()
     assert main(["train", "policy-ours", "--free-space-loss", "1", "--out", str(tmp_path / "z")]) == 2
     assert "--free-space-loss" in capsys.readouterr().err and not (tmp_path / "z").exists()

@@ -39,6 +39,7 @@ from learned.synthesizer import (
     to_frame,
 )
 from sim.config import ConfigError
+from tests.seeds import WORLD_SEED
 
 D = 16  # small feature size keeps the tests fast
 
@@ -489,10 +490,10 @@ def test_policy_overfits_a_fixed_sequence():
 def episode_env(world):
     from sim.env import NavEnv
     from sim.episodes import EpisodeConfig, make_episode
-    from sim.splits import BuildingRef, building_seed
+    from sim.splits import BuildingRef
     from sim.world import episode_plan, registered_images
 
-    ref = BuildingRef("test", 0, building_seed("test", 0))
+    ref = BuildingRef("seeds", 0, WORLD_SEED)
     e = make_episode(world.lattice, ref, "path-following", 0, EpisodeConfig())
     env = NavEnv([e], world_loader=lambda seed: world, p_fail=0.2)
     return e, env, episode_plan(world, e), registered_images(world, e.references["5-from-path"], (64,))
@@ -566,10 +567,10 @@ def test_batched_signature_matches_per_plan_and_drives_rollouts(world):
     """PathFollowBatcher-style reference arrays (episode frame = world translated to the
     start; plans padded with -1) give the same signatures and actions as the per-plan path."""
     from sim.episodes import EpisodeConfig, make_episode
-    from sim.splits import BuildingRef, building_seed
+    from sim.splits import BuildingRef
     from sim.world import episode_plan, registered_images
 
-    ref = BuildingRef("test", 0, building_seed("test", 0))
+    ref = BuildingRef("seeds", 0, WORLD_SEED)
     eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in (1, 2)]
     plans = [episode_plan(world, e) for e in eps]
     ims = [registered_images(world, e.references["5-from-path"][: 3 + 2 * i], (64,))

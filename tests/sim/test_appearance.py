@@ -9,7 +9,6 @@ from compare.scenes import random_views, sift_keypoints
 from sim.building import BuildingConfig, generate_building
 from sim.lattice import Lattice
 from sim.render import Renderer
-from sim.splits import building_seed
 
 
 def _views(building, lattice, n=20, res=224, seed=0):
@@ -52,7 +51,7 @@ def test_sift_rich_defaults_and_textureless_knob(world):
 @pytest.mark.slow
 def test_texture_knobs_keep_geometry(world):
     """The appearance knobs change textures only: same lattice, same mesh geometry."""
-    seed = building_seed("test", 0)
+    seed = world.building.seed
     b = generate_building(seed, BuildingConfig(texture_repetition=1.0, texture_richness=0.5))
     assert np.array_equal(b.vertices, world.building.vertices)
     lat = Lattice.from_building(b)

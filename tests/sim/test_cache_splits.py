@@ -21,6 +21,20 @@ def test_resolve():
     assert [x.seed for x in s] == list(range(300000, 300005))
 
 
+def test_test_is_fifty_buildings_nobody_tuned_to_and_val_twenty():
+    """Test draws over seeds 200010-200059; the ten that were test while the suite was built
+    (200000-200009) are no test buildings any more, but stay addressable for evaluation."""
+    from sim.episodes import DEFAULT_BUILDINGS
+
+    test = [r.seed for r in resolve_buildings("test", DEFAULT_BUILDINGS["test"], for_eval=True)]
+    assert test == list(range(200010, 200060))
+    assert [r.seed for r in resolve_buildings("val", DEFAULT_BUILDINGS["val"], for_eval=True)] == \
+        list(range(100000, 100020))
+    old = resolve_buildings("seeds:200000-200009", 10, for_eval=True)
+    assert [r.seed for r in old] == list(range(200000, 200010))
+    assert {split_of_seed(r.seed) for r in old} == {"seeds"} and split_of_seed(200010) == "test"
+
+
 @pytest.mark.parametrize("spec", ["seeds:5-20", "seeds:99999-100005", "train"])
 def test_train_overlap_refused_for_eval(spec):
     with pytest.raises(SplitError, match="train"):

@@ -17,7 +17,8 @@ def path_views(world):
     """The rendered 64 px views along one episode's plan (the robot's path without noise)."""
     from sim.episodes import episode_set
 
-    e = episode_set("test", "path-following", 1, progress=False).episodes[0]
+    s = world.building.seed
+    e = episode_set(f"seeds:{s}-{s}", "path-following", 1, progress=False).episodes[0]
     assert e.building_seed == world.building.seed
     plan = episode_plan(world, e)
     return plan, registered_images(world, plan.states, (64,))

@@ -12,11 +12,12 @@ from sim.env import NavEnv, PerturbObservation
 from sim.episodes import EpisodeConfig, EpisodeSet, episode_set, make_episode
 from sim.splits import BuildingRef, building_seed
 from sim.types import FORWARD
+from tests.seeds import WORLD_SEED
 
 
 @pytest.fixture(scope="module")
 def ref():
-    return BuildingRef("test", 0, building_seed("test", 0))
+    return BuildingRef("seeds", 0, WORLD_SEED)
 
 
 @pytest.fixture(scope="module")
