@@ -243,8 +243,8 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
                              **({"init_from": init_card} if init_card else {}),
                              **({"ramp": until} if p.ramp is not None else {}),
                              **({"val_episodes": len(val_eps)} if p.val_episodes is not None else {})},
-                      move_batch=False,
-                      select=SELECT["policy"], training_config=config)
+                      move_batch=False, select=SELECT["policy"], training_config=config,
+                      channels_last=encoder_kind == "shallow")  # 1.2x per iteration (docs/notes)
     return trainer.fit(resume=resume), trainer
 
 

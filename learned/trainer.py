@@ -179,13 +179,18 @@ class Trainer:
         parameters: Any = None,
         select: tuple[str, str] | None = None,
         training_config: Any = None,
+        channels_last: bool = False,
     ) -> None:
         """``name``: the model name on the card (default: the class name);
         ``model_config``: the model's config recorded on (and checked against) the card;
         ``seeds``: train/val data seeds for the card; ``parameters``: what Adam optimizes
         (default all of ``model.parameters()``); ``select``: ``(metric, "max" | "min")``,
         keep the best weights on validation as ``out_dir/best``; ``training_config``: the
-        run's training config (a dataclass), recorded on the card as ``training_config``."""
+        run's training config (a dataclass), recorded on the card as ``training_config``;
+        ``channels_last``: on CPU, keep the model's 4-D weights channels-last (NHWC), so that
+        oneDNN runs its faster NHWC convolutions (values agree to float rounding; checkpoints
+        load into either layout; not for the ResNet encoder, whose skip convolution hangs
+        oneDNN in NHWC on AVX2-only CPUs: see ``learned.encoder``)."""
         if select is not None:
             metric, mode = select
             check_choice("Trainer", "select mode", mode, ("max", "min"))
@@ -195,6 +200,8 @@ class Trainer:
         self.dist = init_from_env(cfg.device)  # None: one process (the default)
         self.device = resolve_device(cfg.device)
         self.model = model.to(self.device)
+        if channels_last and self.device.type == "cpu":
+            self.model = self.model.to(memory_format=torch.channels_last)
         self.loss_fn, self.batch_fn, self.eval_fn = loss_fn, batch_fn, eval_fn
         self.out_dir = Path(out_dir)
         self.name = name or type(model).__name__

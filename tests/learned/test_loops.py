@@ -78,8 +78,10 @@ def test_mapper_loops_lower_their_loss(loop, world, tmp_path):
 def test_policy_dagger_loop_overfits_two_episodes(world, tmp_path):
     ref = BuildingRef("test", 0, world.building.seed)
     eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
-    hist, _ = train_policy("ours", "smoke", tmp_path / "pol", resume=False, buildings=[world.building.seed],
-                           iterations=60, episodes=eps)
+    hist, trainer = train_policy("ours", "smoke", tmp_path / "pol", resume=False,
+                                 buildings=[world.building.seed], iterations=60, episodes=eps)
+    conv = trainer.model.encoder.convs[0].weight  # trained channels-last (the faster oneDNN path)
+    assert conv.is_contiguous(memory_format=torch.channels_last) and not conv.is_contiguous()
     first, last = smoke_losses(hist)
     assert last < 0.7 * first, (first, last)
     card = json.loads((tmp_path / "pol" / "final.json").read_text())
@@ -401,8 +403,10 @@ def test_synthesizer_localization_loop_overfits_one_area(world, tmp_path):
 def test_policy_ablations_recorded_on_the_card(world, tmp_path):
     ref = BuildingRef("test", 0, world.building.seed)
     eps = [make_episode(world.lattice, ref, "path-following", 0, EpisodeConfig())]
-    train_policy("ours", "smoke", tmp_path / "abl", resume=False, buildings=[world.building.seed],
-                 iterations=3, episodes=eps, attention="uniform", aux_loss=False, encoder_kind="resnet")
+    _, trainer = train_policy("ours", "smoke", tmp_path / "abl", resume=False,
+                              buildings=[world.building.seed], iterations=3, episodes=eps,
+                              attention="uniform", aux_loss=False, encoder_kind="resnet")
+    assert all(p.is_contiguous() for p in trainer.model.parameters())  # NHWC hangs oneDNN's ResNet skip
     card = json.loads((tmp_path / "abl" / "final.json").read_text())
     c = card["config"]
     assert c["policy"]["attention"] == "uniform" and c["policy"]["aux_loss_weight"] == 0.0
