@@ -14,17 +14,26 @@ from .load import RunDir
 
 PATH_SETTING_ORDER: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path")
 
-#: Path-following (and long-path) rows: the paper's Table 1 order, then our extra rows.
+#: Path-following (and long-path) rows: the paper's Table 1 order (the paper's method beside
+#: ours), the ablation from the paper's method to ours (one evaluation-time addition off at a
+#: time), then our extra rows.
 PATH_METHODS: tuple[str, ...] = ("initial", "open-loop", "learned-action", "gru", "nearest-neighbor",
-                                 "ours", "ours-perturbed", "ours-uncalibrated",
-                                 "ours-uncalibrated-perturbed", "oracle", "classical", "classical-oracle-loc")
+                                 "ours-paper", "ours", "ours-no-match-no-calibration", "ours-no-match",
+                                 "ours-no-calibration", "ours-perturbed", "ours-paper-perturbed",
+                                 "ours-uncalibrated", "ours-uncalibrated-perturbed", "oracle", "classical",
+                                 "classical-oracle-loc")
 PATH_LABELS = {
     "initial": "Initial",
     "open-loop": "Open loop action execution",
     "learned-action": "Learned action execution",
     "gru": "GRU",
     "nearest-neighbor": "Nearest neighbor",
+    "ours-paper": "Ours, the paper's method",
     "ours": "Ours",
+    "ours-no-match-no-calibration": "Ours without the matched pointer and the calibration",
+    "ours-no-match": "Ours without the matched pointer",
+    "ours-no-calibration": "Ours without start-view calibration",
+    "ours-paper-perturbed": "Ours (the paper's method), perturbed observations",
     "ours-perturbed": "Ours, perturbed observations",
     "ours-uncalibrated": "Ours without start-view calibration",
     "ours-uncalibrated-perturbed": "Ours without start-view calibration, perturbed",
@@ -36,12 +45,14 @@ PATH_LABELS = {
 #: when every run agrees).
 IMAGE_FREE = frozenset({"initial", "oracle", "open-loop", "learned-action"})
 
-PLANNERS: tuple[str, ...] = ("learned", "classical", "classical-rgbd", "gt-map")
-EXECUTORS: tuple[str, ...] = ("open-loop", "ours", "classical")
-PLANNER_LABELS = {"learned": "Learned mapper + planner", "classical": "Classical map (SfM)",
-                  "classical-rgbd": "Classical map (RGB-D)", "gt-map": "Ground-truth map"}
-EXECUTOR_LABELS = {"open-loop": "open loop", "ours": "ours", "classical": "classical",
-                   "open-loop-no-noise": "open loop (no noise)"}
+PLANNERS: tuple[str, ...] = ("learned", "learned-paper", "classical", "classical-rgbd", "gt-map")
+EXECUTORS: tuple[str, ...] = ("open-loop", "ours", "ours-paper", "classical")
+PLANNER_LABELS = {"learned": "Learned mapper + planner",
+                  "learned-paper": "Learned mapper + planner (the paper's)",
+                  "classical": "Classical map (SfM)", "classical-rgbd": "Classical map (RGB-D)",
+                  "gt-map": "Ground-truth map"}
+EXECUTOR_LABELS = {"open-loop": "open loop", "ours": "ours", "ours-paper": "ours (the paper's)",
+                   "classical": "classical", "open-loop-no-noise": "open loop (no noise)"}
 NO_NOISE = "learned+open-loop-no-noise"
 
 

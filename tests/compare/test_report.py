@@ -412,3 +412,16 @@ def test_episode_choice_prefers_disagreement():
     assert choose_episodes(df, 1) == ["e1"]  # success differs
     assert choose_episodes(df, 3) == ["e1", "e2", "e0"]  # then final distance, then id order
     assert choose_episodes(df, 0) == [] and choose_episodes(df.drop(columns="trajectory"), 2) == []
+
+
+def test_the_papers_rows_sit_beside_ours_with_their_own_labels():
+    from compare.report.tables import full_order, method_label, path_order
+
+    assert path_order(["ours", "gru", "ours-no-match", "ours-paper", "open-loop"]) == [
+        "open-loop", "gru", "ours-paper", "ours", "ours-no-match"]
+    assert method_label("ours-paper") == "Ours, the paper's method"
+    assert method_label("learned-paper+ours-paper") == \
+        "Learned mapper + planner (the paper's) / ours (the paper's)"
+    got = full_order(["classical+ours", "learned-paper+ours-paper", "learned+ours",
+                      "learned-paper+open-loop"])
+    assert got == ["learned+ours", "learned-paper+open-loop", "learned-paper+ours-paper", "classical+ours"]
