@@ -1,37 +1,50 @@
-"""The classical control loop: track the pose with GTSAM, relocalize, replan when off the plan.
+"""The classical control loop: track the pose with GTSAM, replan when off the plan.
 
 :class:`ClassicalExecutor` implements :class:`sim.types.Executor`. Its parts are
 injected, so this module depends on no map or planner:
 
-* ``relocalize(rgb) -> PoseFix | None``: a PnP localizer against a sparse map
-  (``None`` when PnP fails);
+* ``tracker``: a :class:`classical.tracking.Tracker` over the sparse map (variant
+  ``"track-replan"``): features of each view, guided PnP from the prediction, frame-to-frame
+  motion after forwards, relocalization from scratch when tracking is lost;
+* ``relocalize(rgb) -> PoseFix | None``: PnP against the whole map at every step (variant
+  ``"relocalize-replan"``, the first classical draft, kept as the ``classical-unguided`` row);
+* ``rejoin(start_pose, plan, from_index) -> Plan``: the shortest lattice way back onto the plan;
 * ``replan(start_pose, goal_pose) -> Plan``: a planner on an occupancy grid
   (``Plan.ok = False`` on failure).
 
 Per :meth:`~ClassicalExecutor.act`:
 
 1. ``predict(previous action)`` on the :class:`~classical.localization.Pose2Localizer`;
-2. a fix: ``relocalize(obs[image_key])`` in ``"relocalize-replan"``, the exact
-   ``obs["pose"]`` in ``"oracle-loc"`` (needs ``NavEnv(expose_state=True)``),
-   none in ``"open-loop"``; fixes with enough inliers go into the graph; ``update()``;
+2. a fix. ``"track-replan"``: after a forward, frame-to-frame motion ("moved" / "still")
+   adds a between-factor; then a guided fix from the predicted pose and covariance, accepted
+   only through the Mahalanobis gate, with the solver's covariance; when the prediction's
+   position sigma exceeds ``lost_sigma_m`` or several strong fixes in a row were gated out,
+   tracking is *lost* and the view is relocalized from scratch (a recorded event).
+   ``"relocalize-replan"``: ``relocalize(obs[image_key])``; ``"oracle-loc"``: the exact
+   ``obs["pose"]`` (needs ``NavEnv(expose_state=True)``); ``"open-loop"``: none;
 3. compare the estimate with the pose the plan expects now; if it is more than
-   ``replan_threshold_m`` / ``replan_yaw_rad`` away, replan from the lattice state
-   nearest the estimate to the plan's goal. If replanning is impossible or fails,
-   keep the old plan, re-synchronised to the plan state nearest the estimate
-   when one is within the thresholds (e.g. after a failed forward);
+   ``replan_threshold_m`` / ``replan_yaw_rad`` away: first the shortest lattice way back onto
+   the plan (``rejoin``), then a new plan to the goal (``replan``). A failure that cannot
+   change on a fixed grid ("goal blocked") is not retried, nor is a failed start state. If
+   both fail, keep the old plan, re-synchronised to the plan state nearest the estimate when
+   one is within the thresholds (e.g. after a failed forward);
 4. return the plan's next action, or 0 (stay) when the plan is done.
 
 ``"open-loop"`` replays the plan exactly like :class:`sim.executors.OpenLoopExecutor`
-(the localizer still runs, on odometry only, for the trace).
+(the localizer still runs, on odometry only, for the trace). ``trace`` holds per step the
+estimate, the localization outcome ``loc`` (``fix``, ``relocalized``, ``gated``, ``no fix``,
+``lost``, ``odometry``), its ``loc_reason``, the frame-to-frame ``motion`` and the step's
+``step_ms``.
 
 Frames: poses are world ``(x, y, yaw)``; see :mod:`classical.localization`.
-Nothing here raises on a hard scene: failed relocalizations and replans (and
-exceptions raised by the injected functions) are recorded in ``trace``.
+Nothing here raises on a hard scene: failed fixes and replans (and exceptions raised by
+the injected functions) are recorded in ``trace``.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -40,11 +53,12 @@ import numpy as np
 
 from sim.config import check_choice, check_range
 from sim.lattice import LatticeConfig
-from sim.types import STAY, Plan, RegisteredImages
+from sim.types import FORWARD, STAY, Plan, RegisteredImages
 
 from .localization import LocalizerConfig, Pose2Localizer
+from .tracking import Tracker, mahalanobis
 
-VARIANTS: tuple[str, ...] = ("relocalize-replan", "open-loop", "oracle-loc")
+VARIANTS: tuple[str, ...] = ("track-replan", "relocalize-replan", "open-loop", "oracle-loc")
 ORACLE_INLIERS = 1_000_000
 """Inlier count reported for an oracle fix."""
 
@@ -65,9 +79,12 @@ class ClassicalExecutor:
     """Follow a plan with pose tracking, relocalization and replanning (see the module docstring).
 
     Counters (per episode): ``fixes`` (fixes added to the graph), ``fix_failures``
-    (relocalizations that gave nothing usable), ``replans`` (successful replans),
-    ``replan_failures``, ``resyncs`` (old plan re-entered at another index).
-    ``trace`` holds one dict per ``act``.
+    (steps whose view gave nothing usable), ``gated`` (fixes the gate rejected),
+    ``relocalizations`` (fixes from scratch after tracking was lost), ``lost`` (steps lost),
+    ``motion_still`` / ``motion_moved`` (frame-to-frame outcomes), ``rejoins`` (ways back onto
+    the plan), ``replans`` (successful new plans), ``replan_failures`` (off the plan and neither
+    worked), ``resyncs`` (old plan re-entered at another index). ``trace`` holds one dict per
+    ``act``.
     """
 
     def __init__(
@@ -76,6 +93,8 @@ class ClassicalExecutor:
         lattice: LatticeConfig,
         relocalize: Callable[[np.ndarray], PoseFix | None] | None = None,
         replan: Callable[[np.ndarray, np.ndarray], Plan] | None = None,
+        tracker: Tracker | None = None,
+        rejoin: Callable[[np.ndarray, Plan, int], Plan] | None = None,
         variant: str = "relocalize-replan",
         localizer_cfg: LocalizerConfig | None = None,
         replan_threshold_m: float = 0.2,
@@ -85,8 +104,10 @@ class ClassicalExecutor:
         replan_needs_fix: bool = True,
         max_replans: int = 100,
     ) -> None:
-        """``replan_needs_fix``: only replan when a fix entered the graph since the last
-        (re)plan; on odometry alone the estimate drifts by the model's mean, which is no
+        """``variant`` picks which injected parts act (see the module docstring; the default is
+        the one that needs only ``relocalize``, :class:`classical.pipeline.ClassicalPathFollower`
+        defaults to ``"track-replan"``). ``replan_needs_fix``: only replan when a fix entered the
+        graph since the last (re)plan; on odometry alone the estimate drifts by the model's mean, which is no
         evidence of leaving the plan. ``max_replans`` caps replans per episode."""
         check_choice("ClassicalExecutor", "variant", variant, VARIANTS)
         check_range("ClassicalExecutor", "replan_threshold_m", replan_threshold_m, 0.0, 10.0)
@@ -95,6 +116,8 @@ class ClassicalExecutor:
         self.lattice = lattice
         self.relocalize = relocalize
         self.replan = replan
+        self.tracker = tracker
+        self.rejoin = rejoin
         self.variant = variant
         self.localizer_cfg = localizer_cfg or LocalizerConfig()
         self.replan_threshold_m = float(replan_threshold_m)
@@ -117,8 +140,13 @@ class ClassicalExecutor:
         self._prev: int | None = None
         self._fix_since_plan = False
         self.trace = []
-        self.fixes = self.fix_failures = 0
-        self.replans = self.replan_failures = self.resyncs = 0
+        self.fixes = self.fix_failures = self.gated = self.relocalizations = self.lost = 0
+        self.motion_still = self.motion_moved = 0
+        self.replans = self.replan_failures = self.resyncs = self.rejoins = 0
+        self._rejections = 0
+        self._prev_feats = None
+        self._goal_blocked = False
+        self._failed_starts: set[tuple[int, int, int]] = set()
         self.goal = np.asarray(plan.poses[-1], np.float64) if plan.ok and len(plan.poses) else None
         start = np.asarray(plan.poses[0], np.float64) if len(plan.poses) else np.zeros(3)
         self.localizer.reset(start)
@@ -126,14 +154,17 @@ class ClassicalExecutor:
     def act(self, observation: dict[str, np.ndarray]) -> int:
         if self.plan is None:
             raise RuntimeError("call reset(plan, images) before act()")
+        t_step = time.perf_counter()
         rec: dict[str, Any] = {"step": len(self.trace), "reasons": [], "fix_inliers": None,
-                               "replanned": False}
+                               "replanned": False, "loc": "odometry", "loc_reason": None, "motion": None}
         reasons: list[str] = rec["reasons"]
         # (1) odometry of the action just executed
         if self._prev is not None:
             self.localizer.predict(self._prev)
-        # (2) relocalization
-        if self.variant != "open-loop":
+        # (2) a fix
+        if self.variant == "track-replan":
+            self._track(observation, rec)
+        elif self.variant != "open-loop":
             fix = self._get_fix(observation, reasons)
             if fix is not None:
                 sigma = self.oracle_sigma if self.variant == "oracle-loc" else None
@@ -141,12 +172,15 @@ class ClassicalExecutor:
                     self.fixes += 1
                     self._fix_since_plan = True
                     rec["fix_inliers"] = int(fix.inliers)
+                    rec["loc"] = "fix"
                 else:
                     self.fix_failures += 1
+                    rec["loc"], rec["loc_reason"] = "no fix", "too few inliers"
                     reasons.append(f"fix rejected ({fix.inliers} inliers < "
                                    f"{self.localizer_cfg.min_inliers} or bad pose)")
             else:
                 self.fix_failures += 1
+                rec["loc"], rec["loc_reason"] = "no fix", reasons[-1] if reasons else None
         try:
             est, cov = self.localizer.estimate()
         except Exception as e:  # a degenerate graph must not end the episode
@@ -169,8 +203,84 @@ class ClassicalExecutor:
         rec["action"] = a
         rec["plan_index"] = self._k
         self._prev = a
+        rec["step_ms"] = 1000.0 * (time.perf_counter() - t_step)
         self.trace.append(rec)
         return a
+
+    # ------------------------------------------------------------------ tracking
+    def _track(self, obs: dict[str, np.ndarray], rec: dict[str, Any]) -> None:
+        """Step (2) of ``"track-replan"``: motion, guided fix and gate, or relocalization."""
+        reasons: list[str] = rec["reasons"]
+        tr = self.tracker
+        if tr is None:
+            rec["loc"], rec["loc_reason"] = "no fix", "no tracker (no map)"
+            self.fix_failures += 1
+            return
+        if self.image_key not in obs:
+            rec["loc"], rec["loc_reason"] = "no fix", f"no {self.image_key!r} in the observation"
+            self.fix_failures += 1
+            return
+        try:
+            feats = tr.extract(obs[self.image_key])
+        except Exception as e:  # a bad frame is data
+            rec["loc"], rec["loc_reason"] = "no fix", f"features failed: {type(e).__name__}: {e}"
+            self.fix_failures += 1
+            return
+        cfg = tr.cfg
+        if cfg.motion and self._prev == FORWARD and self._prev_feats is not None:
+            outcome, mdiag = tr.motion(self._prev_feats, feats)
+            rec["motion"] = outcome
+            if outcome is not None:
+                step = 0.0 if outcome == "still" else float(self.localizer_cfg.step_m)
+                # the translation only: the heading change stays the odometry's
+                self.localizer.add_between(np.array([step, 0.0, 0.0]),
+                                           np.array([cfg.motion_sigma_m, cfg.motion_sigma_m, 10.0]))
+                if outcome == "still":
+                    self.motion_still += 1
+                else:
+                    self.motion_moved += 1
+        self._prev_feats = feats
+        try:
+            pred, pred_cov = self.localizer.estimate()
+        except Exception as e:
+            rec["loc"], rec["loc_reason"] = "no fix", f"localizer failed: {type(e).__name__}: {e}"
+            self.fix_failures += 1
+            return
+        sig_p = math.sqrt(max(float(np.linalg.eigvalsh(pred_cov[:2, :2]).max()), 0.0))
+        lost = sig_p > cfg.lost_sigma_m or self._rejections >= cfg.lost_after_rejections
+        try:
+            res = tr.relocalize(feats) if lost else tr.guided_fix(feats, pred, pred_cov)
+        except Exception as e:  # PnP on a hard scene: data, not a crash
+            rec["loc"], rec["loc_reason"] = ("lost" if lost else "no fix"), f"{type(e).__name__}: {e}"
+            self.fix_failures += 1
+            self.lost += int(lost)
+            return
+        if not res.ok:
+            rec["loc"], rec["loc_reason"] = ("lost" if lost else "no fix"), res.reason
+            rec["fix_inliers"] = None
+            self.fix_failures += 1
+            self.lost += int(lost)
+            return
+        if not lost and cfg.gate_chi2 > 0:
+            d2 = mahalanobis(pred, pred_cov, res.pose, res.cov)
+            rec["gate_d2"] = d2
+            if not d2 <= cfg.gate_chi2:
+                rec["loc"], rec["loc_reason"] = "gated", f"Mahalanobis d2 {d2:.1f} > {cfg.gate_chi2:g}"
+                self.gated += 1
+                self._rejections += 1
+                self.fix_failures += 1
+                return
+        self.localizer.add_fix(res.pose, res.inliers, cov=res.cov)
+        self._rejections = 0
+        self.fixes += 1
+        self._fix_since_plan = True
+        rec["fix_inliers"] = int(res.inliers)
+        if lost:
+            self.relocalizations += 1
+            rec["loc"] = "relocalized"
+            reasons.append(f"tracking lost (position sigma {sig_p:.2f} m): relocalized")
+        else:
+            rec["loc"] = "fix"
 
     # ------------------------------------------------------------------ helpers
     def _get_fix(self, obs: dict[str, np.ndarray], reasons: list[str]) -> PoseFix | None:
@@ -203,6 +313,15 @@ class ClassicalExecutor:
             return None
         return PoseFix(pose, inl)
 
+    def _rejoin_from(self) -> int:
+        """Index of the original plan a way back may join: where the current plan is, if it is
+        the original, else the original's state nearest the current plan's expected one."""
+        if self.plan is self.original_plan:
+            return max(self._k - 1, 0)
+        ref = self.plan.poses[min(self._k, len(self.plan.poses) - 1)]
+        d = np.hypot(self.original_plan.poses[:, 0] - ref[0], self.original_plan.poses[:, 1] - ref[1])
+        return int(np.argmin(d)) if len(d) else 0
+
     def _off(self, est: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
         return (float(np.hypot(est[0] - ref[0], est[1] - ref[1])),
                 abs(_wrap(float(est[2]) - float(ref[2]))))
@@ -221,27 +340,46 @@ class ClassicalExecutor:
         if self.replan_needs_fix and not self._fix_since_plan:
             reasons.append("no fix since the last plan: not replanning on odometry alone")
             return
-        new = None
-        if self.replan is not None and self.replans + self.replan_failures < self.max_replans:
-            snapped = self.lattice.nearest_state(est)
+        budget = self.replans + self.rejoins + self.replan_failures < self.max_replans
+        if (self.replan is not None or self.rejoin is not None) and budget:
+            snapped = tuple(int(v) for v in self.lattice.nearest_state(est))
             start = np.array([*self.lattice.node_xy(snapped[0], snapped[1]),
                               snapped[2] * (math.pi / 2)], np.float64)
-            try:
-                new = self.replan(start, self.goal.copy())
-            except Exception as e:
-                reasons.append(f"replan raised {type(e).__name__}: {e}")
-                new = None
-            if new is not None and new.ok and len(new.poses):
-                self.plan, self._k = new, 0
-                self.replans += 1
-                self._fix_since_plan = False
-                rec["replanned"] = True
-                reasons.append(f"replanned from {snapped}: {len(new.actions)} actions")
-                return
+            whys = []
+            for kind in ("rejoin", "replan"):
+                fn = self.rejoin if kind == "rejoin" else self.replan
+                if fn is None:
+                    continue
+                if kind == "replan" and (self._goal_blocked or snapped in self._failed_starts):
+                    whys.append("goal blocked (not retried)" if self._goal_blocked
+                                else "this start failed before (not retried)")
+                    continue
+                try:
+                    new = (fn(start, self.original_plan, self._rejoin_from()) if kind == "rejoin"
+                           else fn(start, self.goal.copy()))
+                except Exception as e:
+                    whys.append(f"{kind} raised {type(e).__name__}: {e}")
+                    continue
+                if new is not None and new.ok and len(new.poses):
+                    self.plan, self._k = new, 0
+                    self._fix_since_plan = False
+                    rec["replanned"] = kind
+                    if kind == "rejoin":
+                        self.rejoins += 1
+                    else:
+                        self.replans += 1
+                    reasons.append(f"{kind} from {snapped}: {len(new.actions)} actions")
+                    return
+                why = None if new is None else new.reason
+                whys.append(f"{kind}: {why or 'no plan'}")
+                if kind == "replan":
+                    if why == "goal blocked":
+                        self._goal_blocked = True
+                    else:
+                        self._failed_starts.add(snapped)
             self.replan_failures += 1
-            why = None if new is None else new.reason
-            reasons.append(f"replan failed ({why or 'no plan'}): keeping the old plan")
-        elif self.replan is None:
+            reasons.append(f"replan failed ({'; '.join(whys)}): keeping the old plan")
+        elif self.replan is None and self.rejoin is None:
             reasons.append("no replanner: keeping the old plan")
         else:
             reasons.append("replan budget spent: keeping the old plan")

@@ -165,17 +165,39 @@ class Pose2Localizer:
         self._pending_new_key = True
         self._estimate = None
 
-    def add_fix(self, pose, inliers: int, sigma: tuple[float, float] | None = None) -> bool:
+    def add_between(self, delta, sigmas) -> None:
+        """A between-factor from the previous to the newest pose: ``delta`` (3,) in the previous
+        pose's body frame with standard deviations ``sigmas`` (3,) (a visual-odometry measurement
+        beside the commanded action's factor)."""
+        self._check()
+        if self._i == 0:
+            raise RuntimeError("add_between needs a previous pose: call predict(action) first")
+        d = np.asarray(delta, np.float64).reshape(3)
+        noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, np.float64).reshape(3))
+        self._graph.add(gtsam.BetweenFactorPose2(self.key(self._i - 1), self.key(self._i), _pose2(d), noise))
+        self._estimate = None
+
+    def add_fix(self, pose, inliers: int, sigma: tuple[float, float] | None = None,
+                cov: np.ndarray | None = None) -> bool:
         """A robust (Huber) prior on the newest pose at world ``pose`` (3,).
 
-        ``sigma`` = (position m, yaw rad) overrides the config's fix sigmas. Returns
-        False (and adds nothing) when ``inliers < min_inliers`` or the pose is not finite.
+        ``sigma`` = (position m, yaw rad) overrides the config's fix sigmas; ``cov`` (3, 3), in
+        the pose's body frame (x forward, y left, yaw), overrides both (a solver's covariance).
+        Returns False (and adds nothing) when the pose is not finite or, without ``cov``, when
+        ``inliers < min_inliers`` (a fix with its solver's covariance was judged by its solver).
         """
         self._check()
         p = np.asarray(pose, np.float64).reshape(-1)
-        if int(inliers) < self.cfg.min_inliers or p.shape != (3,) or not np.isfinite(p).all():
+        too_few = cov is None and int(inliers) < self.cfg.min_inliers  # a solver's cov judged itself
+        if too_few or p.shape != (3,) or not np.isfinite(p).all():
             return False
-        noise = self._default_fix if sigma is None else self._robust(float(sigma[0]), float(sigma[1]))
+        if cov is not None:
+            c = np.asarray(cov, np.float64).reshape(3, 3)
+            if not np.isfinite(c).all():
+                return False
+            noise = gtsam.noiseModel.Robust.Create(self._huber, gtsam.noiseModel.Gaussian.Covariance(c))
+        else:
+            noise = self._default_fix if sigma is None else self._robust(float(sigma[0]), float(sigma[1]))
         fix = _pose2(p)
         self._graph.add(gtsam.PriorFactorPose2(self.key(self._i), fix, noise))
         if self._pending_new_key:

@@ -30,6 +30,7 @@ from classical.occupancy import OccupancyConfig, occupancy_from_depth, occupancy
 from classical.planning import OmplGridPlanner, PlannerConfig
 from classical.pnp import PnPConfig, localize
 from classical.sfm import SfmConfig, triangulate_known_poses
+from classical.tracking import Tracker, TrackerConfig
 from classical.types import (
     OccupancyGrid,
     SparseMap,
@@ -64,6 +65,8 @@ class ClassicalConfig:
     """Relocalization by PnP against the sparse map."""
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
     """GTSAM pose tracking."""
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    """Guided PnP, frame-to-frame motion and the gate of the ``track-replan`` variant."""
     lattice: LatticeConfig = field(default_factory=LatticeConfig)
     """The robot's action lattice (geometry only)."""
     source: str = "sfm"
@@ -193,32 +196,55 @@ def make_replanner(world_map: MapOutput, planner: OmplGridPlanner):
     return lambda start, goal: planner.plan(world_map, start, goal)
 
 
+def make_rejoiner(world_map: MapOutput, planner: OmplGridPlanner):
+    """A ``rejoin(start, plan, from_index) -> Plan`` function on ``world_map`` (None if no grid)."""
+    if world_map.data is None or world_map.data.occupancy is None:
+        return None
+    return lambda start, plan, k: planner.rejoin(world_map, start, plan, k)
+
+
 class ClassicalPathFollower:
     """:class:`sim.types.Executor` for a given plan with the classical control loop.
 
-    ``variant``: ``relocalize-replan`` (the classical loop), ``open-loop`` (replay),
-    ``oracle-loc`` (true pose from ``observation["pose"]``, same planner).
+    ``variant``: ``track-replan`` (the classical loop: guided tracking, rejoin, replanning),
+    ``relocalize-replan`` (PnP against the whole map at every step: the first draft),
+    ``open-loop`` (replay), ``oracle-loc`` (true pose from ``observation["pose"]``, same
+    planner). ``map_s`` is the last ``reset``'s time building or loading the map.
     """
 
-    def __init__(self, cfg: ClassicalConfig | None = None, *, variant: str = "relocalize-replan",
+    def __init__(self, cfg: ClassicalConfig | None = None, *, variant: str = "track-replan",
                  cache: Cache | None = None) -> None:
         self.cfg = cfg or ClassicalConfig()
         self.variant = variant
         self.mapper = ClassicalMapper(self.cfg, cache=cache)
         self.planner = OmplGridPlanner(self.cfg.planner, self.cfg.lattice)
         self.world_map: MapOutput | None = None
+        self.map_s: float | None = None
         self._inner: ClassicalExecutor | None = None
 
     def reset(self, plan: Plan, images: RegisteredImages, *, seed: int | None = None) -> None:
         needs_map = self.variant != "open-loop"
+        t0 = time.perf_counter()
         self.world_map = self.mapper.build_map(images) if needs_map else None
+        self.map_s = time.perf_counter() - t0
         camera = CameraConfig(**images.camera)
         data = None if self.world_map is None else self.world_map.data
-        reloc = None if data is None else make_relocalizer(data.sparse, camera, self.cfg.pnp)
-        replan = None if self.world_map is None else make_replanner(self.world_map, self.planner)
+        reloc = tracker = None
+        if data is not None and data.sparse is not None and len(data.sparse.points):
+            if self.variant == "track-replan":
+                tracker = Tracker(data.sparse, camera, self.cfg.sfm.features, self.cfg.tracker,
+                                  step_m=self.cfg.localizer.step_m)
+            else:
+                reloc = make_relocalizer(data.sparse, camera, self.cfg.pnp)
+        replan = rejoin = None
+        if self.world_map is not None:
+            replan = make_replanner(self.world_map, self.planner)
+            if self.variant == "track-replan":
+                rejoin = make_rejoiner(self.world_map, self.planner)
         self._inner = ClassicalExecutor(
-            lattice=self.cfg.lattice, relocalize=reloc, replan=replan, variant=self.variant,
-            localizer_cfg=self.cfg.localizer, image_key=f"rgb_{self.cfg.sfm.features.resolution}")
+            lattice=self.cfg.lattice, relocalize=reloc, replan=replan, tracker=tracker, rejoin=rejoin,
+            variant=self.variant, localizer_cfg=self.cfg.localizer,
+            image_key=f"rgb_{self.cfg.sfm.features.resolution}")
         self._inner.reset(plan, images, seed=seed)
 
     def act(self, observation: dict[str, np.ndarray]) -> int:
@@ -239,7 +265,10 @@ class ClassicalPathFollower:
         out: dict[str, Any] = {}
         if e is not None:
             out.update(fixes=e.fixes, fix_failures=e.fix_failures, replans=e.replans,
-                       replan_failures=e.replan_failures, resyncs=e.resyncs)
+                       replan_failures=e.replan_failures, resyncs=e.resyncs, rejoins=e.rejoins,
+                       gated=e.gated, relocalizations=e.relocalizations, lost=e.lost,
+                       motion_still=e.motion_still, motion_moved=e.motion_moved,
+                       map_s=getattr(self, "map_s", None))
         if self.world_map is not None:
             out.update(map_ok=self.world_map.ok, map_reason=self.world_map.reason,
                        points=self.world_map.info.get("points"),

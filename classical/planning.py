@@ -330,6 +330,70 @@ class OmplGridPlanner:
         base["lattice_length_m"] = float(sum(a == FORWARD for a in actions) * self.lattice.step_m)
         return self._make_plan(actions, states, done(**base))
 
+    def rejoin(self, world_map: MapOutput, start: np.ndarray, plan: Plan, from_index: int = 0,
+               max_actions: int = 12) -> Plan:
+        """The fewest lattice actions from ``start`` back onto a state of ``plan`` (index at least
+        ``from_index``; among equally short ways the latest state), then the rest of ``plan``.
+
+        Breadth-first over the lattice on the planning grid (the same forward rule as
+        :meth:`plan`), at most ``max_actions`` deep. A failure is a :meth:`Plan.failure`
+        ("start blocked", "no way back onto the plan").
+        """
+        t0 = time.perf_counter()
+        grid = _occupancy_of(world_map)
+        blocked, log = self._prepare(grid)
+        s = self.lattice.nearest_state(np.asarray(start, np.float64).reshape(3))
+        info = {"planner": "rejoin", "start_state": s, "from_index": int(from_index)}
+        ox, oy = log.ix0, log.iy0
+        x0, y0, th0 = s[0] - ox, s[1] - oy, s[2]
+        if not (0 <= x0 < log.nx and 0 <= y0 < log.ny) or not log.node[y0, x0]:
+            return Plan.failure("start blocked", **info, total_ms=1000.0 * (time.perf_counter() - t0))
+        targets: dict[tuple[int, int, int], int] = {}
+        for k in range(max(int(from_index), 0), len(plan.states)):
+            ix, iy, th = plan.states[k]
+            targets[(ix - ox, iy - oy, th)] = k  # the latest index of a state wins
+        parent: dict[tuple[int, int, int], tuple | None] = {(x0, y0, th0): None}
+        frontier = [(x0, y0, th0)]
+        found = None
+        for _depth in range(max_actions + 1):
+            hits = [targets[st] for st in frontier if st in targets]
+            if hits:
+                k = max(hits)
+                found = next(st for st in frontier if targets.get(st) == k)
+                break
+            nxt = []
+            for st in frontier:
+                x, y, th = st
+                dx, dy = DIRS[th]
+                nbrs = [((x, y, (th + 1) % 4), LEFT), ((x, y, (th - 1) % 4), RIGHT)]
+                if log.fwd[y, x, th]:
+                    x2, y2 = x + int(dx), y + int(dy)
+                    if 0 <= x2 < log.nx and 0 <= y2 < log.ny and log.node[y2, x2]:
+                        nbrs.insert(0, ((x2, y2, th), FORWARD))
+                for nb, a in nbrs:
+                    if nb not in parent:
+                        parent[nb] = (st, a)
+                        nxt.append(nb)
+            frontier = nxt
+            if not frontier:
+                break
+        info["total_ms"] = 1000.0 * (time.perf_counter() - t0)
+        if found is None:
+            return Plan.failure("no way back onto the plan", **info)
+        k = targets[found]
+        actions, states = [], [found]
+        st = found
+        while parent[st] is not None:
+            st, a = parent[st]
+            actions.append(a)
+            states.append(st)
+        actions.reverse()
+        states.reverse()
+        states = [(x + ox, y + oy, th) for x, y, th in states]
+        info.update(rejoin_index=k, rejoin_actions=len(actions))
+        return self._make_plan(actions + [int(a) for a in plan.actions[k:]],
+                               states + [tuple(int(v) for v in st) for st in plan.states[k + 1:]], info)
+
     def _snap(self, log: _LatticeOnGrid, state, radius_m: float):
         """The free lattice node nearest ``state``'s node within ``radius_m`` (ties: row-major)."""
         k = int(radius_m / self.lattice.step_m + 1e-9)

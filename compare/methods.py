@@ -157,7 +157,7 @@ PATH_METHODS: dict[str, Callable[[Context], Any] | None] = {
     # the paper's policy (policy-ours-paper[@SETTING]): no matched pointer, no match loss, no
     # stay-at-goal, no start-view calibration
     "ours-paper": learned_executor("ours-paper"),
-    "classical": _classical("relocalize-replan"),
+    "classical": _classical("track-replan"),
     "classical-oracle-loc": _classical("oracle-loc"),
 }
 NEEDS_STATE = {"oracle", "classical-oracle-loc"}
@@ -171,6 +171,9 @@ EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
     "ours-no-match": calibrated(learned_executor("ours", pointer_match="none")),
     "ours-no-match-no-calibration": learned_executor("ours", pointer_match="none"),
     "ours-uncalibrated": learned_executor("ours"),
+    # the first classical draft: PnP of the whole view against the whole map at every step
+    # (kidnapped-robot relocalization), OMPL replanning only (no way back onto the plan)
+    "classical-unguided": _classical("relocalize-replan"),
 }
 PERTURBED = "-perturbed"
 """``NAME-perturbed`` runs path method ``NAME`` on perturbed observations (colour changes, small
@@ -287,7 +290,7 @@ PLANNERS: dict[str, Callable[[Context, Any, Any], Plan]] = {
 EXECUTORS: dict[str, Callable[[Context], Any]] = {
     "open-loop": lambda ctx: OpenLoopExecutor(),
     "ours": calibrated(learned_executor("ours")),
-    "classical": _classical("relocalize-replan"),
+    "classical": _classical("track-replan"),
     "ours-paper": learned_executor("ours-paper"),
 }
 GRID_EXECUTORS: tuple[str, ...] = ("open-loop", "ours", "classical")

@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from sim.cache import Cache
 from sim.config import json_safe
 from sim.env import NavEnv, PerturbObservation
@@ -36,6 +38,20 @@ def load_factory(spec: str):
     except (ImportError, AttributeError) as e:
         raise RunError(f"cannot load method factory {spec!r}: {e}") from None
 
+
+
+def _localization_record(trace: list[dict], true_poses: list[np.ndarray]) -> dict[str, list]:
+    """Per step of a tracking executor: the localization outcome and its reason, the estimate's
+    position (m) and yaw (rad) error against the true pose the harness saw before that step,
+    and the step's time (ms). The executor never sees the true poses."""
+    est = np.array([t["pose"] for t in trace], np.float64).reshape(-1, 3)
+    true = np.stack(true_poses)
+    dyaw = np.abs((est[:, 2] - true[:, 2] + np.pi) % (2 * np.pi) - np.pi)
+    return {"loc": [str(t["loc"]) for t in trace],
+            "loc_reason": [t.get("loc_reason") for t in trace],
+            "loc_error_m": [round(float(v), 4) for v in np.hypot(*(est[:, :2] - true[:, :2]).T)],
+            "loc_yaw_error_rad": [round(float(v), 4) for v in dyaw],
+            "step_ms": [round(float(t.get("step_ms", float("nan"))), 3) for t in trace]}
 
 class Worker:
     """Per-process state: the loaded world (one building at a time) and the cache."""
@@ -125,9 +141,13 @@ class Worker:
             ex = factory() if user else factory(ctx)
             obs, info = env.reset(options={"episode": 0})
             traj["distance"].append(int(info["distance"]))
+            t_reset = time.perf_counter()
             ex.reset(plan, images, seed=cfg.seed)
+            reset_s = time.perf_counter() - t_reset
             taken = fails = 0
+            true_poses = []
             for _ in range(e.steps):
+                true_poses.append(np.asarray(info["pose"], np.float64))
                 a = int(ex.act(obs))
                 obs, _, _, _, info = env.step(a)
                 taken += int(a != STAY)
@@ -140,6 +160,8 @@ class Worker:
             tr = getattr(ex, "trace", None)
             if isinstance(tr, list) and tr and isinstance(tr[0], dict) and "eta" in tr[0]:
                 traj["eta"] = [float(t["eta"]) for t in tr]
+            if isinstance(tr, list) and len(tr) == len(true_poses) and tr and "loc" in tr[0]:
+                traj.update(_localization_record(tr, true_poses))
             row.update(final_distance=int(info["distance"]), actions_taken=taken,
                        collisions=env.unwrapped.collisions, forward_failures=fails, status="ok", reason=None)
         except Exception as err:  # a method's failure on a hard scene is data, never a crash
@@ -151,6 +173,11 @@ class Worker:
             row["diagnostics"] = json.dumps(json_safe(diag))
         row["trajectory"] = json.dumps(traj)
         row["wall_s"] = time.perf_counter() - t0
+        # a classical executor builds (or loads) its map in reset(): its own column, not the
+        # executor's per-episode time
+        map_s = getattr(ex, "map_s", None) if ex is not None else None
+        row["map_s"] = float(map_s) if isinstance(map_s, (int, float)) else None
+        row["executor_s"] = row["wall_s"] - (row["map_s"] or 0.0)
         return row
 
     def batch(self, method: str, eps) -> list[dict]:

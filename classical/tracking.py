@@ -1,0 +1,509 @@
+"""Visual tracking against a sparse map: guided PnP, frame-to-frame odometry and a gate.
+
+Where :func:`classical.pnp.localize` solves the kidnapped-robot problem at every step (all
+of the query's keypoints against every descriptor of the map), a :class:`Tracker` uses the
+pose the filter predicts:
+
+* **One descriptor per map point** (the re-normalised mean of its observations' RootSIFT
+  descriptors), computed once per map and cached with it (:func:`point_index`; the count
+  of builds is :data:`INDEX_BUILDS`).
+* **Guided matching** (:meth:`Tracker.guided_fix`): the map points are projected into the
+  predicted camera; a query keypoint may only match a point whose projection lies within a
+  window of ``search_sigmas`` standard deviations of the prediction (the window grows with
+  the position and yaw uncertainty and shrinks with depth), with a ratio test among the
+  points of that window.
+* **Upright two-point RANSAC** (:func:`upright_ransac`): camera height and tilt are known,
+  so two correspondences fix (x, y, yaw) in closed form; at most ``max_trials`` hypotheses
+  (about 1,000, all pairs when fewer), scored together, instead of 6-DoF P3P at COLMAP's
+  mapping defaults (10,000 trials, confidence 0.99999).
+* **Planar refinement and its covariance**: camera height and tilt are known, so the pose is
+  refined over (x, y, yaw) only, by Gauss-Newton on the inliers' reprojection errors; the
+  fix's covariance is ``sigma_px^2 (J^T J)^-1`` with ``sigma_px`` the inliers' RMS residual
+  (floored): many well-spread inliers give a tight fix, a few clustered ones a loose one.
+* **A Mahalanobis gate** (:func:`mahalanobis`): a fix is accepted only when its innovation
+  against the prediction, under the sum of both covariances, is below ``gate_chi2``.
+* **Frame-to-frame odometry** (:meth:`Tracker.motion`): after a forward command the
+  previous and the current view are matched; when the median displacement of the matches is
+  below ``still_px`` the robot did not move (a failed forward), otherwise it did. The
+  outcome becomes a between-factor on the translation (its yaw is left to the odometry).
+* **Relocalization from scratch** (:meth:`Tracker.relocalize`) only when tracking is lost:
+  every keypoint against every point descriptor, then the same RANSAC and refinement.
+
+Frames as in :mod:`sim.camera`: planar poses are world ``(x, y, yaw)``; covariances of a
+pose are in its **body** frame ``(x forward, y left, yaw)``, GTSAM's tangent space of a
+``Pose2``. Keypoints use the half-pixel convention of :mod:`classical.features`. Nothing
+here raises on a hard scene: every failure is a :class:`TrackResult` with a ``reason``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sim.config import check_range
+from sim.render import CameraConfig, cam_from_world, intrinsics, world_from_cam
+
+from .features import FeatureConfig, Features, extract_one
+from .types import SparseMap
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of guided tracking (see the module docstring); every range is inclusive."""
+
+    search_sigmas: float = 3.0
+    """Matching window around a point's predicted projection, in standard deviations of the
+    prediction (1-10)."""
+    min_window_px: float = 6.0
+    """Smallest matching window radius, pixels (0.5-100): covers keypoint localisation error."""
+    max_window_px: float = 48.0
+    """Largest matching window radius, pixels (1-1000); past it the prediction is no guide."""
+    ratio: float = 0.9
+    """Lowe ratio (L2) of the best to the second-best point inside a keypoint's window (0.1-1)."""
+    reloc_ratio: float = 0.85
+    """Lowe ratio of relocalization from scratch, against every point of the map (0.1-1)."""
+    max_trials: int = 1000
+    """Upright two-point RANSAC hypotheses at most (10-100,000; all pairs when fewer)."""
+    max_error_px: float = 4.0
+    """RANSAC inlier threshold, pixels (0.1-100)."""
+    min_inliers: int = 8
+    """A fix needs at least this many inliers after refinement (4-100,000); three unknowns and a
+    gate against the prediction make fewer than the 6-DoF solver's 12 enough."""
+    refine_iterations: int = 5
+    """Gauss-Newton iterations of the planar refinement (0-50)."""
+    residual_floor_px: float = 0.5
+    """Lower bound on the residual sigma that scales the fix covariance, pixels (0.01-100)."""
+    fix_cov_scale: float = 4.0
+    """Factor on the fix covariance from the solver (1-1000): reprojection errors of one view are
+    not independent (the map's own error is common to them), so the raw covariance is too tight."""
+    gate_chi2: float = 16.27
+    """Mahalanobis gate on a fix's innovation (3 degrees of freedom; 16.27 is the 99.9% quantile),
+    0 disables the gate (0-1e6)."""
+    lost_sigma_m: float = 0.6
+    """Tracking is lost when the predicted position's standard deviation exceeds this, metres
+    (0.05-100)."""
+    lost_after_rejections: int = 4
+    """...or after this many consecutive gated-out fixes that each had enough inliers (1-1000)."""
+    reloc_min_inliers: int = 15
+    """Relocalization from scratch is accepted (ungated) with at least this many inliers (4-100,000)."""
+    motion: bool = True
+    """Frame-to-frame odometry after forward commands (the failed-forward detector)."""
+    motion_ratio: float = 0.8
+    """Lowe ratio of the frame-to-frame matching (0.1-1)."""
+    motion_min_matches: int = 15
+    """Frame-to-frame matches needed to decide moved / still (4-100,000)."""
+    still_px: float = 1.0
+    """Median displacement below which the robot did not move, pixels (0.01-50)."""
+    motion_sigma_m: float = 0.02
+    """Standard deviation of the frame-to-frame translation factor, metres (1e-4-10)."""
+
+    def __post_init__(self) -> None:
+        o = "TrackerConfig"
+        check_range(o, "search_sigmas", self.search_sigmas, 1.0, 10.0)
+        check_range(o, "min_window_px", self.min_window_px, 0.5, 100.0)
+        check_range(o, "max_window_px", self.max_window_px, 1.0, 1000.0)
+        if self.max_window_px < self.min_window_px:
+            raise ValueError(f"{o}.max_window_px = {self.max_window_px} must be >= min_window_px "
+                             f"= {self.min_window_px}")
+        for name in ("ratio", "reloc_ratio", "motion_ratio"):
+            check_range(o, name, getattr(self, name), 0.1, 1.0)
+        check_range(o, "max_trials", self.max_trials, 10, 100_000, integer=True)
+        check_range(o, "max_error_px", self.max_error_px, 0.1, 100.0)
+        for name in ("min_inliers", "reloc_min_inliers", "motion_min_matches"):
+            check_range(o, name, getattr(self, name), 4, 100_000, integer=True)
+        check_range(o, "refine_iterations", self.refine_iterations, 0, 50, integer=True)
+        check_range(o, "residual_floor_px", self.residual_floor_px, 0.01, 100.0)
+        check_range(o, "fix_cov_scale", self.fix_cov_scale, 1.0, 1000.0)
+        check_range(o, "gate_chi2", self.gate_chi2, 0.0, 1e6)
+        check_range(o, "lost_sigma_m", self.lost_sigma_m, 0.05, 100.0)
+        check_range(o, "lost_after_rejections", self.lost_after_rejections, 1, 1000, integer=True)
+        check_range(o, "still_px", self.still_px, 0.01, 50.0)
+        check_range(o, "motion_sigma_m", self.motion_sigma_m, 1e-4, 10.0)
+        if not isinstance(self.motion, bool):
+            raise ValueError(f"{o}.motion = {self.motion!r} must be a bool")
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One fix attempt. ``pose`` (3,) world (x, y, yaw) and ``cov`` (3, 3) in the pose's body
+    frame when ``ok``; ``reason`` says why not otherwise."""
+
+    ok: bool
+    pose: np.ndarray | None = None
+    cov: np.ndarray | None = None
+    inliers: int = 0
+    matches: int = 0
+    reason: str | None = None
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PointIndex:
+    """The map as the tracker matches it: ``points`` (P, 3) world and ``desc`` (P, 128)
+    float32, one unit-norm descriptor per point."""
+
+    points: np.ndarray
+    desc: np.ndarray
+
+
+INDEX_BUILDS = [0]
+"""How many point indices :func:`point_index` has built in this process (a test counts them)."""
+_INDEX_CACHE: list[tuple[str, PointIndex]] = []
+_INDEX_CACHE_SIZE = 4
+
+
+def _map_key(sparse: SparseMap) -> str:
+    h = hashlib.sha1()
+    for a in (sparse.points, sparse.desc, sparse.desc_point):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def point_index(sparse: SparseMap) -> PointIndex:
+    """The per-point descriptors of ``sparse``, built once per map (a small cache keyed on the
+    map's content, so a map loaded again from the cache for the next episode reuses it)."""
+    key = _map_key(sparse)
+    for k, idx in _INDEX_CACHE:
+        if k == key:
+            return idx
+    n = len(sparse.points)
+    acc = np.zeros((n, sparse.desc.shape[1] if sparse.desc.ndim == 2 else 128), np.float64)
+    if n and len(sparse.desc):
+        np.add.at(acc, np.asarray(sparse.desc_point, np.int64), sparse.desc.astype(np.float64))
+    desc = (acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+    idx = PointIndex(np.asarray(sparse.points, np.float64), desc)
+    INDEX_BUILDS[0] += 1
+    _INDEX_CACHE.append((key, idx))
+    del _INDEX_CACHE[:-_INDEX_CACHE_SIZE]
+    return idx
+
+
+def _wrap(a):
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+def body_cov_from_world(cov_world: np.ndarray, yaw: float) -> np.ndarray:
+    """A (3, 3) planar covariance in world (x, y, yaw) axes expressed in the body frame at ``yaw``."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    a = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return a @ cov_world @ a.T
+
+
+def innovation(pred: np.ndarray, fix: np.ndarray) -> np.ndarray:
+    """``fix`` relative to ``pred`` in ``pred``'s body frame: (forward, left, yaw) (3,)."""
+    d = np.asarray(fix, np.float64) - np.asarray(pred, np.float64)
+    c, s = math.cos(pred[2]), math.sin(pred[2])
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], float(_wrap(d[2]))])
+
+
+def mahalanobis(pred: np.ndarray, pred_cov: np.ndarray, fix: np.ndarray, fix_cov: np.ndarray) -> float:
+    """Squared Mahalanobis distance of ``fix`` from ``pred`` under ``pred_cov + fix_cov`` (both
+    body-frame (3, 3); the fix's frame is taken as the prediction's, exact to first order)."""
+    e = innovation(pred, fix)
+    s = np.asarray(pred_cov, np.float64) + np.asarray(fix_cov, np.float64)
+    try:
+        return float(e @ np.linalg.solve(s, e))
+    except np.linalg.LinAlgError:
+        return math.inf
+
+
+def project(points: np.ndarray, pose: np.ndarray, camera: CameraConfig, K: np.ndarray):
+    """``(uv (P, 2) half-pixel convention, depth (P,))`` of world ``points`` seen from planar ``pose``."""
+    cw = cam_from_world(np.asarray(pose, np.float64), camera)
+    xc = points @ cw[:3, :3].T + cw[:3, 3]
+    z = xc[:, 2]
+    zs = np.where(np.abs(z) < 1e-9, 1e-9, z)
+    uv = np.stack([K[0, 0] * xc[:, 0] / zs + K[0, 2], K[1, 1] * xc[:, 1] / zs + K[1, 2]], axis=1)
+    return uv, z
+
+
+def refine_planar(pose: np.ndarray, pts3: np.ndarray, uv: np.ndarray, camera: CameraConfig,
+                  K: np.ndarray, iterations: int, residual_floor_px: float):
+    """Gauss-Newton on (x, y, yaw) with the camera's known height and tilt.
+
+    Returns ``(pose (3,), cov_world (3, 3), rms_px)``; ``cov_world`` is
+    ``max(rms, floor)^2 (J^T J)^-1`` in world (x, y, yaw) axes (inf when degenerate).
+    """
+    p = np.asarray(pose, np.float64).copy()
+    eps = np.array([1e-4, 1e-4, 1e-5])
+
+    def residual(q):
+        proj, _ = project(pts3, q, camera, K)
+        return (proj - uv).reshape(-1)
+
+    def jac(q):
+        cols = []
+        for k in range(3):
+            dq = np.zeros(3)
+            dq[k] = eps[k]
+            cols.append((residual(q + dq) - residual(q - dq)) / (2 * eps[k]))
+        return np.stack(cols, axis=1)
+
+    for _ in range(iterations):
+        r, J = residual(p), jac(p)
+        try:
+            step = np.linalg.solve(J.T @ J + 1e-9 * np.eye(3), -J.T @ r)
+        except np.linalg.LinAlgError:
+            break
+        p = p + step
+        p[2] = float(_wrap(p[2]))
+        if np.abs(step[:2]).max() < 1e-5 and abs(step[2]) < 1e-6:
+            break
+    r, J = residual(p), jac(p)
+    dof = max(len(r) - 3, 1)
+    rms = math.sqrt(float(r @ r) / dof)
+    s2 = max(rms, residual_floor_px) ** 2
+    try:
+        cov = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov = np.full((3, 3), np.inf)
+    return p, cov, rms
+
+
+def _level_directions(uv: np.ndarray, camera: CameraConfig, K: np.ndarray) -> np.ndarray:
+    """(N, 3) world directions of pixels ``uv`` for a camera at yaw 0 (known tilt)."""
+    b = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))], 1)
+    return b @ world_from_cam(np.zeros(3), camera)[:3, :3].T
+
+
+def upright_ransac(uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np.ndarray, *,
+                   max_error_px: float, max_trials: int, init: np.ndarray | None = None,
+                   min_height_offset_m: float = 0.15, seed: int = 0):
+    """RANSAC over planar poses with the upright two-point solver; ``(pose | None, inliers)``.
+
+    The camera's height and tilt are known, so a pixel's ray meets the horizontal plane of its
+    3D point at a known depth: each correspondence gives the point's floor offset from the
+    camera in the camera's yaw-0 frame, and two of them fix (x, y, yaw) in closed form (a 2-D
+    rigid transform). Points within ``min_height_offset_m`` of the camera's height give no depth
+    and are not sampled (they still vote). Hypotheses are drawn with a fixed seed and scored
+    together by reprojection; ``init`` (a predicted pose) is scored as one more hypothesis.
+    """
+    d = _level_directions(uv, camera, K)
+    dz = d[:, 2]
+    has = np.abs(dz) > 1e-6
+    lam = np.where(has, (pts3[:, 2] - camera.height_m) / np.where(has, dz, 1.0), -1.0)
+    ok = (lam > 0.05) & (np.abs(pts3[:, 2] - camera.height_m) >= min_height_offset_m)
+    good = np.flatnonzero(ok)
+    hyps = [] if init is None else [np.asarray(init, np.float64).reshape(3)]
+    if len(good) >= 2:
+        q = lam[:, None] * d[:, :2]  # floor offsets in the yaw-0 frame
+        rng = np.random.default_rng(seed)
+        m = len(good)
+        if m * (m - 1) // 2 <= max_trials:
+            ii, jj = np.triu_indices(m, 1)
+        else:
+            ii = rng.integers(0, m, max_trials)
+            jj = (ii + rng.integers(1, m, max_trials)) % m
+        i, j = good[ii], good[jj]
+        dp = pts3[i, :2] - pts3[j, :2]
+        dq = q[i] - q[j]
+        sep = np.linalg.norm(dq, axis=1) > 0.05
+        i, j, dp, dq = i[sep], j[sep], dp[sep], dq[sep]
+        yaw = np.arctan2(dp[:, 1], dp[:, 0]) - np.arctan2(dq[:, 1], dq[:, 0])
+        c, s = np.cos(yaw), np.sin(yaw)
+        cx = 0.5 * (pts3[i, 0] + pts3[j, 0] - (c * (q[i, 0] + q[j, 0]) - s * (q[i, 1] + q[j, 1])))
+        cy = 0.5 * (pts3[i, 1] + pts3[j, 1] - (s * (q[i, 0] + q[j, 0]) + c * (q[i, 1] + q[j, 1])))
+        hyps.extend(np.stack([cx, cy, _wrap(yaw)], 1))
+    if not hyps:
+        return None, 0
+    H = np.asarray(hyps, np.float64).reshape(-1, 3)
+    counts = np.zeros(len(H), np.int64)
+    for k0 in range(0, len(H), 256):  # (256, N) reprojections at a time
+        counts[k0:k0 + 256] = _inlier_counts(H[k0:k0 + 256], uv, pts3, camera, K, max_error_px)
+    best = int(np.argmax(counts))
+    if counts[best] < 3:
+        return None, int(counts[best])
+    return H[best].copy(), int(counts[best])
+
+
+def _inlier_counts(H: np.ndarray, uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np.ndarray,
+                   max_error_px: float) -> np.ndarray:
+    cw = cam_from_world(H, camera)  # (h, 4, 4)
+    xc = np.einsum("hij,nj->hni", cw[:, :3, :3], pts3) + cw[:, None, :3, 3]
+    z = xc[..., 2]
+    zs = np.where(z > 1e-6, z, 1e-6)
+    u = K[0, 0] * xc[..., 0] / zs + K[0, 2]
+    v = K[1, 1] * xc[..., 1] / zs + K[1, 2]
+    err2 = (u - uv[None, :, 0]) ** 2 + (v - uv[None, :, 1]) ** 2
+    return ((z > 0.05) & (err2 <= max_error_px**2)).sum(axis=1)
+
+
+def _inliers(pose: np.ndarray, uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np.ndarray,
+             max_error_px: float) -> np.ndarray:
+    proj, z = project(pts3, pose, camera, K)
+    return (z > 0.05) & (np.linalg.norm(proj - uv, axis=1) <= max_error_px)
+
+
+class Tracker:
+    """Guided PnP, relocalization and frame-to-frame motion against one sparse map."""
+
+    def __init__(self, sparse: SparseMap, camera: CameraConfig, features: FeatureConfig,
+                 cfg: TrackerConfig | None = None, *, step_m: float = 0.4) -> None:
+        self.cfg = cfg or TrackerConfig()
+        self.camera = camera
+        self.features_cfg = features
+        self.index = point_index(sparse)
+        self.res = int(features.resolution)
+        self.K = intrinsics(self.res, camera.hfov_deg)
+        self.step_m = float(step_m)
+
+    # ------------------------------------------------------------------ features
+    def extract(self, rgb: np.ndarray) -> Features:
+        """SIFT features of one (res, res, 3) uint8 view."""
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] != rgb.shape[1]:
+            raise ValueError(f"Tracker: rgb must be a square (res, res, 3) uint8 image, got {rgb.shape}")
+        return extract_one(rgb, self.features_cfg)
+
+    # ------------------------------------------------------------------ matching
+    def _windows(self, pred: np.ndarray, pred_cov: np.ndarray):
+        """Visible points: (indices, uv, radius px) for the prediction and its covariance."""
+        cfg = self.cfg
+        uv, z = project(self.index.points, pred, self.camera, self.K)
+        cov = np.asarray(pred_cov, np.float64)
+        sig_p = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2]).max()), 0.0))
+        sig_y = math.sqrt(max(float(cov[2, 2]), 0.0))
+        f = float(self.K[0, 0])
+        c = np.array([self.K[0, 2], self.K[1, 2]])
+        front = z > 0.1
+        zf = np.where(front, z, 1.0)
+        off = np.linalg.norm(uv - c, axis=1)
+        r = cfg.search_sigmas * (f * sig_y + (f + off) * sig_p / zf)
+        r = np.clip(r, cfg.min_window_px, cfg.max_window_px)
+        inside = (front & (uv[:, 0] > -r) & (uv[:, 0] < self.res + r)
+                  & (uv[:, 1] > -r) & (uv[:, 1] < self.res + r))
+        vis = np.flatnonzero(inside)
+        return vis, uv[vis], r[vis]
+
+    def _guided_matches(self, feats: Features, vis, uv, r):
+        if len(feats) == 0 or len(vis) == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        d2 = np.maximum(2.0 - 2.0 * (feats.descriptors @ self.index.desc[vis].T), 0.0)  # (Q, V)
+        dd = ((feats.keypoints[:, None, :] - uv[None, :, :]) ** 2).sum(-1)
+        d2 = np.where(dd <= (r * r)[None, :], d2, np.inf)
+        return _ratio_unique(d2, self.cfg.ratio, vis)
+
+    def _solve(self, feats: Features, qi: np.ndarray, pi: np.ndarray, init: np.ndarray | None,
+               timings: dict[str, float]) -> TrackResult:
+        cfg = self.cfg
+        nm = int(len(qi))
+        if nm < cfg.min_inliers:
+            return TrackResult(False, matches=nm, reason=f"too few matches ({nm} < {cfg.min_inliers})")
+        p2 = feats.keypoints[qi].astype(np.float64)
+        p3 = self.index.points[pi].astype(np.float64)
+        t0 = time.perf_counter()
+        pose0, n0 = upright_ransac(p2, p3, self.camera, self.K, max_error_px=cfg.max_error_px,
+                                   max_trials=cfg.max_trials, init=init)
+        timings["ransac"] = time.perf_counter() - t0
+        if pose0 is None:
+            return TrackResult(False, matches=nm, reason="RANSAC found no pose")
+        t0 = time.perf_counter()
+        pose, inl = pose0, _inliers(pose0, p2, p3, self.camera, self.K, cfg.max_error_px)
+        cov_w, rms = np.full((3, 3), np.inf), math.inf
+        for _ in range(2):  # refine on the inliers, then once more on the refined pose's inliers
+            if inl.sum() < 3:
+                break
+            pose, cov_w, rms = refine_planar(pose, p3[inl], p2[inl], self.camera, self.K,
+                                             cfg.refine_iterations, cfg.residual_floor_px)
+            new = _inliers(pose, p2, p3, self.camera, self.K, cfg.max_error_px)
+            if (new == inl).all():
+                break
+            inl = new
+        timings["refine"] = time.perf_counter() - t0
+        n_inl = int(inl.sum())
+        diag = {"rms_px": rms, "ransac_inliers": int(n0)}
+        if n_inl < cfg.min_inliers:
+            return TrackResult(False, inliers=n_inl, matches=nm, diagnostics=diag,
+                               reason=f"too few inliers ({n_inl} < {cfg.min_inliers})")
+        cov = cfg.fix_cov_scale * body_cov_from_world(cov_w, float(pose[2]))
+        if not np.isfinite(cov).all():
+            return TrackResult(False, inliers=n_inl, matches=nm, diagnostics=diag,
+                               reason="degenerate fix geometry")
+        return TrackResult(True, pose, cov, n_inl, nm, None, diag)
+
+    # ------------------------------------------------------------------ public
+    def guided_fix(self, feats: Features, pred: np.ndarray, pred_cov: np.ndarray) -> TrackResult:
+        """A fix from matches inside the prediction's windows, refined and with its covariance
+        (not gated: see :func:`mahalanobis`)."""
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        vis, uv, r = self._windows(pred, pred_cov)
+        qi, pi = self._guided_matches(feats, vis, uv, r)
+        timings["match"] = time.perf_counter() - t0
+        res = self._solve(feats, qi, pi, pred, timings)
+        res.diagnostics.update(visible=int(len(vis)), timings_s=timings,
+                               window_px=float(np.median(r)) if len(r) else None)
+        return res
+
+    def relocalize(self, feats: Features) -> TrackResult:
+        """A fix from scratch: every keypoint against every point of the map."""
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        if len(feats) == 0 or len(self.index.points) == 0:
+            qi = pi = np.zeros(0, np.int64)
+        else:
+            d2 = np.maximum(2.0 - 2.0 * (feats.descriptors @ self.index.desc.T), 0.0)
+            qi, pi = _ratio_unique(d2, self.cfg.reloc_ratio, np.arange(len(self.index.points)))
+        timings["match"] = time.perf_counter() - t0
+        res = self._solve(feats, qi, pi, None, timings)
+        res.diagnostics.update(timings_s=timings)
+        if res.ok and res.inliers < self.cfg.reloc_min_inliers:
+            return TrackResult(False, inliers=res.inliers, matches=res.matches, diagnostics=res.diagnostics,
+                               reason=f"relocalization: too few inliers ({res.inliers} < "
+                                      f"{self.cfg.reloc_min_inliers})")
+        return res
+
+    def motion(self, prev: Features, cur: Features) -> tuple[str | None, dict[str, Any]]:
+        """``("moved" | "still" | None, diagnostics)`` between two consecutive views."""
+        cfg = self.cfg
+        if len(prev) == 0 or len(cur) == 0:
+            return None, {"matches": 0}
+        s = prev.descriptors @ cur.descriptors.T
+        d2 = np.maximum(2.0 - 2.0 * s, 0.0)
+        qi, ci = _ratio_unique(d2, cfg.motion_ratio, np.arange(len(cur)))
+        # mutual: each current keypoint's best previous one is the one that chose it
+        if len(qi):
+            back = np.argmin(d2[:, ci], axis=0)
+            keep = back == qi
+            qi, ci = qi[keep], ci[keep]
+        n = int(len(qi))
+        if n < cfg.motion_min_matches:
+            return None, {"matches": n}
+        flow = float(np.median(np.linalg.norm(cur.keypoints[ci] - prev.keypoints[qi], axis=1)))
+        return ("still" if flow < cfg.still_px else "moved"), {"matches": n, "median_flow_px": flow}
+
+
+def _ratio_unique(d2: np.ndarray, ratio: float, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows passing the ratio test of their best over second-best column (inf: none), one row
+    per column (the closest); returns (row indices, ``cols`` of their matches)."""
+    if d2.shape[0] == 0 or d2.shape[1] == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if d2.shape[1] == 1:
+        best = np.zeros(len(d2), np.int64)
+        d1, dsec = d2[:, 0], np.full(len(d2), np.inf)
+    else:
+        part = np.argpartition(d2, 1, axis=1)[:, :2]
+        rows = np.arange(len(d2))[:, None]
+        two = d2[rows, part]
+        order = np.argsort(two, axis=1)
+        part = part[rows, order]
+        best = part[:, 0]
+        d1, dsec = two[rows, order][:, 0], two[rows, order][:, 1]
+    ok = np.isfinite(d1) & (d1 < ratio * ratio * dsec)
+    qi = np.flatnonzero(ok)
+    cj = best[qi]
+    if len(qi):
+        o = np.lexsort((d1[qi], cj))
+        keep = np.ones(len(o), bool)
+        keep[1:] = cj[o][1:] != cj[o][:-1]
+        qi, cj = qi[o][keep], cj[o][keep]
+    return qi.astype(np.int64), np.asarray(cols, np.int64)[cj]
+
+
+__all__ = ["INDEX_BUILDS", "PointIndex", "TrackResult", "Tracker", "TrackerConfig", "body_cov_from_world",
+           "innovation", "mahalanobis", "point_index", "project", "refine_planar", "upright_ransac"]

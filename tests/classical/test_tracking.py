@@ -1,0 +1,253 @@
+"""Guided tracking: the upright solver, the gate, frame-to-frame motion, the per-map index and
+the way back onto the plan."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from classical.executor import ClassicalExecutor
+from classical.occupancy import occupancy_from_world_grid
+from classical.pipeline import ClassicalPathFollower
+from classical.planning import OmplGridPlanner
+from classical.tracking import (
+    INDEX_BUILDS,
+    TrackerConfig,
+    TrackResult,
+    mahalanobis,
+    project,
+    refine_planar,
+    upright_ransac,
+)
+from sim.cache import Cache
+from sim.env import NavEnv
+from sim.episodes import EpisodeConfig, make_episode
+from sim.lattice import LatticeConfig
+from sim.render import CameraConfig, intrinsics
+from sim.splits import BuildingRef
+from sim.types import FORWARD, MapOutput, Plan
+from sim.world import episode_plan, registered_images
+from tests.seeds import WORLD_SEED
+
+CAM = CameraConfig()
+K = intrinsics(224, CAM.hfov_deg)
+
+
+def _scene(pose, n=60, outliers=20, seed=0):
+    """Points in front of a camera at planar ``pose`` (heights away from the camera's), their
+    exact projections, and ``outliers`` wrong 2-D positions."""
+    rng = np.random.default_rng(seed)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    fwd, left = rng.uniform(1.5, 6.0, n), rng.uniform(-2.0, 2.0, n)
+    z = np.where(rng.random(n) < 0.5, rng.uniform(0.0, 0.9, n), rng.uniform(1.5, 2.6, n))
+    pts = np.stack([pose[0] + c * fwd - s * left, pose[1] + s * fwd + c * left, z], 1)
+    uv, depth = project(pts, pose, CAM, K)
+    keep = (depth > 0) & (uv > 0).all(1) & (uv < 224).all(1)
+    pts, uv = pts[keep], uv[keep].copy()
+    uv[:outliers] = rng.uniform(0, 224, (outliers, 2))
+    return pts, uv
+
+
+def test_upright_two_point_ransac_recovers_the_pose():
+    true = np.array([1.3, -0.7, 2.4])
+    pts, uv = _scene(true)
+    pose, n = upright_ransac(uv, pts, CAM, K, max_error_px=2.0, max_trials=1000)
+    assert pose is not None and np.allclose(pose, true, atol=1e-6), pose
+    assert n == len(pts) - 20
+    # a noisy view: refinement on the inliers, and a covariance that shrinks with more points
+    rng = np.random.default_rng(1)
+    noisy = uv[20:] + rng.normal(0, 0.5, uv[20:].shape)
+    p_all, cov_all, rms = refine_planar(pose, pts[20:], noisy, CAM, K, 5, 0.1)
+    p_few, cov_few, _ = refine_planar(pose, pts[20:28], noisy[:8], CAM, K, 5, 0.1)
+    assert np.hypot(*(p_all[:2] - true[:2])) < 0.02 and abs(p_all[2] - true[2]) < 0.005
+    assert 0.3 < rms < 0.8
+    assert np.all(np.linalg.eigvalsh(cov_all) > 0) and np.trace(cov_few) > 2 * np.trace(cov_all)
+
+
+def test_mahalanobis_in_the_body_frame():
+    pred, cov = np.array([0.0, 0.0, math.pi / 2]), np.diag([0.1**2, 0.01**2, 0.01**2])
+    # along the heading (+y in the world) the prediction is loose, across it tight
+    along = mahalanobis(pred, cov, np.array([0.0, 0.2, math.pi / 2]), np.zeros((3, 3)))
+    across = mahalanobis(pred, cov, np.array([0.2, 0.0, math.pi / 2]), np.zeros((3, 3)))
+    assert along == pytest.approx(4.0) and across == pytest.approx(400.0)
+
+
+# ----------------------------------------------------------------------------- the executor's gate
+class StubTracker:
+    """Test-only tracker: a fix at ``offset`` from the true pose of ``truth()``; counts calls."""
+
+    def __init__(self, truth, offset, cfg=None):
+        self.truth, self.offset = truth, np.asarray(offset, np.float64)
+        self.cfg = cfg or TrackerConfig(motion=False)
+        self.guided = self.reloc = 0
+
+    def extract(self, rgb):
+        return rgb
+
+    def motion(self, prev, cur):
+        return None, {}
+
+    def _fix(self, offset):
+        return TrackResult(True, self.truth() + offset, np.diag([0.02**2, 0.02**2, 0.01**2]), 50, 60)
+
+    def guided_fix(self, feats, pred, pred_cov):
+        self.guided += 1
+        return self._fix(self.offset)
+
+    def relocalize(self, feats):
+        self.reloc += 1
+        return self._fix(np.zeros(3))
+
+
+def _straight_plan(lat: LatticeConfig, n: int) -> Plan:
+    states = [(i, 0, 0) for i in range(n + 1)]
+    poses = np.array([[*lat.node_xy(i, 0), 0.0] for i in range(n + 1)])
+    return Plan(tuple([FORWARD] * n), tuple(states), poses)
+
+
+@pytest.mark.parametrize("offset_m, accepted", [(1.0, False), (0.02, True)])
+def test_gate_rejects_a_fix_planted_1m_off(offset_m, accepted):
+    lat = LatticeConfig()
+    plan = _straight_plan(lat, 6)
+    k = [0]
+    tr = StubTracker(lambda: plan.poses[k[0]].copy(), [0.0, offset_m, 0.0],
+                     TrackerConfig(motion=False, lost_after_rejections=3))
+    ex = ClassicalExecutor(lattice=lat, tracker=tr, variant="track-replan")
+    ex.reset(plan, None)
+    obs = {"rgb_224": np.zeros((224, 224, 3), np.uint8)}
+    for t in range(3):
+        k[0] = t
+        ex.act(obs)
+    locs = [r["loc"] for r in ex.trace]
+    if accepted:
+        assert locs == ["fix"] * 3 and ex.gated == 0
+    else:
+        # 1 m across a prediction that is sure within centimetres: out, three times, then lost
+        assert locs == ["gated"] * 3 and ex.gated == 3
+        assert all(r["gate_d2"] > tr.cfg.gate_chi2 for r in ex.trace)
+        assert np.hypot(*(ex.trace[-1]["pose"][:2] - plan.poses[2][:2])) < 0.2  # odometry only
+        k[0] = 3
+        ex.act(obs)  # three strong fixes gated out in a row: tracking is lost, relocalize
+        assert ex.trace[-1]["loc"] == "relocalized" and tr.reloc == 1 and ex.relocalizations == 1
+
+
+def test_goal_blocked_is_not_retried():
+    lat = LatticeConfig()
+    plan = _straight_plan(lat, 6)
+    calls = []
+
+    def replan(start, goal):
+        calls.append(start)
+        return Plan.failure("goal blocked")
+
+    # every fix says the robot is 1 m to the side: off the plan at every step
+    tr = StubTracker(lambda: plan.poses[0].copy(), [0.0, 1.0, 0.0],
+                     TrackerConfig(motion=False, gate_chi2=0.0))
+    ex = ClassicalExecutor(lattice=lat, tracker=tr, replan=replan, variant="track-replan")
+    ex.reset(plan, None)
+    obs = {"rgb_224": np.zeros((224, 224, 3), np.uint8)}
+    for _ in range(5):
+        ex.act(obs)
+    off = sum(any(x.startswith("off plan") for x in r["reasons"]) for r in ex.trace)
+    assert off >= 3 and len(calls) == 1 and ex.replan_failures == off
+    assert "goal blocked (not retried)" in " ".join(ex.trace[-1]["reasons"])
+
+
+# ----------------------------------------------------------------------------- on a rendered building
+@pytest.fixture(scope="module")
+def episodes(world):
+    ref = BuildingRef("seeds", 0, WORLD_SEED)
+    return [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(6)]
+
+
+def _drive(env, ex, plan, images, i, actions=None):
+    obs, info = env.reset(options={"episode": i})
+    ex.reset(plan, images)
+    true = []
+    for t in range(len(actions) if actions is not None else env.unwrapped.episode.steps):
+        true.append(info["pose"])
+        a = ex.act(obs)
+        obs, _, _, _, info = env.step(actions[t] if actions is not None else a)
+    return np.array(true)
+
+
+@pytest.mark.slow
+def test_failed_forward_detected_from_images(world, episodes, tmp_path):
+    """p_fail = 1: every forward fails; the views say so ("still") and the estimate stays at
+    the start; with p_fail = 0 they say "moved"."""
+    e = episodes[0]
+    images = registered_images(world, e.references["all-from-path"], (224,))
+    plan = episode_plan(world, e)
+    n_fwd = next(i for i, a in enumerate(plan.actions) if a != FORWARD) if plan.actions[0] == FORWARD else 0
+    acts = [FORWARD] * 4 if n_fwd >= 4 else list(plan.actions[:6])
+    for p_fail, expect in ((1.0, "still"), (0.0, "moved")):
+        env = NavEnv([e], resolutions=(224,), world_loader=lambda s: world, p_fail=p_fail)
+        ex = ClassicalPathFollower(cache=Cache(tmp_path))
+        true = _drive(env, ex, plan, images, 0, acts)
+        motions = [r["motion"] for r, prev in zip(ex.trace[1:], acts[:-1], strict=True) if prev == FORWARD]
+        assert motions and all(m == expect for m in motions), (p_fail, motions)
+        err = np.hypot(*(np.array([r["pose"] for r in ex.trace])[:, :2] - true[:, :2]).T)
+        assert err.max() < 0.1, (p_fail, err)
+
+
+@pytest.mark.slow
+def test_tracking_follows_the_path_and_builds_its_index_once(world, episodes, tmp_path):
+    """All path images: guided fixes at most steps, within 10 cm (median), every step's outcome
+    recorded; the per-map index is built once for two episodes on the same map."""
+    e = episodes[1]
+    images = registered_images(world, e.references["all-from-path"], (224,))
+    plan = episode_plan(world, e)
+    env = NavEnv([e], resolutions=(224,), world_loader=lambda s: world)
+    ex = ClassicalPathFollower(cache=Cache(tmp_path))
+    before = INDEX_BUILDS[0]
+    errs, locs = [], []
+    for _ in range(2):
+        true = _drive(env, ex, plan, images, 0)
+        errs += list(np.hypot(*(np.array([r["pose"] for r in ex.trace])[:, :2] - true[:, :2]).T))
+        locs += [r["loc"] for r in ex.trace]
+    assert INDEX_BUILDS[0] - before == 1
+    assert set(locs) <= {"fix", "relocalized", "gated", "no fix", "lost"}
+    assert np.mean([v == "fix" for v in locs]) >= 0.6, locs
+    assert np.median(errs) < 0.1, errs
+
+
+# ----------------------------------------------------------------------------- back onto the plan
+@pytest.fixture(scope="module")
+def gt_map(world):
+    lat = world.lattice
+    return MapOutput(data=occupancy_from_world_grid(lat.traversable, lat.config.cell_m, 0.0))
+
+
+def test_rejoin_back_onto_the_plan_where_the_map_has_a_way(world, episodes, gt_map):
+    lat = world.lattice
+    planner = OmplGridPlanner(lattice=lat.config)
+    n_tried = 0
+    for e in episodes:
+        plan = episode_plan(world, e)
+        for k in range(1, len(plan.states) - 1, 3):
+            s = plan.states[k]
+            # displaced: turned away from the plan's heading, or one failed forward behind
+            for start in ((s[0], s[1], (s[2] + 1) % 4), plan.states[k - 1]):
+                p = planner.rejoin(gt_map, lat.pose(np.array(start)), plan, from_index=k)
+                n_tried += 1
+                assert p.ok, (p.reason, start, k)
+                assert p.states[-1] == plan.states[-1] and p.states[0] == tuple(start)
+                st = tuple(start)
+                for a in p.actions:
+                    st, collided = lat.step(st, a)
+                    assert not collided
+                assert st == tuple(plan.states[-1])
+                assert p.info["rejoin_actions"] <= 2
+    assert n_tried >= 10
+    far = np.array([*lat.pose(np.array(plan.states[0]))[:2] + 50.0, 0.0])
+    assert planner.rejoin(gt_map, far, plan).reason == "start blocked"
+
+
+@pytest.mark.parametrize("field, value", [("max_window_px", 2.0), ("gate_chi2", -1.0), ("ratio", 1.5),
+                                          ("max_trials", 0), ("motion", 1)])
+def test_bad_tracker_config(field, value):
+    with pytest.raises(ValueError, match=field):
+        TrackerConfig(**{field: value})
+
