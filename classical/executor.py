@@ -33,8 +33,9 @@ Per :meth:`~ClassicalExecutor.act`:
 ``"open-loop"`` replays the plan exactly like :class:`sim.executors.OpenLoopExecutor`
 (the localizer still runs, on odometry only, for the trace). ``trace`` holds per step the
 estimate, the localization outcome ``loc`` (``fix``, ``relocalized``, ``gated``, ``no fix``,
-``lost``, ``odometry``), its ``loc_reason``, the frame-to-frame ``motion`` and the step's
-``step_ms``.
+``lost``, ``odometry``), its ``loc_reason``, an accepted fix's ``fix_pose``, the frame-to-frame
+``motion``, the lattice state a replan started from (``replan_from``), what it gave
+(``replanned``: ``"rejoin"``, ``"replan"`` or False) and the step's ``step_ms``.
 
 Frames: poses are world ``(x, y, yaw)``; see :mod:`classical.localization`.
 Nothing here raises on a hard scene: failed fixes and replans (and exceptions raised by
@@ -169,6 +170,7 @@ class ClassicalExecutor:
             if fix is not None:
                 sigma = self.oracle_sigma if self.variant == "oracle-loc" else None
                 if self.localizer.add_fix(fix.pose, fix.inliers, sigma):
+                    rec["fix_pose"] = np.asarray(fix.pose, np.float64).copy()
                     self.fixes += 1
                     self._fix_since_plan = True
                     rec["fix_inliers"] = int(fix.inliers)
@@ -240,6 +242,9 @@ class ClassicalExecutor:
                 else:
                     self.motion_moved += 1
         self._prev_feats = feats
+        if not cfg.fixes:
+            rec["loc"] = "odometry"
+            return
         try:
             pred, pred_cov = self.localizer.estimate()
         except Exception as e:
@@ -247,21 +252,21 @@ class ClassicalExecutor:
             self.fix_failures += 1
             return
         sig_p = math.sqrt(max(float(np.linalg.eigvalsh(pred_cov[:2, :2]).max()), 0.0))
-        lost = sig_p > cfg.lost_sigma_m or self._rejections >= cfg.lost_after_rejections
+        lost = cfg.guided and (sig_p > cfg.lost_sigma_m or self._rejections >= cfg.lost_after_rejections)
+        from_scratch = lost or not cfg.guided
         try:
-            res = tr.relocalize(feats) if lost else tr.guided_fix(feats, pred, pred_cov)
+            res = tr.relocalize(feats) if from_scratch else tr.guided_fix(feats, pred, pred_cov)
         except Exception as e:  # PnP on a hard scene: data, not a crash
-            rec["loc"], rec["loc_reason"] = ("lost" if lost else "no fix"), f"{type(e).__name__}: {e}"
+            res = None
+            why = f"{type(e).__name__}: {e}"
+        else:
+            why = res.reason
+        if res is None or not res.ok:
+            rec["loc"], rec["loc_reason"] = ("lost" if lost else "no fix"), why
             self.fix_failures += 1
             self.lost += int(lost)
             return
-        if not res.ok:
-            rec["loc"], rec["loc_reason"] = ("lost" if lost else "no fix"), res.reason
-            rec["fix_inliers"] = None
-            self.fix_failures += 1
-            self.lost += int(lost)
-            return
-        if not lost and cfg.gate_chi2 > 0:
+        if not from_scratch and cfg.gate_chi2 > 0:
             d2 = mahalanobis(pred, pred_cov, res.pose, res.cov)
             rec["gate_d2"] = d2
             if not d2 <= cfg.gate_chi2:
@@ -271,6 +276,7 @@ class ClassicalExecutor:
                 self.fix_failures += 1
                 return
         self.localizer.add_fix(res.pose, res.inliers, cov=res.cov)
+        rec["fix_pose"] = np.asarray(res.pose, np.float64).copy()
         self._rejections = 0
         self.fixes += 1
         self._fix_since_plan = True
@@ -343,6 +349,7 @@ class ClassicalExecutor:
         budget = self.replans + self.rejoins + self.replan_failures < self.max_replans
         if (self.replan is not None or self.rejoin is not None) and budget:
             snapped = tuple(int(v) for v in self.lattice.nearest_state(est))
+            rec["replan_from"] = snapped
             start = np.array([*self.lattice.node_xy(snapped[0], snapped[1]),
                               snapped[2] * (math.pi / 2)], np.float64)
             whys = []

@@ -209,13 +209,16 @@ class ClassicalPathFollower:
     ``variant``: ``track-replan`` (the classical loop: guided tracking, rejoin, replanning),
     ``relocalize-replan`` (PnP against the whole map at every step: the first draft),
     ``open-loop`` (replay), ``oracle-loc`` (true pose from ``observation["pose"]``, same
-    planner). ``map_s`` is the last ``reset``'s time building or loading the map.
+    planner). ``replanning=False`` keeps the plan whatever the estimate says (re-entered where
+    the estimate is, when it is on it). ``map_s`` is the last ``reset``'s time building or
+    loading the map.
     """
 
     def __init__(self, cfg: ClassicalConfig | None = None, *, variant: str = "track-replan",
-                 cache: Cache | None = None) -> None:
+                 cache: Cache | None = None, replanning: bool = True) -> None:
         self.cfg = cfg or ClassicalConfig()
         self.variant = variant
+        self.replanning = bool(replanning)
         self.mapper = ClassicalMapper(self.cfg, cache=cache)
         self.planner = OmplGridPlanner(self.cfg.planner, self.cfg.lattice)
         self.world_map: MapOutput | None = None
@@ -237,9 +240,9 @@ class ClassicalPathFollower:
             else:
                 reloc = make_relocalizer(data.sparse, camera, self.cfg.pnp)
         replan = rejoin = None
-        if self.world_map is not None:
+        if self.world_map is not None and self.replanning:
             replan = make_replanner(self.world_map, self.planner)
-            if self.variant == "track-replan":
+            if self.variant in ("track-replan", "oracle-loc"):  # the first draft had no way back
                 rejoin = make_rejoiner(self.world_map, self.planner)
         self._inner = ClassicalExecutor(
             lattice=self.cfg.lattice, relocalize=reloc, replan=replan, tracker=tracker, rejoin=rejoin,

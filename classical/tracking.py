@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from sim.config import check_range
-from sim.render import CameraConfig, cam_from_world, intrinsics, world_from_cam
+from sim.render import CameraConfig, intrinsics, world_from_cam
 
 from .features import FeatureConfig, Features, extract_one
 from .types import SparseMap
@@ -91,6 +91,12 @@ class TrackerConfig:
     """...or after this many consecutive gated-out fixes that each had enough inliers (1-1000)."""
     reloc_min_inliers: int = 15
     """Relocalization from scratch is accepted (ungated) with at least this many inliers (4-100,000)."""
+    fixes: bool = True
+    """Fixes against the map; False leaves odometry and frame-to-frame motion only (the
+    ``classical-vo`` ablation)."""
+    guided: bool = True
+    """Guided, gated fixes from the prediction; False relocalizes every view from scratch and
+    accepts it ungated (with ``classical-pnp-only``'s flat odometry: no prior at all)."""
     motion: bool = True
     """Frame-to-frame odometry after forward commands (the failed-forward detector)."""
     motion_ratio: float = 0.8
@@ -124,8 +130,9 @@ class TrackerConfig:
         check_range(o, "lost_after_rejections", self.lost_after_rejections, 1, 1000, integer=True)
         check_range(o, "still_px", self.still_px, 0.01, 50.0)
         check_range(o, "motion_sigma_m", self.motion_sigma_m, 1e-4, 10.0)
-        if not isinstance(self.motion, bool):
-            raise ValueError(f"{o}.motion = {self.motion!r} must be a bool")
+        for name in ("fixes", "guided", "motion"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{o}.{name} = {getattr(self, name)!r} must be a bool")
 
 
 @dataclass(frozen=True)
@@ -214,12 +221,28 @@ def mahalanobis(pred: np.ndarray, pred_cov: np.ndarray, fix: np.ndarray, fix_cov
 
 def project(points: np.ndarray, pose: np.ndarray, camera: CameraConfig, K: np.ndarray):
     """``(uv (P, 2) half-pixel convention, depth (P,))`` of world ``points`` seen from planar ``pose``."""
-    cw = cam_from_world(np.asarray(pose, np.float64), camera)
-    xc = points @ cw[:3, :3].T + cw[:3, 3]
-    z = xc[:, 2]
+    u, v, z = project_many(np.asarray(pose, np.float64)[None], np.asarray(points, np.float64), camera, K)
+    return np.stack([u[0], v[0]], axis=1), z[0]
+
+
+def project_many(poses: np.ndarray, points: np.ndarray, camera: CameraConfig, K: np.ndarray):
+    """``(u, v, z)``, each (H, P): world ``points`` (P, 3) seen from planar ``poses`` (H, 3).
+
+    The camera frame of :mod:`sim.camera` written out (x right, y down, z forward, pitched
+    down by the tilt), elementwise, so thousands of hypotheses cost a few array operations."""
+    poses = np.asarray(poses, np.float64).reshape(-1, 3)
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    t = math.radians(camera.tilt_deg)
+    ct, st = math.cos(t), math.sin(t)
+    dx = points[None, :, 0] - poses[:, 0:1]
+    dy = points[None, :, 1] - poses[:, 1:2]
+    dz = points[None, :, 2] - camera.height_m
+    ahead = c * dx + s * dy
+    x = s * dx - c * dy
+    y = -st * ahead - ct * dz
+    z = ct * ahead - st * dz
     zs = np.where(np.abs(z) < 1e-9, 1e-9, z)
-    uv = np.stack([K[0, 0] * xc[:, 0] / zs + K[0, 2], K[1, 1] * xc[:, 1] / zs + K[1, 2]], axis=1)
-    return uv, z
+    return K[0, 0] * x / zs + K[0, 2], K[1, 1] * y / zs + K[1, 2], z
 
 
 def refine_planar(pose: np.ndarray, pts3: np.ndarray, uv: np.ndarray, camera: CameraConfig,
@@ -231,21 +254,15 @@ def refine_planar(pose: np.ndarray, pts3: np.ndarray, uv: np.ndarray, camera: Ca
     """
     p = np.asarray(pose, np.float64).copy()
     eps = np.array([1e-4, 1e-4, 1e-5])
+    steps = np.concatenate([np.zeros((1, 3)), np.diag(eps), -np.diag(eps)])
 
-    def residual(q):
-        proj, _ = project(pts3, q, camera, K)
-        return (proj - uv).reshape(-1)
-
-    def jac(q):
-        cols = []
-        for k in range(3):
-            dq = np.zeros(3)
-            dq[k] = eps[k]
-            cols.append((residual(q + dq) - residual(q - dq)) / (2 * eps[k]))
-        return np.stack(cols, axis=1)
+    def residual_and_jac(q):
+        u, v, _ = project_many(q + steps, pts3, camera, K)  # the pose and its 6 perturbations
+        r = np.stack([u - uv[None, :, 0], v - uv[None, :, 1]], axis=-1).reshape(7, -1)
+        return r[0], ((r[1:4] - r[4:7]) / (2 * eps[:, None])).T
 
     for _ in range(iterations):
-        r, J = residual(p), jac(p)
+        r, J = residual_and_jac(p)
         try:
             step = np.linalg.solve(J.T @ J + 1e-9 * np.eye(3), -J.T @ r)
         except np.linalg.LinAlgError:
@@ -254,7 +271,7 @@ def refine_planar(pose: np.ndarray, pts3: np.ndarray, uv: np.ndarray, camera: Ca
         p[2] = float(_wrap(p[2]))
         if np.abs(step[:2]).max() < 1e-5 and abs(step[2]) < 1e-6:
             break
-    r, J = residual(p), jac(p)
+    r, J = residual_and_jac(p)
     dof = max(len(r) - 3, 1)
     rms = math.sqrt(float(r @ r) / dof)
     s2 = max(rms, residual_floor_px) ** 2
@@ -313,8 +330,8 @@ def upright_ransac(uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np
         return None, 0
     H = np.asarray(hyps, np.float64).reshape(-1, 3)
     counts = np.zeros(len(H), np.int64)
-    for k0 in range(0, len(H), 256):  # (256, N) reprojections at a time
-        counts[k0:k0 + 256] = _inlier_counts(H[k0:k0 + 256], uv, pts3, camera, K, max_error_px)
+    for k0 in range(0, len(H), 2048):  # (2048, N) reprojections at a time
+        counts[k0:k0 + 2048] = _inlier_counts(H[k0:k0 + 2048], uv, pts3, camera, K, max_error_px)
     best = int(np.argmax(counts))
     if counts[best] < 3:
         return None, int(counts[best])
@@ -323,12 +340,7 @@ def upright_ransac(uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np
 
 def _inlier_counts(H: np.ndarray, uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np.ndarray,
                    max_error_px: float) -> np.ndarray:
-    cw = cam_from_world(H, camera)  # (h, 4, 4)
-    xc = np.einsum("hij,nj->hni", cw[:, :3, :3], pts3) + cw[:, None, :3, 3]
-    z = xc[..., 2]
-    zs = np.where(z > 1e-6, z, 1e-6)
-    u = K[0, 0] * xc[..., 0] / zs + K[0, 2]
-    v = K[1, 1] * xc[..., 1] / zs + K[1, 2]
+    u, v, z = project_many(H, pts3, camera, K)
     err2 = (u - uv[None, :, 0]) ** 2 + (v - uv[None, :, 1]) ** 2
     return ((z > 0.05) & (err2 <= max_error_px**2)).sum(axis=1)
 
@@ -381,12 +393,37 @@ class Tracker:
         return vis, uv[vis], r[vis]
 
     def _guided_matches(self, feats: Features, vis, uv, r):
+        """Keypoint-point pairs whose projection lies in the point's window (a k-d tree over the
+        keypoints), the ratio test among each keypoint's candidates, one keypoint per point."""
         if len(feats) == 0 or len(vis) == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        d2 = np.maximum(2.0 - 2.0 * (feats.descriptors @ self.index.desc[vis].T), 0.0)  # (Q, V)
-        dd = ((feats.keypoints[:, None, :] - uv[None, :, :]) ** 2).sum(-1)
-        d2 = np.where(dd <= (r * r)[None, :], d2, np.inf)
-        return _ratio_unique(d2, self.cfg.ratio, vis)
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(feats.keypoints)
+        near = tree.query_ball_point(uv, r)
+        lens = np.fromiter((len(x) for x in near), np.int64, len(near))
+        if lens.sum() == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        pj = np.repeat(np.arange(len(vis)), lens)  # index into vis
+        qi = np.concatenate([np.asarray(x, np.int64) for x in near if len(x)])
+        sim = feats.descriptors @ self.index.desc[vis].T  # one GEMM, then gather the pairs
+        d2 = np.maximum(2.0 - 2.0 * sim[qi, pj].astype(np.float64), 0.0)
+        # per keypoint: best and second-best candidate point
+        order = np.lexsort((d2, qi))
+        qi, pj, d2 = qi[order], pj[order], d2[order]
+        first = np.ones(len(qi), bool)
+        first[1:] = qi[1:] != qi[:-1]
+        starts = np.flatnonzero(first)
+        counts = np.diff(np.append(starts, len(qi)))
+        second = np.where(counts > 1, d2[np.minimum(starts + 1, len(d2) - 1)], np.inf)
+        ok = d2[starts] < self.cfg.ratio**2 * second
+        q_best, p_best, d_best = qi[starts][ok], vis[pj[starts][ok]], d2[starts][ok]
+        if len(q_best):  # one keypoint per point: the closest
+            o = np.lexsort((d_best, p_best))
+            keep = np.ones(len(o), bool)
+            keep[1:] = p_best[o][1:] != p_best[o][:-1]
+            q_best, p_best = q_best[o][keep], p_best[o][keep]
+        return q_best.astype(np.int64), p_best.astype(np.int64)
 
     def _solve(self, feats: Features, qi: np.ndarray, pi: np.ndarray, init: np.ndarray | None,
                timings: dict[str, float]) -> TrackResult:
@@ -483,17 +520,15 @@ def _ratio_unique(d2: np.ndarray, ratio: float, cols: np.ndarray) -> tuple[np.nd
     per column (the closest); returns (row indices, ``cols`` of their matches)."""
     if d2.shape[0] == 0 or d2.shape[1] == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    rows = np.arange(len(d2))
+    best = np.argmin(d2, axis=1)  # two linear passes: far faster than argpartition on (Q, P)
+    d1 = d2[rows, best]
     if d2.shape[1] == 1:
-        best = np.zeros(len(d2), np.int64)
-        d1, dsec = d2[:, 0], np.full(len(d2), np.inf)
+        dsec = np.full(len(d2), np.inf)
     else:
-        part = np.argpartition(d2, 1, axis=1)[:, :2]
-        rows = np.arange(len(d2))[:, None]
-        two = d2[rows, part]
-        order = np.argsort(two, axis=1)
-        part = part[rows, order]
-        best = part[:, 0]
-        d1, dsec = two[rows, order][:, 0], two[rows, order][:, 1]
+        d2 = d2.copy()
+        d2[rows, best] = np.inf
+        dsec = d2.min(axis=1)
     ok = np.isfinite(d1) & (d1 < ratio * ratio * dsec)
     qi = np.flatnonzero(ok)
     cj = best[qi]
@@ -506,4 +541,5 @@ def _ratio_unique(d2: np.ndarray, ratio: float, cols: np.ndarray) -> tuple[np.nd
 
 
 __all__ = ["INDEX_BUILDS", "PointIndex", "TrackResult", "Tracker", "TrackerConfig", "body_cov_from_world",
-           "innovation", "mahalanobis", "point_index", "project", "refine_planar", "upright_ransac"]
+           "innovation", "mahalanobis", "point_index", "project", "project_many", "refine_planar",
+           "upright_ransac"]

@@ -85,65 +85,108 @@ def _median(v: list[float]) -> float:
     return statistics.median(v) if v else float("nan")
 
 
-def bench_classical(*, episodes: int = 5, queries: int = 20, config=None) -> dict[str, Any]:
-    """Classical pipeline speed for 40 registered 224x224 images (``40-from-env`` sets of
-    test path-following episodes): map building (features, matching, triangulation,
-    occupancy; no cache), one closed-loop step (SIFT, PnP, ISAM2 update, replan when
-    needed), and OMPL queries with lattice conversion on the built maps between pairs of
-    registered camera poses (solved and failed queries reported apart). Medians."""
+def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split: str = "val",
+                    buildings: int = 1, variant: str = "track-replan") -> dict[str, Any]:
+    """Classical pipeline speed and localization quality for 40 registered 224x224 images
+    (``40-from-env`` sets of ``split`` path-following episodes, ``episodes`` on each of the first
+    ``buildings``; p_fail 0.2): map building (features, matching, triangulation, occupancy; no
+    cache), one closed-loop step (SIFT, tracking, ISAM2, replanning when needed) and the
+    executor's time per episode without the map, OMPL queries with lattice conversion on the
+    built maps between pairs of registered camera poses (solved and failed reported apart).
+
+    Localization keys, over every step: ``fix_rate`` (steps with an accepted fix),
+    ``wrong_fix_rate`` (accepted fixes more than 0.5 m from the true pose, of all accepted),
+    ``position_error_m_median``; replanning: ``replan_success_rate`` over the replans attempted
+    from a state from which the true lattice has a way to the goal (``replan_attempts`` of them).
+    The true poses are the harness's, read after each step; the executor never sees them.
+    Timings are medians."""
     from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower
     from sim.env import NavEnv
     from sim.episodes import EpisodeConfig, make_episode
+    from sim.lattice import UNREACHABLE
     from sim.world import episode_plan, load_world, registered_images
 
     cfg = config or ClassicalConfig()
-    ref = resolve_buildings("test", 1)[0]
-    world = load_world(ref.seed)
-    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(episodes)]
-    env = NavEnv(eps, resolutions=(224,), world_loader=lambda s: world)
-    build_s, step_ms, ompl_ms, points, stage = [], [], [], [], []
+    build_s, step_ms, ompl_ms, points, stage, episode_s = [], [], [], [], [], []
     outcomes: dict[str, int] = {}
     final: list[int] = []
+    errors: list[float] = []
+    steps = fixes = wrong = 0
+    loc_outcomes: dict[str, int] = {}
+    attempts = successes = 0
     rng = np.random.default_rng(0)
-    for i, e in enumerate(eps):
-        images = registered_images(world, e.references["40-from-env"], (224,))
-        t0 = time.perf_counter()
-        m = ClassicalMapper(cfg).build_map(images)
-        build_s.append(time.perf_counter() - t0)
-        points.append(m.info.get("points", 0))
-        stage.append(m.info.get("timings_s", {}))
-        ex = ClassicalPathFollower(cfg)
-        ex.mapper.build_map = lambda _images, m=m: m  # reuse the map just timed
-        obs, _ = env.reset(options={"episode": i})
-        ex.reset(episode_plan(world, e), images)
-        for _ in range(e.steps):
-            t = time.perf_counter()
-            a = ex.act(obs)
-            step_ms.append(1000 * (time.perf_counter() - t))
-            obs, _, _, _, info = env.step(a)
-        final.append(int(info["distance"]))
-        if m.data.occupancy is not None:
-            # queries between the registered camera poses: places the map has seen
-            refs = np.array(e.references["40-from-env"])
-            for _ in range(queries // max(episodes, 1) + 1):
-                s, g = refs[rng.choice(len(refs), 2, replace=False)]
+    refs = resolve_buildings(split, buildings, for_eval=True)
+    for ref in refs:
+        world = load_world(ref.seed)
+        lat = world.lattice
+        eps = [make_episode(lat, ref, "path-following", i, EpisodeConfig()) for i in range(episodes)]
+        env = NavEnv(eps, resolutions=(224,), world_loader=lambda s, w=world: w)
+        for i, e in enumerate(eps):
+            images = registered_images(world, e.references["40-from-env"], (224,))
+            t0 = time.perf_counter()
+            m = ClassicalMapper(cfg).build_map(images)
+            build_s.append(time.perf_counter() - t0)
+            points.append(m.info.get("points", 0))
+            stage.append(m.info.get("timings_s", {}))
+            ex = ClassicalPathFollower(cfg, variant=variant)
+            ex.mapper.build_map = lambda _images, m=m: m  # reuse the map just timed
+            obs, info = env.reset(options={"episode": i})
+            ex.reset(episode_plan(world, e), images)
+            ep_ms = 0.0
+            dist_goal = lat.distances(tuple(int(v) for v in e.goal[:2]))
+            for _ in range(e.steps):
+                true = np.asarray(info["pose"], np.float64)
                 t = time.perf_counter()
-                p = ex.planner.plan(m, world.lattice.pose(s), world.lattice.pose(g))
-                ompl_ms.append((1000 * (time.perf_counter() - t), p.ok))
-                outcomes[p.reason or "ok"] = outcomes.get(p.reason or "ok", 0) + 1
+                a = ex.act(obs)
+                ms = 1000 * (time.perf_counter() - t)
+                step_ms.append(ms)
+                ep_ms += ms
+                rec = ex.trace[-1]
+                steps += 1
+                errors.append(float(np.hypot(*(rec["pose"][:2] - true[:2]))))
+                loc = rec.get("loc", "fix" if rec.get("fix_inliers") is not None else "no fix")
+                loc_outcomes[loc] = loc_outcomes.get(loc, 0) + 1
+                if rec.get("fix_pose") is not None:
+                    fixes += 1
+                    wrong += int(np.hypot(*(rec["fix_pose"][:2] - true[:2])) > 0.5)
+                if rec.get("replan_from") is not None:
+                    s0 = tuple(rec["replan_from"])
+                    if lat.is_valid(s0) and dist_goal[int(lat.index(s0))] != UNREACHABLE:
+                        attempts += 1
+                        successes += int(bool(rec.get("replanned")))
+                obs, _, _, _, info = env.step(a)
+            episode_s.append(ep_ms / 1000.0)
+            final.append(int(info["distance"]))
+            if m.data.occupancy is not None:
+                # queries between the registered camera poses: places the map has seen
+                rp = np.array(e.references["40-from-env"])
+                for _ in range(queries // max(episodes * len(refs), 1) + 1):
+                    s, g = rp[rng.choice(len(rp), 2, replace=False)]
+                    t = time.perf_counter()
+                    p = ex.planner.plan(m, lat.pose(s), lat.pose(g))
+                    ompl_ms.append((1000 * (time.perf_counter() - t), p.ok))
+                    outcomes[p.reason or "ok"] = outcomes.get(p.reason or "ok", 0) + 1
     out = {
         "map_build_seconds_40": statistics.median(build_s),
         "map_build_seconds_40_max": max(build_s),
         "closed_loop_step_ms": statistics.median(step_ms),
         "closed_loop_step_ms_p90": float(np.percentile(step_ms, 90)),
+        "executor_s_per_episode": statistics.median(episode_s),
         # a solved query (with lattice conversion); failed ones spend OMPL's whole budget
         "ompl_query_ms": _median([t for t, ok in ompl_ms if ok]),
         "ompl_query_ms_failed": _median([t for t, ok in ompl_ms if not ok]),
         "points_40_median": statistics.median(points),
+        "fix_rate": fixes / max(steps, 1),
+        "wrong_fix_rate": wrong / fixes if fixes else float("nan"),
+        "position_error_m_median": _median(errors),
+        "replan_success_rate": successes / attempts if attempts else float("nan"),
+        "replan_attempts": attempts,
+        "localization_outcomes": loc_outcomes,
         "ompl_query_outcomes": outcomes,
         "closed_loop_final_distances": final,
         "map_stage_seconds": stage,
-        "config": {"classical": to_dict(cfg), "episodes": episodes, "building": ref.seed},
+        "config": {"classical": to_dict(cfg), "variant": variant, "episodes": episodes, "split": split,
+                   "buildings": [r.seed for r in refs]},
     }
     out.update(provenance())
     return out

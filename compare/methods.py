@@ -136,11 +136,27 @@ def calibrated(factory):
     return make
 
 
-def _classical(variant: str):
-    def make(ctx: Context):
-        from classical.pipeline import ClassicalPathFollower
+def _classical(variant: str, ablation: str | None = None):
+    """A classical path follower; ``ablation`` switches one part of ``track-replan`` off:
+    ``no-replan`` (no way back, no new plan), ``vo`` (odometry and frame-to-frame motion only,
+    no fixes against the map), ``pnp-only`` (every view relocalized from scratch and taken
+    ungated, flat odometry: no prior from the motion at all)."""
 
-        return ClassicalPathFollower(variant=variant, cache=ctx.cache)
+    def make(ctx: Context):
+        import dataclasses
+
+        from classical.pipeline import ClassicalConfig, ClassicalPathFollower
+
+        cfg = ClassicalConfig()
+        if ablation == "vo":
+            cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, fixes=False))
+        elif ablation == "pnp-only":
+            flat = dataclasses.replace(cfg.localizer, sigma_forward_m=10.0, sigma_lateral_m=10.0,
+                                       sigma_stay_m=10.0, sigma_turn_rad=math.pi)
+            cfg = dataclasses.replace(cfg, localizer=flat,
+                                      tracker=dataclasses.replace(cfg.tracker, guided=False, motion=False))
+        return ClassicalPathFollower(cfg, variant=variant, cache=ctx.cache,
+                                     replanning=ablation != "no-replan")
 
     return make
 
@@ -174,6 +190,9 @@ EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
     # the first classical draft: PnP of the whole view against the whole map at every step
     # (kidnapped-robot relocalization), OMPL replanning only (no way back onto the plan)
     "classical-unguided": _classical("relocalize-replan"),
+    "classical-no-replan": _classical("track-replan", "no-replan"),
+    "classical-vo": _classical("track-replan", "vo"),
+    "classical-pnp-only": _classical("track-replan", "pnp-only"),
 }
 PERTURBED = "-perturbed"
 """``NAME-perturbed`` runs path method ``NAME`` on perturbed observations (colour changes, small

@@ -35,6 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--models", default=None,
                    help="train: comma-separated shipped models (default: all of them)")
     b.add_argument("--preset", default="cpu", help="train: the preset projected (smoke, cpu, gpu)")
+    b.add_argument("--split", default="val",
+                   help="classical: the first --buildings buildings of this split (val, test, seeds:A-B)")
+    b.add_argument("--variant", default="track-replan",
+                   choices=("track-replan", "relocalize-replan", "oracle-loc", "open-loop"),
+                   help="classical: the executor variant (track-replan is `classical`, relocalize-replan "
+                        "is `classical-unguided`)")
 
 
 def run(args) -> int:
@@ -77,9 +83,12 @@ def run(args) -> int:
         keys = ["dagger_iters_per_second", "eval_episodes_per_second", "mapper_planner_ms_40",
                 "render_all_states_64_seconds"]
     elif args.target == "classical":
-        res = bench_classical(episodes=args.episodes or 5)
+        res = bench_classical(episodes=args.episodes or 5, split=args.split, buildings=args.buildings,
+                              variant=args.variant)
         keys = ["map_build_seconds_40", "map_build_seconds_40_max", "closed_loop_step_ms",
-                "closed_loop_step_ms_p90", "ompl_query_ms", "ompl_query_ms_failed", "points_40_median"]
+                "closed_loop_step_ms_p90", "executor_s_per_episode", "ompl_query_ms", "ompl_query_ms_failed",
+                "points_40_median", "fix_rate", "wrong_fix_rate", "position_error_m_median",
+                "replan_success_rate", "replan_attempts"]
     else:
         res = bench_sim(buildings=args.buildings, episodes=args.episodes, repeats=args.repeats)
         keys = [k for k in res if k.startswith(("fps_", "raycast_fps_", "frame_over_raycast"))]
