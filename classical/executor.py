@@ -65,6 +65,36 @@ ORACLE_INLIERS = 1_000_000
 
 
 @dataclass(frozen=True)
+class ReplanConfig:
+    """When the executor leaves its plan and how it gets back (ranges inclusive)."""
+
+    threshold_m: float = 0.2
+    """Off the plan when the estimate is further than this from the pose the plan expects (0-10 m)."""
+    yaw_rad: float = math.pi / 4
+    """...or its heading differs by more than this (0-pi rad)."""
+    needs_fix: bool = True
+    """Replan only when a fix entered the graph since the last (re)plan."""
+    max_replans: int = 100
+    """Replans (ways back, new plans and failures) per episode at most (0-100,000)."""
+    rejoin_max_actions: int = 12
+    """The way back onto the plan is at most this many lattice actions (0-1,000)."""
+
+    def __post_init__(self) -> None:
+        o = "ReplanConfig"
+        check_range(o, "threshold_m", self.threshold_m, 0.0, 10.0)
+        check_range(o, "yaw_rad", self.yaw_rad, 0.0, math.pi)
+        check_range(o, "max_replans", self.max_replans, 0, 100_000, integer=True)
+        check_range(o, "rejoin_max_actions", self.rejoin_max_actions, 0, 1000, integer=True)
+        if not isinstance(self.needs_fix, bool):
+            raise ValueError(f"{o}.needs_fix = {self.needs_fix!r} must be a bool")
+
+    def executor_kwargs(self) -> dict[str, Any]:
+        """The :class:`ClassicalExecutor` keyword arguments these settings give."""
+        return {"replan_threshold_m": self.threshold_m, "replan_yaw_rad": self.yaw_rad,
+                "replan_needs_fix": self.needs_fix, "max_replans": self.max_replans}
+
+
+@dataclass(frozen=True)
 class PoseFix:
     """A relocalization result: world ``pose`` (3,) = (x, y, yaw) and the PnP inlier count."""
 
@@ -403,4 +433,4 @@ class ClassicalExecutor:
                 self.resyncs += 1
 
 
-__all__ = ["ClassicalExecutor", "ORACLE_INLIERS", "PoseFix", "VARIANTS"]
+__all__ = ["ClassicalExecutor", "ORACLE_INLIERS", "PoseFix", "ReplanConfig", "VARIANTS"]

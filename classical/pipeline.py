@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from classical.executor import ClassicalExecutor, PoseFix
+from classical.executor import ClassicalExecutor, PoseFix, ReplanConfig
 from classical.localization import LocalizerConfig
 from classical.occupancy import OccupancyConfig, occupancy_from_depth, occupancy_from_points
 from classical.planning import OmplGridPlanner, PlannerConfig
@@ -67,6 +67,8 @@ class ClassicalConfig:
     """GTSAM pose tracking."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     """Guided PnP, frame-to-frame motion and the gate of the ``track-replan`` variant."""
+    replan: ReplanConfig = field(default_factory=ReplanConfig)
+    """When the executor leaves its plan and how it gets back."""
     lattice: LatticeConfig = field(default_factory=LatticeConfig)
     """The robot's action lattice (geometry only)."""
     source: str = "sfm"
@@ -87,7 +89,8 @@ class ClassicalMapData:
 
 
 def reference_key(images: RegisteredImages, cfg: ClassicalConfig) -> str:
-    """Hash of the reference set (poses, images at the SfM resolution) and the config."""
+    """Hash of the reference set (poses, images at the SfM resolution) and the settings the map
+    depends on (SfM, occupancy, source)."""
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(images.poses, np.float64).tobytes())
     res = cfg.sfm.features.resolution
@@ -96,7 +99,9 @@ def reference_key(images: RegisteredImages, cfg: ClassicalConfig) -> str:
     if cfg.source == "rgbd" and res in images.depth:
         h.update(np.ascontiguousarray(images.depth[res]).tobytes())
     h.update(repr(sorted(images.camera.items())).encode())
-    h.update(repr(json_safe(to_dict(cfg))).encode())
+    # only what the map depends on: tracking, planning and replanning settings share maps
+    h.update(repr(json_safe({"sfm": to_dict(cfg.sfm), "occupancy": to_dict(cfg.occupancy),
+                             "source": cfg.source, "depth_stride": cfg.depth_stride})).encode())
     h.update(MAP_VERSION.encode())
     return h.hexdigest()[:24]
 
@@ -196,11 +201,11 @@ def make_replanner(world_map: MapOutput, planner: OmplGridPlanner):
     return lambda start, goal: planner.plan(world_map, start, goal)
 
 
-def make_rejoiner(world_map: MapOutput, planner: OmplGridPlanner):
+def make_rejoiner(world_map: MapOutput, planner: OmplGridPlanner, max_actions: int = 12):
     """A ``rejoin(start, plan, from_index) -> Plan`` function on ``world_map`` (None if no grid)."""
     if world_map.data is None or world_map.data.occupancy is None:
         return None
-    return lambda start, plan, k: planner.rejoin(world_map, start, plan, k)
+    return lambda start, plan, k: planner.rejoin(world_map, start, plan, k, max_actions=max_actions)
 
 
 class ClassicalPathFollower:
@@ -243,11 +248,11 @@ class ClassicalPathFollower:
         if self.world_map is not None and self.replanning:
             replan = make_replanner(self.world_map, self.planner)
             if self.variant in ("track-replan", "oracle-loc"):  # the first draft had no way back
-                rejoin = make_rejoiner(self.world_map, self.planner)
+                rejoin = make_rejoiner(self.world_map, self.planner, self.cfg.replan.rejoin_max_actions)
         self._inner = ClassicalExecutor(
             lattice=self.cfg.lattice, relocalize=reloc, replan=replan, tracker=tracker, rejoin=rejoin,
             variant=self.variant, localizer_cfg=self.cfg.localizer,
-            image_key=f"rgb_{self.cfg.sfm.features.resolution}")
+            image_key=f"rgb_{self.cfg.sfm.features.resolution}", **self.cfg.replan.executor_kwargs())
         self._inner.reset(plan, images, seed=seed)
 
     def act(self, observation: dict[str, np.ndarray]) -> int:

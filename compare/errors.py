@@ -31,5 +31,9 @@ class TrainingError(RuntimeError):
     """A training run that ``compare checkpoints --jobs`` started failed (its log says why)."""
 
 
+class TuneError(ValueError):
+    """Bad input to ``compare tune`` or a classical card that does not match the code (one line)."""
+
+
 class MetricsError(ValueError):
     """Inputs to :mod:`compare.metrics` that do not match (e.g. a building per episode missing)."""

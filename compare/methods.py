@@ -136,6 +136,17 @@ def calibrated(factory):
     return make
 
 
+def classical_config(checkpoints: Path | str | None = None):
+    """The classical pipeline's settings: the tuned card ``CHECKPOINTS/classical.json``
+    (``compare tune classical``, chosen on val) when there is one, else the code's defaults."""
+    from classical.pipeline import ClassicalConfig
+    from learned.catalog import checkpoint_dir
+
+    from .tune import CARD, load_card
+
+    return load_card(checkpoint_dir(checkpoints) / CARD) or ClassicalConfig()
+
+
 def _classical(variant: str, ablation: str | None = None):
     """A classical path follower; ``ablation`` switches one part of ``track-replan`` off:
     ``no-replan`` (no way back, no new plan), ``vo`` (odometry and frame-to-frame motion only,
@@ -145,9 +156,9 @@ def _classical(variant: str, ablation: str | None = None):
     def make(ctx: Context):
         import dataclasses
 
-        from classical.pipeline import ClassicalConfig, ClassicalPathFollower
+        from classical.pipeline import ClassicalPathFollower
 
-        cfg = ClassicalConfig()
+        cfg = classical_config(ctx.checkpoints)
         if ablation == "vo":
             cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, fixes=False))
         elif ablation == "pnp-only":
@@ -248,10 +259,10 @@ def _classical_planner(source: str):
     def plan(ctx: Context, episode, images) -> Plan:
         from dataclasses import replace
 
-        from classical.pipeline import ClassicalConfig, ClassicalMapper
+        from classical.pipeline import ClassicalMapper
         from classical.planning import OmplGridPlanner
 
-        cfg = ClassicalConfig(source=source)
+        cfg = replace(classical_config(ctx.checkpoints), source=source)
         m = ClassicalMapper(cfg, cache=ctx.cache).build_map(images)
         if not m.ok:
             return Plan.failure(f"map: {m.reason}", points=m.info.get("points"))

@@ -214,7 +214,27 @@ def _checkpoint_cards(cfg: RunConfig) -> dict:
             M.load_cached(stem)  # verifies sizes, hashes, class and config before anything is written
             out[stem.name] = {"path": str(stem), "iterations": c.get("iterations"),
                               "sha256": c.get("weights", {}).get("sha256"), "metrics": c.get("metrics")}
+    if any("classical" in m for m in cfg.methods):
+        out["classical"] = _classical_card(ck)
     return out
+
+
+def _classical_card(ck: Path | None) -> dict:
+    """The classical settings the run uses: the tuned card (path, SHA-256, chosen values) or the
+    code's defaults; a card that does not match the code raises here, before anything is written."""
+    import hashlib
+
+    from learned.catalog import checkpoint_dir
+
+    from .tune import CARD
+
+    path = checkpoint_dir(ck) / CARD
+    cfg = M.classical_config(ck)
+    if not path.exists():
+        return {"path": None, "sha256": None, "values": "defaults", "config": to_dict(cfg)}
+    values = json.loads(path.read_text()).get("values")
+    return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "values": values,
+            "config": to_dict(cfg)}
 
 
 def stale_checkpoints(old_config: dict, cards: dict) -> list[str]:

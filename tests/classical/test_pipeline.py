@@ -77,6 +77,17 @@ def test_map_cache_per_reference_set(world, episodes, tmp_path):
     other = registered_images(world, e.references["5-from-path"], (224,))
     mapper.build_map(other)
     assert len(list(tmp_path.iterdir())) == 2
+    # tracking and replanning settings share the map; SfM settings do not
+    import dataclasses
+
+    from classical.tracking import TrackerConfig
+
+    cfg = ClassicalConfig(tracker=TrackerConfig(min_inliers=6))
+    ClassicalMapper(cfg, cache=Cache(tmp_path)).build_map(images)
+    assert len(list(tmp_path.iterdir())) == 2
+    cfg = dataclasses.replace(cfg, sfm=dataclasses.replace(cfg.sfm, ratio=0.7))
+    ClassicalMapper(cfg, cache=Cache(tmp_path)).build_map(images)
+    assert len(list(tmp_path.iterdir())) == 3
 
 
 @pytest.mark.slow
