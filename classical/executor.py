@@ -5,7 +5,9 @@ injected, so this module depends on no map or planner:
 
 * ``tracker``: a :class:`classical.tracking.Tracker` over the sparse map (variant
   ``"track-replan"``): features of each view, guided PnP from the prediction, frame-to-frame
-  motion after forwards, relocalization from scratch when tracking is lost;
+  motion after forwards, relocalization from scratch when tracking is lost; or a
+  :class:`classical.depth_tracking.DepthTracker` (variant ``"track-rgbd"``, the RGB-D
+  executor): the view's depth registered to the map's depth cloud by ICP;
 * ``relocalize(rgb) -> PoseFix | None``: PnP against the whole map at every step (variant
   ``"relocalize-replan"``, the first classical draft, kept as the ``classical-unguided`` row);
 * ``rejoin(start_pose, plan, from_index) -> Plan``: the shortest lattice way back onto the plan;
@@ -59,7 +61,7 @@ from sim.types import FORWARD, STAY, Plan, RegisteredImages
 from .localization import LocalizerConfig, Pose2Localizer
 from .tracking import Tracker, mahalanobis
 
-VARIANTS: tuple[str, ...] = ("track-replan", "relocalize-replan", "open-loop", "oracle-loc")
+VARIANTS: tuple[str, ...] = ("track-replan", "track-rgbd", "relocalize-replan", "open-loop", "oracle-loc")
 ORACLE_INLIERS = 1_000_000
 """Inlier count reported for an oracle fix."""
 
@@ -193,7 +195,7 @@ class ClassicalExecutor:
         if self._prev is not None:
             self.localizer.predict(self._prev)
         # (2) a fix
-        if self.variant == "track-replan":
+        if self.variant in ("track-replan", "track-rgbd"):
             self._track(observation, rec)
         elif self.variant != "open-loop":
             fix = self._get_fix(observation, reasons)
@@ -248,13 +250,9 @@ class ClassicalExecutor:
             rec["loc"], rec["loc_reason"] = "no fix", "no tracker (no map)"
             self.fix_failures += 1
             return
-        if self.image_key not in obs:
-            rec["loc"], rec["loc_reason"] = "no fix", f"no {self.image_key!r} in the observation"
-            self.fix_failures += 1
-            return
         try:
-            feats = tr.extract(obs[self.image_key])
-        except Exception as e:  # a bad frame is data
+            feats = tr.observe(obs)
+        except Exception as e:  # a bad or missing frame is data
             rec["loc"], rec["loc_reason"] = "no fix", f"features failed: {type(e).__name__}: {e}"
             self.fix_failures += 1
             return

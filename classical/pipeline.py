@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from classical.depth_tracking import DepthTracker, DepthTrackerConfig
 from classical.executor import ClassicalExecutor, PoseFix, ReplanConfig
 from classical.localization import LocalizerConfig
 from classical.occupancy import OccupancyConfig, occupancy_from_depth, occupancy_from_points
@@ -69,6 +70,8 @@ class ClassicalConfig:
     """Guided PnP, frame-to-frame motion and the gate of the ``track-replan`` variant."""
     replan: ReplanConfig = field(default_factory=ReplanConfig)
     """When the executor leaves its plan and how it gets back."""
+    depth_tracker: DepthTrackerConfig = field(default_factory=DepthTrackerConfig)
+    """ICP registration of the ``track-rgbd`` variant (the RGB-D executor)."""
     lattice: LatticeConfig = field(default_factory=LatticeConfig)
     """The robot's action lattice (geometry only)."""
     source: str = "sfm"
@@ -212,6 +215,8 @@ class ClassicalPathFollower:
     """:class:`sim.types.Executor` for a given plan with the classical control loop.
 
     ``variant``: ``track-replan`` (the classical loop: guided tracking, rejoin, replanning),
+    ``track-rgbd`` (the same with depth registered by ICP: needs ``cfg.source = "rgbd"``-style
+    depth in the registered images and ``NavEnv(depth=True)``),
     ``relocalize-replan`` (PnP against the whole map at every step: the first draft),
     ``open-loop`` (replay), ``oracle-loc`` (true pose from ``observation["pose"]``, same
     planner). ``replanning=False`` keeps the plan whatever the estimate says (re-entered where
@@ -238,7 +243,12 @@ class ClassicalPathFollower:
         camera = CameraConfig(**images.camera)
         data = None if self.world_map is None else self.world_map.data
         reloc = tracker = None
-        if data is not None and data.sparse is not None and len(data.sparse.points):
+        res = self.cfg.sfm.features.resolution
+        if self.variant == "track-rgbd":
+            if res not in images.depth:
+                raise ValueError(f"the track-rgbd variant needs depth at {res} px in the registered images")
+            tracker = DepthTracker(images, camera, res, self.cfg.depth_tracker, self.cfg.tracker)
+        elif data is not None and data.sparse is not None and len(data.sparse.points):
             if self.variant == "track-replan":
                 tracker = Tracker(data.sparse, camera, self.cfg.sfm.features, self.cfg.tracker,
                                   step_m=self.cfg.localizer.step_m)
@@ -247,7 +257,7 @@ class ClassicalPathFollower:
         replan = rejoin = None
         if self.world_map is not None and self.replanning:
             replan = make_replanner(self.world_map, self.planner)
-            if self.variant in ("track-replan", "oracle-loc"):  # the first draft had no way back
+            if self.variant != "relocalize-replan":  # the first draft had no way back
                 rejoin = make_rejoiner(self.world_map, self.planner, self.cfg.replan.rejoin_max_actions)
         self._inner = ClassicalExecutor(
             lattice=self.cfg.lattice, relocalize=reloc, replan=replan, tracker=tracker, rejoin=rejoin,

@@ -365,6 +365,13 @@ class Tracker:
         self.step_m = float(step_m)
 
     # ------------------------------------------------------------------ features
+    def observe(self, observation: dict[str, np.ndarray]) -> Features:
+        """SIFT features of the observation's ``rgb_{resolution}`` view."""
+        key = f"rgb_{self.res}"
+        if key not in observation:
+            raise ValueError(f"Tracker needs {key!r} in the observation")
+        return self.extract(observation[key])
+
     def extract(self, rgb: np.ndarray) -> Features:
         """SIFT features of one (res, res, 3) uint8 view."""
         rgb = np.asarray(rgb)

@@ -159,6 +159,8 @@ def _classical(variant: str, ablation: str | None = None):
         from classical.pipeline import ClassicalPathFollower
 
         cfg = classical_config(ctx.checkpoints)
+        if variant == "track-rgbd":  # the RGB-D robot: its occupancy from depth too
+            cfg = dataclasses.replace(cfg, source="rgbd")
         if ablation == "vo":
             cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, fixes=False))
         elif ablation == "pnp-only":
@@ -204,7 +206,12 @@ EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
     "classical-no-replan": _classical("track-replan", "no-replan"),
     "classical-vo": _classical("track-replan", "vo"),
     "classical-pnp-only": _classical("track-replan", "pnp-only"),
+    # the sensing upper bound: an RGB-D camera, each view's depth registered to the map's by ICP
+    "classical-rgbd": _classical("track-rgbd"),
 }
+NEEDS_DEPTH = {"classical-rgbd"}
+"""Path rows (and full-system executors) whose robot has a depth camera: the environment renders
+depth observations and the registered images carry depth."""
 PERTURBED = "-perturbed"
 """``NAME-perturbed`` runs path method ``NAME`` on perturbed observations (colour changes, small
 affine warps drawn once per episode, :class:`sim.env.PerturbObservation`; the registered

@@ -40,6 +40,12 @@ def load_factory(spec: str):
 
 
 
+def _needs_depth(method: str) -> bool:
+    """A path row or a full-system executor with a depth camera (``methods.NEEDS_DEPTH``)."""
+    executor = method.split("+", 1)[1] if "+" in method else M.base_method(method)
+    return executor in M.NEEDS_DEPTH
+
+
 def _localization_record(trace: list[dict], true_poses: list[np.ndarray]) -> dict[str, list]:
     """Per step of a tracking executor: the localization outcome and its reason, the estimate's
     position (m) and yaw (rad) error against the true pose the harness saw before that step,
@@ -82,7 +88,8 @@ class Worker:
         cfg = self.cfg
         world = self.load(e.building_seed)
         ctx = M.Context(world, self.cache, cfg.setting, self.ckpt, cfg.vi_iterations)
-        depth = cfg.task == "full-system" and any(m.startswith("classical-rgbd+") for m in methods)
+        depth = (cfg.task == "full-system" and any(m.startswith("classical-rgbd+") for m in methods)) or any(
+            _needs_depth(m) for m in methods)
         images = registered_images(world, self.references(world, e), self.res, depth=depth)
         rows = []
         if cfg.task == "full-system":
@@ -130,7 +137,7 @@ class Worker:
         world = ctx.world
         needs_state = M.base_method(method) in M.NEEDS_STATE or getattr(factory, "needs_state", False)
         env = NavEnv([e], resolutions=tuple(self.res), p_fail=p_fail, world_loader=lambda s: world,
-                     expose_state=needs_state)
+                     expose_state=needs_state, depth=_needs_depth(method))
         if perturb:
             env = PerturbObservation(env, seed=e.noise_seed, per_step=cfg.perturbation == "step")
         traj: dict[str, Any] = {"states": [list(e.start)], "actions": [], "forward_failed": [],

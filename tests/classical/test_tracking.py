@@ -83,8 +83,8 @@ class StubTracker:
         self.cfg = cfg or TrackerConfig(motion=False)
         self.guided = self.reloc = 0
 
-    def extract(self, rgb):
-        return rgb
+    def observe(self, obs):
+        return obs["rgb_224"]
 
     def motion(self, prev, cur):
         return None, {}
