@@ -80,6 +80,8 @@ class ReplanConfig:
     """Replans (ways back, new plans and failures) per episode at most (0-100,000)."""
     rejoin_max_actions: int = 12
     """The way back onto the plan is at most this many lattice actions (0-1,000)."""
+    ompl_fallback: bool = True
+    """A new OMPL plan to the goal when there is no way back onto the plan (else keep the plan)."""
 
     def __post_init__(self) -> None:
         o = "ReplanConfig"
@@ -87,13 +89,15 @@ class ReplanConfig:
         check_range(o, "yaw_rad", self.yaw_rad, 0.0, math.pi)
         check_range(o, "max_replans", self.max_replans, 0, 100_000, integer=True)
         check_range(o, "rejoin_max_actions", self.rejoin_max_actions, 0, 1000, integer=True)
-        if not isinstance(self.needs_fix, bool):
-            raise ValueError(f"{o}.needs_fix = {self.needs_fix!r} must be a bool")
+        for name in ("needs_fix", "ompl_fallback"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{o}.{name} = {getattr(self, name)!r} must be a bool")
 
     def executor_kwargs(self) -> dict[str, Any]:
         """The :class:`ClassicalExecutor` keyword arguments these settings give."""
         return {"replan_threshold_m": self.threshold_m, "replan_yaw_rad": self.yaw_rad,
-                "replan_needs_fix": self.needs_fix, "max_replans": self.max_replans}
+                "replan_needs_fix": self.needs_fix, "max_replans": self.max_replans,
+                "ompl_fallback": self.ompl_fallback}
 
 
 @dataclass(frozen=True)
@@ -136,12 +140,14 @@ class ClassicalExecutor:
         oracle_sigma: tuple[float, float] = (1e-3, 1e-3),
         replan_needs_fix: bool = True,
         max_replans: int = 100,
+        ompl_fallback: bool = True,
     ) -> None:
         """``variant`` picks which injected parts act (see the module docstring; the default is
         the one that needs only ``relocalize``, :class:`classical.pipeline.ClassicalPathFollower`
         defaults to ``"track-replan"``). ``replan_needs_fix``: only replan when a fix entered the
         graph since the last (re)plan; on odometry alone the estimate drifts by the model's mean, which is no
-        evidence of leaving the plan. ``max_replans`` caps replans per episode."""
+        evidence of leaving the plan. ``max_replans`` caps replans per episode. ``ompl_fallback``:
+        a new plan to the goal when there is no way back onto the plan (else keep the plan)."""
         check_choice("ClassicalExecutor", "variant", variant, VARIANTS)
         check_range("ClassicalExecutor", "replan_threshold_m", replan_threshold_m, 0.0, 10.0)
         check_range("ClassicalExecutor", "replan_yaw_rad", replan_yaw_rad, 0.0, math.pi)
@@ -159,6 +165,7 @@ class ClassicalExecutor:
         self.oracle_sigma = tuple(float(v) for v in oracle_sigma)
         self.replan_needs_fix = bool(replan_needs_fix)
         self.max_replans = int(max_replans)
+        self.ompl_fallback = bool(ompl_fallback)
         self.localizer = Pose2Localizer(self.localizer_cfg)
         self.trace: list[dict[str, Any]] = []
         self.plan: Plan | None = None
@@ -267,6 +274,8 @@ class ClassicalExecutor:
                                            np.array([cfg.motion_sigma_m, cfg.motion_sigma_m, 10.0]))
                 if outcome == "still":
                     self.motion_still += 1
+                    # a failed forward seen in the images is evidence of leaving the plan
+                    self._fix_since_plan = True
                 else:
                     self.motion_moved += 1
         self._prev_feats = feats
@@ -382,7 +391,7 @@ class ClassicalExecutor:
                               snapped[2] * (math.pi / 2)], np.float64)
             whys = []
             for kind in ("rejoin", "replan"):
-                fn = self.rejoin if kind == "rejoin" else self.replan
+                fn = self.rejoin if kind == "rejoin" else (self.replan if self.ompl_fallback else None)
                 if fn is None:
                     continue
                 if kind == "replan" and (self._goal_blocked or snapped in self._failed_starts):

@@ -280,14 +280,7 @@ class OmplGridPlanner:
         if not in_grid(*s_state[:2]):
             return Plan.failure("start blocked", **done(**base))
         if not log.node_free(*s_state[:2]) and cfg.clear_start_m > 0:
-            blocked = blocked.copy()
-            r0, c0 = cell_offset(grid)
-            sx, sy = self.lattice.node_xy(s_state[0], s_state[1])
-            rows, cols = np.mgrid[0 : blocked.shape[0], 0 : blocked.shape[1]]
-            near = np.hypot((cols + c0 + 0.5) * grid.cell_m - sx,
-                            (rows + r0 + 0.5) * grid.cell_m - sy) <= cfg.clear_start_m
-            blocked[near] = False
-            log = _LatticeOnGrid(blocked, grid, self.lattice, outside_blocked=(cfg.mode == "pessimistic"))
+            blocked, log = self._cleared(grid, blocked, [self.lattice.node_xy(s_state[0], s_state[1])])
             base["start_cleared"] = True
         if not log.node_free(*s_state[:2]):
             return Plan.failure("start blocked", **done(**base))
@@ -330,20 +323,37 @@ class OmplGridPlanner:
         base["lattice_length_m"] = float(sum(a == FORWARD for a in actions) * self.lattice.step_m)
         return self._make_plan(actions, states, done(**base))
 
+    def _cleared(self, grid: OccupancyGrid, blocked: np.ndarray, xys) -> tuple[np.ndarray, _LatticeOnGrid]:
+        """``blocked`` with the cells within ``clear_start_m`` of each of ``xys`` taken as free."""
+        blocked = blocked.copy()
+        r0, c0 = cell_offset(grid)
+        rows, cols = np.mgrid[0 : blocked.shape[0], 0 : blocked.shape[1]]
+        cx, cy = (cols + c0 + 0.5) * grid.cell_m, (rows + r0 + 0.5) * grid.cell_m
+        for x, y in xys:
+            blocked[np.hypot(cx - x, cy - y) <= self.cfg.clear_start_m] = False
+        outside = self.cfg.mode == "pessimistic"
+        return blocked, _LatticeOnGrid(blocked, grid, self.lattice, outside_blocked=outside)
+
     def rejoin(self, world_map: MapOutput, start: np.ndarray, plan: Plan, from_index: int = 0,
                max_actions: int = 12) -> Plan:
         """The fewest lattice actions from ``start`` back onto a state of ``plan`` (index at least
         ``from_index``; among equally short ways the latest state), then the rest of ``plan``.
 
         Breadth-first over the lattice on the planning grid (the same forward rule as
-        :meth:`plan`), at most ``max_actions`` deep. A failure is a :meth:`Plan.failure`
-        ("start blocked", "no way back onto the plan").
+        :meth:`plan`), at most ``max_actions`` deep. The cells around the robot and around the
+        plan's states still to come are taken as free (``clear_start_m``): the robot stands
+        there, and the plan was made on the true map, which a sparse map may have left unknown.
+        A failure is a :meth:`Plan.failure` ("start blocked", "no way back onto the plan").
         """
         t0 = time.perf_counter()
         grid = _occupancy_of(world_map)
         blocked, log = self._prepare(grid)
         s = self.lattice.nearest_state(np.asarray(start, np.float64).reshape(3))
         info = {"planner": "rejoin", "start_state": s, "from_index": int(from_index)}
+        if self.cfg.clear_start_m > 0:
+            keep = [self.lattice.node_xy(s[0], s[1])]
+            keep += [self.lattice.node_xy(st[0], st[1]) for st in plan.states[max(int(from_index), 0):]]
+            blocked, log = self._cleared(grid, blocked, keep)
         ox, oy = log.ix0, log.iy0
         x0, y0, th0 = s[0] - ox, s[1] - oy, s[2]
         if not (0 <= x0 < log.nx and 0 <= y0 < log.ny) or not log.node[y0, x0]:

@@ -51,6 +51,7 @@ SPACE: dict[str, tuple] = {
     "tracker.search_sigmas": (2.0, 3.0, 4.0),
     "replan.threshold_m": (0.2, 0.3),
     "replan.needs_fix": (True, False),
+    "replan.ompl_fallback": (True, False),
 }
 """The declared search space: feature budget, ratio test, minimum inliers, RANSAC threshold and
 trials, gate, fix noise, frame-to-frame threshold, matching window, replanning policy."""
