@@ -268,10 +268,16 @@ class ClassicalExecutor:
             outcome, mdiag = tr.motion(self._prev_feats, feats)
             rec["motion"] = outcome
             if outcome is not None:
-                step = 0.0 if outcome == "still" else float(self.localizer_cfg.step_m)
-                # the translation only: the heading change stays the odometry's
-                self.localizer.add_between(np.array([step, 0.0, 0.0]),
-                                           np.array([cfg.motion_sigma_m, cfg.motion_sigma_m, 10.0]))
+                delta = mdiag.get("delta")
+                if outcome == "still":
+                    d, sig = np.zeros(3), [cfg.motion_sigma_m, cfg.motion_sigma_m, cfg.motion_sigma_rad]
+                elif delta is not None:  # the essential matrix: heading and direction of travel
+                    d = np.asarray(delta)
+                    sig = [cfg.motion_sigma_m, cfg.motion_sigma_lateral_m, cfg.motion_sigma_rad]
+                else:  # moved, no geometry: the translation only, the heading stays the odometry's
+                    d = np.array([float(self.localizer_cfg.step_m), 0.0, 0.0])
+                    sig = [cfg.motion_sigma_m, cfg.motion_sigma_m, 10.0]
+                self.localizer.add_between(d, np.array(sig))
                 if outcome == "still":
                     self.motion_still += 1
                     # a failed forward seen in the images is evidence of leaving the plan

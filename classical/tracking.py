@@ -24,8 +24,10 @@ pose the filter predicts:
   against the prediction, under the sum of both covariances, is below ``gate_chi2``.
 * **Frame-to-frame odometry** (:meth:`Tracker.motion`): after a forward command the
   previous and the current view are matched; when the median displacement of the matches is
-  below ``still_px`` the robot did not move (a failed forward), otherwise it did. The
-  outcome becomes a between-factor on the translation (its yaw is left to the odometry).
+  below ``still_px`` the robot did not move (a failed forward, a between-factor of zero);
+  otherwise it moved one step (a between-factor on the translation), and with
+  ``motion_geometry`` the essential matrix adds the relative heading and the direction of
+  travel (:meth:`Tracker.relative_motion`, scaled to one lattice step).
 * **Relocalization from scratch** (:meth:`Tracker.relocalize`) only when tracking is lost:
   every keypoint against every point descriptor, then the same RANSAC and refinement.
 
@@ -107,6 +109,15 @@ class TrackerConfig:
     """Median displacement below which the robot did not move, pixels (0.01-50)."""
     motion_sigma_m: float = 0.02
     """Standard deviation of the frame-to-frame translation factor, metres (1e-4-10)."""
+    motion_geometry: bool = False
+    """The essential matrix's heading change and direction of travel enter the frame-to-frame
+    factor. Off: only whether and how far the robot moved (a lattice forward moves straight; on
+    40 random rendered pairs the essential matrix's heading was off by 0.6 degrees median,
+    1.8 p90, its direction by 3.3 and 9 degrees, worse than the lattice's odometry)."""
+    motion_sigma_rad: float = 0.03
+    """Standard deviation of the essential matrix's heading change, radians (1e-4-3)."""
+    motion_sigma_lateral_m: float = 0.06
+    """Standard deviation of the essential matrix's sideways travel over one step, metres (1e-4-10)."""
 
     def __post_init__(self) -> None:
         o = "TrackerConfig"
@@ -130,7 +141,9 @@ class TrackerConfig:
         check_range(o, "lost_after_rejections", self.lost_after_rejections, 1, 1000, integer=True)
         check_range(o, "still_px", self.still_px, 0.01, 50.0)
         check_range(o, "motion_sigma_m", self.motion_sigma_m, 1e-4, 10.0)
-        for name in ("fixes", "guided", "motion"):
+        check_range(o, "motion_sigma_rad", self.motion_sigma_rad, 1e-4, 3.0)
+        check_range(o, "motion_sigma_lateral_m", self.motion_sigma_lateral_m, 1e-4, 10.0)
+        for name in ("fixes", "guided", "motion", "motion_geometry"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{o}.{name} = {getattr(self, name)!r} must be a bool")
 
@@ -519,7 +532,40 @@ class Tracker:
         if n < cfg.motion_min_matches:
             return None, {"matches": n}
         flow = float(np.median(np.linalg.norm(cur.keypoints[ci] - prev.keypoints[qi], axis=1)))
-        return ("still" if flow < cfg.still_px else "moved"), {"matches": n, "median_flow_px": flow}
+        diag: dict[str, Any] = {"matches": n, "median_flow_px": flow}
+        if flow < cfg.still_px:
+            return "still", diag
+        if cfg.motion_geometry:
+            rel = self.relative_motion(prev.keypoints[qi], cur.keypoints[ci])
+            if rel is not None:
+                diag["delta"], diag["essential_inliers"] = rel
+        return "moved", diag
+
+    def relative_motion(self, uv_prev: np.ndarray, uv_cur: np.ndarray):
+        """``((forward, left, dyaw), inliers)`` of the current view relative to the previous one, in
+        the previous pose's body frame, from the essential matrix (OpenCV's five-point RANSAC and
+        ``recoverPose``); the translation's direction is the images', its length one lattice step
+        (a monocular pair has no scale). None when too few points agree."""
+        import cv2
+
+        if len(uv_prev) < max(self.cfg.motion_min_matches, 8):
+            return None
+        a, b = np.ascontiguousarray(uv_prev, np.float64), np.ascontiguousarray(uv_cur, np.float64)
+        E, mask = cv2.findEssentialMat(a, b, self.K, method=cv2.RANSAC, prob=0.999, threshold=1.0)
+        if E is None or E.shape != (3, 3):
+            return None
+        n_inl, R, t, _ = cv2.recoverPose(E, a, b, self.K, mask=mask)
+        if n_inl < self.cfg.motion_min_matches:
+            return None
+        r0 = world_from_cam(np.zeros(3), self.camera)[:3, :3]  # camera axes in the yaw-0 body frame
+        direction = r0 @ (-R.T @ np.asarray(t, np.float64).reshape(3))  # the new centre, body frame
+        h = math.hypot(direction[0], direction[1])
+        if h < 1e-6:
+            return None
+        rb = r0 @ R.T @ r0.T
+        dyaw = math.atan2(rb[1, 0], rb[0, 0])
+        delta = (self.step_m * direction[0] / h, self.step_m * direction[1] / h, dyaw)
+        return tuple(float(v) for v in delta), int(n_inl)
 
 
 def _ratio_unique(d2: np.ndarray, ratio: float, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -251,3 +251,58 @@ def test_bad_tracker_config(field, value):
     with pytest.raises(ValueError, match=field):
         TrackerConfig(**{field: value})
 
+
+
+@pytest.mark.slow
+def test_rgbd_executor_registers_depth_and_sees_a_failed_forward(world, episodes, tmp_path):
+    """The RGB-D executor: ICP fixes within 2 cm (median) on 10 path images' depth; with every
+    forward failing, the per-pixel depth says "still"."""
+    from classical.pipeline import ClassicalConfig
+
+    e = episodes[2]
+    images = registered_images(world, e.references["10-from-path"], (224,), depth=True)
+    plan = episode_plan(world, e)
+    for p_fail, expect in ((0.0, "moved"), (1.0, "still")):
+        env = NavEnv([e], resolutions=(224,), world_loader=lambda s: world, p_fail=p_fail, depth=True)
+        ex = ClassicalPathFollower(ClassicalConfig(source="rgbd"), variant="track-rgbd",
+                                   cache=Cache(tmp_path))
+        acts = list(plan.actions[:8])
+        true = _drive(env, ex, plan, images, 0, acts)
+        err = np.hypot(*(np.array([r["pose"] for r in ex.trace])[:, :2] - true[:, :2]).T)
+        assert np.median(err) < 0.02, err
+        motions = [r["motion"] for r, prev in zip(ex.trace[1:], acts[:-1], strict=True) if prev == FORWARD]
+        assert motions and all(m == expect for m in motions), (p_fail, motions)
+    with pytest.raises(ValueError, match="depth"):
+        ex.reset(plan, registered_images(world, e.references["10-from-path"], (224,)))
+
+
+def test_relative_motion_recovers_a_known_relative_pose(world):
+    """Two rendered views one step apart with a known heading change and sideways offset: the
+    essential matrix gives the heading within 2 degrees and the direction within 10 degrees in
+    most pairs (the accuracy ``TrackerConfig.motion_geometry`` quotes)."""
+    from classical.features import FeatureConfig
+    from classical.tracking import Tracker, _ratio_unique
+    from classical.types import SparseMap
+
+    lat = world.lattice
+    vs = lat.valid_states()
+    rng = np.random.default_rng(0)
+    tr = Tracker(SparseMap.empty(1, "no map"), CAM, FeatureConfig(), step_m=0.4)
+    good = n = 0
+    for _ in range(12):
+        p1 = lat.pose(vs[rng.integers(len(vs))])
+        dyaw, left = rng.uniform(-0.1, 0.1), rng.uniform(-0.05, 0.05)
+        c, s = math.cos(p1[2]), math.sin(p1[2])
+        p2 = np.array([p1[0] + c * 0.4 - s * left, p1[1] + s * 0.4 + c * left, p1[2] + dyaw])
+        im = world.renderer.render(np.stack([p1, p2]), 224).rgb
+        a, b = tr.extract(im[0]), tr.extract(im[1])
+        qi, ci = _ratio_unique(np.maximum(2 - 2 * a.descriptors @ b.descriptors.T, 0), 0.8, np.arange(len(b)))
+        rel = tr.relative_motion(a.keypoints[qi], b.keypoints[ci])
+        if rel is None:
+            continue
+        n += 1
+        (fwd, lft, dy), _ = rel
+        assert math.hypot(fwd, lft) == pytest.approx(0.4)
+        heading_ok = abs(dy - dyaw) < math.radians(2)
+        good += heading_ok and abs(math.atan2(lft, fwd) - math.atan2(left, 0.4)) < math.radians(10)
+    assert n >= 8 and good >= 0.75 * n, (good, n)
