@@ -21,7 +21,8 @@ PATH_METHODS: tuple[str, ...] = ("initial", "open-loop", "learned-action", "gru"
                                  "ours-paper", "ours", "ours-no-match-no-calibration", "ours-no-match",
                                  "ours-no-calibration", "ours-perturbed", "ours-paper-perturbed",
                                  "ours-uncalibrated", "ours-uncalibrated-perturbed", "oracle", "classical",
-                                 "classical-oracle-loc")
+                                 "classical-oracle-loc", "classical-unguided", "classical-no-replan",
+                                 "classical-vo", "classical-pnp-only", "classical-rgbd")
 PATH_LABELS = {
     "initial": "Initial",
     "open-loop": "Open loop action execution",
@@ -38,8 +39,13 @@ PATH_LABELS = {
     "ours-uncalibrated": "Ours without start-view calibration",
     "ours-uncalibrated-perturbed": "Ours without start-view calibration, perturbed",
     "oracle": "Oracle (expert from the true state)",
-    "classical": "Classical (SfM + PnP + GTSAM + OMPL)",
+    "classical": "Classical (SfM + tracking + GTSAM + OMPL)",
     "classical-oracle-loc": "Classical, oracle localization",
+    "classical-unguided": "Classical, relocalization at every step (first draft)",
+    "classical-no-replan": "Classical without replanning",
+    "classical-vo": "Classical, odometry and frame-to-frame motion only",
+    "classical-pnp-only": "Classical, PnP from scratch, no motion prior",
+    "classical-rgbd": "Classical with a depth camera (ICP)",
 }
 #: Methods whose numbers do not depend on the reference images (shown once across settings
 #: when every run agrees).

@@ -249,8 +249,8 @@ def test_tables_tex_follow_the_paper(full_report):
     labels = [line.split(" & ")[0] for line in t1.splitlines() if line.endswith(r"\\") and " & " in line][1:]
     # paper order, then our rows, then the researcher's; image-free rows once, others per setting
     assert labels == ["Initial", "Open loop action execution", "Ours (10 from path)", "Ours (40 from env)",
-                      "Classical (SfM + PnP + GTSAM + OMPL) (10 from path)",
-                      "Classical (SfM + PnP + GTSAM + OMPL) (40 from env)",
+                      "Classical (SfM + tracking + GTSAM + OMPL) (10 from path)",
+                      "Classical (SfM + tracking + GTSAM + OMPL) (40 from env)",
                       r"my\_pkg.mod:make (10 from path)", r"my\_pkg.mod:make (40 from env)"]
     assert re.search(r"Initial & 1\d\.\d\d & 1\d\.\d & 0\.0 \[0\.0, 0\.0\] & -- \\\\", t1)
     assert re.search(r"Ours \(10 from path\) & .* & \+25\.0 \[5\.0, 50\.0\]\* \\\\", t1)
