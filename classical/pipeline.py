@@ -285,8 +285,7 @@ class ClassicalPathFollower:
             out.update(fixes=e.fixes, fix_failures=e.fix_failures, replans=e.replans,
                        replan_failures=e.replan_failures, resyncs=e.resyncs, rejoins=e.rejoins,
                        gated=e.gated, relocalizations=e.relocalizations, lost=e.lost,
-                       motion_still=e.motion_still, motion_moved=e.motion_moved,
-                       map_s=getattr(self, "map_s", None))
+                       motion_still=e.motion_still, motion_moved=e.motion_moved)
         if self.world_map is not None:
             out.update(map_ok=self.world_map.ok, map_reason=self.world_map.reason,
                        points=self.world_map.info.get("points"),

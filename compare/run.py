@@ -192,6 +192,11 @@ class RunConfig:
         resolve_buildings(self.split, 1, for_eval=True)
 
 
+TIMING_COLUMNS: tuple[str, ...] = ("wall_s", "plan_s", "map_s", "executor_s", "step_ms")
+"""The columns of ``episodes.parquet`` that are measured times: everything else is the same
+bytes for the same seed."""
+
+
 def _config_doc(cfg: RunConfig) -> dict:
     d = to_dict(cfg)
     if d.get("vi_iterations") is None:  # as trained: the card (its SHA-256 is in config.json) says K;

@@ -48,16 +48,16 @@ def _needs_depth(method: str) -> bool:
 
 def _localization_record(trace: list[dict], true_poses: list[np.ndarray]) -> dict[str, list]:
     """Per step of a tracking executor: the localization outcome and its reason, the estimate's
-    position (m) and yaw (rad) error against the true pose the harness saw before that step,
-    and the step's time (ms). The executor never sees the true poses."""
+    position (m) and yaw (rad) error against the true pose the harness saw before that step
+    (the executor never sees the true poses). The steps' times go to their own column
+    (``step_ms``: timings are not part of the reproducible record)."""
     est = np.array([t["pose"] for t in trace], np.float64).reshape(-1, 3)
     true = np.stack(true_poses)
     dyaw = np.abs((est[:, 2] - true[:, 2] + np.pi) % (2 * np.pi) - np.pi)
     return {"loc": [str(t["loc"]) for t in trace],
             "loc_reason": [t.get("loc_reason") for t in trace],
             "loc_error_m": [round(float(v), 4) for v in np.hypot(*(est[:, :2] - true[:, :2]).T)],
-            "loc_yaw_error_rad": [round(float(v), 4) for v in dyaw],
-            "step_ms": [round(float(t.get("step_ms", float("nan"))), 3) for t in trace]}
+            "loc_yaw_error_rad": [round(float(v), 4) for v in dyaw]}
 
 class Worker:
     """Per-process state: the loaded world (one building at a time) and the cache."""
@@ -153,6 +153,7 @@ class Worker:
             reset_s = time.perf_counter() - t_reset
             taken = fails = 0
             true_poses = []
+            step_ms = None
             for _ in range(e.steps):
                 true_poses.append(np.asarray(info["pose"], np.float64))
                 a = int(ex.act(obs))
@@ -169,6 +170,7 @@ class Worker:
                 traj["eta"] = [float(t["eta"]) for t in tr]
             if isinstance(tr, list) and len(tr) == len(true_poses) and tr and "loc" in tr[0]:
                 traj.update(_localization_record(tr, true_poses))
+                step_ms = [round(float(t.get("step_ms", float("nan"))), 3) for t in tr]
             row.update(final_distance=int(info["distance"]), actions_taken=taken,
                        collisions=env.unwrapped.collisions, forward_failures=fails, status="ok", reason=None)
         except Exception as err:  # a method's failure on a hard scene is data, never a crash
@@ -185,6 +187,8 @@ class Worker:
         map_s = getattr(ex, "map_s", None) if ex is not None else None
         row["map_s"] = float(map_s) if isinstance(map_s, (int, float)) else None
         row["executor_s"] = row["wall_s"] - (row["map_s"] or 0.0)
+        step_ms = locals().get("step_ms")
+        row["step_ms"] = None if step_ms is None else json.dumps(step_ms)
         return row
 
     def batch(self, method: str, eps) -> list[dict]:

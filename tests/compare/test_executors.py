@@ -27,7 +27,7 @@ from compare.executors import (
     make_executor,
     ray_available,
 )
-from compare.run import RunConfig, RunError, run
+from compare.run import TIMING_COLUMNS, RunConfig, RunError, run
 
 TEST0 = "seeds:200000-200000"
 KILL_ENV = "NAVCOMPARE_TEST_KILL_MARKER"
@@ -54,7 +54,7 @@ def killer():
 
 def _rows(path: Path) -> pd.DataFrame:
     df = pd.read_parquet(path / "episodes.parquet")
-    return df.drop(columns=[c for c in df.columns if c.startswith(("wall", "plan_s"))])
+    return df.drop(columns=[c for c in df.columns if c in TIMING_COLUMNS])
 
 
 def _summary(path: Path) -> dict:

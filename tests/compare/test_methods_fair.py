@@ -11,14 +11,14 @@ import shutil
 import pandas as pd
 import pytest
 
-from compare.run import RunConfig, resolve_methods, run
+from compare.run import TIMING_COLUMNS, RunConfig, resolve_methods, run
 
 TEST0 = "seeds:200000-200000"
 
 
 def _rows(path):
     df = pd.read_parquet(path / "episodes.parquet")
-    return df.drop(columns=[c for c in df.columns if c.startswith(("wall", "plan_s"))])
+    return df.drop(columns=[c for c in df.columns if c in TIMING_COLUMNS])
 
 
 @pytest.mark.slow

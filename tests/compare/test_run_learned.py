@@ -11,14 +11,14 @@ import pytest
 
 from compare.cli import main
 from compare.methods import FULL_METHODS, PATH_METHODS
-from compare.run import RunConfig, RunError, run
+from compare.run import TIMING_COLUMNS, RunConfig, RunError, run
 
 TEST0 = "seeds:200000-200000"
 
 
 def _rows(path):
     df = pd.read_parquet(path / "episodes.parquet")
-    return df.drop(columns=[c for c in df.columns if c.startswith(("wall", "plan_s"))])
+    return df.drop(columns=[c for c in df.columns if c in TIMING_COLUMNS])
 
 
 @pytest.mark.slow
