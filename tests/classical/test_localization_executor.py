@@ -249,7 +249,7 @@ def test_closed_loop_reaches_goal_where_open_loop_fails(world, episodes):
         opened.append(do)
         assert ex.fixes == episodes[i].steps and ex.replan_failures == 0
         assert all(len(r["cov_diag"]) == 3 and r["fix_inliers"] == 200 for r in ex.trace)
-        assert ex.replans == sum(r["replanned"] for r in ex.trace)
+        assert ex.replans == sum(r["replanned"] == "replan" for r in ex.trace)
     assert all(d <= 1 for d in closed), (closed, opened)
     assert sum(d > 1 for d in opened) >= 2, opened
     assert all(c <= o for c, o in zip(closed, opened, strict=True))
