@@ -384,6 +384,9 @@ def _finish(rows: list[dict], cfg: RunConfig, out: Path, prov: dict) -> dict:
             methods[m] = summarize(d["final_distance"], d["start_distance"], d["actions_taken"],
                                    d["collisions"], d["wall_s"], groups=d["building_seed"], seed=cfg.seed)
             methods[m]["errors"] = int((d["status"] != "ok").sum())
+            if "map_s" in d and d["map_s"].notna().any():  # a classical executor's map, apart
+                methods[m]["wall_map_s_per_episode"] = float(d["map_s"].fillna(0.0).mean())
+                methods[m]["wall_executor_s_per_episode"] = float(d["executor_s"].mean())
             if "plan_ok" in d and d["plan_ok"].notna().all():
                 methods[m]["plan_failures"] = int((~d["plan_ok"].astype(bool)).sum())
     ref = next((r for r in REFERENCE[cfg.task] if r in methods), None)

@@ -62,6 +62,12 @@ def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkp
         ours = "policy-ours@40-from-env"  # the per-setting policy, not the all-from-path one
         assert ours in conf["checkpoints"] and conf["checkpoints"][ours]["sha256"]
         assert "policy-ours" not in conf["checkpoints"]
+        assert conf["checkpoints"]["classical"]["values"] == "defaults"  # no tuned card in the smoke set
+        if task == "path-following":  # the classical map apart from the executor's time
+            c = s["methods"]["classical"]
+            assert 0 < c["wall_executor_s_per_episode"] <= c["wall_s_per_episode"]
+            row = df[df["method"] == "classical"].iloc[0]
+            assert len(json.loads(row["step_ms"])) == len(json.loads(row["trajectory"])["loc"])
     printed = capsys.readouterr().out
     assert "learned+open-loop-no-noise" in printed and "classical-oracle-loc" in printed
     rep = tmp_path / "report"
