@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.config import check_range
+from sim.config import check_choice, check_range
 from sim.render import CameraConfig, intrinsics, world_from_cam
 
 from .features import FeatureConfig, Features, extract_one
@@ -58,6 +58,12 @@ from .types import SparseMap
 class TrackerConfig:
     """Settings of guided tracking (see the module docstring); every range is inclusive."""
 
+    first_octave: int = 0
+    """SIFT's first octave for the views tracked: 0 (the pyramid starts at the view's resolution)
+    or -1 (OpenCV's own: the image doubled first, as for the map's features). On 9 val episodes
+    (buildings 100001-100003, 40-from-env) 0 took 5.9 ms a view instead of 21.9 and a step
+    16 ms instead of 49 (medians, quiet machine) at the same success (8 of 9) and error
+    (0.9 vs 1.1 cm median)."""
     search_sigmas: float = 3.0
     """Matching window around a point's predicted projection, in standard deviations of the
     prediction (1-10)."""
@@ -112,7 +118,8 @@ class TrackerConfig:
     motion_geometry: bool = False
     """The essential matrix's heading change and direction of travel enter the frame-to-frame
     factor. Off: only whether and how far the robot moved (a lattice forward moves straight; on
-    40 random rendered pairs the essential matrix's heading was off by 0.6 degrees median,
+    40 random rendered pairs, features with ``first_octave`` -1, the essential matrix's heading
+    was off by 0.6 degrees median,
     1.8 p90, its direction by 3.3 and 9 degrees, worse than the lattice's odometry)."""
     motion_sigma_rad: float = 0.03
     """Standard deviation of the essential matrix's heading change, radians (1e-4-3)."""
@@ -121,6 +128,7 @@ class TrackerConfig:
 
     def __post_init__(self) -> None:
         o = "TrackerConfig"
+        check_choice(o, "first_octave", self.first_octave, (-1, 0))
         check_range(o, "search_sigmas", self.search_sigmas, 1.0, 10.0)
         check_range(o, "min_window_px", self.min_window_px, 0.5, 100.0)
         check_range(o, "max_window_px", self.max_window_px, 1.0, 1000.0)
@@ -390,7 +398,17 @@ class Tracker:
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] != rgb.shape[1]:
             raise ValueError(f"Tracker: rgb must be a square (res, res, 3) uint8 image, got {rgb.shape}")
-        return extract_one(rgb, self.features_cfg)
+        if self.cfg.first_octave == -1:
+            return extract_one(rgb, self.features_cfg)
+        # OpenCV's SIFT always starts one octave below the image (it doubles it first): the
+        # half-size view, doubled inside, starts the pyramid at the view's own resolution
+        import cv2
+
+        half = cv2.resize(np.ascontiguousarray(rgb), (rgb.shape[1] // 2, rgb.shape[0] // 2),
+                          interpolation=cv2.INTER_AREA)
+        f = extract_one(half, self.features_cfg)
+        sx, sy = rgb.shape[1] / half.shape[1], rgb.shape[0] / half.shape[0]
+        return Features(f.keypoints * np.array([sx, sy]), f.descriptors, f.scale * sx, f.orientation)
 
     # ------------------------------------------------------------------ matching
     def _windows(self, pred: np.ndarray, pred_cov: np.ndarray):

@@ -287,7 +287,9 @@ def test_relative_motion_recovers_a_known_relative_pose(world):
     lat = world.lattice
     vs = lat.valid_states()
     rng = np.random.default_rng(0)
-    tr = Tracker(SparseMap.empty(1, "no map"), CAM, FeatureConfig(), step_m=0.4)
+    # the full pyramid (first octave -1), as the accuracy in the docstring was measured
+    tr = Tracker(SparseMap.empty(1, "no map"), CAM, FeatureConfig(), TrackerConfig(first_octave=-1),
+                 step_m=0.4)
     good = n = 0
     for _ in range(12):
         p1 = lat.pose(vs[rng.integers(len(vs))])
