@@ -324,6 +324,7 @@ class ClassicalExecutor:
         self.fixes += 1
         self._fix_since_plan = True
         rec["fix_inliers"] = int(res.inliers)
+        rec["fix_sigma_m"] = math.sqrt(max(float(np.linalg.eigvalsh(np.asarray(res.cov)[:2, :2]).max()), 0.0))
         if lost:
             self.relocalizations += 1
             rec["loc"] = "relocalized"

@@ -327,10 +327,18 @@ class OmplGridPlanner:
         """``blocked`` with the cells within ``clear_start_m`` of each of ``xys`` taken as free."""
         blocked = blocked.copy()
         r0, c0 = cell_offset(grid)
-        rows, cols = np.mgrid[0 : blocked.shape[0], 0 : blocked.shape[1]]
-        cx, cy = (cols + c0 + 0.5) * grid.cell_m, (rows + r0 + 0.5) * grid.cell_m
-        for x, y in xys:
-            blocked[np.hypot(cx - x, cy - y) <= self.cfg.clear_start_m] = False
+        rad = self.cfg.clear_start_m
+        h, w = blocked.shape
+        for x, y in xys:  # only the cells of the disc's bounding box
+            ca, cb = max(int(math.floor((x - rad) / grid.cell_m)) - c0, 0), min(
+                int(math.ceil((x + rad) / grid.cell_m)) - c0 + 1, w)
+            ra, rb = max(int(math.floor((y - rad) / grid.cell_m)) - r0, 0), min(
+                int(math.ceil((y + rad) / grid.cell_m)) - r0 + 1, h)
+            if ca >= cb or ra >= rb:
+                continue
+            cy, cx = np.mgrid[ra:rb, ca:cb]
+            near = np.hypot((cx + c0 + 0.5) * grid.cell_m - x, (cy + r0 + 0.5) * grid.cell_m - y) <= rad
+            blocked[ra:rb, ca:cb][near] = False
         outside = self.cfg.mode == "pessimistic"
         return blocked, _LatticeOnGrid(blocked, grid, self.lattice, outside_blocked=outside)
 

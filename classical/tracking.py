@@ -79,6 +79,10 @@ class TrackerConfig:
     """Upright two-point RANSAC hypotheses at most (10-100,000; all pairs when fewer)."""
     max_error_px: float = 4.0
     """RANSAC inlier threshold, pixels (0.1-100)."""
+    ransac_confidence: float = 0.999
+    """RANSAC stops once this confidence of having drawn an all-inlier pair is reached
+    (0.5-1; 1 scores all ``max_trials`` hypotheses, as before). Tracking's prediction is scored
+    first, so a good one ends the search after the first 64 hypotheses."""
     min_inliers: int = 8
     """A fix needs at least this many inliers after refinement (4-100,000); three unknowns and a
     gate against the prediction make fewer than the 6-DoF solver's 12 enough."""
@@ -89,6 +93,12 @@ class TrackerConfig:
     fix_cov_scale: float = 4.0
     """Factor on the fix covariance from the solver (1-1000): reprojection errors of one view are
     not independent (the map's own error is common to them), so the raw covariance is too tight."""
+    max_fix_sigma_m: float = 0.2
+    """A fix whose position standard deviation (largest axis, after ``fix_cov_scale``) exceeds
+    this is refused as uninformative, metres (0-100; 0 keeps every fix). Such fixes pass the
+    gate because they are loose and carry the wrong ones: on 18 val episodes (6 buildings,
+    40-from-env) 3 of the 4 accepted fixes more than 0.5 m off had sigma > 0.14 m, against a
+    median of 0.05 m; 0.2 keeps 221 of 228 fixes and 2 of the 4 wrong ones."""
     gate_chi2: float = 16.27
     """Mahalanobis gate on a fix's innovation (3 degrees of freedom; 16.27 is the 99.9% quantile),
     0 disables the gate (0-1e6)."""
@@ -139,12 +149,14 @@ class TrackerConfig:
             check_range(o, name, getattr(self, name), 0.1, 1.0)
         check_range(o, "max_trials", self.max_trials, 10, 100_000, integer=True)
         check_range(o, "max_error_px", self.max_error_px, 0.1, 100.0)
+        check_range(o, "ransac_confidence", self.ransac_confidence, 0.5, 1.0)
         for name in ("min_inliers", "reloc_min_inliers", "motion_min_matches"):
             check_range(o, name, getattr(self, name), 4, 100_000, integer=True)
         check_range(o, "refine_iterations", self.refine_iterations, 0, 50, integer=True)
         check_range(o, "residual_floor_px", self.residual_floor_px, 0.01, 100.0)
         check_range(o, "fix_cov_scale", self.fix_cov_scale, 1.0, 1000.0)
         check_range(o, "gate_chi2", self.gate_chi2, 0.0, 1e6)
+        check_range(o, "max_fix_sigma_m", self.max_fix_sigma_m, 0.0, 100.0)
         check_range(o, "lost_sigma_m", self.lost_sigma_m, 0.05, 100.0)
         check_range(o, "lost_after_rejections", self.lost_after_rejections, 1, 1000, integer=True)
         check_range(o, "still_px", self.still_px, 0.01, 50.0)
@@ -311,7 +323,7 @@ def _level_directions(uv: np.ndarray, camera: CameraConfig, K: np.ndarray) -> np
 
 def upright_ransac(uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np.ndarray, *,
                    max_error_px: float, max_trials: int, init: np.ndarray | None = None,
-                   min_height_offset_m: float = 0.15, seed: int = 0):
+                   min_height_offset_m: float = 0.15, seed: int = 0, confidence: float = 1.0):
     """RANSAC over planar poses with the upright two-point solver; ``(pose | None, inliers)``.
 
     The camera's height and tilt are known, so a pixel's ray meets the horizontal plane of its
@@ -320,6 +332,9 @@ def upright_ransac(uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np
     rigid transform). Points within ``min_height_offset_m`` of the camera's height give no depth
     and are not sampled (they still vote). Hypotheses are drawn with a fixed seed and scored
     together by reprojection; ``init`` (a predicted pose) is scored as one more hypothesis.
+    ``confidence`` < 1 stops early, in batches of 64 (the prediction first), once the draws
+    made reach ``log(1 - confidence) / log(1 - w^2)`` for the best inlier ratio ``w`` so far;
+    1 scores every hypothesis.
     """
     d = _level_directions(uv, camera, K)
     dz = d[:, 2]
@@ -334,6 +349,9 @@ def upright_ransac(uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np
         m = len(good)
         if m * (m - 1) // 2 <= max_trials:
             ii, jj = np.triu_indices(m, 1)
+            if confidence < 1.0:  # an early stop needs the pairs in random order
+                o = rng.permutation(len(ii))
+                ii, jj = ii[o], jj[o]
         else:
             ii = rng.integers(0, m, max_trials)
             jj = (ii + rng.integers(1, m, max_trials)) % m
@@ -351,8 +369,17 @@ def upright_ransac(uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np
         return None, 0
     H = np.asarray(hyps, np.float64).reshape(-1, 3)
     counts = np.zeros(len(H), np.int64)
-    for k0 in range(0, len(H), 2048):  # (2048, N) reprojections at a time
-        counts[k0:k0 + 2048] = _inlier_counts(H[k0:k0 + 2048], uv, pts3, camera, K, max_error_px)
+    chunk = 2048 if confidence >= 1.0 else 64
+    n_done = 0
+    for k0 in range(0, len(H), chunk):  # (chunk, N) reprojections at a time
+        counts[k0:k0 + chunk] = _inlier_counts(H[k0:k0 + chunk], uv, pts3, camera, K, max_error_px)
+        n_done = min(k0 + chunk, len(H))
+        if confidence < 1.0:  # adaptive stop: enough draws to have seen an all-inlier pair
+            w = min(float(counts[:n_done].max()) / max(len(uv), 1), 1.0)
+            if w * w > 1e-9 and (w >= 1.0 or n_done >= math.log(1.0 - confidence)
+                                 / math.log(max(1.0 - w * w, 1e-12))):
+                break
+    counts, H = counts[:n_done], H[:n_done]
     best = int(np.argmax(counts))
     if counts[best] < 3:
         return None, int(counts[best])
@@ -431,37 +458,22 @@ class Tracker:
         return vis, uv[vis], r[vis]
 
     def _guided_matches(self, feats: Features, vis, uv, r):
-        """Keypoint-point pairs whose projection lies in the point's window (a k-d tree over the
-        keypoints), the ratio test among each keypoint's candidates, one keypoint per point."""
+        """Keypoint-point pairs whose keypoint lies in the point's window, the ratio test among
+        each keypoint's candidates, one keypoint per point (the closest).
+
+        Dense over (keypoints x visible points): a view has a few hundred of each, so one GEMM
+        and one mask cost less than any spatial index built per view."""
         if len(feats) == 0 or len(vis) == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        from scipy.spatial import cKDTree
-
-        tree = cKDTree(feats.keypoints)
-        near = tree.query_ball_point(uv, r)
-        lens = np.fromiter((len(x) for x in near), np.int64, len(near))
-        if lens.sum() == 0:
+        kp = feats.keypoints
+        du = kp[:, 0:1] - uv[None, :, 0]
+        dv = kp[:, 1:2] - uv[None, :, 1]
+        inside = du * du + dv * dv <= (r * r)[None, :]
+        if not inside.any():
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        pj = np.repeat(np.arange(len(vis)), lens)  # index into vis
-        qi = np.concatenate([np.asarray(x, np.int64) for x in near if len(x)])
-        sim = feats.descriptors @ self.index.desc[vis].T  # one GEMM, then gather the pairs
-        d2 = np.maximum(2.0 - 2.0 * sim[qi, pj].astype(np.float64), 0.0)
-        # per keypoint: best and second-best candidate point
-        order = np.lexsort((d2, qi))
-        qi, pj, d2 = qi[order], pj[order], d2[order]
-        first = np.ones(len(qi), bool)
-        first[1:] = qi[1:] != qi[:-1]
-        starts = np.flatnonzero(first)
-        counts = np.diff(np.append(starts, len(qi)))
-        second = np.where(counts > 1, d2[np.minimum(starts + 1, len(d2) - 1)], np.inf)
-        ok = d2[starts] < self.cfg.ratio**2 * second
-        q_best, p_best, d_best = qi[starts][ok], vis[pj[starts][ok]], d2[starts][ok]
-        if len(q_best):  # one keypoint per point: the closest
-            o = np.lexsort((d_best, p_best))
-            keep = np.ones(len(o), bool)
-            keep[1:] = p_best[o][1:] != p_best[o][:-1]
-            q_best, p_best = q_best[o][keep], p_best[o][keep]
-        return q_best.astype(np.int64), p_best.astype(np.int64)
+        sim = feats.descriptors @ self.index.desc[vis].T
+        d2 = np.where(inside, np.maximum(2.0 - 2.0 * sim, 0.0), np.inf)
+        return _ratio_unique(d2, self.cfg.ratio, vis)
 
     def _solve(self, feats: Features, qi: np.ndarray, pi: np.ndarray, init: np.ndarray | None,
                timings: dict[str, float]) -> TrackResult:
@@ -473,7 +485,8 @@ class Tracker:
         p3 = self.index.points[pi].astype(np.float64)
         t0 = time.perf_counter()
         pose0, n0 = upright_ransac(p2, p3, self.camera, self.K, max_error_px=cfg.max_error_px,
-                                   max_trials=cfg.max_trials, init=init)
+                                   max_trials=cfg.max_trials, init=init,
+                                   confidence=cfg.ransac_confidence)
         timings["ransac"] = time.perf_counter() - t0
         if pose0 is None:
             return TrackResult(False, matches=nm, reason="RANSAC found no pose")
@@ -499,6 +512,12 @@ class Tracker:
         if not np.isfinite(cov).all():
             return TrackResult(False, inliers=n_inl, matches=nm, diagnostics=diag,
                                reason="degenerate fix geometry")
+        sig = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2]).max()), 0.0))
+        diag["sigma_m"] = sig
+        if cfg.max_fix_sigma_m > 0 and sig > cfg.max_fix_sigma_m:
+            return TrackResult(False, inliers=n_inl, matches=nm, diagnostics=diag,
+                               reason=f"uninformative fix (position sigma {sig:.2f} m > "
+                                      f"{cfg.max_fix_sigma_m:g})")
         return TrackResult(True, pose, cov, n_inl, nm, None, diag)
 
     # ------------------------------------------------------------------ public

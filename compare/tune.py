@@ -47,6 +47,7 @@ SPACE: dict[str, tuple] = {
     "tracker.max_error_px": (2.0, 4.0, 6.0),
     "tracker.max_trials": (300, 1000),
     "tracker.gate_chi2": (11.34, 16.27, 30.0),
+    "tracker.max_fix_sigma_m": (0.0, 0.2, 0.5),
     "tracker.fix_cov_scale": (1.0, 4.0, 16.0),
     "tracker.still_px": (0.5, 1.0, 2.0),
     "tracker.search_sigmas": (2.0, 3.0, 4.0),
@@ -55,8 +56,8 @@ SPACE: dict[str, tuple] = {
     "replan.ompl_fallback": (True, False),
 }
 """The declared search space: feature budget and the tracked views' first octave, ratio test,
-minimum inliers, RANSAC threshold and trials, gate, fix noise, frame-to-frame threshold, matching
-window, replanning policy."""
+minimum inliers, RANSAC threshold and trials, gate, the loosest fix kept, fix noise,
+frame-to-frame threshold, matching window, replanning policy."""
 
 
 @dataclass(frozen=True)

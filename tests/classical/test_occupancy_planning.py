@@ -232,3 +232,31 @@ def test_blocked_start_cleared_and_goal_snapped(world, gt_map):
         == "start blocked"
     assert OmplGridPlanner(off, lat.config).plan(m, lat.pose((ix + 3, iy, 0)), lat.pose((ix, iy, 0))).reason \
         == "goal blocked"
+
+
+def test_cleared_frees_exactly_the_discs(world):
+    """The windowed clearing equals the brute-force disc over the whole grid, at the border too."""
+    from classical.occupancy import cell_offset
+    from classical.types import OccupancyGrid
+
+    lat = world.lattice
+    rng = np.random.default_rng(5)
+    h, w = 80, 120
+    cell = lat.config.cell_m
+    grid = OccupancyGrid(np.full((h, w), OCCUPIED, np.int8), np.zeros((h, w), np.float32),
+                         (21 * cell, -8 * cell), cell, 0.0)
+    blocked = rng.random((h, w)) < 0.7
+    x0, y0 = grid.origin
+    xys = [(x0 + w * cell * rng.random(), y0 + h * cell * rng.random()) for _ in range(12)]
+    # at the borders, and outside
+    xys += [(x0 - 0.1, y0 + 1.0), (x0 + w * cell - 0.05, y0 + h * cell - 0.1), (x0 - 5.0, y0 - 5.0)]
+    planner = OmplGridPlanner(PlannerConfig(clear_start_m=0.25), lat.config)
+    got, _ = planner._cleared(grid, blocked, xys)
+    r0, c0 = cell_offset(grid)
+    rows, cols = np.mgrid[0:h, 0:w]
+    cx, cy = (cols + c0 + 0.5) * grid.cell_m, (rows + r0 + 0.5) * grid.cell_m
+    want = blocked.copy()
+    for x, y in xys:
+        want[np.hypot(cx - x, cy - y) <= 0.25] = False  # the former whole-grid loop
+    assert (got == want).all()
+    assert (got != blocked).sum() > 20  # something was cleared

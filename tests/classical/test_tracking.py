@@ -66,6 +66,69 @@ def test_upright_two_point_ransac_recovers_the_pose():
     assert np.all(np.linalg.eigvalsh(cov_all) > 0) and np.trace(cov_few) > 2 * np.trace(cov_all)
 
 
+
+def test_adaptive_ransac_stops_early_with_the_same_pose(monkeypatch):
+    """With 0.999 confidence and a good prediction the search ends after its first batch of 64
+    hypotheses and finds the same pose as scoring all of them; without a prediction it still
+    finds it (30 of ~100 correspondences are outliers)."""
+    import classical.tracking as T
+
+    true = np.array([-0.4, 2.2, -1.1])
+    pts, uv = _scene(true, n=100, outliers=30)
+    scored = []
+    orig = T._inlier_counts
+    monkeypatch.setattr(T, "_inlier_counts", lambda H, *a: scored.append(len(H)) or orig(H, *a))
+    full, n_full = upright_ransac(uv, pts, CAM, K, max_error_px=2.0, max_trials=1000)
+    n_all = sum(scored)
+    scored.clear()
+    fast, n_fast = upright_ransac(uv, pts, CAM, K, max_error_px=2.0, max_trials=1000, init=true + 0.01,
+                                  confidence=0.999)
+    assert sum(scored) == 64 and n_all > 10 * 64
+    assert np.allclose(fast, full, atol=1e-6) and n_fast == n_full == len(pts) - 30
+    blind, n_blind = upright_ransac(uv, pts, CAM, K, max_error_px=2.0, max_trials=1000, confidence=0.999)
+    assert np.allclose(blind, true, atol=1e-6) and n_blind == n_full
+
+
+def _synthetic_tracker(pts, cfg):
+    """A Tracker over a map of ``pts`` with one random unit descriptor per point."""
+    from classical.features import FeatureConfig
+    from classical.tracking import Tracker
+    from classical.types import SparseMap
+
+    rng = np.random.default_rng(3)
+    desc = rng.normal(size=(len(pts), 128)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    sparse = SparseMap(pts, desc, np.arange(len(pts)), np.zeros(len(pts)), np.zeros((0, 3)), ())
+    return Tracker(sparse, CAM, FeatureConfig(), cfg), desc
+
+
+def test_a_loose_fix_is_refused_as_uninformative():
+    """Many points all around: a tight fix, kept. Eight far points in a narrow cone: the same
+    solver's fix is loose (metres along the view), refused with ``max_fix_sigma_m`` 0.2 and kept
+    with 0 (no limit)."""
+    from classical.features import Features
+
+    true = np.array([0.5, 1.0, 0.3])
+    pts, uv = _scene(true, n=80, outliers=0)
+    c, s = math.cos(true[2]), math.sin(true[2])
+    fwd, left = np.linspace(14.0, 15.0, 8), np.linspace(-0.15, 0.15, 8)
+    far = np.stack([true[0] + c * fwd - s * left, true[1] + s * fwd + c * left, np.full(8, 0.2)], 1)
+    far_uv, _ = project(far, true, CAM, K)
+    pred_cov = np.diag([0.1**2, 0.1**2, 0.02**2])
+    for points, pix, tight in ((pts, uv, True), (far, far_uv, False)):
+        for limit in (0.2, 0.0):
+            tr, desc = _synthetic_tracker(points, TrackerConfig(max_fix_sigma_m=limit, min_inliers=6))
+            n = len(points)
+            feats = Features(pix.copy(), desc.copy(), np.ones(n), np.zeros(n))
+            res = tr.guided_fix(feats, true + np.array([0.03, -0.02, 0.005]), pred_cov)
+            sig = res.diagnostics["sigma_m"]
+            if tight:
+                assert res.ok and sig < 0.05 and np.hypot(*(res.pose[:2] - true[:2])) < 0.01
+            elif limit:
+                assert not res.ok and sig > 0.2 and res.reason.startswith("uninformative fix"), res.reason
+            else:
+                assert res.ok and sig > 0.2
+
 def test_mahalanobis_in_the_body_frame():
     pred, cov = np.array([0.0, 0.0, math.pi / 2]), np.diag([0.1**2, 0.01**2, 0.01**2])
     # along the heading (+y in the world) the prediction is loose, across it tight
