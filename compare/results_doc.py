@@ -206,23 +206,50 @@ def _sim(d: dict[str, Any]) -> list[str]:
 
 def _classical(d: dict[str, Any]) -> list[str]:
     oc = d["ompl_query_outcomes"]
-    out = _table(["measure", "value"], [
+
+    def opt(key: str, fmt) -> str:  # keys a bench before the tracking executor did not write
+        v = d.get(key)
+        return fmt(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and v == v else "-"
+
+    rows = [
         ["map building, 40 images (median / max)",
          f"{_f(d['map_build_seconds_40'], 2)} s / {_f(d['map_build_seconds_40_max'], 2)} s"],
         ["triangulated points (median)", f"{d['points_40_median']:,}"],
         ["closed-loop step (median / 90th pct)",
          f"{_f(d['closed_loop_step_ms'], 1)} ms / {_f(d['closed_loop_step_ms_p90'], 1)} ms"],
+        ["executor per episode, map excluded (median)",
+         opt("executor_s_per_episode", lambda v: f"{_f(v, 3)} s")],
+        ["steps with an accepted fix", opt("fix_rate", _pct)],
+        ["accepted fixes > 0.5 m from the truth", opt("wrong_fix_rate", _pct)],
+        ["position error per step (median)",
+         opt("position_error_m_median", lambda v: f"{_f(100 * v, 2)} cm")],
+        ["replans that succeeded (where the true lattice reaches the goal)",
+         opt("replan_success_rate", _pct)
+         + (f" of {d['replan_attempts']}" if "replan_attempts" in d else "")],
+    ]
+    if "unknown_pose_registered_fraction" in d:
+        rows.append(["unknown poses: views registered (median over maps)",
+                     opt("unknown_pose_registered_fraction", _pct)])
+    if "localization_outcomes" in d:
+        lo = d["localization_outcomes"]
+        rows.append(["localization outcomes (steps)", ", ".join(f"{k}: {lo[k]}" for k in sorted(lo))])
+    rows += [
         ["OMPL query, solved (median)", f"{_f(d['ompl_query_ms'], 1)} ms"],
         ["OMPL query, failed (median)", f"{_f(d['ompl_query_ms_failed'], 1)} ms"],
         ["OMPL query outcomes", ", ".join(f"{k}: {oc[k]}" for k in oc)],
         ["closed-loop final distances", ", ".join(str(x) for x in d["closed_loop_final_distances"])],
-    ])
+    ]
+    out = _table(["measure", "value"], rows)
     out += ["", "Per-map stage times (s):", ""]
     out += _table(["map", "SfM", "occupancy", "total"],
                   [[str(i + 1), _f(s["sfm"], 2), _f(s["occupancy"], 3), _f(s["total"], 2)]
                    for i, s in enumerate(d["map_stage_seconds"])])
     cfg = d["config"]
-    out += ["", f"{cfg['episodes']} path-following episodes of building {cfg['building']}."]
+    where = (f"the first {len(cfg['buildings'])} {cfg.get('split', '')} buildings "
+             f"({', '.join(str(b) for b in cfg['buildings'])})" if "buildings" in cfg
+             else f"building {cfg['building']}")
+    out += ["", f"{cfg['episodes']} path-following episodes on each of {where}"
+            + (f", executor variant `{cfg['variant']}`." if "variant" in cfg else ".")]
     return out
 
 
