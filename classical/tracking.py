@@ -39,6 +39,7 @@ here raises on a hard scene: every failure is a :class:`TrackResult` with a ``re
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import time
@@ -64,6 +65,11 @@ class TrackerConfig:
     (buildings 100001-100003, 40-from-env) 0 took 5.9 ms a view instead of 21.9 and a step
     16 ms instead of 49 (medians, quiet machine) at the same success (8 of 9) and error
     (0.9 vs 1.1 cm median)."""
+    max_features: int = 0
+    """Keypoints kept per tracked view, the strongest (0: the map's ``FeatureConfig.max_features``;
+    else 20-100,000). SIFT's descriptors are most of a tracked view's cost: at ``first_octave`` 0
+    a 224x224 view has about 220 keypoints (val median), and 100 of them took 5.4 ms of one core
+    instead of 12.3 (30 views, the machine loaded)."""
     search_sigmas: float = 3.0
     """Matching window around a point's predicted projection, in standard deviations of the
     prediction (1-10)."""
@@ -139,6 +145,8 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         o = "TrackerConfig"
         check_choice(o, "first_octave", self.first_octave, (-1, 0))
+        if self.max_features != 0:
+            check_range(o, "max_features", self.max_features, 20, 100_000, integer=True)
         check_range(o, "search_sigmas", self.search_sigmas, 1.0, 10.0)
         check_range(o, "min_window_px", self.min_window_px, 0.5, 100.0)
         check_range(o, "max_window_px", self.max_window_px, 1.0, 1000.0)
@@ -406,7 +414,8 @@ class Tracker:
                  cfg: TrackerConfig | None = None, *, step_m: float = 0.4) -> None:
         self.cfg = cfg or TrackerConfig()
         self.camera = camera
-        self.features_cfg = features
+        self.features_cfg = (features if not self.cfg.max_features
+                             else dataclasses.replace(features, max_features=self.cfg.max_features))
         self.index = point_index(sparse)
         self.res = int(features.resolution)
         self.K = intrinsics(self.res, camera.hfov_deg)

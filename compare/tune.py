@@ -42,6 +42,7 @@ SETTING = "40-from-env"
 SPACE: dict[str, tuple] = {
     "sfm.features.max_features": (2000, 4000),
     "tracker.first_octave": (0, -1),
+    "tracker.max_features": (0, 150, 100),
     "tracker.ratio": (0.8, 0.9, 0.95),
     "tracker.min_inliers": (6, 8, 12),
     "tracker.max_error_px": (2.0, 4.0, 6.0),
@@ -55,9 +56,9 @@ SPACE: dict[str, tuple] = {
     "replan.needs_fix": (True, False),
     "replan.ompl_fallback": (True, False),
 }
-"""The declared search space: feature budget and the tracked views' first octave, ratio test,
-minimum inliers, RANSAC threshold and trials, gate, the loosest fix kept, fix noise,
-frame-to-frame threshold, matching window, replanning policy."""
+"""The declared search space: feature budgets (the map's, the tracked views') and the tracked
+views' first octave, ratio test, minimum inliers, RANSAC threshold and trials, gate, the loosest
+fix kept, fix noise, frame-to-frame threshold, matching window, replanning policy."""
 
 
 @dataclass(frozen=True)
