@@ -63,7 +63,17 @@ FULL: tuple[str, ...] = ("learned+open-loop", "learned+ours", M.NO_NOISE, "learn
                          "learned-paper+ours", M.PAPER_FULL)
 """The full-system rows: the shipped planner and the paper's (``learned-paper``), each with
 open-loop replay and ``ours``, and the paper's whole system (``learned-paper+ours-paper``)."""
-PARTS: tuple[str, ...] = ("path-following", "full-system", "localization", "mapping")
+PARTS: tuple[str, ...] = ("path-following", "full-system", "localization", "mapping", "classical")
+CLASSICAL: tuple[str, ...] = ("classical", "classical-oracle-loc")
+"""The classical part's rows (path following, 40 from env): the tracking executor and the same
+executor with the true pose, at default textures and at ``texture_richness`` 0."""
+TEXTURE0_EPISODES = 200
+"""Episodes of the ``texture_richness`` 0 rows (at most ``--episodes``): their bar is that no
+episode crashes and every step's outcome is recorded, which needs no 1,000."""
+CLASSICAL_MAX_GAP = 0.05
+CLASSICAL_MAX_ERROR_M = 0.10
+CLASSICAL_MAX_WRONG_FIX = 0.01
+CLASSICAL_MIN_REPLAN = 0.90
 SWEEP_IMAGES = "5,10,20,40,80"
 #: the paper's success bars for Ours (path following), per memory setting
 OURS_BARS: dict[str, float] = {"all-from-path": 0.80, "10-from-path": 0.52, "5-from-path": 0.44,
@@ -106,6 +116,96 @@ def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints) -> li
             rows.append((d, RunConfig(setting=s, methods=(m,), **common,
                                       **({"perturbation": per[0]} if per else {}))))
     return rows
+
+
+def _classical_rows(split: str, episodes: int, seed: int, checkpoints) -> list[tuple[str, Any]]:
+    """``[(relative run dir, RunConfig)]`` of the classical part: :data:`CLASSICAL` at default
+    textures (``episodes``) and at ``texture_richness`` 0 (:data:`TEXTURE0_EPISODES`)."""
+    import dataclasses
+
+    from sim.world import WorldConfig
+
+    from .run import RunConfig
+
+    ck = None if checkpoints is None else str(checkpoints)
+    w0 = WorldConfig()
+    bare = dataclasses.replace(w0, building=dataclasses.replace(w0.building, texture_richness=0.0))
+    rows = []
+    n0 = min(episodes, TEXTURE0_EPISODES)
+    for sub, world, n in (("40-from-env", w0, episodes), ("texture-0", bare, n0)):
+        for m in CLASSICAL:
+            rows.append((f"classical/{sub}/{m}", RunConfig(setting="40-from-env", methods=(m,), split=split,
+                                                           episodes=int(n), seed=seed, checkpoints=ck,
+                                                           world=world)))
+    return rows
+
+
+def _trajectories(run_dir: Path) -> pd.DataFrame | None:
+    """A row's episodes with ``status`` and the parsed ``trajectory`` dicts."""
+    f = run_dir / "episodes.parquet"
+    if not f.exists():
+        return None
+    df = pd.read_parquet(f, columns=["episode_id", "building_seed", "status", "trajectory"])
+    df["trajectory"] = [json.loads(t) if isinstance(t, str) else {} for t in df["trajectory"]]
+    return df
+
+
+def _classical_bars(out: Path, paired) -> list[dict]:
+    """The classical part's bars (issue 41): classical within 5 points of oracle localization,
+    the per-step position error, the wrong-fix rate and the replans' success on the default
+    textures; at ``texture_richness`` 0 no crash and every step recorded (its success shown)."""
+    bars: list[dict] = []
+    base, oracle = "classical/40-from-env/classical", "classical/40-from-env/classical-oracle-loc"
+    p = paired(oracle, base)
+    name = f"Classical within {CLASSICAL_MAX_GAP:.0%} of classical-oracle-loc (40-from-env)"
+    kind = "success gap (oracle-loc - classical)"
+    if p is None:
+        bars.append(_bar(name, kind, CLASSICAL_MAX_GAP, [oracle, base], why="a row is missing"))
+    else:
+        bars.append(_bar(name, kind, CLASSICAL_MAX_GAP, [oracle, base], p["difference"], p["ci95"],
+                         bool(p["difference"] <= CLASSICAL_MAX_GAP), episodes=p["episodes"],
+                         significant=p["significant"]))
+    df = _trajectories(out / base)
+    names = (f"Classical: median per-step position error <= {100 * CLASSICAL_MAX_ERROR_M:.0f} cm",
+             f"Classical: accepted fixes more than 0.5 m off <= {CLASSICAL_MAX_WRONG_FIX:.0%}",
+             f"Classical: replans succeed >= {CLASSICAL_MIN_REPLAN:.0%} where the true lattice reaches "
+             f"the goal")
+    kinds = ("median per-step position error (m)", "wrong-fix rate", "replan success rate")
+    if df is None:
+        thrs = (CLASSICAL_MAX_ERROR_M, CLASSICAL_MAX_WRONG_FIX, CLASSICAL_MIN_REPLAN)
+        for n, k, thr in zip(names, kinds, thrs, strict=True):
+            bars.append(_bar(n, k, thr, [base], why="row missing", pct=k != kinds[0]))
+    else:
+        err = [v for t in df["trajectory"] for v in t.get("loc_error_m", [])]
+        fixes = [v for t in df["trajectory"] for v in t.get("fix_error_m", []) if v is not None]
+        rep = [v for t in df["trajectory"] for v in t.get("replan", []) if v in ("ok", "failed")]
+        med = float(np.median(err)) if err else None
+        bars.append(_bar(names[0], kinds[0], CLASSICAL_MAX_ERROR_M, [base], med, None,
+                         None if med is None else bool(med <= CLASSICAL_MAX_ERROR_M), pct=False,
+                         steps=len(err), p90=float(np.percentile(err, 90)) if err else None))
+        wrong = sum(v > 0.5 for v in fixes) / len(fixes) if fixes else None
+        bars.append(_bar(names[1], kinds[1], CLASSICAL_MAX_WRONG_FIX, [base], wrong, None,
+                         None if wrong is None else bool(wrong <= CLASSICAL_MAX_WRONG_FIX), fixes=len(fixes)))
+        ok = sum(v == "ok" for v in rep) / len(rep) if rep else None
+        bars.append(_bar(names[2], kinds[2], CLASSICAL_MIN_REPLAN, [base], ok, None,
+                         None if ok is None else bool(ok >= CLASSICAL_MIN_REPLAN), replans=len(rep)))
+    bare = "classical/texture-0/classical"
+    df = _trajectories(out / bare)
+    name = "Classical at texture richness 0: no crash, every step's outcome recorded"
+    if df is None:
+        bars.append(_bar(name, "episodes complete", 1.0, [bare], why="row missing"))
+    else:
+        full = [s == "ok" and len(t.get("loc", [])) == len(t.get("actions", [])) > 0
+                for s, t in zip(df["status"], df["trajectory"], strict=True)]
+        v = sum(full) / len(full) if full else None
+        bars.append(_bar(name, "episodes complete", 1.0, [bare], v, None,
+                         None if v is None else bool(v >= 1.0), episodes=len(full)))
+    for d in (base, oracle, bare, "classical/texture-0/classical-oracle-loc"):
+        s = _summary(out / d)
+        bars.append(_bar(f"(shown) {d.split('/', 1)[1]} success", "success rate", None, [d],
+                         None if s is None else s["success_rate"], None if s is None else s["success_ci95"],
+                         None if s is None else True, why=None if s is not None else "row missing"))
+    return bars
 
 
 def _drop_if_stale(run_dir: Path, cfg, log) -> None:
@@ -226,6 +326,7 @@ def evaluate(out: Path, seed: int = 0) -> list[dict]:
                      [d], v, ci, None if v is None else bool(v >= FULL_OURS_BAR)))
     beats("Full system: Ours ahead of open-loop plan execution", d, "full-system/learned+open-loop")
     bars += _sweep_bars(out)
+    bars += _classical_bars(out, paired)
     return bars
 
 
@@ -286,7 +387,8 @@ def markdown(bars: list[dict], header: str, bootstrap: dict | None = None) -> st
     lines = [header, "", caption(bootstrap), "",
              "| target | measured | 95% CI | significant | bar | status |", "|---|---|---|---|---|---|"]
     for b in bars:
-        pct = b["kind"] != "AP non-decreasing over counts, last > first" and not b["kind"].startswith("AP(")
+        pct = b.get("pct", b["kind"] != "AP non-decreasing over counts, last > first"
+                    and not b["kind"].startswith("AP("))
         ci = "-" if b["ci95"] is None else f"[{_fmt(b['ci95'][0], pct)}, {_fmt(b['ci95'][1], pct)}]"
         thr = "-" if b["threshold"] is None else _fmt(b["threshold"], pct)
         status = b["status"] + (f" ({b['why']})" if b.get("why") else "")
@@ -322,6 +424,8 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
         for task in ("path-following", "full-system"):
             if task in parts:
                 plans += _rows({"task": task}, split, int(episodes), seed, checkpoints)
+        if "classical" in parts:
+            plans += _classical_rows(split, int(episodes), seed, checkpoints)
     except RunError as e:
         raise TargetsError(str(e)) from None
     out.mkdir(parents=True, exist_ok=True)

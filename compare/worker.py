@@ -46,18 +46,43 @@ def _needs_depth(method: str) -> bool:
     return executor in M.NEEDS_DEPTH
 
 
-def _localization_record(trace: list[dict], true_poses: list[np.ndarray]) -> dict[str, list]:
+def _localization_record(trace: list[dict], true_poses: list[np.ndarray], lattice=None,
+                         goal=None) -> dict[str, list]:
     """Per step of a tracking executor: the localization outcome and its reason, the estimate's
     position (m) and yaw (rad) error against the true pose the harness saw before that step
-    (the executor never sees the true poses). The steps' times go to their own column
-    (``step_ms``: timings are not part of the reproducible record)."""
+    (the executor never sees the true poses), the accepted fix's position error (None without
+    one), and the outcome of a replan started at that step (``replan``: None, ``"ok"`` or
+    ``"failed"``, with ``", no true way"`` appended where the true lattice has no way to the
+    goal from the replan's start state; needs ``lattice`` and ``goal``). The steps' times go to
+    their own column (``step_ms``: timings are not part of the reproducible record)."""
     est = np.array([t["pose"] for t in trace], np.float64).reshape(-1, 3)
     true = np.stack(true_poses)
     dyaw = np.abs((est[:, 2] - true[:, 2] + np.pi) % (2 * np.pi) - np.pi)
-    return {"loc": [str(t["loc"]) for t in trace],
-            "loc_reason": [t.get("loc_reason") for t in trace],
-            "loc_error_m": [round(float(v), 4) for v in np.hypot(*(est[:, :2] - true[:, :2]).T)],
-            "loc_yaw_error_rad": [round(float(v), 4) for v in dyaw]}
+    fix_err = [None if t.get("fix_pose") is None
+               else round(float(np.hypot(*(np.asarray(t["fix_pose"], np.float64)[:2] - true[k, :2]))), 4)
+               for k, t in enumerate(trace)]
+    out = {"loc": [str(t["loc"]) for t in trace],
+           "loc_reason": [t.get("loc_reason") for t in trace],
+           "loc_error_m": [round(float(v), 4) for v in np.hypot(*(est[:, :2] - true[:, :2]).T)],
+           "loc_yaw_error_rad": [round(float(v), 4) for v in dyaw],
+           "fix_error_m": fix_err}
+    if lattice is not None and goal is not None:
+        from sim.lattice import UNREACHABLE
+
+        dist = lattice.distances(tuple(int(v) for v in goal[:2]))
+        replan: list[str | None] = []
+        for t in trace:
+            s0 = t.get("replan_from")
+            if s0 is None:
+                replan.append(None)
+                continue
+            s0 = tuple(int(v) for v in s0)
+            way = lattice.is_valid(s0) and dist[int(lattice.index(s0))] != UNREACHABLE
+            outcome = "ok" if bool(t.get("replanned")) else "failed"
+            replan.append(outcome if way else f"{outcome}, no true way")
+        out["replan"] = replan
+    return out
+
 
 class Worker:
     """Per-process state: the loaded world (one building at a time) and the cache."""
@@ -169,7 +194,7 @@ class Worker:
             if isinstance(tr, list) and tr and isinstance(tr[0], dict) and "eta" in tr[0]:
                 traj["eta"] = [float(t["eta"]) for t in tr]
             if isinstance(tr, list) and len(tr) == len(true_poses) and tr and "loc" in tr[0]:
-                traj.update(_localization_record(tr, true_poses))
+                traj.update(_localization_record(tr, true_poses, world.lattice, e.goal))
                 step_ms = [round(float(t.get("step_ms", float("nan"))), 3) for t in tr]
             row.update(final_distance=int(info["distance"]), actions_taken=taken,
                        collisions=env.unwrapped.collisions, forward_failures=fails, status="ok", reason=None)

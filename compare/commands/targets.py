@@ -9,6 +9,7 @@ from pathlib import Path
 
 from sim.cache import Cache
 
+from ..targets import PARTS
 from .common import UsageError, positive
 
 HELP = ("run the rows and sweeps the paper's bars need (1,000 episodes "
@@ -20,8 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     tg.add_argument("--split", default="test", help="test, val or seeds:A-B (buildings nobody tuned to)")
     tg.add_argument("--episodes", type=positive("--episodes", 1, 100_000), default=1000,
                     help="episodes per row (default 1000)")
-    tg.add_argument("--parts", default=",".join(("path-following", "full-system", "localization", "mapping")),
-                    help="comma-separated subset of path-following, full-system, localization, mapping")
+    tg.add_argument("--parts", default=",".join(PARTS),
+                    help=f"comma-separated subset of {', '.join(PARTS)}")
     tg.add_argument("--sweep-episodes", type=positive("--sweep-episodes", 1, 10_000), default=None,
                     help="episodes per image count in the sweeps (default: compare sweep's)")
     tg.add_argument("--out", type=Path, default=None, help="default runs/targets-SPLIT")

@@ -18,7 +18,10 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     doc = targets(split=TEST0, episodes=3, out=out, parts=("path-following", "full-system"), progress=False,
                   log=lambda m: None)
     bars = {b["target"]: b for b in doc["targets"]}
-    assert len(bars) == 18  # the issue's 15, the network alone beside the perturbation bar, per-step draws
+    # the issue's 15, the network alone beside the perturbation bar, per-step draws; the classical
+    # part's 5 bars and 4 shown rows (not asked for: missing)
+    assert len(bars) == 27
+    assert {b["status"] for n, b in bars.items() if "lassical" in n} == {"missing"}
     assert all(b["status"] in ("pass", "fail", "missing") for b in bars.values())
     # a success bar is the run's own summary, and its status follows the threshold
     b = bars["Ours (all-from-path) success >= 80%"]
@@ -30,7 +33,7 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     assert doc["bootstrap"] == {"unit": "building", "resamples": 2000, "buildings": 1}
     # the sweeps were not asked for: their bars say missing, with a reason
     assert bars["Mapper free-space AP increases with the number of images"]["status"] == "missing"
-    assert (out / "targets.md").read_text().count("\n|") == 20
+    assert (out / "targets.md").read_text().count("\n|") == 29
     shown = [b for n, b in bars.items() if n.startswith("(shown, not a bar of the issue)")]
     assert [b["runs"][1].rsplit("/", 1)[1] for b in shown] == [
         "ours-uncalibrated-perturbed", "ours-perturbed-step", "ours-uncalibrated-perturbed-step"]
@@ -112,3 +115,57 @@ def test_a_sweep_bar_reads_the_sweep_document(tmp_path):
     (d / "sweep.json").write_text(json.dumps(doc))
     b = next(b for b in evaluate(tmp_path) if b["target"].startswith("Synthesizer"))
     assert b["status"] == "pass"
+
+
+def _classical_row(path, final, trajs, status=None):
+    import pandas as pd
+
+    path.mkdir(parents=True)
+    n = len(final)
+    pd.DataFrame({"episode_id": [f"e{k:03d}" for k in range(n)], "building_seed": [k % 2 for k in range(n)],
+                  "final_distance": final, "status": status or ["ok"] * n,
+                  "trajectory": [json.dumps(t) for t in trajs]}).to_parquet(path / "episodes.parquet")
+
+
+def test_the_classical_bars_read_the_rows_trajectories(tmp_path):
+    """The gap to oracle localization is paired over episodes; the position error, wrong fixes
+    and replans come from the per-step records; at texture 0 one crashed episode fails the bar."""
+    c = tmp_path / "classical"
+    ok = {"actions": [0, 0], "loc": ["fix", "fix"], "loc_error_m": [0.02, 0.3],
+          "fix_error_m": [0.01, 0.7], "replan": [None, "ok"]}
+    more = {"actions": [0, 0], "loc": ["gated", "fix"], "loc_error_m": [0.05, 0.04],
+            "fix_error_m": [None, 0.02], "replan": ["failed", "ok, no true way"]}
+    _classical_row(c / "40-from-env/classical", [0, 9, 0, 0], [ok, more, ok, more])
+    _classical_row(c / "40-from-env/classical-oracle-loc", [0, 0, 0, 0], [{}] * 4)
+    _classical_row(c / "texture-0/classical", [0, 9], [ok, {"actions": [0, 0], "loc": []}],
+                   status=["ok", "error"])
+    bars = {b["target"]: b for b in evaluate(tmp_path)}
+    gap = bars["Classical within 5% of classical-oracle-loc (40-from-env)"]
+    assert gap["value"] == pytest.approx(0.25) and gap["status"] == "fail" and gap["episodes"] == 4
+    err = bars["Classical: median per-step position error <= 10 cm"]
+    assert err["value"] == pytest.approx(0.045) and err["status"] == "pass" and err["steps"] == 8
+    wrong = bars["Classical: accepted fixes more than 0.5 m off <= 1%"]
+    assert wrong["value"] == pytest.approx(2 / 6) and wrong["status"] == "fail" and wrong["fixes"] == 6
+    rep = next(b for n, b in bars.items() if n.startswith("Classical: replans succeed"))
+    assert rep["value"] == pytest.approx(2 / 4) and rep["replans"] == 4 and rep["status"] == "fail"
+    bare = bars["Classical at texture richness 0: no crash, every step's outcome recorded"]
+    assert bare["value"] == 0.5 and bare["status"] == "fail"
+    md = markdown(list(bars.values()), "# t")
+    assert "| 0.045 |" in md  # metres, not a percentage
+
+
+@pytest.mark.slow
+def test_the_classical_part_runs_its_rows(tmp_path, world):
+    """`--parts classical` on 2 episodes: the four rows run (texture 0 included), each step's
+    localization and any replan are recorded, and every classical bar has a value."""
+    out = tmp_path / "t"
+    doc = targets(split=TEST0, episodes=2, out=out, parts=("classical",), progress=False, log=lambda m: None)
+    bars = {b["target"]: b for b in doc["targets"] if "lassical" in b["target"]}
+    assert len(bars) == 9 and all(b["status"] in ("pass", "fail") for b in bars.values()), bars
+    import pandas as pd
+
+    df = pd.read_parquet(out / "classical/texture-0/classical/episodes.parquet")
+    traj = [json.loads(t) for t in df["trajectory"]]
+    assert len(df) == 2 and all(len(t["loc"]) == len(t["actions"]) == len(t["fix_error_m"]) for t in traj)
+    conf = json.loads((out / "classical/texture-0/classical/config.json").read_text())
+    assert conf["config"]["world"]["building"]["texture_richness"] == 0.0
