@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--preset", default="cpu", help="train: the preset projected (smoke, cpu, gpu)")
     b.add_argument("--split", default="val",
                    help="classical: the first --buildings buildings of this split (val, test, seeds:A-B)")
+    b.add_argument("--checkpoints", type=Path, default=None,
+                   help="classical: the directory of the tuned card classical.json (default checkpoints/; "
+                        "without a card, the code's defaults)")
     b.add_argument("--variant", default="track-replan",
                    choices=("track-replan", "relocalize-replan", "oracle-loc", "open-loop"),
                    help="classical: the executor variant (track-replan is `classical`, relocalize-replan "
@@ -83,8 +86,21 @@ def run(args) -> int:
         keys = ["dagger_iters_per_second", "eval_episodes_per_second", "mapper_planner_ms_40",
                 "render_all_states_64_seconds"]
     elif args.target == "classical":
-        res = bench_classical(episodes=args.episodes or 5, split=args.split, buildings=args.buildings,
-                              variant=args.variant)
+        from ..methods import classical_config
+        from ..tune import TuneError
+
+        try:  # what `compare run` runs: the tuned card when there is one
+            ccfg = classical_config(args.checkpoints)
+        except TuneError as e:
+            raise UsageError(str(e)) from None
+        res = bench_classical(config=ccfg, episodes=args.episodes or 5, split=args.split,
+                              buildings=args.buildings, variant=args.variant)
+        from learned.catalog import checkpoint_dir
+
+        from ..tune import CARD
+
+        card = checkpoint_dir(args.checkpoints) / CARD
+        res["config"]["card"] = str(card) if card.exists() else None
         keys = ["map_build_seconds_40", "map_build_seconds_40_max", "closed_loop_step_ms",
                 "closed_loop_step_ms_p90", "executor_s_per_episode", "ompl_query_ms", "ompl_query_ms_failed",
                 "points_40_median", "fix_rate", "wrong_fix_rate", "position_error_m_median",
