@@ -5,9 +5,14 @@ GIVEN poses fixed: SIFT (see :mod:`classical.features`), frustum-overlap pair se
 mutual ratio-test matching, filtering by the fundamental matrix the known poses imply,
 then ``pycolmap.triangulate_points`` into a :class:`~classical.types.SparseMap`.
 
-:func:`reconstruct_unknown_poses` ignores the poses for reconstruction
-(``pycolmap.incremental_mapping`` on pose-free geometric verification) and uses them only
-to align the largest model by a similarity (Umeyama on camera centres) and to score it.
+:func:`reconstruct_unknown_poses` never uses the poses to match or verify
+(``pycolmap.incremental_mapping`` on pose-free geometric verification); it uses the camera
+centres as position priors of the bundle adjustment (``SfmConfig.unknown_pose_prior``) and the
+poses to align every model by its own similarity (``SfmConfig.unknown_align_method``), to drop
+models that do not fit them, and to merge and score the rest (``SfmConfig.unknown_align``). The
+previous behaviour (no prior, the largest model only, Umeyama on the centres) is
+``unknown_pose_prior=False, unknown_align="largest", unknown_align_method="centres",
+unknown_min_model_images=3`` with the rejection thresholds at their maxima.
 
 Hard scenes never raise: failures come back as ``SparseMap.empty(..., reason=...)``.
 Bad input (no images, poses that do not match the images, no 224 px images) raises
@@ -17,6 +22,7 @@ Bad input (no images, poses that do not match the images, no 224 px images) rais
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import shutil
 import tempfile
 import time
@@ -26,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.config import check_choice, check_range
+from sim.config import ConfigError, check_choice, check_range
 from sim.render import CameraConfig, cam_from_world, intrinsics
 
 from .features import (
@@ -72,8 +78,46 @@ class SfmConfig:
     """pycolmap threads."""
     unknown_pairs: str = "exhaustive"
     """Pairs matched by :func:`reconstruct_unknown_poses` (which must not use the poses):
-    "exhaustive" (all pairs) or "sequential" (each image with the next ``sequential_window``)."""
+    "exhaustive" (all pairs) or "sequential" (each image with the next ``sequential_window``).
+    N-from-env views are scattered over the building, not a sequence: keep "exhaustive" there."""
     sequential_window: int = 10
+    """Partners of each image under ``unknown_pairs="sequential"``, in [1, 10000]."""
+    unknown_pose_prior: bool = True
+    """:func:`reconstruct_unknown_poses` attaches each image's given camera centre to the database
+    as a pycolmap ``PosePrior`` (CARTESIAN, covariance ``unknown_prior_std_m``^2 I) and maps with
+    ``use_prior_position``: bundle adjustment pulls the centres toward the priors, so models come
+    out in world coordinates and metric. Matching and verification never use the poses. False:
+    pose-free mapping, the previous behaviour."""
+    unknown_prior_std_m: float = 0.1
+    """Declared standard deviation (metres, each axis) of the position prior, in [0.001, 10]."""
+    unknown_align: str = "all"
+    """Which models :func:`reconstruct_unknown_poses` keeps: "all" (every model with at least
+    ``unknown_min_model_images`` images, each aligned to the given centres by its own similarity,
+    merged into one map) or "largest" (the largest model only, the previous behaviour)."""
+    unknown_align_method: str = "centres+rotations"
+    """How a model is aligned to the given poses: "centres" (Umeyama on the camera centres; needs
+    3 images not on one line, the previous behaviour) or "centres+rotations" (the rotation is the
+    mean of the per-image rotations taking the model's camera orientations to the given ones, then
+    scale and translation by least squares on the centres; determined from 2 images)."""
+    unknown_min_model_images: int = 2
+    """Smallest model that is aligned and kept (pycolmap ``min_model_size``), in [2, 10000]; 2 only
+    with ``unknown_align_method="centres+rotations"`` (Umeyama on 2 centres leaves a free rotation).
+    On the 40 scattered N-from-env views most models are pairs; 3 was the previous behaviour."""
+    unknown_max_alignment_rmse_m: float = 0.3
+    """A model whose aligned centres are further than this (RMS, metres) from the given ones is
+    dropped as wrong (reported in ``models_rejected``), in [0.01, 100]."""
+    unknown_max_rotation_error_deg: float = 10.0
+    """A model whose aligned camera orientations differ from the given ones by more than this
+    (median, degrees) is dropped as wrong, in [0.1, 180]."""
+    unknown_min_inliers: int = 15
+    """Two-view verified inliers a pair needs to enter the view graph (pycolmap
+    ``TwoViewGeometryOptions.min_num_inliers``; never below ``min_pair_matches``), in [5, 10000]."""
+    unknown_init_min_inliers: int = 50
+    """Inliers of the initial pair of each model (pycolmap ``mapper.init_min_num_inliers``),
+    in [5, 10000]."""
+    unknown_init_min_tri_angle_deg: float = 4.0
+    """Triangulation angle of the initial pair (pycolmap ``mapper.init_min_tri_angle``), in
+    [0.5, 60]."""
 
     def __post_init__(self) -> None:
         o = "SfmConfig"
@@ -92,6 +136,20 @@ class SfmConfig:
         check_range(o, "num_threads", self.num_threads, 1, 256, integer=True)
         check_choice(o, "unknown_pairs", self.unknown_pairs, ("exhaustive", "sequential"))
         check_range(o, "sequential_window", self.sequential_window, 1, 10_000, integer=True)
+        if not isinstance(self.unknown_pose_prior, bool):
+            raise ConfigError(f"{o}.unknown_pose_prior = {self.unknown_pose_prior!r} must be a bool")
+        check_range(o, "unknown_prior_std_m", self.unknown_prior_std_m, 0.001, 10.0)
+        check_choice(o, "unknown_align", self.unknown_align, ("all", "largest"))
+        check_choice(o, "unknown_align_method", self.unknown_align_method, ("centres", "centres+rotations"))
+        check_range(o, "unknown_min_model_images", self.unknown_min_model_images, 2, 10_000, integer=True)
+        if self.unknown_min_model_images < 3 and self.unknown_align_method == "centres":
+            raise ConfigError(f"{o}.unknown_min_model_images = {self.unknown_min_model_images} needs "
+                              f"unknown_align_method='centres+rotations' (Umeyama on centres needs 3)")
+        check_range(o, "unknown_max_alignment_rmse_m", self.unknown_max_alignment_rmse_m, 0.01, 100.0)
+        check_range(o, "unknown_max_rotation_error_deg", self.unknown_max_rotation_error_deg, 0.1, 180.0)
+        check_range(o, "unknown_min_inliers", self.unknown_min_inliers, 5, 10_000, integer=True)
+        check_range(o, "unknown_init_min_inliers", self.unknown_init_min_inliers, 5, 10_000, integer=True)
+        check_range(o, "unknown_init_min_tri_angle_deg", self.unknown_init_min_tri_angle_deg, 0.5, 60.0)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -365,19 +423,102 @@ def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.nda
     return s, R, t
 
 
+def _merge_sparse_maps(maps: list[SparseMap], n_images: int, diagnostics: dict) -> SparseMap:
+    """One SparseMap of several (already in world coordinates): points and observations
+    concatenated; an image registered in more than one map keeps its centre from the first."""
+    maps = [m for m in maps if m.ok]
+    if not maps:
+        return SparseMap.empty(n_images, "no points triangulated", **diagnostics)
+    if len(maps) == 1:
+        return dataclasses.replace(maps[0], diagnostics=diagnostics)
+    offs = [int(o) for o in np.cumsum([0] + [len(m.points) for m in maps])[:-1]]
+    shifted = list(zip(maps, offs, strict=True))
+    centers = np.full((n_images, 3), np.nan)
+    for m in maps:
+        fill = np.isnan(centers[:, 0]) & ~np.isnan(m.camera_centers[:, 0])
+        centers[fill] = m.camera_centers[fill]
+    image_points = tuple(np.concatenate([m.image_points[i] + o for m, o in shifted]).astype(np.int64)
+                         for i in range(n_images))
+    return SparseMap(points=np.concatenate([m.points for m in maps]),
+                     desc=np.concatenate([m.desc for m in maps]).astype(np.float32),
+                     desc_point=np.concatenate([m.desc_point + o for m, o in shifted]).astype(np.int64),
+                     point_error=np.concatenate([m.point_error for m in maps]),
+                     camera_centers=centers, image_points=image_points, ok=True, reason=None,
+                     diagnostics=diagnostics)
+
+
+def _write_position_priors(db, cam, centers: np.ndarray, std_m: float) -> None:
+    """One CARTESIAN position prior (covariance std^2 I) per image (image_id = i + 1)."""
+    import pycolmap
+
+    cov = np.eye(3) * std_m ** 2
+    for i, c in enumerate(centers):
+        db.write_pose_prior(pycolmap.PosePrior(
+            corr_data_id=pycolmap.data_t(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cam.camera_id), i + 1),
+            position=np.asarray(c, np.float64), position_covariance=cov,
+            coordinate_system=pycolmap.PosePriorCoordinateSystem.CARTESIAN))
+
+
+def align_model(est_centres: np.ndarray, est_cam_from_world_R: np.ndarray, centres: np.ndarray,
+                cam_from_world_R: np.ndarray, method: str = "centres+rotations"
+                ) -> tuple[float, np.ndarray, np.ndarray]:
+    """Similarity (s, R, t) taking a model's camera centres (N, 3) to the given ones (world =
+    s R model + t). "centres": Umeyama on the centres. "centres+rotations": R is the rotation
+    nearest the mean of ``R_i = R_world_cam_i R_cam_model_i`` (the given world-from-camera times
+    the model's camera-from-world), then s and t by least squares on the centres given R (scale 1
+    when the centres coincide)."""
+    est, dst = np.asarray(est_centres, np.float64), np.asarray(centres, np.float64)
+    if method == "centres":
+        return umeyama(est, dst)
+    M = np.einsum("nji,njk->ik", np.asarray(cam_from_world_R, np.float64),
+                  np.asarray(est_cam_from_world_R, np.float64))  # sum of R_cw_true^T R_cw_est
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    xs, xd = (est - est.mean(0)) @ R.T, dst - dst.mean(0)
+    var = float((xs ** 2).sum())
+    s = float((xs * xd).sum() / var) if var > 1e-12 else 1.0
+    return s, R, dst.mean(0) - s * R @ est.mean(0)
+
+
+def rotation_errors_deg(R: np.ndarray, est_cam_from_world_R: np.ndarray, cam_from_world_R: np.ndarray
+                        ) -> np.ndarray:
+    """(N,) angle (degrees) between the aligned model orientations and the given ones."""
+    dR = np.einsum("nij,jk->nik", np.asarray(est_cam_from_world_R), R.T)  # aligned camera-from-world
+    dR = np.einsum("nij,nkj->nik", dR, np.asarray(cam_from_world_R))
+    c = (np.trace(dR, axis1=1, axis2=2) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
 def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
                               workdir: Path | None = None) -> tuple[SparseMap, dict]:
-    """Incremental SfM (``pycolmap.incremental_mapping``) WITHOUT the poses; the largest model
-    is then aligned to the given camera centres by a similarity (Umeyama). Returns
-    (SparseMap in world coordinates, info: registered_images, models, alignment error,
-    scale, timings). Failures come back as data (``ok=False``)."""
+    """Incremental SfM (``pycolmap.incremental_mapping``) on pose-free matching and two-view
+    verification (``cfg.unknown_pairs``). The given camera centres enter as position priors of
+    the bundle adjustment (``cfg.unknown_pose_prior``), and every model with at least
+    ``cfg.unknown_min_model_images`` images (``cfg.unknown_align="all"``; "largest": only the
+    largest) is aligned to the given poses by its own similarity (``cfg.unknown_align_method``:
+    Umeyama on the centres, or rotation from the camera orientations and scale/translation from
+    the centres) and merged; models that do not fit the given poses are dropped.
+
+    Returns (SparseMap in world coordinates, info). ``info``: ``registered_images`` (images with
+    a pose in a kept model) and ``registered_fraction``, ``models`` / ``model_sizes`` (every
+    model pycolmap made, largest first), ``models_aligned``, ``models_rejected`` (alignment worse
+    than ``cfg.unknown_max_alignment_rmse_m`` or ``unknown_max_rotation_error_deg``), ``model_fit``
+    ([images, rmse m, median rotation error deg(, "rejected")] per model tried),
+    ``alignment_rmse_m`` / ``alignment_median_m``
+    (aligned centres against the given ones over the kept models' images), ``alignment_scale``
+    (of the largest kept model), ``rotation_error_deg_median`` (aligned camera orientations
+    against the given ones), ``prior_used``, ``verified_pairs``, ``timings_s``. Failures come
+    back as data (``ok=False`` with a reason); bad input raises ValueError."""
     cfg = cfg or SfmConfig()
     res = cfg.features.resolution
     poses, rgb, camera = _validate(images, res)
     n = len(poses)
     timings: dict[str, float] = {}
-    info: dict[str, Any] = {"images": n, "registered_images": 0, "models": 0,
-                            "alignment_rmse_m": None, "timings_s": timings}
+    info: dict[str, Any] = {"images": n, "registered_images": 0, "registered_fraction": 0.0, "models": 0,
+                            "model_sizes": [], "models_aligned": 0, "models_rejected": 0,
+                            "alignment_rmse_m": None, "prior_used": cfg.unknown_pose_prior,
+                            "align": cfg.unknown_align, "timings_s": timings}
+    t_all = time.perf_counter()
     t0 = time.perf_counter()
     feats = extract(rgb, cfg.features)
     timings["extract"] = time.perf_counter() - t0
@@ -387,6 +528,8 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
     else:
         pairs = [(i, j) for i in range(n) for j in range(i + 1, min(n, i + 1 + cfg.sequential_window))]
+    T_true = cam_from_world(poses, camera)  # used only to align and score, never to match
+    true_centres = np.c_[poses[:, :2], np.full(n, camera.height_m)]
     tmp = None
     if workdir is None:
         tmp = tempfile.mkdtemp(prefix="sfm-unknown-")
@@ -400,15 +543,19 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
         cam = _pycolmap_camera(res, camera)
         t0 = time.perf_counter()
         (work / "images").mkdir(exist_ok=True)
-        (work / "out").mkdir(exist_ok=True)
+        out_dir = work / "out"
+        shutil.rmtree(out_dir, ignore_errors=True)
+        out_dir.mkdir()
         db_path = work / "database.db"
         if db_path.exists():
             db_path.unlink()
         db = _write_database(db_path, cam, feats)
+        if cfg.unknown_pose_prior:
+            _write_position_priors(db, cam, true_centres, cfg.unknown_prior_std_m)
         tvo = pycolmap.TwoViewGeometryOptions()
         tvo.ransac.max_error = 2.0
         tvo.ransac.random_seed = 0
-        tvo.min_num_inliers = max(cfg.min_pair_matches, 15)
+        tvo.min_num_inliers = max(cfg.min_pair_matches, cfg.unknown_min_inliers)
         raw = inl = verified = 0
         for i, j in pairs:
             m = match(feats[i], feats[j], ratio=cfg.ratio, mutual=cfg.mutual)
@@ -429,36 +576,78 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
         if verified == 0:
             return SparseMap.empty(n, "no verified image pair", **info), info
         o = _triangulation_options(cfg)
-        o.min_model_size = 3
-        o.mapper.init_min_num_inliers = 50
+        # one thread: pycolmap's parallel initial-pair search marks pairs that a losing thread
+        # evaluated as tried, so with two threads the models depend on timing (measured)
+        o.num_threads = o.mapper.num_threads = 1
+        o.min_num_matches = tvo.min_num_inliers
+        o.min_model_size = cfg.unknown_min_model_images
+        o.mapper.init_min_num_inliers = cfg.unknown_init_min_inliers
         o.mapper.abs_pose_min_num_inliers = 15
-        o.mapper.init_min_tri_angle = 4.0
+        o.mapper.init_min_tri_angle = cfg.unknown_init_min_tri_angle_deg
         o.ba_refine_focal_length = False
         o.ba_refine_extra_params = False
+        o.ba_refine_principal_point = False
         o.mapper.abs_pose_refine_focal_length = False
         o.mapper.abs_pose_refine_extra_params = False
+        if cfg.unknown_pose_prior:
+            o.use_prior_position = True
+            o.use_robust_loss_on_prior_position = True
         t0 = time.perf_counter()
         with quiet_pycolmap():
-            models = pycolmap.incremental_mapping(str(db_path), str(work / "images"), str(work / "out"), o)
+            models = pycolmap.incremental_mapping(str(db_path), str(work / "images"), str(out_dir), o)
         timings["mapping"] = time.perf_counter() - t0
-        info["models"] = len(models)
-        info["model_sizes"] = sorted((int(r.num_reg_images()) for r in models.values()), reverse=True)
-        if not models:
+        recs = sorted(models.values(), key=lambda r: -r.num_reg_images())
+        info["models"] = len(recs)
+        info["model_sizes"] = [int(r.num_reg_images()) for r in recs]
+        if not recs:
             return SparseMap.empty(n, "incremental mapping produced no model", **info), info
-        rec = max(models.values(), key=lambda r: r.num_reg_images())
-        ids = [int(i) for i in rec.reg_image_ids()]
-        info["registered_images"] = len(ids)
-        est = np.array([np.asarray(rec.images[i].projection_center()) for i in ids])
-        true = np.array([[poses[i - 1, 0], poses[i - 1, 1], camera.height_m] for i in ids])
-        if len(ids) < 3:
-            return SparseMap.empty(n, f"largest model has only {len(ids)} images", **info), info
-        s, R, t = umeyama(est, true)
-        resid = np.linalg.norm(s * est @ R.T + t - true, axis=1)
-        info.update(alignment_rmse_m=float(np.sqrt(np.mean(resid ** 2))),
-                    alignment_median_m=float(np.median(resid)), alignment_scale=s)
-        sm = _sparse_map_from_reconstruction(rec, feats, n, cfg, {i + 1: i for i in range(n)},
-                                             dict(info), sim=(s, R, t))
-        return sm, info
+        if cfg.unknown_align == "largest":
+            recs = recs[:1]
+        t0 = time.perf_counter()
+        kept, resid_all, rot_err, scales = [], [], [], []
+        model_fit: list[list] = []  # per aligned model: images, rmse m, median rotation error deg
+        info["model_fit"] = model_fit
+        registered: set[int] = set()
+        for rec in recs:
+            ids = [int(i) for i in rec.reg_image_ids()]
+            if len(ids) < cfg.unknown_min_model_images:
+                continue
+            idx = [i - 1 for i in ids]
+            est = np.array([np.asarray(rec.images[i].projection_center(), np.float64) for i in ids])
+            R_est = np.array([np.asarray(rec.images[i].cam_from_world().rotation.matrix()) for i in ids])
+            R_true = T_true[idx, :3, :3]
+            s, R, t = align_model(est, R_est, true_centres[idx], R_true, cfg.unknown_align_method)
+            resid = np.linalg.norm(s * est @ R.T + t - true_centres[idx], axis=1)
+            rerr = rotation_errors_deg(R, R_est, R_true)
+            rmse = float(np.sqrt(np.mean(resid ** 2)))
+            model_fit.append([len(ids), round(rmse, 4), round(float(np.median(rerr)), 3)])
+            if (not np.isfinite(rmse) or rmse > cfg.unknown_max_alignment_rmse_m
+                    or not np.median(rerr) <= cfg.unknown_max_rotation_error_deg):
+                info["models_rejected"] += 1
+                model_fit[-1].append("rejected")
+                continue
+            keep = np.array([i not in registered for i in idx])
+            resid_all.extend(resid[keep].tolist())
+            rot_err.extend(rerr[keep].tolist())
+            registered.update(idx)
+            scales.append(s)
+            kept.append((rec, (s, R, t)))
+        timings["align"] = time.perf_counter() - t0
+        info.update(models_aligned=len(kept), registered_images=len(registered),
+                    registered_fraction=len(registered) / n, largest_model_images=info["model_sizes"][0])
+        if not kept:
+            reason = (f"largest model has only {info['model_sizes'][0]} images"
+                      if info["model_sizes"][0] < cfg.unknown_min_model_images
+                      else "no model aligns to the given camera centres")
+            return SparseMap.empty(n, reason, **info), info
+        r = np.array(resid_all)
+        info.update(alignment_rmse_m=float(np.sqrt(np.mean(r ** 2))), alignment_median_m=float(np.median(r)),
+                    alignment_scale=float(scales[0]), rotation_error_deg_median=float(np.median(rot_err)))
+        maps = [_sparse_map_from_reconstruction(rec, feats, n, cfg, {i + 1: i for i in range(n)}, {}, sim=sim)
+                for rec, sim in kept]
+        timings["total"] = time.perf_counter() - t_all
+        points = sum(len(m.points) for m in maps if m.ok)
+        return _merge_sparse_maps(maps, n, dict(info, points=int(points))), info
     except Exception as e:
         info["error"] = f"{type(e).__name__}: {e}"
         return SparseMap.empty(n, f"pycolmap mapping failed: {type(e).__name__}: {e}", **info), info

@@ -99,8 +99,12 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
     ``position_error_m_median``; replanning: ``replan_success_rate`` over the replans attempted
     from a state from which the true lattice has a way to the goal (``replan_attempts`` of them).
     The true poses are the harness's, read after each step; the executor never sees them.
-    Timings are medians."""
+    Unknown poses (episode 0 of each building): ``classical.sfm.reconstruct_unknown_poses`` on the
+    same 40 views, the poses only as position priors and for alignment: ``unknown_pose_registered_fraction``
+    and ``unknown_pose_alignment_rmse_m`` (medians over the buildings), ``unknown_pose_seconds``,
+    ``unknown_pose`` (per building). Timings are medians."""
     from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower
+    from classical.sfm import reconstruct_unknown_poses
     from sim.env import NavEnv
     from sim.episodes import EpisodeConfig, make_episode
     from sim.lattice import UNREACHABLE
@@ -114,6 +118,7 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
     steps = fixes = wrong = 0
     loc_outcomes: dict[str, int] = {}
     attempts = successes = 0
+    unknown: list[dict[str, Any]] = []
     rng = np.random.default_rng(0)
     refs = resolve_buildings(split, buildings, for_eval=True)
     for ref in refs:
@@ -128,6 +133,13 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
             build_s.append(time.perf_counter() - t0)
             points.append(m.info.get("points", 0))
             stage.append(m.info.get("timings_s", {}))
+            if i == 0:
+                t0 = time.perf_counter()
+                _, up = reconstruct_unknown_poses(images, cfg.sfm)
+                keys = ("registered_images", "registered_fraction", "models", "model_sizes", "models_aligned",
+                        "alignment_rmse_m", "rotation_error_deg_median", "error")
+                unknown.append({"building": ref.seed, "seconds": time.perf_counter() - t0,
+                                **{k: up.get(k) for k in keys}})
             ex = ClassicalPathFollower(cfg, variant=variant)
             ex.mapper.build_map = lambda _images, m=m: m  # reuse the map just timed
             obs, info = env.reset(options={"episode": i})
@@ -185,6 +197,11 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
         "ompl_query_outcomes": outcomes,
         "closed_loop_final_distances": final,
         "map_stage_seconds": stage,
+        "unknown_pose_registered_fraction": _median([u["registered_fraction"] for u in unknown]),
+        "unknown_pose_alignment_rmse_m": _median([u["alignment_rmse_m"] for u in unknown
+                                                  if u["alignment_rmse_m"] is not None]),
+        "unknown_pose_seconds": _median([u["seconds"] for u in unknown]),
+        "unknown_pose": unknown,
         "config": {"classical": to_dict(cfg), "variant": variant, "episodes": episodes, "split": split,
                    "buildings": [r.seed for r in refs]},
     }

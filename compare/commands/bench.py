@@ -104,7 +104,8 @@ def run(args) -> int:
         keys = ["map_build_seconds_40", "map_build_seconds_40_max", "closed_loop_step_ms",
                 "closed_loop_step_ms_p90", "executor_s_per_episode", "ompl_query_ms", "ompl_query_ms_failed",
                 "points_40_median", "fix_rate", "wrong_fix_rate", "position_error_m_median",
-                "replan_success_rate", "replan_attempts"]
+                "replan_success_rate", "replan_attempts", "unknown_pose_registered_fraction",
+                "unknown_pose_alignment_rmse_m", "unknown_pose_seconds"]
     else:
         res = bench_sim(buildings=args.buildings, episodes=args.episodes, repeats=args.repeats)
         keys = [k for k in res if k.startswith(("fps_", "raycast_fps_", "frame_over_raycast"))]

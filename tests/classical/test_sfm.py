@@ -264,17 +264,79 @@ def test_bad_inputs_raise():
         reconstruct_unknown_poses(empty)
 
 
-@pytest.mark.slow
-def test_unknown_poses_align(small_views):
-    sm, info = reconstruct_unknown_poses(small_views)
-    assert isinstance(sm, SparseMap)
-    for key in ("registered_images", "models", "alignment_rmse_m"):
+@pytest.fixture(scope="module")
+def two_heading_views(world):
+    """12 views: headings 0 and 1 (90 degrees apart, so the two sets share nothing) at 6
+    neighboring nodes: two separate models for SfM without poses."""
+    return registered_images(world, np.array([[x, y, t] for x, y in _room_nodes(world, 6) for t in (0, 1)]),
+                             (RES,))
+
+
+def test_unknown_poses_priors_register_every_model(two_heading_views, world):
+    """Position priors + every model aligned: at least 90% of the views registered, centres within
+    5 cm and orientations within 1 degree of the truth; the previous behaviour (pose-free mapping,
+    largest model only, Umeyama on centres) keeps one of the two models."""
+    views = two_heading_views
+    n = len(views)
+    cam = _camera(world)
+    true = np.c_[views.poses[:, :2], np.full(n, cam.height_m)]
+    sm, info = reconstruct_unknown_poses(views)
+    assert sm.ok, sm.reason
+    _check_map_consistent(sm, n)
+    for key in ("registered_images", "registered_fraction", "models", "model_sizes", "models_aligned",
+                "alignment_rmse_m", "prior_used", "rotation_error_deg_median", "model_fit"):
         assert key in info
-    if sm.ok:
-        assert info["registered_images"] >= 3
-        assert info["alignment_rmse_m"] < 0.1
-    else:
-        assert sm.reason
+    assert info["prior_used"] is True
+    assert info["registered_fraction"] >= 0.9, info
+    assert info["models_aligned"] >= 2 and info["registered_images"] > info["model_sizes"][0]
+    reg = ~np.isnan(sm.camera_centers[:, 0])
+    assert reg.sum() == info["registered_images"]
+    err = np.linalg.norm(sm.camera_centers[reg] - true[reg], axis=1)
+    assert err.max() < 0.05, err
+    assert info["alignment_rmse_m"] < 0.05 and info["rotation_error_deg_median"] < 1.0
+    assert np.median(_surface_error(world, sm.points)) < 0.05
+    # the points of both models observe the images they came from
+    assert sum(len(ip) > 0 for ip in sm.image_points) >= 0.9 * n
+
+    old = SfmConfig(unknown_pose_prior=False, unknown_align="largest", unknown_align_method="centres",
+                    unknown_min_model_images=3)
+    sm0, info0 = reconstruct_unknown_poses(views, old)
+    assert info0["prior_used"] is False and info0["models_aligned"] <= 1
+    assert info0["registered_images"] == (info0["model_sizes"] or [0])[0] <= n // 2 + 1
+    assert info["registered_images"] > info0["registered_images"]
+
+
+def test_align_model_recovers_similarity():
+    """``align_model`` on a known similarity: "centres+rotations" from 2 cameras, Umeyama from 4."""
+    from scipy.spatial.transform import Rotation
+
+    from classical.sfm import align_model, rotation_errors_deg
+
+    rng = np.random.default_rng(1)
+    R = Rotation.from_rotvec([0.3, -0.2, 1.1]).as_matrix()
+    s, t = 2.5, np.array([1.0, -2.0, 0.5])
+    est = rng.normal(size=(4, 3))
+    R_est = Rotation.random(4, random_state=2).as_matrix()  # model camera-from-world
+    true = s * est @ R.T + t
+    R_true = np.einsum("nij,jk->nik", R_est, R.T)  # world camera-from-world
+    for method, k in (("centres+rotations", 2), ("centres", 4)):
+        s2, R2, t2 = align_model(est[:k], R_est[:k], true[:k], R_true[:k], method)
+        assert abs(s2 - s) < 1e-9 and np.allclose(R2, R, atol=1e-9) and np.allclose(t2, t, atol=1e-9), method
+        assert np.all(rotation_errors_deg(R2, R_est[:k], R_true[:k]) < 1e-5)
+    # a wrong model orientation shows as a rotation error
+    R_bad = np.einsum("ij,njk->nik", Rotation.from_rotvec([0.0, 0.0, 0.2]).as_matrix(), R_est)
+    assert np.all(rotation_errors_deg(R, R_bad, R_true) > 10.0)
+
+
+def test_unknown_poses_config_validated():
+    with pytest.raises(ConfigError, match="unknown_align"):
+        SfmConfig(unknown_align="every")
+    with pytest.raises(ConfigError, match="unknown_prior_std_m"):
+        SfmConfig(unknown_prior_std_m=0.0)
+    with pytest.raises(ConfigError, match=r"centres\+rotations"):
+        SfmConfig(unknown_min_model_images=2, unknown_align_method="centres")
+    with pytest.raises(ConfigError, match="unknown_pose_prior"):
+        SfmConfig(unknown_pose_prior=1)
 
 
 # ------------------------------------------------------------------ PnP
