@@ -7,12 +7,11 @@ then ``pycolmap.triangulate_points`` into a :class:`~classical.types.SparseMap`.
 
 :func:`reconstruct_unknown_poses` never uses the poses to match or verify
 (``pycolmap.incremental_mapping`` on pose-free geometric verification); it uses the camera
-centres as position priors of the bundle adjustment (``SfmConfig.unknown_pose_prior``) and the
-poses to align every model by its own similarity (``SfmConfig.unknown_align_method``), to drop
-models that do not fit them, and to merge and score the rest (``SfmConfig.unknown_align``). The
+centres as position priors of the bundle adjustment (``UnknownPoseConfig.pose_prior``) and the
+poses to align every model by its own similarity (``UnknownPoseConfig.align_method``), to drop
+models that do not fit them, and to merge and score the rest (``UnknownPoseConfig.align``). The
 previous behaviour (no prior, the largest model only, Umeyama on the centres) is
-``unknown_pose_prior=False, unknown_align="largest", unknown_align_method="centres",
-unknown_min_model_images=3`` with the rejection thresholds at their maxima.
+:data:`UNKNOWN_PREVIOUS`.
 
 Hard scenes never raise: failures come back as ``SparseMap.empty(..., reason=...)``.
 Bad input (no images, poses that do not match the images, no 224 px images) raises
@@ -82,42 +81,6 @@ class SfmConfig:
     N-from-env views are scattered over the building, not a sequence: keep "exhaustive" there."""
     sequential_window: int = 10
     """Partners of each image under ``unknown_pairs="sequential"``, in [1, 10000]."""
-    unknown_pose_prior: bool = True
-    """:func:`reconstruct_unknown_poses` attaches each image's given camera centre to the database
-    as a pycolmap ``PosePrior`` (CARTESIAN, covariance ``unknown_prior_std_m``^2 I) and maps with
-    ``use_prior_position``: bundle adjustment pulls the centres toward the priors, so models come
-    out in world coordinates and metric. Matching and verification never use the poses. False:
-    pose-free mapping, the previous behaviour."""
-    unknown_prior_std_m: float = 0.1
-    """Declared standard deviation (metres, each axis) of the position prior, in [0.001, 10]."""
-    unknown_align: str = "all"
-    """Which models :func:`reconstruct_unknown_poses` keeps: "all" (every model with at least
-    ``unknown_min_model_images`` images, each aligned to the given centres by its own similarity,
-    merged into one map) or "largest" (the largest model only, the previous behaviour)."""
-    unknown_align_method: str = "centres+rotations"
-    """How a model is aligned to the given poses: "centres" (Umeyama on the camera centres; needs
-    3 images not on one line, the previous behaviour) or "centres+rotations" (the rotation is the
-    mean of the per-image rotations taking the model's camera orientations to the given ones, then
-    scale and translation by least squares on the centres; determined from 2 images)."""
-    unknown_min_model_images: int = 2
-    """Smallest model that is aligned and kept (pycolmap ``min_model_size``), in [2, 10000]; 2 only
-    with ``unknown_align_method="centres+rotations"`` (Umeyama on 2 centres leaves a free rotation).
-    On the 40 scattered N-from-env views most models are pairs; 3 was the previous behaviour."""
-    unknown_max_alignment_rmse_m: float = 0.3
-    """A model whose aligned centres are further than this (RMS, metres) from the given ones is
-    dropped as wrong (reported in ``models_rejected``), in [0.01, 100]."""
-    unknown_max_rotation_error_deg: float = 10.0
-    """A model whose aligned camera orientations differ from the given ones by more than this
-    (median, degrees) is dropped as wrong, in [0.1, 180]."""
-    unknown_min_inliers: int = 15
-    """Two-view verified inliers a pair needs to enter the view graph (pycolmap
-    ``TwoViewGeometryOptions.min_num_inliers``; never below ``min_pair_matches``), in [5, 10000]."""
-    unknown_init_min_inliers: int = 50
-    """Inliers of the initial pair of each model (pycolmap ``mapper.init_min_num_inliers``),
-    in [5, 10000]."""
-    unknown_init_min_tri_angle_deg: float = 4.0
-    """Triangulation angle of the initial pair (pycolmap ``mapper.init_min_tri_angle``), in
-    [0.5, 60]."""
 
     def __post_init__(self) -> None:
         o = "SfmConfig"
@@ -136,20 +99,76 @@ class SfmConfig:
         check_range(o, "num_threads", self.num_threads, 1, 256, integer=True)
         check_choice(o, "unknown_pairs", self.unknown_pairs, ("exhaustive", "sequential"))
         check_range(o, "sequential_window", self.sequential_window, 1, 10_000, integer=True)
-        if not isinstance(self.unknown_pose_prior, bool):
-            raise ConfigError(f"{o}.unknown_pose_prior = {self.unknown_pose_prior!r} must be a bool")
-        check_range(o, "unknown_prior_std_m", self.unknown_prior_std_m, 0.001, 10.0)
-        check_choice(o, "unknown_align", self.unknown_align, ("all", "largest"))
-        check_choice(o, "unknown_align_method", self.unknown_align_method, ("centres", "centres+rotations"))
-        check_range(o, "unknown_min_model_images", self.unknown_min_model_images, 2, 10_000, integer=True)
-        if self.unknown_min_model_images < 3 and self.unknown_align_method == "centres":
-            raise ConfigError(f"{o}.unknown_min_model_images = {self.unknown_min_model_images} needs "
-                              f"unknown_align_method='centres+rotations' (Umeyama on centres needs 3)")
-        check_range(o, "unknown_max_alignment_rmse_m", self.unknown_max_alignment_rmse_m, 0.01, 100.0)
-        check_range(o, "unknown_max_rotation_error_deg", self.unknown_max_rotation_error_deg, 0.1, 180.0)
-        check_range(o, "unknown_min_inliers", self.unknown_min_inliers, 5, 10_000, integer=True)
-        check_range(o, "unknown_init_min_inliers", self.unknown_init_min_inliers, 5, 10_000, integer=True)
-        check_range(o, "unknown_init_min_tri_angle_deg", self.unknown_init_min_tri_angle_deg, 0.5, 60.0)
+
+
+@dataclass(frozen=True)
+class UnknownPoseConfig:
+    """Settings of :func:`reconstruct_unknown_poses` beyond the matching it shares with
+    :class:`SfmConfig` (``ratio``, ``mutual``, ``unknown_pairs``): the position priors, which
+    models are kept and how they are aligned. Not part of the classical pipeline's config (the
+    pipeline reconstructs with the given poses); :data:`UNKNOWN_PREVIOUS` is the first draft's
+    behaviour (no prior, the largest model only, Umeyama on the centres)."""
+
+    pose_prior: bool = True
+    """:func:`reconstruct_unknown_poses` attaches each image's given camera centre to the database
+    as a pycolmap ``PosePrior`` (CARTESIAN, covariance ``prior_std_m``^2 I) and maps with
+    ``use_prior_position``: bundle adjustment pulls the centres toward the priors, so models come
+    out in world coordinates and metric. Matching and verification never use the poses. False:
+    pose-free mapping, the previous behaviour."""
+    prior_std_m: float = 0.1
+    """Declared standard deviation (metres, each axis) of the position prior, in [0.001, 10]."""
+    align: str = "all"
+    """Which models :func:`reconstruct_unknown_poses` keeps: "all" (every model with at least
+    ``min_model_images`` images, each aligned to the given centres by its own similarity,
+    merged into one map) or "largest" (the largest model only, the previous behaviour)."""
+    align_method: str = "centres+rotations"
+    """How a model is aligned to the given poses: "centres" (Umeyama on the camera centres; needs
+    3 images not on one line, the previous behaviour) or "centres+rotations" (the rotation is the
+    mean of the per-image rotations taking the model's camera orientations to the given ones, then
+    scale and translation by least squares on the centres; determined from 2 images)."""
+    min_model_images: int = 2
+    """Smallest model that is aligned and kept (pycolmap ``min_model_size``), in [2, 10000]; 2 only
+    with ``align_method="centres+rotations"`` (Umeyama on 2 centres leaves a free rotation).
+    On the 40 scattered N-from-env views most models are pairs; 3 was the previous behaviour."""
+    max_alignment_rmse_m: float = 0.3
+    """A model whose aligned centres are further than this (RMS, metres) from the given ones is
+    dropped as wrong (reported in ``models_rejected``), in [0.01, 100]."""
+    max_rotation_error_deg: float = 10.0
+    """A model whose aligned camera orientations differ from the given ones by more than this
+    (median, degrees) is dropped as wrong, in [0.1, 180]."""
+    min_inliers: int = 15
+    """Two-view verified inliers a pair needs to enter the view graph (pycolmap
+    ``TwoViewGeometryOptions.min_num_inliers``; never below ``min_pair_matches``), in [5, 10000]."""
+    init_min_inliers: int = 50
+    """Inliers of the initial pair of each model (pycolmap ``mapper.init_min_num_inliers``),
+    in [5, 10000]."""
+    init_min_tri_angle_deg: float = 4.0
+    """Triangulation angle of the initial pair (pycolmap ``mapper.init_min_tri_angle``), in
+    [0.5, 60]."""
+
+    def __post_init__(self) -> None:
+        o = "UnknownPoseConfig"
+        if not isinstance(self.pose_prior, bool):
+            raise ConfigError(f"{o}.pose_prior = {self.pose_prior!r} must be a bool")
+        check_range(o, "prior_std_m", self.prior_std_m, 0.001, 10.0)
+        check_choice(o, "align", self.align, ("all", "largest"))
+        check_choice(o, "align_method", self.align_method, ("centres", "centres+rotations"))
+        check_range(o, "min_model_images", self.min_model_images, 2, 10_000, integer=True)
+        if self.min_model_images < 3 and self.align_method == "centres":
+            raise ConfigError(f"{o}.min_model_images = {self.min_model_images} needs "
+                              f"align_method='centres+rotations' (Umeyama on centres needs 3)")
+        check_range(o, "max_alignment_rmse_m", self.max_alignment_rmse_m, 0.01, 100.0)
+        check_range(o, "max_rotation_error_deg", self.max_rotation_error_deg, 0.1, 180.0)
+        check_range(o, "min_inliers", self.min_inliers, 5, 10_000, integer=True)
+        check_range(o, "init_min_inliers", self.init_min_inliers, 5, 10_000, integer=True)
+        check_range(o, "init_min_tri_angle_deg", self.init_min_tri_angle_deg, 0.5, 60.0)
+
+
+UNKNOWN_PREVIOUS = UnknownPoseConfig(pose_prior=False, align="largest", align_method="centres",
+                                     min_model_images=3, max_alignment_rmse_m=100.0,
+                                     max_rotation_error_deg=180.0)
+"""The first draft's unknown-pose reconstruction: pose-free mapping, the largest model aligned
+by Umeyama on the camera centres, nothing dropped."""
 
 
 # --------------------------------------------------------------------------- helpers
@@ -490,19 +509,20 @@ def rotation_errors_deg(R: np.ndarray, est_cam_from_world_R: np.ndarray, cam_fro
 
 
 def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
-                              workdir: Path | None = None) -> tuple[SparseMap, dict]:
+                              workdir: Path | None = None, *,
+                              unknown: UnknownPoseConfig | None = None) -> tuple[SparseMap, dict]:
     """Incremental SfM (``pycolmap.incremental_mapping``) on pose-free matching and two-view
     verification (``cfg.unknown_pairs``). The given camera centres enter as position priors of
-    the bundle adjustment (``cfg.unknown_pose_prior``), and every model with at least
-    ``cfg.unknown_min_model_images`` images (``cfg.unknown_align="all"``; "largest": only the
-    largest) is aligned to the given poses by its own similarity (``cfg.unknown_align_method``:
+    the bundle adjustment (``unknown.pose_prior``, :class:`UnknownPoseConfig`), and every model
+    with at least ``unknown.min_model_images`` images (``unknown.align="all"``; "largest": only
+    the largest) is aligned to the given poses by its own similarity (``unknown.align_method``:
     Umeyama on the centres, or rotation from the camera orientations and scale/translation from
     the centres) and merged; models that do not fit the given poses are dropped.
 
     Returns (SparseMap in world coordinates, info). ``info``: ``registered_images`` (images with
     a pose in a kept model) and ``registered_fraction``, ``models`` / ``model_sizes`` (every
     model pycolmap made, largest first), ``models_aligned``, ``models_rejected`` (alignment worse
-    than ``cfg.unknown_max_alignment_rmse_m`` or ``unknown_max_rotation_error_deg``), ``model_fit``
+    than ``unknown.max_alignment_rmse_m`` or ``max_rotation_error_deg``), ``model_fit``
     ([images, rmse m, median rotation error deg(, "rejected")] per model tried),
     ``alignment_rmse_m`` / ``alignment_median_m``
     (aligned centres against the given ones over the kept models' images), ``alignment_scale``
@@ -510,14 +530,15 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
     against the given ones), ``prior_used``, ``verified_pairs``, ``timings_s``. Failures come
     back as data (``ok=False`` with a reason); bad input raises ValueError."""
     cfg = cfg or SfmConfig()
+    unk = unknown or UnknownPoseConfig()
     res = cfg.features.resolution
     poses, rgb, camera = _validate(images, res)
     n = len(poses)
     timings: dict[str, float] = {}
     info: dict[str, Any] = {"images": n, "registered_images": 0, "registered_fraction": 0.0, "models": 0,
                             "model_sizes": [], "models_aligned": 0, "models_rejected": 0,
-                            "alignment_rmse_m": None, "prior_used": cfg.unknown_pose_prior,
-                            "align": cfg.unknown_align, "timings_s": timings}
+                            "alignment_rmse_m": None, "prior_used": unk.pose_prior,
+                            "align": unk.align, "timings_s": timings}
     t_all = time.perf_counter()
     t0 = time.perf_counter()
     feats = extract(rgb, cfg.features)
@@ -550,12 +571,12 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
         if db_path.exists():
             db_path.unlink()
         db = _write_database(db_path, cam, feats)
-        if cfg.unknown_pose_prior:
-            _write_position_priors(db, cam, true_centres, cfg.unknown_prior_std_m)
+        if unk.pose_prior:
+            _write_position_priors(db, cam, true_centres, unk.prior_std_m)
         tvo = pycolmap.TwoViewGeometryOptions()
         tvo.ransac.max_error = 2.0
         tvo.ransac.random_seed = 0
-        tvo.min_num_inliers = max(cfg.min_pair_matches, cfg.unknown_min_inliers)
+        tvo.min_num_inliers = max(cfg.min_pair_matches, unk.min_inliers)
         raw = inl = verified = 0
         for i, j in pairs:
             m = match(feats[i], feats[j], ratio=cfg.ratio, mutual=cfg.mutual)
@@ -580,16 +601,16 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
         # evaluated as tried, so with two threads the models depend on timing (measured)
         o.num_threads = o.mapper.num_threads = 1
         o.min_num_matches = tvo.min_num_inliers
-        o.min_model_size = cfg.unknown_min_model_images
-        o.mapper.init_min_num_inliers = cfg.unknown_init_min_inliers
+        o.min_model_size = unk.min_model_images
+        o.mapper.init_min_num_inliers = unk.init_min_inliers
         o.mapper.abs_pose_min_num_inliers = 15
-        o.mapper.init_min_tri_angle = cfg.unknown_init_min_tri_angle_deg
+        o.mapper.init_min_tri_angle = unk.init_min_tri_angle_deg
         o.ba_refine_focal_length = False
         o.ba_refine_extra_params = False
         o.ba_refine_principal_point = False
         o.mapper.abs_pose_refine_focal_length = False
         o.mapper.abs_pose_refine_extra_params = False
-        if cfg.unknown_pose_prior:
+        if unk.pose_prior:
             o.use_prior_position = True
             o.use_robust_loss_on_prior_position = True
         t0 = time.perf_counter()
@@ -601,7 +622,7 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
         info["model_sizes"] = [int(r.num_reg_images()) for r in recs]
         if not recs:
             return SparseMap.empty(n, "incremental mapping produced no model", **info), info
-        if cfg.unknown_align == "largest":
+        if unk.align == "largest":
             recs = recs[:1]
         t0 = time.perf_counter()
         kept, resid_all, rot_err, scales = [], [], [], []
@@ -610,19 +631,19 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
         registered: set[int] = set()
         for rec in recs:
             ids = [int(i) for i in rec.reg_image_ids()]
-            if len(ids) < cfg.unknown_min_model_images:
+            if len(ids) < unk.min_model_images:
                 continue
             idx = [i - 1 for i in ids]
             est = np.array([np.asarray(rec.images[i].projection_center(), np.float64) for i in ids])
             R_est = np.array([np.asarray(rec.images[i].cam_from_world().rotation.matrix()) for i in ids])
             R_true = T_true[idx, :3, :3]
-            s, R, t = align_model(est, R_est, true_centres[idx], R_true, cfg.unknown_align_method)
+            s, R, t = align_model(est, R_est, true_centres[idx], R_true, unk.align_method)
             resid = np.linalg.norm(s * est @ R.T + t - true_centres[idx], axis=1)
             rerr = rotation_errors_deg(R, R_est, R_true)
             rmse = float(np.sqrt(np.mean(resid ** 2)))
             model_fit.append([len(ids), round(rmse, 4), round(float(np.median(rerr)), 3)])
-            if (not np.isfinite(rmse) or rmse > cfg.unknown_max_alignment_rmse_m
-                    or not np.median(rerr) <= cfg.unknown_max_rotation_error_deg):
+            if (not np.isfinite(rmse) or rmse > unk.max_alignment_rmse_m
+                    or not np.median(rerr) <= unk.max_rotation_error_deg):
                 info["models_rejected"] += 1
                 model_fit[-1].append("rejected")
                 continue
@@ -637,7 +658,7 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
                     registered_fraction=len(registered) / n, largest_model_images=info["model_sizes"][0])
         if not kept:
             reason = (f"largest model has only {info['model_sizes'][0]} images"
-                      if info["model_sizes"][0] < cfg.unknown_min_model_images
+                      if info["model_sizes"][0] < unk.min_model_images
                       else "no model aligns to the given camera centres")
             return SparseMap.empty(n, reason, **info), info
         r = np.array(resid_all)

@@ -100,11 +100,12 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
     from a state from which the true lattice has a way to the goal (``replan_attempts`` of them).
     The true poses are the harness's, read after each step; the executor never sees them.
     Unknown poses (episode 0 of each building): ``classical.sfm.reconstruct_unknown_poses`` on the
-    same 40 views, the poses only as position priors and for alignment: ``unknown_pose_registered_fraction``
-    and ``unknown_pose_alignment_rmse_m`` (medians over the buildings), ``unknown_pose_seconds``,
+    same 40 views (:class:`classical.sfm.UnknownPoseConfig`'s defaults), the poses only as position
+    priors and for alignment: ``unknown_pose_registered_fraction`` and
+    ``unknown_pose_alignment_rmse_m`` (medians over the buildings), ``unknown_pose_seconds``,
     ``unknown_pose`` (per building). Timings are medians."""
     from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower
-    from classical.sfm import reconstruct_unknown_poses
+    from classical.sfm import UnknownPoseConfig, reconstruct_unknown_poses
     from sim.env import NavEnv
     from sim.episodes import EpisodeConfig, make_episode
     from sim.lattice import UNREACHABLE
@@ -135,7 +136,7 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
             stage.append(m.info.get("timings_s", {}))
             if i == 0:
                 t0 = time.perf_counter()
-                _, up = reconstruct_unknown_poses(images, cfg.sfm)
+                _, up = reconstruct_unknown_poses(images, cfg.sfm, unknown=UnknownPoseConfig())
                 keys = ("registered_images", "registered_fraction", "models", "model_sizes", "models_aligned",
                         "alignment_rmse_m", "rotation_error_deg_median", "error")
                 unknown.append({"building": ref.seed, "seconds": time.perf_counter() - t0,
@@ -202,7 +203,8 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
                                                   if u["alignment_rmse_m"] is not None]),
         "unknown_pose_seconds": _median([u["seconds"] for u in unknown]),
         "unknown_pose": unknown,
-        "config": {"classical": to_dict(cfg), "variant": variant, "episodes": episodes, "split": split,
+        "config": {"classical": to_dict(cfg), "unknown_pose": to_dict(UnknownPoseConfig()),
+                   "variant": variant, "episodes": episodes, "split": split,
                    "buildings": [r.seed for r in refs]},
     }
     out.update(provenance())

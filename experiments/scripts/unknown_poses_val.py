@@ -21,10 +21,6 @@ import time
 
 import numpy as np
 
-PREVIOUS = dict(unknown_pose_prior=False, unknown_align="largest", unknown_align_method="centres",
-                unknown_min_model_images=3, unknown_max_alignment_rmse_m=100.0,
-                unknown_max_rotation_error_deg=180.0)
-
 
 def ceiling(world, images) -> tuple[int, int]:
     """(views sharing >= 10% of their view with another, views with >= 15 correct matches)."""
@@ -76,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-ceiling", action="store_true")
     args = ap.parse_args(argv)
 
-    from classical.sfm import SfmConfig, reconstruct_unknown_poses
+    from classical.sfm import UNKNOWN_PREVIOUS, UnknownPoseConfig, reconstruct_unknown_poses
     from sim.episodes import EpisodeConfig, make_episode
     from sim.splits import resolve_buildings
     from sim.world import load_world, registered_images
@@ -95,9 +91,9 @@ def main(argv: list[str] | None = None) -> int:
         e = make_episode(world.lattice, ref, "path-following", 0, EpisodeConfig())
         images = registered_images(world, np.array(e.references["40-from-env"]), (224,))
         cells = []
-        for cfg in (SfmConfig(**PREVIOUS), SfmConfig()):
+        for unk in (UNKNOWN_PREVIOUS, UnknownPoseConfig()):
             t0 = time.perf_counter()
-            sm, info = reconstruct_unknown_poses(images, cfg)
+            sm, info = reconstruct_unknown_poses(images, unknown=unk)
             info = dict(info, points=len(sm.points))
             cells.append(fmt(info, time.perf_counter() - t0))
         fit = " ".join(f"({f[0]}, {f[1]:.2f}, {f[2]:.1f}{', rejected' if len(f) > 3 else ''})"

@@ -20,7 +20,14 @@ from classical.features import (
     select_pairs,
 )
 from classical.pnp import PnPConfig, PnPResult, localize
-from classical.sfm import SfmConfig, points_world_error, reconstruct_unknown_poses, triangulate_known_poses
+from classical.sfm import (
+    UNKNOWN_PREVIOUS,
+    SfmConfig,
+    UnknownPoseConfig,
+    points_world_error,
+    reconstruct_unknown_poses,
+    triangulate_known_poses,
+)
 from classical.sift_baseline import pair_score
 from classical.types import SparseMap
 from sim.config import ConfigError
@@ -298,9 +305,8 @@ def test_unknown_poses_priors_register_every_model(two_heading_views, world):
     # the points of both models observe the images they came from
     assert sum(len(ip) > 0 for ip in sm.image_points) >= 0.9 * n
 
-    old = SfmConfig(unknown_pose_prior=False, unknown_align="largest", unknown_align_method="centres",
-                    unknown_min_model_images=3)
-    sm0, info0 = reconstruct_unknown_poses(views, old)
+    old = UnknownPoseConfig(pose_prior=False, align="largest", align_method="centres", min_model_images=3)
+    sm0, info0 = reconstruct_unknown_poses(views, unknown=old)
     assert info0["prior_used"] is False and info0["models_aligned"] <= 1
     assert info0["registered_images"] == (info0["model_sizes"] or [0])[0] <= n // 2 + 1
     assert info["registered_images"] > info0["registered_images"]
@@ -329,14 +335,28 @@ def test_align_model_recovers_similarity():
 
 
 def test_unknown_poses_config_validated():
-    with pytest.raises(ConfigError, match="unknown_align"):
-        SfmConfig(unknown_align="every")
-    with pytest.raises(ConfigError, match="unknown_prior_std_m"):
-        SfmConfig(unknown_prior_std_m=0.0)
+    with pytest.raises(ConfigError, match="UnknownPoseConfig.align"):
+        UnknownPoseConfig(align="every")
+    with pytest.raises(ConfigError, match="prior_std_m"):
+        UnknownPoseConfig(prior_std_m=0.0)
     with pytest.raises(ConfigError, match=r"centres\+rotations"):
-        SfmConfig(unknown_min_model_images=2, unknown_align_method="centres")
-    with pytest.raises(ConfigError, match="unknown_pose_prior"):
-        SfmConfig(unknown_pose_prior=1)
+        UnknownPoseConfig(min_model_images=2, align_method="centres")
+    with pytest.raises(ConfigError, match="pose_prior"):
+        UnknownPoseConfig(pose_prior=1)
+    assert UNKNOWN_PREVIOUS.align == "largest" and not UNKNOWN_PREVIOUS.pose_prior
+
+
+def test_unknown_pose_settings_stay_out_of_the_pipeline_config():
+    """The unknown-pose reconstruction is not the pipeline's: its settings must not change the
+    classical config (the tuned card's schema, the map cache key)."""
+    import dataclasses
+
+    from classical.pipeline import ClassicalConfig
+
+    names = {f.name for f in dataclasses.fields(SfmConfig)}
+    assert not names & {f.name for f in dataclasses.fields(UnknownPoseConfig)}
+    assert not any(isinstance(getattr(ClassicalConfig(), f.name), UnknownPoseConfig)
+                   for f in dataclasses.fields(ClassicalConfig))
 
 
 # ------------------------------------------------------------------ PnP
