@@ -4,9 +4,11 @@ The learned side selects its checkpoints on val; the classical side gets the sam
 declared search space (:data:`SPACE`, a :class:`classical.pipeline.ClassicalConfig` field path
 to its candidate values), a seeded random search of ``budget`` configurations (the code's
 defaults first), each run on the same val path-following episodes (``40-from-env``, p_fail
-0.2: the setting of the tables), ranked by success rate, then mean final distance, then
-executor time. The best becomes a card, ``checkpoints/classical.json``: the chosen values,
-the resolved config, the search (every trial and its metrics), the wall time (the classical
+0.2: the setting of the tables), ranked by success rate, then mean final distance, then the
+cost of an episode (the executor's time plus its map configuration's build time, measured by
+the first trial that built those maps in the search's own cache). The best becomes a card,
+``checkpoints/classical.json``: the chosen values, the resolved config, the search (every trial
+and its metrics), the wall time (the classical
 side's "training" cost in the tables), commit, versions and seeds.
 
 ``compare run`` builds ``classical`` (and its ablation rows) from the card when there is one
@@ -29,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.cache import atomic_write_bytes
+from sim.cache import Cache, atomic_write_bytes
 from sim.config import json_safe, to_dict
 from sim.provenance import provenance
 from sim.splits import SPLITS, resolve_buildings
@@ -194,9 +196,30 @@ def evaluate(cfg, episodes: list, *, p_fail: float, cache=None, progress=None) -
             "episodes": len(finals)}
 
 
-def _rank_key(trial: dict) -> tuple:
+MAP_FIELDS = ("sfm", "occupancy", "source", "depth_stride")
+"""The :class:`ClassicalConfig` fields a map depends on (its cache key's)."""
+
+
+def _map_config(values: dict[str, Any]) -> str:
+    d = to_dict(with_values(values))
+    return json.dumps({k: d[k] for k in MAP_FIELDS if k in d}, sort_keys=True)
+
+
+def map_costs(trials: list[dict]) -> dict[str, float]:
+    """Seconds to build one map, per map configuration: the median map time of the first trial
+    with it (maps live in the search's own cache, so that trial built every one of them)."""
+    out: dict[str, float] = {}
+    for t in sorted(trials, key=lambda t: t["trial"]):
+        out.setdefault(_map_config(t["values"]), float(t["metrics"]["map_s_median"]))
+    return out
+
+
+def _rank_key(trial: dict, costs: dict[str, float]) -> tuple:
+    """Success, then mean final distance, then the cost of an episode: the executor's time and
+    the map's build time of the trial's map configuration (:func:`map_costs`)."""
     m = trial["metrics"]
-    return (-m["success_rate"], m["mean_distance"], m["executor_s_per_episode"], trial["trial"])
+    cost = m["executor_s_per_episode"] + costs[_map_config(trial["values"])]
+    return (-m["success_rate"], m["mean_distance"], cost, trial["trial"])
 
 
 def _episodes(cfg: TuneConfig) -> list:
@@ -211,8 +234,9 @@ def _episodes(cfg: TuneConfig) -> list:
     return out
 
 
-def tune(cfg: TuneConfig, workdir: Path, card_path: Path, *, resume: bool = False, cache=None) -> dict:
-    """Run the search (appending to ``workdir/trials.jsonl``) and write the card; returns it."""
+def tune(cfg: TuneConfig, workdir: Path, card_path: Path, *, resume: bool = False) -> dict:
+    """Run the search (appending to ``workdir/trials.jsonl``; maps cached in ``workdir/maps``)
+    and write the card; returns it."""
     from tqdm import tqdm
 
     workdir = Path(workdir)
@@ -229,6 +253,9 @@ def tune(cfg: TuneConfig, workdir: Path, card_path: Path, *, resume: bool = Fals
                             "use another --workdir")
     atomic_write_bytes(meta_path, json.dumps(json_safe(meta), indent=2).encode())
     done = [json.loads(x) for x in log.read_text().splitlines() if x.strip()] if log.exists() else []
+    # the search's own map cache: the first trial of each map configuration builds its maps (their
+    # time is that configuration's map cost), later ones load them
+    maps = Cache(workdir / "maps")
     cands = candidates(cfg.budget, cfg.seed)
     eps = _episodes(cfg)
     t_start = time.perf_counter()
@@ -240,12 +267,15 @@ def tune(cfg: TuneConfig, workdir: Path, card_path: Path, *, resume: bool = Fals
             if i < len(done):
                 continue
             t0 = time.perf_counter()
-            metrics = evaluate(with_values(values), eps, p_fail=cfg.p_fail, cache=cache, progress=bar)
+            metrics = evaluate(with_values(values), eps, p_fail=cfg.p_fail, cache=maps, progress=bar)
             trial = {"trial": i, "values": values, "metrics": metrics, "wall_s": time.perf_counter() - t0}
             with log.open("a") as fh:
                 fh.write(json.dumps(json_safe(trial)) + "\n")
             done.append(trial)
-    best = min(done, key=_rank_key)
+    costs = map_costs(done)
+    for t in done:
+        t["map_build_s"] = costs[_map_config(t["values"])]
+    best = min(done, key=lambda t: _rank_key(t, costs))
     chosen = with_values(best["values"])
     card = {
         "kind": "classical-config",
@@ -255,7 +285,8 @@ def tune(cfg: TuneConfig, workdir: Path, card_path: Path, *, resume: bool = Fals
         "val_metrics": best["metrics"],
         "default_metrics": done[0]["metrics"],
         "search": {"space": {k: list(v) for k, v in SPACE.items()}, "trials": done,
-                   "rank": "success_rate, then mean_distance, then executor_s_per_episode"},
+                   "rank": "success_rate, then mean_distance, then executor_s_per_episode + map_build_s "
+                           "(the first trial's median map build time of the trial's map configuration)"},
         "wall_s": wall_before + time.perf_counter() - t_start,
         "tune": to_dict(cfg),
         "setting": SETTING,

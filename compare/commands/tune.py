@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sim.cache import Cache
-
 from .common import positive
 
 HELP = "choose the classical pipeline's settings on val (a search; writes checkpoints/classical.json)"
@@ -37,7 +35,7 @@ def run(args) -> int:
     cfg = TuneConfig(split=args.split, budget=args.budget, buildings=args.buildings, episodes=args.episodes,
                      seed=args.seed)
     out = args.out or checkpoint_dir() / CARD
-    card = tune(cfg, args.workdir, out, resume=args.resume, cache=Cache(args.cache_dir))
+    card = tune(cfg, args.workdir, out, resume=args.resume)
     m, d = card["val_metrics"], card["default_metrics"]
     print(f"chosen: {card['values'] or 'the defaults'}")
     print(f"val success {m['success_rate']:.1%} (defaults {d['success_rate']:.1%}), mean distance "

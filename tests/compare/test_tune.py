@@ -82,3 +82,24 @@ def test_tune_writes_a_card_that_run_uses(tmp_path):
     assert again["values"] == card["values"]
     with pytest.raises(TuneError, match="--resume"):
         tune(cfg, tmp_path / "work", tmp_path / "ck2.json")
+
+
+def test_ties_are_broken_by_the_episode_cost_with_the_map_build():
+    """Equal success and distance: the cheaper episode wins, its map's build time included (the
+    first trial of a map configuration built its maps; later ones loaded them from the cache)."""
+    from compare.tune import _rank_key, map_costs
+
+    def trial(i, values, exec_s, map_s, success=0.9):
+        m = {"success_rate": success, "mean_distance": 1.0, "executor_s_per_episode": exec_s,
+             "map_s_median": map_s}
+        return {"trial": i, "values": values, "metrics": m}
+
+    big = {"sfm.features.max_features": 4000}
+    trials = [trial(0, {}, 0.6, 1.5), trial(1, big, 0.5, 4.0),
+              trial(2, {**big, "tracker.ratio": 0.8}, 0.3, 0.01),
+              trial(3, {"tracker.ratio": 0.8}, 0.4, 0.01),
+              trial(4, {"tracker.ratio": 0.95}, 0.2, 0.01, 0.8)]
+    costs = map_costs(trials)
+    assert sorted(costs.values()) == [1.5, 4.0]  # two map configurations, each its first trial's time
+    best = min(trials, key=lambda t: _rank_key(t, costs))
+    assert best["trial"] == 3  # 0.4 + 1.5 beats 0.3 + 4.0 (trial 2 loaded its maps), and success first
