@@ -34,6 +34,8 @@ RESULTS_MD = Path("docs/results.md")
 README = Path("README.md")
 TARGETS_DIR = Path("bench/targets-2026-12-21")
 TARGET_SPLITS = ("test", "seeds")
+CLASSICAL_TARGETS = Path("bench/targets-classical/test/targets.json")
+"""``compare targets --parts classical`` on test (issue 41's bars); rendered when present."""
 HEADLINE_BEGIN = "<!-- results:headline -->"
 HEADLINE_END = "<!-- /results:headline -->"
 
@@ -106,6 +108,16 @@ def _target_value(t: dict[str, Any], *, short: bool) -> str:
     if kind.startswith("paired difference") or kind.startswith("success drop"):
         s = f"{_pts(v)} points"
         return s + (f" [{_pts(ci[0])}, {_pts(ci[1])}]" if ci else "") + ("*" if t.get("significant") else "")
+    if kind == "success gap (oracle-loc - classical)":
+        s = f"{_pts(v)} points"
+        return s + (f" [{_pts(ci[0])}, {_pts(ci[1])}]" if ci else "") + ("*" if t.get("significant") else "")
+    if kind == "median per-step position error (m)":
+        return f"{_f(100 * v, 2)} cm" + ("" if short or t.get("p90") is None
+                                          else f" (p90 {_f(100 * t['p90'], 2)} cm, {t['steps']:,} steps)")
+    if kind in ("wrong-fix rate", "replan success rate", "episodes complete"):
+        n = {"wrong-fix rate": "fixes", "replan success rate": "replans",
+             "episodes complete": "episodes"}[kind]
+        return _pct(v) + ("" if short or n not in t else f" of {t[n]:,} {n}")
     if "learned" in t and "sift" in t:
         s = " / ".join(_f(x, 3) for x in t["learned"])
         if short:
@@ -133,7 +145,8 @@ def _split_md(d: dict[str, Any]) -> str:
 
 
 def _targets_command(d: dict[str, Any]) -> str:
-    return f"compare targets --split {d['split']} --episodes {d['episodes']}"
+    parts = "" if "classical" not in d.get("parts", []) or len(d["parts"]) > 1 else " --parts classical"
+    return f"compare targets --split {d['split']} --episodes {d['episodes']}{parts}"
 
 
 def _targets_headline(docs: dict[str, dict[str, Any]]) -> list[str]:
@@ -166,8 +179,14 @@ def _targets_section(name: str, d: dict[str, Any]) -> list[str]:
             bar = "-"
         elif t["kind"] == "success rate":
             bar = f">= {_pct(thr)}"
-        elif t["kind"].startswith("success drop"):
+        elif t["kind"].startswith("success drop") or t["kind"].startswith("success gap"):
             bar = f"<= {_pts(thr)} points"
+        elif t["kind"] == "median per-step position error (m)":
+            bar = f"<= {_f(100 * thr, 0)} cm"
+        elif t["kind"] == "wrong-fix rate":
+            bar = f"<= {_pct(thr)}"
+        elif t["kind"] in ("replan success rate", "episodes complete"):
+            bar = f">= {_pct(thr)}"
         else:
             bar = f"> {_f(thr, 1)}"
         rows.append([t["target"], _target_value(t, short=False), bar, t["status"]])
@@ -175,11 +194,12 @@ def _targets_section(name: str, d: dict[str, Any]) -> list[str]:
     skipped = d["skipped"]
     if skipped:
         out += ["", "Skipped: " + "; ".join(f"{k}: {skipped[k]}" for k in sorted(skipped)) + "."]
-    out += ["", "Checkpoints evaluated:", ""]
     ck = d["checkpoints"]
-    out += _table(["model", "iterations", "finished", "SHA-256 (first 12)"],
-                  [[f"`{m}`", f"{ck[m]['iterations']:,}", str(ck[m]["finished"]).lower(),
-                    f"`{ck[m]['sha256'][:12]}`"] for m in ck])
+    if ck:
+        out += ["", "Checkpoints evaluated:", ""]
+        out += _table(["model", "iterations", "finished", "SHA-256 (first 12)"],
+                      [[f"`{m}`", f"{ck[m]['iterations']:,}", str(ck[m]["finished"]).lower(),
+                        f"`{ck[m]['sha256'][:12]}`"] for m in ck])
     out += ["", _provenance(_targets_command(d), d["git_commit"])]
     return out
 
@@ -409,6 +429,15 @@ def render_results(root: Path = ROOT) -> str:
     ]
     for rel, d in _targets(root).values():
         out += _render(rel, lambda rel=rel, d=d: _targets_section(str(rel), d))
+        out.append("")
+    if (root / CLASSICAL_TARGETS).exists():
+        d = _load(root, CLASSICAL_TARGETS)
+        out += ["## The classical pipeline's bars (`compare targets --parts classical`)", "",
+                "The tracking executor (`classical`, the tuned card `checkpoints/classical.json`) "
+                "against the same executor with the true pose (`classical-oracle-loc`), path following "
+                "from 40 environment images with p_fail 0.2, ideal sensing; the texture-richness-0 rows "
+                "on at most 200 episodes. A gap is oracle-loc minus classical, paired over episodes.", ""]
+        out += _render(CLASSICAL_TARGETS, lambda d=d: _targets_section(str(CLASSICAL_TARGETS), d))
         out.append("")
     for rel, title, fn, command in BENCH_FILES:
         d = _load(root, rel)

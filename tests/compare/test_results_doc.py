@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -122,3 +123,34 @@ def test_imports_nothing_of_the_cli():
     code = "import sys, compare.results_doc; print(sorted(m for m in sys.modules if m.startswith('compare')))"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "['compare', 'compare.results_doc']"
+
+
+def test_the_classical_targets_section_renders_when_present(tmp_path):
+    """`bench/targets-classical/test/targets.json` (written by `compare targets --parts classical`)
+    gets its own section, with the bars' units: points, centimetres, rates with their counts."""
+    from compare.results_doc import CLASSICAL_TARGETS, render_results
+    from compare.targets import _bar
+
+    root = _copy_inputs(tmp_path)
+    assert "classical pipeline's bars" not in render_results(root)
+    bars = [_bar("gap", "success gap (oracle-loc - classical)", 0.05, ["a", "b"], 0.02, [0.0, 0.041], True,
+                 significant=True, episodes=1000),
+            _bar("err", "median per-step position error (m)", 0.10, ["a"], 0.0123, None, True, pct=False,
+                 steps=20000, p90=0.05),
+            _bar("wrong", "wrong-fix rate", 0.01, ["a"], 0.004, None, True, fixes=12345),
+            _bar("replan", "replan success rate", 0.9, ["a"], 0.95, None, True, replans=200),
+            _bar("bare", "episodes complete", 1.0, ["c"], 1.0, None, True, episodes=200)]
+    doc = {"split": "test", "building_seeds": [200010], "episodes": 1000, "seed": 0, "parts": ["classical"],
+           "bootstrap": {"unit": "building", "resamples": 2000, "buildings": 50}, "targets": bars,
+           "skipped": {}, "checkpoints": {}, "git_commit": "abc1234"}
+    (root / CLASSICAL_TARGETS).parent.mkdir(parents=True)
+    (root / CLASSICAL_TARGETS).write_text(json.dumps(doc))
+    md = render_results(root)
+    assert "## The classical pipeline's bars" in md
+    for cell in ("| gap | 2.0 points [0.0, 4.1]* | <= 5.0 points | pass |",
+                 "| err | 1.23 cm (p90 5.00 cm, 20,000 steps) | <= 10 cm | pass |",
+                 "| wrong | 0.4% of 12,345 fixes | <= 1.0% | pass |",
+                 "| replan | 95.0% of 200 replans | >= 90.0% | pass |",
+                 "| bare | 100.0% of 200 episodes | >= 100.0% | pass |"):
+        assert cell in md, cell
+    assert "compare targets --split test --episodes 1000 --parts classical" in md
