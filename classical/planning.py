@@ -19,6 +19,7 @@ budget, so their result also depends on the machine's speed).
 
 from __future__ import annotations
 
+import heapq
 import math
 import time
 from collections import deque
@@ -32,7 +33,7 @@ from sim.config import check_choice, check_range
 from sim.lattice import DIRS, LatticeConfig, swept_free
 from sim.types import FORWARD, LEFT, RIGHT, MapOutput, Plan
 
-PLANNERS = ("rrtconnect", "prmstar", "rrtstar")
+PLANNERS = ("rrtconnect", "prmstar", "rrtstar", "lattice-astar")
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,10 @@ class PlannerConfig:
     """OMPL planner settings."""
 
     planner: str = "rrtconnect"
-    """"rrtconnect" (stops at the first solution), "prmstar" or "rrtstar" (use the whole budget)."""
+    """OMPL's "rrtconnect" (stops at the first solution), "prmstar" or "rrtstar" (use the whole
+    budget), then the path converted to lattice actions; or "lattice-astar", not OMPL: A* over
+    the lattice's states on the same planning grid (unit action costs, the node distance as
+    heuristic), the fewest actions there are: an opt-in ablation planner."""
     max_checks: int = 20000
     """OMPL solve budget in state-validity checks: the solve stops after this many, so the
     same seed gives the same plan however busy the machine is (a time budget does not)."""
@@ -213,6 +217,52 @@ class OmplGridPlanner:
         info["path_states"] = int(len(xy))
         return xy, info
 
+    def _astar(self, log: _LatticeOnGrid, start, goal_node, allowed: np.ndarray):
+        """A* over lattice states (unit action costs; heuristic: the Manhattan node distance to
+        ``goal_node``, admissible since a forward moves one node): the fewest actions from
+        ``start`` to any orientation at ``goal_node``, or None. Ties pop in insertion order."""
+        ox, oy = log.ix0, log.iy0
+        s0 = (start[0] - ox, start[1] - oy, start[2])
+        gx, gy = goal_node[0] - ox, goal_node[1] - oy
+        ny, nx = log.ny, log.nx
+        fwd = log.fwd
+        parent: dict[tuple, tuple | None] = {s0: None}
+        cost = {s0: 0}
+        heap = [(abs(gx - s0[0]) + abs(gy - s0[1]), 0, 0, s0)]
+        count = 1
+        found = None
+        while heap:
+            _, g, _, st = heapq.heappop(heap)
+            if g > cost[st]:
+                continue
+            x, y, th = st
+            if x == gx and y == gy:
+                found = st
+                break
+            dx, dy = DIRS[th]
+            nbrs = [((x, y, (th + 1) % 4), LEFT), ((x, y, (th - 1) % 4), RIGHT)]
+            if fwd[y, x, th]:
+                x2, y2 = x + int(dx), y + int(dy)
+                if 0 <= x2 < nx and 0 <= y2 < ny and allowed[y2, x2]:
+                    nbrs.insert(0, ((x2, y2, th), FORWARD))
+            for nb, a in nbrs:
+                if g + 1 < cost.get(nb, 1 << 60):
+                    cost[nb] = g + 1
+                    parent[nb] = (st, a)
+                    heapq.heappush(heap, (g + 1 + abs(gx - nb[0]) + abs(gy - nb[1]), g + 1, count, nb))
+                    count += 1
+        if found is None:
+            return None
+        actions, states = [], [found]
+        st = found
+        while parent[st] is not None:
+            st, a = parent[st]
+            actions.append(a)
+            states.append(st)
+        actions.reverse()
+        states.reverse()
+        return actions, [(x + ox, y + oy, th) for x, y, th in states]
+
     def _bfs(self, log: _LatticeOnGrid, start, goal_node, allowed: np.ndarray):
         """Fewest actions from ``start`` (ix, iy, th) to any orientation at ``goal_node``
         over states whose node is ``allowed`` (ny, nx) on ``log``'s grid indices."""
@@ -297,6 +347,15 @@ class OmplGridPlanner:
         if s_state[:2] == g_state[:2]:
             return self._make_plan([], [s_state], done(**base, path_length_m=0.0))
 
+        if cfg.planner == "lattice-astar":
+            t_search = time.perf_counter()
+            res = self._astar(log, s_state, g_state[:2], log.node)
+            base["search_ms"] = 1000.0 * (time.perf_counter() - t_search)
+            if res is None:
+                return Plan.failure("no solution", **done(**base))
+            actions, states = res
+            base["lattice_length_m"] = float(sum(a == FORWARD for a in actions) * self.lattice.step_m)
+            return self._make_plan(actions, states, done(**base))
         xy, oinfo = self._ompl(grid, blocked, a_xy, b_xy)
         base.update(oinfo)
         if xy is None:

@@ -151,7 +151,8 @@ def _classical(variant: str, ablation: str | None = None):
     """A classical path follower; ``ablation`` switches one part of ``track-replan`` off:
     ``no-replan`` (no way back, no new plan), ``vo`` (odometry and frame-to-frame motion only,
     no fixes against the map), ``pnp-only`` (every view relocalized from scratch and taken
-    ungated, flat odometry: no prior from the motion at all)."""
+    ungated, flat odometry: no prior from the motion at all), or swaps one: ``astar`` (replans by
+    A* over the lattice on the same planning grid instead of OMPL)."""
 
     def make(ctx: Context):
         import dataclasses
@@ -168,6 +169,8 @@ def _classical(variant: str, ablation: str | None = None):
                                        sigma_stay_m=10.0, sigma_turn_rad=math.pi)
             cfg = dataclasses.replace(cfg, localizer=flat,
                                       tracker=dataclasses.replace(cfg.tracker, guided=False, motion=False))
+        elif ablation == "astar":
+            cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, planner="lattice-astar"))
         return ClassicalPathFollower(cfg, variant=variant, cache=ctx.cache,
                                      replanning=ablation != "no-replan")
 
@@ -206,6 +209,8 @@ EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
     "classical-no-replan": _classical("track-replan", "no-replan"),
     "classical-vo": _classical("track-replan", "vo"),
     "classical-pnp-only": _classical("track-replan", "pnp-only"),
+    # the same executor replanning by lattice A* on the same grid (OMPL is the mission's planner)
+    "classical-astar": _classical("track-replan", "astar"),
     # the sensing upper bound: an RGB-D camera, each view's depth registered to the map's by ICP
     "classical-rgbd": _classical("track-rgbd"),
 }

@@ -22,7 +22,7 @@ PATH_METHODS: tuple[str, ...] = ("initial", "open-loop", "learned-action", "gru"
                                  "ours-no-calibration", "ours-perturbed", "ours-paper-perturbed",
                                  "ours-uncalibrated", "ours-uncalibrated-perturbed", "oracle", "classical",
                                  "classical-oracle-loc", "classical-unguided", "classical-no-replan",
-                                 "classical-vo", "classical-pnp-only", "classical-rgbd")
+                                 "classical-vo", "classical-pnp-only", "classical-astar", "classical-rgbd")
 PATH_LABELS = {
     "initial": "Initial",
     "open-loop": "Open loop action execution",
@@ -45,6 +45,7 @@ PATH_LABELS = {
     "classical-no-replan": "Classical without replanning",
     "classical-vo": "Classical, odometry and frame-to-frame motion only",
     "classical-pnp-only": "Classical, PnP from scratch, no motion prior",
+    "classical-astar": "Classical, replanning by lattice A* (not OMPL)",
     "classical-rgbd": "Classical with a depth camera (ICP)",
 }
 #: Methods whose numbers do not depend on the reference images (shown once across settings

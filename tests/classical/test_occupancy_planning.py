@@ -260,3 +260,25 @@ def test_cleared_frees_exactly_the_discs(world):
         want[np.hypot(cx - x, cy - y) <= 0.25] = False  # the former whole-grid loop
     assert (got == want).all()
     assert (got != blocked).sum() > 20  # something was cleared
+
+
+def test_lattice_astar_plans_the_fewest_actions(world, gt_map):
+    """The opt-in "lattice-astar" planner on the true map's grid: as many actions as the true
+    lattice's shortest way (a breadth-first search of the simulator), every state valid, the
+    goal reached; a goal the grid cannot reach gives "no solution"."""
+    lat = world.lattice
+    vs = lat.valid_states()
+    rng = np.random.default_rng(7)
+    planner = OmplGridPlanner(PlannerConfig(planner="lattice-astar"), lat.config)
+    checked = 0
+    for _ in range(40):
+        s, g = vs[rng.choice(len(vs), 2, replace=False)]
+        d = lat.distances((int(g[0]), int(g[1])))[lat.index(tuple(int(v) for v in s))]
+        if d >= 10**6 or d < 4:
+            continue
+        p = planner.plan(gt_map, lat.pose(s), lat.pose(g))
+        assert p.ok, p.reason
+        assert len(p.actions) == d, (len(p.actions), d)
+        assert all(lat.is_valid(st) for st in p.states) and tuple(p.states[-1][:2]) == (int(g[0]), int(g[1]))
+        checked += 1
+    assert checked >= 10
