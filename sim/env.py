@@ -17,6 +17,13 @@ Noise: a forward fails with probability ``p_fail`` (the agent stays). Step
 ``t``'s draw is fixed by the episode's noise seed and ``t``
 (:func:`sim.lattice.forward_fail_draws`), so every method meets the same
 failures at the same steps.
+
+Sensing and actuation (:mod:`sim.sensing`): ``sensing`` ``ideal`` (the default) renders the
+state's pose exactly; ``realistic`` jitters each frame's camera and adds photometric noise,
+drawn from the noise seed and the step (so a failed forward's frame differs from the one
+before). ``actuation`` ``lattice`` (the default) moves on the lattice; ``drift`` keeps a
+continuous true pose (``info["pose"]``, and ``obs["pose"]`` with ``expose_state``) and reports
+the valid lattice state nearest it as ``state`` (distance, success and the expert use it).
 """
 
 from __future__ import annotations
@@ -33,7 +40,16 @@ from gymnasium import spaces
 from .config import check_range
 from .episodes import Episode
 from .lattice import UNREACHABLE, forward_fail_draws
-from .types import FORWARD, NUM_ACTIONS
+from .sensing import (
+    FRAME_STREAM,
+    ActuationConfig,
+    SensingConfig,
+    apply_photometric,
+    camera_world_from_cam,
+    drift_draws,
+    frame_noise,
+)
+from .types import FORWARD, LEFT, NUM_ACTIONS, RIGHT
 
 
 class NavEnv(gym.Env):
@@ -52,12 +68,16 @@ class NavEnv(gym.Env):
         render_mode: str | None = None,
         max_worlds: int = 2,
         expose_state: bool = False,
+        sensing: SensingConfig | None = None,
+        actuation: ActuationConfig | None = None,
     ) -> None:
         """``episodes``: the episodes ``reset`` draws from (or picks with
         ``options={"episode": Episode | int}``). ``world_loader(seed) -> World``
         defaults to :func:`sim.world.load_world` with the default config.
         ``expose_state=True`` adds the true ``state`` (3,) int64 and ``pose`` (3,)
-        float64 to observations: only for oracle baselines (e.g. oracle localization)."""
+        float64 to observations: only for oracle baselines (e.g. oracle localization).
+        ``sensing`` / ``actuation``: :class:`~sim.sensing.SensingConfig` and
+        :class:`~sim.sensing.ActuationConfig` (default ``ideal`` and ``lattice``, the paper's)."""
         if len(episodes) == 0:
             raise ValueError("NavEnv needs at least one episode")
         check_range("NavEnv", "p_fail", p_fail, 0.0, 1.0)
@@ -72,6 +92,8 @@ class NavEnv(gym.Env):
         self.resolutions = res
         self.depth = bool(depth)
         self.p_fail = float(p_fail)
+        self.sensing = sensing or SensingConfig()
+        self.actuation = actuation or ActuationConfig()
         self.render_mode = render_mode
         if world_loader is None:
             from .world import load_world
@@ -104,14 +126,20 @@ class NavEnv(gym.Env):
             self._worlds.popitem(last=False)
         return w
 
-    def observe(self, state) -> dict[str, np.ndarray]:
-        """The observation at a lattice state of the current episode's building."""
+    def observe(self, state, pose=None) -> dict[str, np.ndarray]:
+        """The observation at a lattice state of the current episode's building (at the
+        continuous ``pose`` (x, y, yaw) instead, when given), sensed as ``sensing`` says for
+        the current step."""
         w = self._world
-        pose = w.lattice.pose(np.asarray(state))[None]
+        pose = (w.lattice.pose(np.asarray(state)) if pose is None else np.asarray(pose, np.float64))[None]
+        noise = None
+        if self.episode is not None:
+            noise = frame_noise(self.sensing, self.episode.noise_seed, FRAME_STREAM, self.t, 0)
+        wc = None if noise is None else camera_world_from_cam(pose[0], w.config.camera, noise)[None]
         out: dict[str, np.ndarray] = {}
         for r in self.resolutions:
-            ro = w.renderer.render(pose, r, depth=self.depth)
-            out[f"rgb_{r}"] = ro.rgb[0]
+            ro = w.renderer.render(pose, r, depth=self.depth, world_from_cam=wc)
+            out[f"rgb_{r}"] = apply_photometric(ro.rgb[0], self.sensing, noise)
             if self.depth:
                 out[f"depth_{r}"] = ro.depth[0].astype(np.float32)
         if self.expose_state:
@@ -122,13 +150,38 @@ class NavEnv(gym.Env):
     def _info(self, collided=False, failed=False) -> dict[str, Any]:
         return {
             "state": self.state,
-            "pose": self._world.lattice.pose(np.asarray(self.state)),
+            "pose": self._pose(),
             "distance": int(self._dist[self._world.lattice.index(self.state)]),
             "collision": bool(collided),
             "forward_failed": bool(failed),
             "step": self.t,
             "episode_id": self.episode.episode_id,
         }
+
+    def _pose(self) -> np.ndarray:
+        """The true pose: the continuous one under ``drift``, else the state's."""
+        if self.actuation.drift:
+            return self.pose.copy()
+        return self._world.lattice.pose(np.asarray(self.state))
+
+    def _drift(self, a: int, failed: bool) -> bool:
+        """Move the continuous pose by action ``a`` (step ``t``'s draws); True on a collision."""
+        z = self._drift_z[self.t] if self.t < len(self._drift_z) else np.zeros(4)
+        act = self.actuation
+        x, y, yaw = self.pose
+        collided = False
+        if a in (LEFT, RIGHT):
+            yaw += (np.pi / 2 if a == LEFT else -np.pi / 2) + np.radians(act.turn_sigma_deg) * z[3]
+        elif a == FORWARD and not failed:
+            lat = self._world.lattice
+            d = lat.config.step_m * (1.0 + act.forward_sigma * z[0])
+            s = act.lateral_sigma_m * z[1]
+            c, sn = np.cos(yaw), np.sin(yaw)
+            end = (x + d * c - s * sn, y + d * sn + s * c)
+            (x, y), collided = lat.sweep((x, y), end)
+            yaw += np.radians(act.heading_sigma_deg) * z[2]
+        self.pose = np.array([x, y, (yaw + np.pi) % (2 * np.pi) - np.pi])
+        return collided
 
     # ---------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -151,7 +204,12 @@ class NavEnv(gym.Env):
         self.state = tuple(ep.start)
         self.t = 0
         self.collisions = 0
-        self._obs = self.observe(self.state)
+        if self.actuation.drift:
+            self._drift_z = drift_draws(ep.noise_seed, max(ep.steps, 1))
+            self.pose = lat.pose(np.asarray(self.state)).astype(np.float64)
+            self._obs = self.observe(self.state, self.pose)
+        else:
+            self._obs = self.observe(self.state)
         return self._obs, self._info()
 
     def step(self, action):
@@ -164,10 +222,14 @@ class NavEnv(gym.Env):
         d_before = int(self._dist[lat.index(self.state)])
         u = self._draws[self.t] if self.t < len(self._draws) else 1.0
         failed = a == FORWARD and u < self.p_fail
-        self.state, collided = lat.step(self.state, a, fail=failed)
+        if self.actuation.drift:
+            collided = self._drift(a, failed)
+            self.state = lat.nearest_valid_state(self.pose)
+        else:
+            self.state, collided = lat.step(self.state, a, fail=failed)
         self.collisions += int(collided)
         self.t += 1
-        self._obs = self.observe(self.state)
+        self._obs = self.observe(self.state, self.pose if self.actuation.drift else None)
         info = self._info(collided, failed)
         d_after = info["distance"]
         reward = float(d_before - d_after) if max(d_before, d_after) < UNREACHABLE else 0.0

@@ -284,6 +284,42 @@ class Lattice:
         s.flags.writeable = False
         return s
 
+    @cached_property
+    def _valid_node_xy(self) -> np.ndarray:
+        return self.node_xy(self._valid_nodes[:, 0], self._valid_nodes[:, 1])
+
+    def nearest_valid_state(self, pose) -> State:
+        """The valid lattice state nearest a world pose ``(x, y, yaw)``: the valid node nearest
+        ``(x, y)`` (Euclidean; ties to the lower flat index) and the orientation nearest ``yaw``."""
+        x, y, yaw = (float(v) for v in np.asarray(pose, np.float64).reshape(3))
+        th = int(round(yaw / (np.pi / 2))) % 4
+        ix, iy, _ = self.config.nearest_state((x, y, yaw))
+        if self.is_valid((ix, iy, th)):
+            return ix, iy, th
+        d2 = ((self._valid_node_xy - np.array([x, y])) ** 2).sum(axis=1)
+        n = self._valid_nodes[int(np.argmin(d2))]
+        return int(n[0]), int(n[1]), th
+
+    def sweep(self, start_xy, end_xy) -> tuple[np.ndarray, bool]:
+        """Move the robot's centre along the segment ``start_xy -> end_xy`` (world metres) while
+        it stays on traversable cells (obstacles dilated by the robot's radius), sampled every
+        quarter cell. Returns ``(xy reached, blocked)``: the last free sample and whether the
+        segment was cut short."""
+        a = np.asarray(start_xy, np.float64).reshape(2)
+        b = np.asarray(end_xy, np.float64).reshape(2)
+        cell = self.config.cell_m
+        n = max(int(np.ceil(np.linalg.norm(b - a) / (0.25 * cell))), 1)
+        pts = a + (b - a) * (np.arange(1, n + 1) / n)[:, None]
+        h, w = self.traversable.shape
+        c = np.floor(pts[:, 0] / cell).astype(np.int64)
+        r = np.floor(pts[:, 1] / cell).astype(np.int64)
+        ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+        ok[ok] = self.traversable[r[ok], c[ok]]
+        if ok.all():
+            return b, False
+        k = int(np.argmin(ok))
+        return (a if k == 0 else pts[k - 1]), True
+
     # ------------------------------------------------------------- dynamics
     def successors(self) -> np.ndarray:
         """(S, 4) flat index of the state each action leads to (a blocked forward stays).

@@ -297,13 +297,18 @@ class Renderer:
         return out
 
     def _fill_rays(self, out: np.ndarray, p: np.ndarray, resolution: int,
-                   cam: CameraConfig) -> None:
-        """Write the rays of poses ``p`` (N, 3) into ``out`` (N, H*W, 6)."""
+                   cam: CameraConfig, wc: np.ndarray | None = None) -> None:
+        """Write the rays of poses ``p`` (N, 3) into ``out`` (N, H*W, 6); with ``wc``
+        (N, 4, 4) ``world_from_cam``, the rays of those cameras instead."""
         d = self._cam_dirs(resolution, cam.hfov_deg)
-        r = _rot_wc(p[:, 2], math.radians(cam.tilt_deg)).astype(np.float32)
-        out[:, :, 0] = p[:, 0, None]
-        out[:, :, 1] = p[:, 1, None]
-        out[:, :, 2] = cam.height_m
+        if wc is None:
+            r = _rot_wc(p[:, 2], math.radians(cam.tilt_deg)).astype(np.float32)
+            out[:, :, 0] = p[:, 0, None]
+            out[:, :, 1] = p[:, 1, None]
+            out[:, :, 2] = cam.height_m
+        else:
+            r = wc[:, :3, :3].astype(np.float32)
+            out[:, :, 0:3] = wc[:, None, :3, 3]
         np.matmul(d, np.swapaxes(r, 1, 2), out=out[:, :, 3:])
 
     def cast(self, rays: Any) -> dict[str, Any]:
@@ -552,13 +557,21 @@ class Renderer:
         semantic: bool = False,
         camera: CameraConfig | None = None,
         rgb: bool = True,
+        world_from_cam: np.ndarray | None = None,
     ) -> RenderOutput:
         """Render N views of ``resolution x resolution`` pixels.
 
-        ``poses``: (N, 3) ``(x, y, yaw)`` or one (3,) pose (then N = 1). All views go to
-        Embree in as few ``cast_rays`` calls as :data:`MAX_RAYS_PER_CAST` allows.
+        ``poses``: (N, 3) ``(x, y, yaw)`` or one (3,) pose (then N = 1). ``world_from_cam``
+        (N, 4, 4), when given, places the N cameras instead (any 6-DoF pose, e.g. a jittered
+        one; see :func:`sim.sensing.camera_world_from_cam`); ``poses`` then only gives N. All
+        views go to Embree in as few ``cast_rays`` calls as :data:`MAX_RAYS_PER_CAST` allows.
         """
         p, _ = _as_poses(poses)
+        wc = None
+        if world_from_cam is not None:
+            wc = np.asarray(world_from_cam, np.float64).reshape(-1, 4, 4)
+            if len(wc) != len(p):
+                raise ValueError(f"world_from_cam has {len(wc)} cameras for {len(p)} poses")
         res = int(resolution)
         if res < 1:
             raise ValueError(f"resolution must be >= 1, got {resolution!r}")
@@ -569,14 +582,14 @@ class Renderer:
         out_d = np.empty((n, res, res), np.float32) if depth else None
         out_s = np.empty((n, res, res), np.uint8) if semantic else None
         if k == 1 or not rgb:
-            self._render_into(p, res, cam, out_rgb, out_d, out_s)
+            self._render_into(p, res, cam, out_rgb, out_d, out_s, wc)
         else:
             hr = res * k
             centre = k % 2 == 1 and (depth or semantic)
             hi_rgb = np.empty((n, hr, hr, 3), np.uint8)
             hi_d = np.empty((n, hr, hr), np.float32) if centre and depth else None
             hi_s = np.empty((n, hr, hr), np.uint8) if centre and semantic else None
-            self._render_into(p, hr, cam, hi_rgb, hi_d, hi_s)
+            self._render_into(p, hr, cam, hi_rgb, hi_d, hi_s, wc)
             s = hi_rgb.reshape(n, res, k, res, k, 3).sum(axis=(2, 4), dtype=np.uint32)
             out_rgb[...] = (s + (k * k) // 2) // (k * k)
             c = k // 2
@@ -586,10 +599,10 @@ class Renderer:
                 if semantic:
                     out_s[...] = hi_s[:, c::k, c::k]
             elif depth or semantic:
-                self._render_into(p, res, cam, None, out_d, out_s)
+                self._render_into(p, res, cam, None, out_d, out_s, wc)
         return RenderOutput(rgb=out_rgb, depth=out_d, semantic=out_s)
 
-    def _render_into(self, p, res, cam, out_rgb, out_d, out_s) -> None:
+    def _render_into(self, p, res, cam, out_rgb, out_d, out_s, wc=None) -> None:
         n = len(p)
         hw = res * res
         # A pixel spans about z / fx metres at z-depth z (t_hit is z-depth).
@@ -599,7 +612,7 @@ class Renderer:
             e = min(n, s + per)
             m = (e - s) * hw
             rays = self._buf("rays", m * 6, np.float32).reshape(e - s, hw, 6)
-            self._fill_rays(rays, p[s:e], res, cam)
+            self._fill_rays(rays, p[s:e], res, cam, None if wc is None else wc[s:e])
             result = self.scene.cast_rays(self._o3c.Tensor.from_numpy(rays), nthreads=self.nthreads)
             self._shade_result(
                 result,

@@ -53,8 +53,11 @@ class RegisteredImages:
     ``rgb[res]`` is (N, res, res, 3) uint8 for every resolution rendered (the
     learned side's 64 and the classical side's 224 come from the same poses);
     ``depth[res]`` (N, res, res) float32 z-depth in metres, only when asked for
-    (the RGB-D upper bound). ``poses`` (N, 3) world (x, y, yaw); ``states`` the
-    lattice states they were taken at; ``camera`` the camera config as data.
+    (the RGB-D upper bound). ``poses`` (N, 3) world (x, y, yaw) of the cameras;
+    ``states`` the lattice states they were taken at; ``camera`` the camera config as
+    data. ``world_from_cam`` (N, 4, 4), when set, is each camera's full pose (height,
+    pitch and roll included: realistic sensing jitters them); when None the cameras
+    sit at ``poses`` as ``camera`` mounts them.
     """
 
     poses: np.ndarray
@@ -62,11 +65,15 @@ class RegisteredImages:
     rgb: dict[int, np.ndarray]
     camera: dict[str, float]
     depth: dict[int, np.ndarray] = field(default_factory=dict)
+    world_from_cam: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = self.poses.shape[0]
         if self.poses.shape != (n, 3):
             raise ValueError(f"RegisteredImages.poses must be (N, 3), got {self.poses.shape}")
+        if self.world_from_cam is not None and np.shape(self.world_from_cam) != (n, 4, 4):
+            raise ValueError(f"RegisteredImages.world_from_cam must be (N, 4, 4), "
+                             f"got {np.shape(self.world_from_cam)}")
         for res, im in self.rgb.items():
             if im.shape != (n, res, res, 3) or im.dtype != np.uint8:
                 raise ValueError(f"RegisteredImages.rgb[{res}] must be uint8 {(n, res, res, 3)}, "

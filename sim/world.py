@@ -15,6 +15,14 @@ from .config import to_dict
 from .lattice import LATTICE_VERSION, Lattice, LatticeConfig
 from .renderer import Renderer
 from .scene import Building
+from .sensing import (
+    REGISTERED_STREAM,
+    SensingConfig,
+    apply_photometric,
+    camera_world_from_cam,
+    frame_noise,
+    jittered_pose,
+)
 from .types import Plan, RegisteredImages
 
 log = logging.getLogger(__name__)
@@ -94,20 +102,40 @@ def registered_images(
     resolutions=(64, 224),
     *,
     depth: bool = False,
+    sensing: SensingConfig | None = None,
+    noise_seed: int = 0,
 ) -> RegisteredImages:
-    """Render the registered images of lattice ``states`` at every resolution (same poses)."""
+    """Render the registered images of lattice ``states`` at every resolution (same poses).
+
+    ``sensing`` ``realistic`` (:mod:`sim.sensing`): image ``i`` is sensed with the noise of
+    ``frame_noise(sensing, noise_seed, REGISTERED_STREAM, 0, i)`` (jittered camera,
+    photometric noise) and registered at the camera it was rendered from: ``poses`` is the
+    jittered planar pose and ``world_from_cam`` the full one. ``ideal`` (the default) renders
+    the states' poses exactly."""
     import numpy as np
 
     st = tuple(tuple(int(v) for v in s) for s in states)
     poses = world.lattice.pose(np.array(st, dtype=np.int64).reshape(-1, 3))
+    sensing = sensing or SensingConfig()
+    noises = [frame_noise(sensing, noise_seed, REGISTERED_STREAM, 0, i) for i in range(len(st))]
+    wc = None
+    if sensing.realistic:
+        wc = np.stack([camera_world_from_cam(p, world.config.camera, z) for p, z in zip(poses, noises,
+                                                                                         strict=True)])
+        wc = wc.reshape(len(st), 4, 4)
+        poses = np.stack([jittered_pose(p, z) for p, z in zip(poses, noises, strict=True)]).reshape(-1, 3)
     rgb, dep = {}, {}
     for r in resolutions:
-        out = world.renderer.render(poses, int(r), depth=depth)
+        out = world.renderer.render(poses, int(r), depth=depth, world_from_cam=wc)
         rgb[int(r)] = out.rgb
+        if wc is not None:
+            rgb[int(r)] = np.stack([apply_photometric(im, sensing, z) for im, z in zip(out.rgb, noises,
+                                                                                       strict=True)])
+            rgb[int(r)] = rgb[int(r)].reshape(out.rgb.shape)
         if depth:
             dep[int(r)] = out.depth
     return RegisteredImages(poses=poses, states=st, rgb=rgb, camera=to_dict(world.config.camera),
-                            depth=dep)
+                            depth=dep, world_from_cam=wc)
 
 
 def episode_plan(world: World, episode) -> Plan:

@@ -1,0 +1,213 @@
+"""How a frame is sensed and how a command moves the robot: ``ideal``/``realistic``, ``lattice``/``drift``.
+
+The paper's simulator is deterministic: the same state renders the same bytes, and the robot
+lives on the lattice. That leaks the noise (a failed forward leaves a byte-identical frame, an
+on-path view equals its registered image byte for byte). The two configs here remove the leak:
+
+* :class:`SensingConfig` ``realistic``: every frame's camera is jittered around the robot's pose
+  (position, height, yaw, pitch, roll) and the image gets photometric noise: an exposure gain
+  (log-normal), a per-channel white balance, sensor noise (read noise plus signal-dependent
+  shot noise) and 8-bit quantization. Registered images are sensed the same way and registered
+  at the camera pose they were actually rendered from.
+* :class:`ActuationConfig` ``drift``: the true pose is continuous; a forward moves ``step_m``
+  times ``1 + N(0, forward_sigma^2)`` with lateral and heading noise, a turn is 90 degrees plus
+  noise; a forward into an obstacle stops where the swept segment leaves free space.
+
+Common random numbers: every draw is a function of the episode's noise seed, a stream (frames
+or registered images or actuation), the step and the image index only (:func:`frame_noise`,
+:func:`drift_draws`), so all methods see the same noise at the same step whatever they do.
+
+Units: metres and radians inside, degrees where the field name says ``_deg``; image values
+as a share of full scale (1 = 255) for the noise sigmas.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import CameraConfig, _rot_wc
+from .config import check_choice, check_range
+
+SENSING_MODES = ("ideal", "realistic")
+ACTUATION_MODES = ("lattice", "drift")
+
+FRAME_STREAM = 0
+"""Stream of :func:`frame_noise` for the robot's observations (index 0, the step ``t``)."""
+REGISTERED_STREAM = 1
+"""Stream of :func:`frame_noise` for registered images (step 0, the image's index)."""
+_SENSING_TAG = 0x73656E73  # "sens"
+_DRIFT_TAG = 0x64726674  # "drft"
+
+
+@dataclass(frozen=True)
+class SensingConfig:
+    """How a frame is sensed (see the module docstring); ``ideal`` renders as the paper does.
+
+    Every sigma is the standard deviation of a zero-mean normal; ranges are inclusive."""
+
+    mode: str = "ideal"
+    """``ideal`` (the deterministic render, byte for byte) or ``realistic`` (the noise below)."""
+    xy_sigma_m: float = 0.02
+    """Camera position jitter along each floor axis, metres (0-0.5)."""
+    height_sigma_m: float = 0.01
+    """Camera height jitter, metres (0-0.5)."""
+    yaw_sigma_deg: float = 1.5
+    """Camera heading jitter, degrees (0-30)."""
+    pitch_sigma_deg: float = 1.0
+    """Camera pitch jitter, degrees (0-30)."""
+    roll_sigma_deg: float = 1.0
+    """Camera roll jitter about the optical axis, degrees (0-30)."""
+    gain_log_sigma: float = 0.1
+    """Exposure gain ``exp(N(0, s^2))`` common to the channels (0-2)."""
+    white_balance_sigma: float = 0.03
+    """Per-channel gain ``1 + N(0, s^2)`` (0-0.5)."""
+    read_noise: float = 2.0 / 255.0
+    """Signal-independent sensor noise, share of full scale (0-0.5)."""
+    shot_noise: float = 0.01
+    """Shot noise at full scale, share of full scale (0-0.5): the pixel's noise variance is
+    ``read_noise^2 + shot_noise^2 * I`` for a gained intensity ``I`` in [0, 1]."""
+
+    def __post_init__(self) -> None:
+        check_choice("SensingConfig", "mode", self.mode, SENSING_MODES)
+        for name, hi in (("xy_sigma_m", 0.5), ("height_sigma_m", 0.5), ("yaw_sigma_deg", 30.0),
+                         ("pitch_sigma_deg", 30.0), ("roll_sigma_deg", 30.0), ("gain_log_sigma", 2.0),
+                         ("white_balance_sigma", 0.5), ("read_noise", 0.5), ("shot_noise", 0.5)):
+            check_range("SensingConfig", name, getattr(self, name), 0.0, hi)
+
+    @property
+    def realistic(self) -> bool:
+        return self.mode == "realistic"
+
+
+@dataclass(frozen=True)
+class ActuationConfig:
+    """How a command moves the robot (see the module docstring); ``lattice`` is the paper's."""
+
+    mode: str = "lattice"
+    """``lattice`` (exact 40 cm moves and 90-degree turns; a failed forward stays) or ``drift``
+    (a continuous pose with the noise below)."""
+    forward_sigma: float = 0.05
+    """Relative error of a forward's length: ``step_m * (1 + N(0, s^2))`` (0-0.5)."""
+    lateral_sigma_m: float = 0.02
+    """Sideways error of a forward, metres (0-0.5)."""
+    heading_sigma_deg: float = 2.0
+    """Heading change during a forward, degrees (0-45)."""
+    turn_sigma_deg: float = 3.0
+    """Error of a 90-degree turn, degrees (0-45)."""
+
+    def __post_init__(self) -> None:
+        check_choice("ActuationConfig", "mode", self.mode, ACTUATION_MODES)
+        for name, hi in (("forward_sigma", 0.5), ("lateral_sigma_m", 0.5), ("heading_sigma_deg", 45.0),
+                         ("turn_sigma_deg", 45.0)):
+            check_range("ActuationConfig", name, getattr(self, name), 0.0, hi)
+
+    @property
+    def drift(self) -> bool:
+        return self.mode == "drift"
+
+
+IDEAL = SensingConfig()
+REALISTIC = SensingConfig(mode="realistic")
+SENSING_PRESETS: dict[str, SensingConfig] = {"ideal": IDEAL, "realistic": REALISTIC}
+"""The named sensing modes of ``--sensing``."""
+LATTICE = ActuationConfig()
+DRIFT = ActuationConfig(mode="drift")
+ACTUATION_PRESETS: dict[str, ActuationConfig] = {"lattice": LATTICE, "drift": DRIFT}
+"""The named actuation modes of ``--actuation``."""
+
+
+@dataclass(frozen=True)
+class FrameNoise:
+    """The noise of one sensed frame: the camera's jitter and the photometric draws.
+
+    ``jitter`` (6,) float64: ``dx, dy`` (world, metres), ``dz`` (height, metres), ``dyaw``,
+    ``dpitch`` (down positive), ``droll`` (radians). ``gain`` (3,) float64 per-channel gain
+    (exposure times white balance). ``seed`` the entropy of the pixel noise (one child per
+    resolution, so a frame's noise does not depend on which other resolutions are rendered)."""
+
+    jitter: np.ndarray
+    gain: np.ndarray
+    seed: tuple[int, ...]
+
+
+def frame_noise(cfg: SensingConfig, noise_seed: int, stream: int, step: int, index: int) -> FrameNoise | None:
+    """The noise of frame (``stream``, ``step``, ``index``) of the episode with ``noise_seed``;
+    ``None`` under ``ideal`` sensing. A pure function of its arguments (common random numbers)."""
+    if not cfg.realistic:
+        return None
+    seed = (int(noise_seed), _SENSING_TAG, int(stream), int(step), int(index))
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    z = rng.standard_normal(10)
+    deg = math.pi / 180.0
+    jitter = np.array([cfg.xy_sigma_m * z[0], cfg.xy_sigma_m * z[1], cfg.height_sigma_m * z[2],
+                       cfg.yaw_sigma_deg * deg * z[3], cfg.pitch_sigma_deg * deg * z[4],
+                       cfg.roll_sigma_deg * deg * z[5]])
+    gain = math.exp(cfg.gain_log_sigma * z[6]) * (1.0 + cfg.white_balance_sigma * z[7:10])
+    return FrameNoise(jitter=jitter, gain=gain, seed=seed)
+
+
+def jittered_pose(pose, noise: FrameNoise | None) -> np.ndarray:
+    """(3,) planar ``(x, y, yaw)`` of the jittered camera (``pose`` itself when ``noise`` is None)."""
+    p = np.asarray(pose, np.float64).reshape(3).copy()
+    if noise is not None:
+        p += noise.jitter[[0, 1, 3]]
+    return p
+
+
+def camera_world_from_cam(pose, camera: CameraConfig, noise: FrameNoise | None) -> np.ndarray:
+    """(4, 4) ``world_from_cam`` of the camera at robot pose ``(x, y, yaw)`` with ``noise``'s jitter:
+    optical centre ``(x + dx, y + dy, height + dz)``, heading ``yaw + dyaw``, downward pitch
+    ``tilt + dpitch``, then a roll ``droll`` about the optical axis (the frames of
+    :mod:`sim.camera`)."""
+    j = np.zeros(6) if noise is None else noise.jitter
+    x, y, yaw = (float(v) for v in np.asarray(pose, np.float64).reshape(3))
+    r = _rot_wc(np.array([yaw + j[3]]), math.radians(camera.tilt_deg) + j[4])[0]
+    c, s = math.cos(j[5]), math.sin(j[5])
+    roll = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    m = np.eye(4)
+    m[:3, :3] = r @ roll
+    m[:3, 3] = (x + j[0], y + j[1], camera.height_m + j[2])
+    return m
+
+
+def apply_photometric(img: np.ndarray, cfg: SensingConfig, noise: FrameNoise | None) -> np.ndarray:
+    """``img`` (H, W, 3) uint8 as the sensor gives it: gained per channel, read and shot noise
+    added, clipped and quantized to 8 bits (``img`` itself when ``noise`` is None). The pixel
+    noise is drawn from ``noise.seed`` and the image's size."""
+    if noise is None:
+        return img
+    a = np.asarray(img)
+    if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
+        raise ValueError(f"apply_photometric: img must be (H, W, 3) uint8, got {a.dtype} {a.shape}")
+    rng = np.random.default_rng(np.random.SeedSequence((*noise.seed, int(a.shape[0]), int(a.shape[1]))))
+    i = a.astype(np.float32)
+    i *= np.asarray(noise.gain / 255.0, np.float32)
+    np.clip(i, 0.0, 1.0, out=i)
+    sd = i * np.float32(cfg.shot_noise**2)
+    sd += np.float32(cfg.read_noise**2)
+    np.sqrt(sd, out=sd)
+    sd *= rng.standard_normal(a.shape, dtype=np.float32)
+    i += sd
+    i *= np.float32(255.0)
+    np.rint(i, out=i)
+    np.clip(i, 0.0, 255.0, out=i)
+    return i.astype(np.uint8)
+
+
+def drift_draws(noise_seed: int, steps: int) -> np.ndarray:
+    """(steps, 4) standard normals of the ``drift`` actuation, step ``t``'s row: forward
+    length, lateral offset, heading change of a forward, error of a turn. A function of the
+    episode's noise seed and the step index only (common random numbers)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(noise_seed), _DRIFT_TAG]))
+    return rng.standard_normal((max(int(steps), 0), 4))
+
+
+__all__ = [
+    "ACTUATION_MODES", "ACTUATION_PRESETS", "DRIFT", "FRAME_STREAM", "IDEAL", "LATTICE", "REALISTIC",
+    "REGISTERED_STREAM", "SENSING_MODES", "SENSING_PRESETS", "ActuationConfig", "FrameNoise",
+    "SensingConfig", "apply_photometric", "camera_world_from_cam", "drift_draws", "frame_noise",
+    "jittered_pose",
+]
