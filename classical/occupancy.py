@@ -302,7 +302,10 @@ def depth_points(images, resolution: int = 224, stride: int = 1, *, cfg: Occupan
     vv, uu = np.mgrid[0:resolution:stride, 0:resolution:stride]
     rays = np.stack([(uu + 0.5 - K[0, 2]) / K[0, 0], (vv + 0.5 - K[1, 2]) / K[1, 1],
                      np.ones(uu.shape)], axis=-1).reshape(-1, 3)
-    wc = world_from_cam(np.asarray(images.poses, np.float64).reshape(-1, 3), cam_cfg)
+    wc = getattr(images, "world_from_cam", None)  # the full poses of realistic sensing, when given
+    if wc is None:
+        wc = world_from_cam(np.asarray(images.poses, np.float64).reshape(-1, 3), cam_cfg)
+    wc = np.asarray(wc, np.float64).reshape(-1, 4, 4)
     per, fan_list = [], ([] if fans else None)
     zlo, zhi = cfg.obstacle_z_m
     for i in range(len(images)):

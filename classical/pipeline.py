@@ -96,6 +96,8 @@ def reference_key(images: RegisteredImages, cfg: ClassicalConfig) -> str:
     depends on (SfM, occupancy, source)."""
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(images.poses, np.float64).tobytes())
+    if getattr(images, "world_from_cam", None) is not None:
+        h.update(np.ascontiguousarray(images.world_from_cam, np.float64).tobytes())
     res = cfg.sfm.features.resolution
     if res in images.rgb:
         h.update(np.ascontiguousarray(images.rgb[res]).tobytes())

@@ -214,6 +214,22 @@ def _validate(images: Any, res: int) -> tuple[np.ndarray, np.ndarray, CameraConf
     return poses, rgb, camera
 
 
+def registered_cam_from_world(images: Any, poses: np.ndarray, camera: CameraConfig) -> np.ndarray:
+    """(N, 4, 4) ``cam_from_world`` of the registered cameras: their full poses when the images
+    carry them (``RegisteredImages.world_from_cam``: realistic sensing jitters height, pitch and
+    roll), else the planar ``poses`` with ``camera``'s mount."""
+    wc = getattr(images, "world_from_cam", None)
+    if wc is None:
+        return cam_from_world(poses, camera)
+    wc = np.asarray(wc, np.float64).reshape(-1, 4, 4)
+    out = np.zeros_like(wc)
+    r = np.swapaxes(wc[:, :3, :3], 1, 2)
+    out[:, :3, :3] = r
+    out[:, :3, 3] = -np.einsum("nij,nj->ni", r, wc[:, :3, 3])
+    out[:, 3, 3] = 1.0
+    return out
+
+
 def _pycolmap_camera(res: int, camera: CameraConfig, camera_id: int = 1):
     import pycolmap
 
@@ -347,7 +363,7 @@ def triangulate_known_poses(images: Any, cfg: SfmConfig | None = None,
     timings["pairs"] = time.perf_counter() - t0
     diag["pairs"] = len(pairs)
     K = intrinsics(res, camera.hfov_deg)
-    T = cam_from_world(poses, camera)
+    T = registered_cam_from_world(images, poses, camera)
     t0 = time.perf_counter()
     verified: dict[tuple[int, int], np.ndarray] = {}
     raw_total = inl_total = 0
@@ -549,7 +565,7 @@ def reconstruct_unknown_poses(images: Any, cfg: SfmConfig | None = None,
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
     else:
         pairs = [(i, j) for i in range(n) for j in range(i + 1, min(n, i + 1 + cfg.sequential_window))]
-    T_true = cam_from_world(poses, camera)  # used only to align and score, never to match
+    T_true = registered_cam_from_world(images, poses, camera)  # only to align and score, never to match
     true_centres = np.c_[poses[:, :2], np.full(n, camera.height_m)]
     tmp = None
     if workdir is None:

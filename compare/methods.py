@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.executors import OpenLoopExecutor
+from sim.executors import FrameIdentityExecutor, OpenLoopExecutor
 from sim.types import FORWARD, STAY, Plan
 
 
@@ -213,7 +213,12 @@ EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
     "classical-astar": _classical("track-replan", "astar"),
     # the sensing upper bound: an RGB-D camera, each view's depth registered to the map's by ICP
     "classical-rgbd": _classical("track-rgbd"),
+    # an audit of the simulator, not a method: dead reckoning corrected by byte-identical frames
+    # (sim.executors.FrameIdentityExecutor); under realistic sensing it must be open loop
+    "frame-identity": lambda ctx: FrameIdentityExecutor(),
 }
+AUDIT_METHODS = ("frame-identity",)
+"""Rows that audit the simulator for leaks; reports print them apart from the methods."""
 NEEDS_DEPTH = {"classical-rgbd"}
 """Path rows (and full-system executors) whose robot has a depth camera: the environment renders
 depth observations and the registered images carry depth."""

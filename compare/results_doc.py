@@ -212,6 +212,11 @@ def _sim(d: dict[str, Any]) -> list[str]:
         ["bare `cast_rays`, same rays", _f(d["raycast_fps_64"], 0), _f(d["raycast_fps_128"], 0)],
         ["full frame / bare cast", f"{_f(d['frame_over_raycast_64'], 2)}x",
          f"{_f(d['frame_over_raycast_128'], 2)}x"],
+        *([["`--sensing realistic` frames/s, 2 processes", _f(d["fps_64_2proc_realistic"], 0),
+            _f(d["fps_128_2proc_realistic"], 0)],
+           ["realistic cost (ideal / realistic frames/s; target <= 1.3x)",
+            f"{_f(d['realistic_cost_64_2proc'], 2)}x", f"{_f(d['realistic_cost_128_2proc'], 2)}x"]]
+          if "fps_64_2proc_realistic" in d else []),
     ])
     out += ["", f"Batches of {d['batch']} random poses, median of {d['repeats']}. One building from "
             f"scratch: median {_f(d['building_seconds'], 2)} s, max {_f(d['building_seconds_max'], 2)} s; "

@@ -33,6 +33,7 @@ from sim.config import json_safe, to_dict
 from sim.episodes import PATH_SETTINGS, episode_set
 from sim.metrics import SUCCESS_ACTIONS
 from sim.provenance import provenance
+from sim.sensing import ActuationConfig, SensingConfig
 from sim.splits import resolve_buildings
 from sim.world import WorldConfig
 
@@ -174,6 +175,11 @@ class RunConfig:
     perturbation: str = "episode"
     """The ``NAME-perturbed`` rows: one camera change per episode (``episode``, the paper's) or
     a new one before every step's observation (``step``; :class:`sim.env.PerturbObservation`)."""
+    sensing: SensingConfig = field(default_factory=SensingConfig)
+    """How the observations and the registered images are sensed (``--sensing``,
+    :mod:`sim.sensing`): ``ideal`` (the paper's deterministic renders) or ``realistic``."""
+    actuation: ActuationConfig = field(default_factory=ActuationConfig)
+    """How actions move the robot (``--actuation``): ``lattice`` (the paper's) or ``drift``."""
 
     def __post_init__(self) -> None:
         if self.task not in RUN_TASKS:
@@ -203,6 +209,10 @@ def _config_doc(cfg: RunConfig) -> dict:
         d.pop("vi_iterations", None)  # runs from before the field resume as they were
     if d.get("perturbation") == "episode":  # the same: one camera change per episode
         d.pop("perturbation", None)
+    if cfg.sensing == SensingConfig():  # the paper's renders: runs from before the field resume
+        d.pop("sensing", None)
+    if cfg.actuation == ActuationConfig():
+        d.pop("actuation", None)
     d["run_version"] = RUN_VERSION
     return d
 
@@ -256,6 +266,8 @@ def batched_methods(cfg: RunConfig) -> set[str]:
     observations (the first equals the start view byte for byte), so its batch skips it
     (``tests/compare`` checks the batch against the one-episode executor)."""
     if not cfg.batched or cfg.task not in ("path-following", "long"):
+        return set()
+    if cfg.sensing.realistic or cfg.actuation.drift:  # the batch reads cached lattice renders
         return set()
     out = set()
     for m in cfg.methods:
@@ -400,6 +412,7 @@ def _finish(rows: list[dict], cfg: RunConfig, out: Path, prov: dict) -> dict:
                     methods[m]["vs_reference"] = {"reference": ref, **paired_difference(
                         b.astype(float), a.astype(float), groups=where, seed=cfg.seed)}
     summary = {"setting": cfg.setting, "task": cfg.task, "split": cfg.split,
+               "sensing": json_safe(to_dict(cfg.sensing)), "actuation": json_safe(to_dict(cfg.actuation)),
                "episodes": int(df["episode_id"].nunique()),
                "bootstrap": bootstrap_info(df["building_seed"]),
                "config": json_safe(_config_doc(cfg)),

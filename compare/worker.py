@@ -115,7 +115,8 @@ class Worker:
         ctx = M.Context(world, self.cache, cfg.setting, self.ckpt, cfg.vi_iterations)
         depth = (cfg.task == "full-system" and any(m.startswith("classical-rgbd+") for m in methods)) or any(
             _needs_depth(m) for m in methods)
-        images = registered_images(world, self.references(world, e), self.res, depth=depth)
+        images = registered_images(world, self.references(world, e), self.res, depth=depth,
+                                   sensing=cfg.sensing, noise_seed=e.noise_seed)
         rows = []
         if cfg.task == "full-system":
             plans: dict[str, Any] = {}
@@ -162,7 +163,8 @@ class Worker:
         world = ctx.world
         needs_state = M.base_method(method) in M.NEEDS_STATE or getattr(factory, "needs_state", False)
         env = NavEnv([e], resolutions=tuple(self.res), p_fail=p_fail, world_loader=lambda s: world,
-                     expose_state=needs_state, depth=_needs_depth(method))
+                     expose_state=needs_state, depth=_needs_depth(method), sensing=cfg.sensing,
+                     actuation=cfg.actuation)
         if perturb:
             env = PerturbObservation(env, seed=e.noise_seed, per_step=cfg.perturbation == "step")
         traj: dict[str, Any] = {"states": [list(e.start)], "actions": [], "forward_failed": [],

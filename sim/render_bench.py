@@ -10,6 +10,7 @@ import numpy as np
 
 from .renderer import MAX_RAYS_PER_CAST, Renderer
 from .scene import Building
+from .sensing import FRAME_STREAM, REALISTIC, apply_photometric, camera_world_from_cam, frame_noise
 
 
 def random_poses(building: Building, n: int, seed: int = 0, margin: float = 0.3) -> np.ndarray:
@@ -25,20 +26,37 @@ def random_poses(building: Building, n: int, seed: int = 0, margin: float = 0.3)
     ], axis=1)
 
 
+def render_sensed(r: Renderer, poses: np.ndarray, res: int, *, realistic: bool, seed: int = 0,
+                  step: int = 0):
+    """RGB+depth of ``poses`` (N, 3) as the environment senses them: under ``realistic`` every
+    view's noise drawn (:func:`sim.sensing.frame_noise`, view ``i`` as image index ``i``), its
+    jittered camera rendered and its photometric noise applied; else the plain render."""
+    if not realistic:
+        return r.render(poses, res, depth=True)
+    noises = [frame_noise(REALISTIC, seed, FRAME_STREAM, step, i) for i in range(len(poses))]
+    wc = np.stack([camera_world_from_cam(p, r.camera, z) for p, z in zip(poses, noises, strict=True)])
+    out = r.render(poses, res, depth=True, world_from_cam=wc)
+    for i, z in enumerate(noises):
+        out.rgb[i] = apply_photometric(out.rgb[i], REALISTIC, z)
+    return out
+
+
 def _bench_worker(payload: bytes, res: int, batch: int, seed: int, windows: int,
-                  window_s: float, barrier, queue) -> None:
+                  window_s: float, barrier, queue, realistic: bool = False) -> None:
     """Worker of the multi-process benchmark: frames rendered in each timed window."""
     bld = Building.from_bytes(payload)
     r = Renderer(bld, nthreads=1)
     poses = random_poses(bld, batch, seed=seed)
-    r.render(poses, res)  # warm-up (allocations, caches)
+    render_sensed(r, poses, res, realistic=realistic, seed=seed)  # warm-up (allocations, caches)
     counts = []
+    step = 0
     for _ in range(windows):
         barrier.wait(timeout=300)
         t0 = time.monotonic()
         frames = 0
         while True:
-            r.render(poses, res)
+            step += 1
+            render_sensed(r, poses, res, realistic=realistic, seed=seed, step=step)
             frames += batch
             t1 = time.monotonic()
             if t1 - t0 >= window_s:
@@ -48,14 +66,15 @@ def _bench_worker(payload: bytes, res: int, batch: int, seed: int, windows: int,
 
 
 def _bench_multi(payload: bytes, res: int, batch: int, nproc: int, repeats: int,
-                 window_s: float) -> float:
+                 window_s: float, realistic: bool = False) -> float:
     import queue as queue_mod
 
     ctx = mp.get_context("spawn")
     barrier = ctx.Barrier(nproc)
     queue = ctx.Queue()
     procs = [ctx.Process(target=_bench_worker, daemon=True,
-                         args=(payload, res, batch, 1000 + i, repeats, window_s, barrier, queue))
+                         args=(payload, res, batch, 1000 + i, repeats, window_s, barrier, queue,
+                               realistic))
              for i in range(nproc)]
     for p in procs:
         p.start()
@@ -94,6 +113,7 @@ def bench_render(
     nthreads: int = 0,
     window_s: float = 1.0,
     seed: int = 0,
+    realistic: bool = True,
 ) -> dict[str, Any]:
     """Throughput of RGB+depth rendering of random poses (frames per second).
 
@@ -105,7 +125,10 @@ def bench_render(
     ``fps_R_Pproc`` for P > 1 (P spawned processes each with a
     ``Renderer(nthreads=1)`` built from ``building.to_bytes()``, aggregate frames
     over ``repeats`` synchronized windows of ``window_s`` seconds, median;
-    start-up and warm-up excluded).
+    start-up and warm-up excluded). With ``realistic``, the same multi-process keys again with
+    the ``realistic`` sensing of :mod:`sim.sensing` (``fps_R_Pproc_realistic``: noise drawn,
+    jittered cameras, photometric noise, all inside the timing; measured right after the ideal
+    keys of the same resolution) and their ratio ``realistic_cost_R_Pproc`` (ideal fps / realistic fps).
     """
     out: dict[str, Any] = {"batch": batch, "repeats": repeats, "nthreads_1proc": nthreads,
                            "num_triangles": building.num_triangles,
@@ -145,4 +168,8 @@ def bench_render(
             if nproc > 1:
                 out[f"fps_{res}_{nproc}proc"] = _bench_multi(payload, res, batch, nproc,
                                                             repeats, window_s)
+                if realistic:
+                    k = f"fps_{res}_{nproc}proc_realistic"
+                    out[k] = _bench_multi(payload, res, batch, nproc, repeats, window_s, realistic=True)
+                    out[f"realistic_cost_{res}_{nproc}proc"] = out[f"fps_{res}_{nproc}proc"] / out[k]
     return out

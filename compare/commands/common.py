@@ -48,3 +48,24 @@ def world_config(args):
     if changes:
         cfg = replace(cfg, building=replace(cfg.building, **changes))
     return cfg
+
+
+def add_sensing_arguments(parser: argparse.ArgumentParser, *, actuation: bool = True) -> None:
+    """``--sensing`` (and ``--actuation``): the presets of :mod:`sim.sensing`."""
+    from sim.sensing import ACTUATION_PRESETS, SENSING_PRESETS
+
+    parser.add_argument("--sensing", choices=sorted(SENSING_PRESETS), default="ideal",
+                        help="ideal: the paper's deterministic renders (default); realistic: each frame's "
+                             "camera jittered and photometric noise (docs/design/sim.md)")
+    if actuation:
+        parser.add_argument("--actuation", choices=sorted(ACTUATION_PRESETS), default="lattice",
+                            help="lattice: exact lattice moves (default); drift: a continuous true pose "
+                                 "with noisy forwards and turns")
+
+
+def sensing_configs(args):
+    """``(SensingConfig, ActuationConfig)`` of ``--sensing`` / ``--actuation``."""
+    from sim.sensing import ACTUATION_PRESETS, SENSING_PRESETS
+
+    return (SENSING_PRESETS[getattr(args, "sensing", None) or "ideal"],
+            ACTUATION_PRESETS[getattr(args, "actuation", None) or "lattice"])

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from sim.cache import Cache
 
-from .common import UsageError, positive
+from .common import UsageError, add_sensing_arguments, positive, sensing_configs
 
 HELP = "every method on the same episodes, images and noise draws"
 
@@ -45,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--perturbation", choices=["episode", "step"], default="episode",
                    help="the NAME-perturbed rows: one camera change drawn per episode (episode; the "
                         "paper's) or a new one before every step's observation (step; not in the paper)")
+    add_sensing_arguments(r)
     r.add_argument("--out", type=Path, default=None, help="default: runs/<setting>")
     r.add_argument("--resume", action="store_true")
 
@@ -65,10 +66,12 @@ def run(args) -> int:
         tasks = default_tasks(args.setting, args.task)
         cfgs = []
         ck = None if args.checkpoints is None else str(args.checkpoints)
+        sensing, actuation = sensing_configs(args)
         for task in tasks:  # validate every task's config before anything is printed or run
             RunConfig(setting=args.setting, task=task, methods=("initial",), episodes=args.episodes,
                       split=args.split, p_fail=args.p_fail, seed=args.seed, checkpoints=ck,
-                      vi_iterations=args.vi_iterations, perturbation=args.perturbation)
+                      vi_iterations=args.vi_iterations, perturbation=args.perturbation,
+                      sensing=sensing, actuation=actuation)
         specs = split_methods(args.methods, tasks)
         tasks = tuple(specs)
         for task in tasks:
@@ -79,7 +82,7 @@ def run(args) -> int:
             cfgs.append(RunConfig(setting=args.setting, task=task, methods=tuple(methods),
                                   episodes=args.episodes, split=args.split, p_fail=args.p_fail,
                                   seed=args.seed, checkpoints=ck, vi_iterations=args.vi_iterations,
-                                  perturbation=args.perturbation))
+                                  perturbation=args.perturbation, sensing=sensing, actuation=actuation))
         dirs = [out if len(cfgs) == 1 else out / c.task for c in cfgs]
         if out.exists() and any(out.iterdir()) and not args.resume:
             raise RunError(f"--out {out} already holds files; pass --resume to continue that run "

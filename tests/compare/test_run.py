@@ -107,3 +107,32 @@ def test_open_loop_rows_do_not_depend_on_the_other_methods(tmp_path, world):
     b = pd.read_parquet(tmp_path / "mixed" / "episodes.parquet")
     b = b[b["method"] == "open-loop"][cols].reset_index(drop=True)
     pd.testing.assert_frame_equal(a, b)
+
+
+def test_frame_identity_audit_reads_the_ideal_leak_and_is_open_loop_under_realistic(tmp_path, world):
+    """The audit row ``frame-identity`` (dead reckoning corrected by byte-identical frames)
+    catches every failed forward under ``ideal`` sensing, and under ``realistic`` acts exactly
+    as open loop: no frame equals another one or a registered image."""
+    from sim.sensing import REALISTIC
+
+    split = "seeds:200000-200000"
+    cols = ["episode_id", "final_distance", "actions_taken", "forward_failures"]
+    out = {}
+    for name, sensing in (("ideal", None), ("realistic", REALISTIC)):
+        kw = {} if sensing is None else {"sensing": sensing}
+        s = run(_cfg(setting="all-from-path", methods=("oracle", "open-loop", "frame-identity"), episodes=4,
+                     split=split, p_fail=0.4, **kw), tmp_path / name, progress=False)
+        df = pd.read_parquet(tmp_path / name / "episodes.parquet")
+        out[name] = {m: df[df["method"] == m].sort_values("episode_id")[cols].reset_index(drop=True)
+                     for m in ("oracle", "open-loop", "frame-identity")}
+        assert s["sensing"]["mode"] == name
+        doc = json.loads((tmp_path / name / "config.json").read_text())["config"]
+        assert ("sensing" in doc) == (name == "realistic")  # ideal runs keep their config as before
+    ideal, real = out["ideal"], out["realistic"]
+    assert ideal["open-loop"]["forward_failures"].sum() > 0
+    # the leak: it recovers from every failure as the oracle does
+    assert (ideal["frame-identity"]["final_distance"] <= ideal["open-loop"]["final_distance"]).all()
+    assert ideal["frame-identity"]["final_distance"].sum() < ideal["open-loop"]["final_distance"].sum()
+    assert ideal["frame-identity"]["final_distance"].tolist() == ideal["oracle"]["final_distance"].tolist()
+    # no leak: exactly open loop
+    pd.testing.assert_frame_equal(real["frame-identity"], real["open-loop"])
