@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 from sim.cache import Cache, atomic_write_bytes
-from sim.config import json_safe
+from sim.config import json_safe, to_dict
 from sim.metrics import SUCCESS_ACTIONS
 from sim.provenance import provenance
 
@@ -83,14 +83,16 @@ NO_NOISE_BAR = 0.70
 FULL_OURS_BAR = 0.27
 
 
-def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints) -> list[tuple[str, Any]]:
+def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints, sensing=None,
+          actuation=None) -> list[tuple[str, Any]]:
     """``[(relative run dir, RunConfig)]`` of every row whose checkpoints exist, and the
     skipped ones as ``(dir, reason)``."""
     from .run import RunConfig
 
     ck = None if checkpoints is None else str(checkpoints)
     out = []
-    common = dict(split=split, episodes=episodes, seed=seed, checkpoints=ck, **cfg_kw)
+    common = dict(split=split, episodes=episodes, seed=seed, checkpoints=ck,
+                  **_sensing_kw(sensing, actuation), **cfg_kw)
     if cfg_kw.get("task") == "path-following":
         out.append(("path-following/all-from-path/open-loop", ("all-from-path", "open-loop")))
         for s in SETTINGS:
@@ -118,7 +120,13 @@ def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints) -> li
     return rows
 
 
-def _classical_rows(split: str, episodes: int, seed: int, checkpoints) -> list[tuple[str, Any]]:
+def _sensing_kw(sensing, actuation) -> dict:
+    """RunConfig keywords of ``sensing`` / ``actuation`` (configs; None: the paper's)."""
+    return {k: v for k, v in (("sensing", sensing), ("actuation", actuation)) if v is not None}
+
+
+def _classical_rows(split: str, episodes: int, seed: int, checkpoints, sensing=None,
+                    actuation=None) -> list[tuple[str, Any]]:
     """``[(relative run dir, RunConfig)]`` of the classical part: :data:`CLASSICAL` at default
     textures (``episodes``) and at ``texture_richness`` 0 (:data:`TEXTURE0_EPISODES`)."""
     import dataclasses
@@ -136,7 +144,7 @@ def _classical_rows(split: str, episodes: int, seed: int, checkpoints) -> list[t
         for m in CLASSICAL:
             rows.append((f"classical/{sub}/{m}", RunConfig(setting="40-from-env", methods=(m,), split=split,
                                                            episodes=int(n), seed=seed, checkpoints=ck,
-                                                           world=world)))
+                                                           world=world, **_sensing_kw(sensing, actuation))))
     return rows
 
 
@@ -400,9 +408,10 @@ def markdown(bars: list[dict], header: str, bootstrap: dict | None = None) -> st
 def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS, checkpoints=None,
             seed: int = 0, workers: int = 1, executor: str = "local", resume: bool = False,
             sweep_episodes: int | None = None, cache: Cache | None = None, progress: bool = True,
-            log: Callable[[str], None] = print) -> dict:
+            log: Callable[[str], None] = print, sensing: str = "ideal", actuation: str = "lattice") -> dict:
     """Run every row and sweep of ``parts`` into ``out`` and write ``targets.json`` /
-    ``targets.md``; returns the targets document."""
+    ``targets.md``; returns the targets document. ``sensing`` / ``actuation``: presets of
+    :mod:`sim.sensing` by name, for every row and sweep."""
     from learned.checkpoint import checkpoint_exists
     from learned.pretrained import SHIPPED, checkpoint_path
 
@@ -418,14 +427,20 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
     if out.exists() and any(out.iterdir()) and not resume:
         raise TargetsError(f"--out {out} already holds files; pass --resume to add to it or choose an "
                            f"empty directory")
+    from sim.sensing import ACTUATION_PRESETS, SENSING_PRESETS
+
+    if sensing not in SENSING_PRESETS or actuation not in ACTUATION_PRESETS:
+        raise TargetsError(f"--sensing {sensing!r} / --actuation {actuation!r}: choose from "
+                           f"{', '.join(SENSING_PRESETS)} / {', '.join(ACTUATION_PRESETS)}")
+    sens, act = SENSING_PRESETS[sensing], ACTUATION_PRESETS[actuation]
     cache = cache or Cache()
     try:  # validate every config before anything runs
         plans = []
         for task in ("path-following", "full-system"):
             if task in parts:
-                plans += _rows({"task": task}, split, int(episodes), seed, checkpoints)
+                plans += _rows({"task": task}, split, int(episodes), seed, checkpoints, sens, act)
         if "classical" in parts:
-            plans += _classical_rows(split, int(episodes), seed, checkpoints)
+            plans += _classical_rows(split, int(episodes), seed, checkpoints, sens, act)
     except RunError as e:
         raise TargetsError(str(e)) from None
     out.mkdir(parents=True, exist_ok=True)
@@ -459,7 +474,7 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
         if (d / "sweep.json").exists():
             continue
         sweep(kind, images=SWEEP_IMAGES, split=split, episodes=sweep_episodes, seed=seed, out=d, cache=cache,
-              checkpoints=checkpoints, progress=progress)
+              checkpoints=checkpoints, progress=progress, sensing=sensing)
     bars = evaluate(out, seed=seed)
     seen = _buildings(out, [d for d, _ in plans])
     boot = bootstrap_info(seen)
@@ -472,11 +487,14 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
             cards[name] = {"sha256": card.get("weights", {}).get("sha256"),
                            "iterations": card.get("iterations"), "finished": card.get("finished")}
     doc = json_safe({"split": split, "building_seeds": seen, "episodes": int(episodes), "seed": seed,
-                     "parts": list(parts),
+                     "parts": list(parts), "sensing": to_dict(sens), "actuation": to_dict(act),
                      "bootstrap": boot, "targets": bars, "skipped": skipped, "checkpoints": cards,
                      "versions": prov["versions"], "git_commit": prov["git_commit"]})
-    header = (f"# Targets on split `{split}` ({episodes} episodes per row, seed {seed})\n\n"
-              f"Produced by `compare targets --split {split} --episodes {episodes} --out {out}`.")
+    flags = "".join(f" --{k} {v}" for k, v, d in (("sensing", sensing, "ideal"),
+                                                   ("actuation", actuation, "lattice")) if v != d)
+    header = (f"# Targets on split `{split}` ({episodes} episodes per row, seed {seed}"
+              f"{flags.replace(' --', ', ')})\n\n"
+              f"Produced by `compare targets --split {split} --episodes {episodes}{flags} --out {out}`.")
     atomic_write_bytes(out / "targets.md", markdown(bars, header, boot).encode())
     atomic_write_bytes(out / "targets.json", (json.dumps(doc, indent=2) + "\n").encode())
     return doc

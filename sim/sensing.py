@@ -38,6 +38,9 @@ FRAME_STREAM = 0
 """Stream of :func:`frame_noise` for the robot's observations (index 0, the step ``t``)."""
 REGISTERED_STREAM = 1
 """Stream of :func:`frame_noise` for registered images (step 0, the image's index)."""
+QUERY_STREAM = 2
+"""Stream of :func:`frame_noise` for query views rendered like registered images (the
+localization sweep's queries; step 0, the query's index)."""
 _SENSING_TAG = 0x73656E73  # "sens"
 _DRIFT_TAG = 0x64726674  # "drft"
 
@@ -206,7 +209,8 @@ def drift_draws(noise_seed: int, steps: int) -> np.ndarray:
 
 
 __all__ = [
-    "ACTUATION_MODES", "ACTUATION_PRESETS", "DRIFT", "FRAME_STREAM", "IDEAL", "LATTICE", "REALISTIC",
+    "ACTUATION_MODES", "ACTUATION_PRESETS", "DRIFT", "FRAME_STREAM", "IDEAL", "LATTICE", "QUERY_STREAM",
+    "REALISTIC",
     "REGISTERED_STREAM", "SENSING_MODES", "SENSING_PRESETS", "ActuationConfig", "FrameNoise",
     "SensingConfig", "apply_photometric", "camera_world_from_cam", "drift_draws", "frame_noise",
     "jittered_pose",

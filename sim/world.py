@@ -104,11 +104,12 @@ def registered_images(
     depth: bool = False,
     sensing: SensingConfig | None = None,
     noise_seed: int = 0,
+    stream: int = REGISTERED_STREAM,
 ) -> RegisteredImages:
     """Render the registered images of lattice ``states`` at every resolution (same poses).
 
     ``sensing`` ``realistic`` (:mod:`sim.sensing`): image ``i`` is sensed with the noise of
-    ``frame_noise(sensing, noise_seed, REGISTERED_STREAM, 0, i)`` (jittered camera,
+    ``frame_noise(sensing, noise_seed, stream, 0, i)`` (jittered camera,
     photometric noise) and registered at the camera it was rendered from: ``poses`` is the
     jittered planar pose and ``world_from_cam`` the full one. ``ideal`` (the default) renders
     the states' poses exactly."""
@@ -117,7 +118,7 @@ def registered_images(
     st = tuple(tuple(int(v) for v in s) for s in states)
     poses = world.lattice.pose(np.array(st, dtype=np.int64).reshape(-1, 3))
     sensing = sensing or SensingConfig()
-    noises = [frame_noise(sensing, noise_seed, REGISTERED_STREAM, 0, i) for i in range(len(st))]
+    noises = [frame_noise(sensing, noise_seed, stream, 0, i) for i in range(len(st))]
     wc = None
     if sensing.realistic:
         wc = np.stack([camera_world_from_cam(p, world.config.camera, z) for p, z in zip(poses, noises,

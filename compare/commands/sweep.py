@@ -17,7 +17,7 @@ from ..sweep import (
     sweep,
     table,
 )
-from .common import UsageError
+from .common import UsageError, add_sensing_arguments
 
 HELP = ("factored sweeps (mapping, planning, localization, path-following) "
         "against the number of images, the noise or the texture richness")
@@ -43,6 +43,7 @@ def add_arguments(parser) -> None:
                         help="episodes per axis value (default: "
                              + ", ".join(f"{k} {v}" for k, v in DEFAULT_EPISODES.items()) + ")")
     parser.add_argument("--seed", default="0", help="root seed (bootstrap intervals, compare run)")
+    add_sensing_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, help="output directory")
 
 
@@ -64,7 +65,8 @@ def run(args) -> int:
     doc = sweep(args.kind, images=args.images, p_fail=args.p_fail, texture_richness=args.texture_richness,
                 split=args.split, episodes=_int_arg("--episodes", args.episodes, 1, 100_000),
                 seed=_int_arg("--seed", args.seed, 0, 2**31 - 1), out=args.out,
-                cache=Cache(getattr(args, "cache_dir", None)), methods=args.methods)
+                cache=Cache(getattr(args, "cache_dir", None)), methods=args.methods,
+                sensing=args.sensing, actuation=args.actuation)
     print(table(doc))
     print(f"wrote {args.out}/sweep.json and figures/{doc['sweep']}.png, .pdf")
     return 0

@@ -10,7 +10,7 @@ from pathlib import Path
 from sim.cache import Cache
 
 from ..targets import PARTS
-from .common import UsageError, positive
+from .common import UsageError, add_sensing_arguments, positive
 
 HELP = ("run the rows and sweeps the paper's bars need (1,000 episodes "
         "per row) and check each bar: targets.json, targets.md")
@@ -33,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     tg.add_argument("--workers", type=positive("--workers", 1, 64), default=None,
                     help="worker processes for the per-episode rows (default: one per core)")
     tg.add_argument("--executor", default="local", help="inprocess, local or ray")
+    add_sensing_arguments(tg)
 
 
 def run(args) -> int:
@@ -51,7 +52,8 @@ def run(args) -> int:
                       checkpoints=args.checkpoints, seed=args.seed,
                       workers=args.workers or default_workers(), executor=args.executor,
                       resume=args.resume, sweep_episodes=args.sweep_episodes, cache=Cache(args.cache_dir),
-                      log=lambda m: print(m, file=sys.stderr))
+                      log=lambda m: print(m, file=sys.stderr), sensing=args.sensing,
+                      actuation=args.actuation)
     except (TargetsError, RunError) as e:
         raise UsageError(str(e)) from None
     print(markdown(doc["targets"], f"targets on {args.split}, {args.episodes} episodes per row"))

@@ -101,18 +101,19 @@ from .planning import _sweep_planning
 # ----------------------------------------------------------------------------- entry points
 def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, split: str = "test",
           episodes: int | None = None, seed: int = 0, out, cache: Cache | None = None, checkpoints=None,
-          progress: bool = True, methods=None) -> dict:
+          progress: bool = True, methods=None, sensing: str = "ideal", actuation: str = "lattice") -> dict:
     """Run one sweep into ``out`` and return the ``sweep.json`` document.
 
     ``images``/``p_fail``/``texture_richness``: comma-separated strings or sequences (see
     the module docstring for which is swept); ``episodes``: per axis value (default
     :data:`DEFAULT_EPISODES`); ``checkpoints``: the learned checkpoints' directory (default
     :func:`learned.pretrained.checkpoint_dir`); ``methods``: a subset of :data:`METHODS`
-    (path following: also any ``compare run`` method). Bad input -> SweepError, nothing written.
+    (path following: also any ``compare run`` method); ``sensing``/``actuation``: the presets of
+    :mod:`sim.sensing` by name. Bad input -> SweepError, nothing written.
     """
     t_start = time.perf_counter()
     cfg, models, skipped, run_cfgs = _resolve(kind, images, p_fail, texture_richness, split, episodes, seed,
-                                              methods, checkpoints)
+                                              methods, checkpoints, sensing, actuation)
     out = Path(out)
     doc_cfg = _config_doc(cfg)
     _check_out(out, doc_cfg)

@@ -97,6 +97,17 @@ class SweepConfig:
     """Localization maps: reference images used (0: the largest value <= 40, else the smallest)."""
     checkpoints: dict[str, Any] = field(default_factory=dict)
     """Learned methods: checkpoint name, weights SHA-256 and iterations (from the cards)."""
+    sensing: str = "ideal"
+    """How registered images and observations are sensed: ``ideal`` or ``realistic``
+    (:data:`sim.sensing.SENSING_PRESETS`)."""
+    actuation: str = "lattice"
+    """Path following: ``lattice`` or ``drift`` (:data:`sim.sensing.ACTUATION_PRESETS`)."""
+
+    @property
+    def sensing_config(self):
+        from sim.sensing import SENSING_PRESETS
+
+        return SENSING_PRESETS[self.sensing]
 
 
 # ----------------------------------------------------------------------------- input
@@ -176,11 +187,20 @@ def _episode_config(cfg: SweepConfig):
     return replace(d, max_images=max(d.max_images, max(cfg.images)))
 
 
-def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, methods, checkpoints):
+def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, methods, checkpoints,
+             sensing="ideal", actuation="lattice"):
     """Validate everything (nothing is written before this returns); returns
     ``(config, models, skipped, run_configs)``."""
+    from sim.sensing import ACTUATION_PRESETS, SENSING_PRESETS
+
     if kind not in SWEEPS:
         raise _usage(f"unknown sweep {kind!r}; choose one of {', '.join(SWEEPS)}")
+    if sensing not in SENSING_PRESETS:
+        raise _usage(f"--sensing {sensing!r} is not one of {', '.join(SENSING_PRESETS)}")
+    if actuation not in ACTUATION_PRESETS:
+        raise _usage(f"--actuation {actuation!r} is not one of {', '.join(ACTUATION_PRESETS)}")
+    if kind != "path-following" and actuation != "lattice":
+        raise _usage(f"--actuation applies to the path-following sweep only, not {kind!r}")
     imgs = _parse_list("--images", images, int, 1, MAX_IMAGES)
     pf = _parse_list("--p-fail", p_fail, float, 0.0, 1.0)
     tr = _parse_list("--texture-richness", texture_richness, float, 0.0, 1.0)
@@ -256,7 +276,8 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
             models[m], card = _load_checked(stem, name)
             cards[m] = _card_entry(stem, card)
     cfg = SweepConfig(sweep=kind, axis=axis, values=tuple(values), images=tuple(imgs), p_fail=tuple(pf),
-                      texture_richness=tr, methods=tuple(meths), split=split, episodes=n_eps, seed=seed)
+                      texture_richness=tr, methods=tuple(meths), split=split, episodes=n_eps, seed=seed,
+                      sensing=sensing, actuation=actuation)
     run_cfgs: list[Any] = []
     if kind == "path-following":
         from .. import methods as M
@@ -283,7 +304,9 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
                 run_cfgs.append(RunConfig(setting=setting, task="path-following", methods=tuple(here),
                                           episodes=n_eps, split=split, p_fail=p, seed=seed,
                                           world=_world_config(t),
-                                          checkpoints=None if ck is None else str(ck)))
+                                          checkpoints=None if ck is None else str(ck),
+                                          sensing=SENSING_PRESETS[sensing],
+                                          actuation=ACTUATION_PRESETS[actuation]))
             except (RunError, ConfigError) as e:
                 raise _usage(f"path-following at {axis} = {_fmt(v)}: {e}") from None
     cfg = replace(cfg, checkpoints=cards)
@@ -305,6 +328,9 @@ def _fmt(v) -> str:
 
 def _config_doc(cfg: SweepConfig) -> dict:
     d = to_dict(cfg)
+    for k, default in (("sensing", "ideal"), ("actuation", "lattice")):
+        if d.get(k) == default:  # the paper's: sweeps from before the fields resume as they were
+            d.pop(k)
     d["sweep_version"] = SWEEP_VERSION
     d["task"] = TASK[cfg.sweep]
     d["metric"] = METRIC[cfg.sweep]

@@ -36,6 +36,7 @@ def _sweep_localization(cfg: SweepConfig, models, cache: Cache, progress: bool):
 
     from classical.features import extract_one
     from classical.sift_baseline import SiftBaselineConfig, pair_score_features
+    from sim.sensing import QUERY_STREAM
     from sim.world import registered_images
 
     eps = _episodes(cfg, cache, progress)
@@ -59,8 +60,9 @@ def _sweep_localization(cfg: SweepConfig, models, cache: Cache, progress: bool):
         th = np.array([p[0] for p in e.pairs], np.int64)
         ph = np.array([p[1] for p in e.pairs], np.int64)
         near = np.array([p[2] for p in e.pairs], bool)
-        ref_im = registered_images(world, refs, res)
-        phi_im = registered_images(world, [tuple(s) for s in ph], res)
+        ref_im = registered_images(world, refs, res, sensing=cfg.sensing_config, noise_seed=e.noise_seed)
+        phi_im = registered_images(world, [tuple(s) for s in ph], res, sensing=cfg.sensing_config,
+                                   noise_seed=e.noise_seed, stream=QUERY_STREAM)
         theta_pose = lat.pose(th)
         shift = np.array([(e.area[0] + e.area[2]) / 2, (e.area[1] + e.area[3]) / 2, 0.0])
         f_ref = f_phi = None
@@ -125,7 +127,7 @@ def _localization_maps(cfg: SweepConfig, model, world, e, refs, cache: Cache) ->
     renders = state_renders(world, r, cache=cache)  # every valid state, cached per building
     valid_idx = lat.index(lat.valid_states())
     n = min(_maps_images(cfg), len(refs))
-    ref = registered_images(world, refs[:n], (r,))
+    ref = registered_images(world, refs[:n], (r,), sensing=cfg.sensing_config, noise_seed=e.noise_seed)
     x0, y0, x1, y1 = e.area
     ny, nx = lat.shape
     node = lat.node_xy(np.arange(nx), np.zeros(nx, np.int64))[:, 0]

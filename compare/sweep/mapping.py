@@ -82,7 +82,8 @@ def _sweep_mapping(cfg: SweepConfig, models, cache: Cache, progress: bool):
         world = worlds(e.building_seed)
         lat = world.lattice
         refs = e.references["area"][:nmax]
-        allim = registered_images(world, refs, res, depth="classical-rgbd" in methods)
+        allim = registered_images(world, refs, res, depth="classical-rgbd" in methods,
+                                  sensing=cfg.sensing_config, noise_seed=e.noise_seed)
         samples = _area_samples(e.area, cfg.eval_cell_m, lat.config.cell_m)
         mm, k, xs, ys = samples
         gt = _blocks(_sample(lat.traversable, (0.0, 0.0), lat.config.cell_m, xs, ys, 0.0), mm, k) > 0.5

@@ -55,7 +55,8 @@ def _sweep_planning(cfg: SweepConfig, models, cache: Cache, progress: bool, chec
         world = worlds(e.building_seed)
         ctx = M.Context(world, cache, "area", ck)
         needs_images = bool(set(methods) - {"gt-map"})
-        allim = registered_images(world, e.references["area"][:nmax], res) if needs_images else None
+        allim = registered_images(world, e.references["area"][:nmax], res, sensing=cfg.sensing_config,
+                                  noise_seed=e.noise_seed) if needs_images else None
         for vi, v in enumerate(cfg.values):
             im = None if allim is None else _subset(allim, _point(cfg, v)[0])
             for m in methods:

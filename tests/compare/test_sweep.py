@@ -56,6 +56,9 @@ BAD = [
     ("mapping", {"methods": "learned,magic"}),
     ("path-following", {"methods": "teleport"}),
     ("planning", {"episodes": 0}),
+    ("mapping", {"sensing": "noisy"}),
+    ("mapping", {"actuation": "drift"}),
+    ("path-following", {"actuation": "skid"}),
 ]
 
 
@@ -133,6 +136,18 @@ def test_mapping_sweep_is_deterministic_and_guards_its_directory(tmp_path, use_s
     (tmp_path / "c" / "notes.txt").write_text("mine")
     with pytest.raises(SweepError, match="not a sweep"):
         sweep("mapping", out=tmp_path / "c", **kw)
+
+
+def test_a_realistic_sweep_senses_its_registered_images_and_says_so(tmp_path, cache_dir):
+    """The mapping sweep under ``realistic`` sensing maps from noisy, jittered registered images:
+    another score than ``ideal`` on the same episodes, and its config records the sensing (an
+    ``ideal`` sweep's config is as before)."""
+    kw = dict(images="20", split=SPLIT, episodes=1, cache=Cache(cache_dir), progress=False, methods="classical")
+    ideal = sweep("mapping", out=tmp_path / "i", **kw)
+    real = sweep("mapping", out=tmp_path / "r", sensing="realistic", **kw)
+    assert "sensing" not in ideal["config"] and real["config"]["sensing"] == "realistic"
+    assert real["methods"]["classical"][0] is not None
+    assert real["diagnostics"]["classical"]["points"] != ideal["diagnostics"]["classical"]["points"]
 
 
 @pytest.mark.slow

@@ -93,6 +93,8 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path, capsys):
         targets(out=tmp_path / "a", parts=("maps",))
     with pytest.raises(TargetsError, match="--episodes 0"):
         targets(out=tmp_path / "a", episodes=0, parts=PARTS)
+    with pytest.raises(TargetsError, match="--sensing 'noisy'"):
+        targets(out=tmp_path / "a", parts=PARTS, sensing="noisy")
     assert not (tmp_path / "a").exists()
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / "x").write_text("")
