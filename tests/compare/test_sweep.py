@@ -142,7 +142,8 @@ def test_a_realistic_sweep_senses_its_registered_images_and_says_so(tmp_path, ca
     """The mapping sweep under ``realistic`` sensing maps from noisy, jittered registered images:
     another score than ``ideal`` on the same episodes, and its config records the sensing (an
     ``ideal`` sweep's config is as before)."""
-    kw = dict(images="20", split=SPLIT, episodes=1, cache=Cache(cache_dir), progress=False, methods="classical")
+    kw = dict(images="20", split=SPLIT, episodes=1, cache=Cache(cache_dir), progress=False,
+              methods="classical")
     ideal = sweep("mapping", out=tmp_path / "i", **kw)
     real = sweep("mapping", out=tmp_path / "r", sensing="realistic", **kw)
     assert "sensing" not in ideal["config"] and real["config"]["sensing"] == "realistic"
