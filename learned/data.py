@@ -21,6 +21,10 @@ translated to the episode's start position (no rotation).
 Images come from :func:`sim.world.state_renders` (every valid lattice state rendered
 once per building and resolution, cached on disk), looked up with ``np.searchsorted`` on
 the flat indices of ``lattice.valid_states()``; ``render_cache=False`` renders live.
+Under ``realistic`` sensing (:mod:`sim.sensing`) a view is one of ``variants`` renders of
+its state from jittered cameras (:func:`sim.world.sensed_state_renders`, drawn per view)
+with photometric noise added live (:func:`sim.sensing.photometric_batch`), registered at
+that camera's pose (:meth:`WorldData.sense`).
 """
 
 from __future__ import annotations
@@ -37,8 +41,9 @@ import numpy as np
 from sim.cache import Cache
 from sim.episodes import Episode
 from sim.lattice import Lattice, forward_fail_draws
+from sim.sensing import SensingConfig, photometric_batch
 from sim.types import FORWARD, LEFT, RIGHT, STAY
-from sim.world import World, WorldConfig, load_world, state_renders
+from sim.world import World, WorldConfig, load_world, sensed_state_renders, state_renders
 
 
 # ----------------------------------------------------------------------------- seeds
@@ -76,7 +81,17 @@ class WorldData:
     cache: Cache | None = None
     render_cache: bool = True
     max_goals: int = 64
+    sensing: SensingConfig = field(default_factory=SensingConfig)
+    """How the views are sensed (``realistic``: jittered renders and photometric noise)."""
+    variants: int = 2
+    """Realistic sensing: jittered renders per state to draw from (1-16)."""
     _dist: OrderedDict = field(default_factory=OrderedDict, repr=False)
+
+    def __post_init__(self) -> None:
+        if not 1 <= int(self.variants) <= 16:
+            raise ValueError(f"WorldData.variants = {self.variants} is out of range [1, 16]")
+        if self.sensing.realistic and not self.render_cache:
+            raise ValueError("realistic sensing reads the jittered render banks: render_cache must be True")
 
     @property
     def lattice(self) -> Lattice:
@@ -128,6 +143,41 @@ class WorldData:
         rgb = self.world.renderer.render(poses, self.image_res, depth=False).rgb
         return rgb.reshape(*s.shape[:-1], self.image_res, self.image_res, 3)
 
+    @cached_property
+    def banks(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Realistic sensing: ``variants`` pairs ``(renders (V, R, R, 3), poses (V, 3))`` of every
+        valid state from the jittered cameras of :func:`sim.world.sensed_state_renders`."""
+        return [sensed_state_renders(self.world, self.image_res, self.sensing, k, cache=self.cache)
+                for k in range(int(self.variants))]
+
+    def sense_rows(self, rows, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``(images (..., R, R, 3) uint8, poses (..., 3) float64)`` of valid-state ``rows``
+        (...,) as the robot's camera senses them: under ``ideal`` the renders and the states'
+        poses (``rng`` unused); under ``realistic`` for each view a bank drawn from ``rng``,
+        its jittered camera's pose and live photometric noise."""
+        rows = np.asarray(rows, np.int64)
+        if not self.sensing.realistic:
+            return self.renders[rows], self.lattice.pose(self.valid[rows])
+        banks = self.banks
+        k = rng.integers(len(banks), size=rows.shape)
+        r = self.image_res
+        img = np.empty((*rows.shape, r, r, 3), np.uint8)
+        pose = np.empty((*rows.shape, 3), np.float64)
+        for v, (renders, poses) in enumerate(banks):
+            m = k == v
+            img[m] = renders[rows[m]]
+            pose[m] = poses[rows[m]]
+        flat = photometric_batch(img.reshape(-1, r, r, 3), self.sensing, rng)
+        return flat.reshape(img.shape), pose
+
+    def sense(self, states, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`sense_rows` of lattice ``states`` (..., 3); under ``ideal`` without the render
+        cache the views are rendered live (as :meth:`images`)."""
+        s = np.asarray(states, dtype=np.int64)
+        if not self.render_cache:
+            return self.images(s), self.lattice.pose(s)
+        return self.sense_rows(self.rows(s), rng)
+
     def distances(self, goal_xy: tuple[int, int]) -> np.ndarray:
         """(S,) int32 distances to goal node ``goal_xy`` (an LRU of ``max_goals``)."""
         key = (int(goal_xy[0]), int(goal_xy[1]))
@@ -163,8 +213,12 @@ class WorldPool:
         max_worlds: int = 4,
         render_cache: bool = True,
         render_threads: int = 0,
+        sensing: SensingConfig | None = None,
+        variants: int = 2,
     ) -> None:
         self.image_res = int(image_res)
+        self.sensing = sensing or SensingConfig()
+        self.variants = int(variants)
         self.cache = cache if isinstance(cache, Cache) or cache is None else Cache(cache)
         self.render_cache = render_cache
         self._fixed: dict[int, WorldData] = {}
@@ -184,7 +238,8 @@ class WorldPool:
         self.max_worlds = max_worlds
 
     def _wrap(self, w: World) -> WorldData:
-        return WorldData(w, self.image_res, self.cache, self.render_cache)
+        return WorldData(w, self.image_res, self.cache, self.render_cache, sensing=self.sensing,
+                         variants=self.variants)
 
     def __len__(self) -> int:
         return len(self.seeds)
@@ -303,7 +358,10 @@ def dagger_rollout(
             out["distance"][b, t] = dists[b][idx[b]]
             if t < t_max:
                 rows[b] = wd.rows(st)
-                out["obs"][b, t] = wd.renders[rows[b]] if wd.render_cache else wd.images(st)
+                if wd.sensing.realistic:  # the view as sensed: a jittered render, photometric noise
+                    out["obs"][b, t] = wd.sense_rows(rows[b : b + 1], rng)[0][0]
+                else:
+                    out["obs"][b, t] = wd.renders[rows[b]] if wd.render_cache else wd.images(st)
                 out["optimal"][b, t] = wd.optimal(dists[b], idx[b])
         if t == t_max:
             break
@@ -388,7 +446,10 @@ class PathFollowBatcher:
         self.batch_size, self.steps, self.p_fail = int(batch_size), steps, float(p_fail)
         self.fresh_noise, self.reference_setting = fresh_noise, reference_setting
 
-    def references(self, eps: Sequence[Episode]) -> dict[str, np.ndarray]:
+    def references(self, eps: Sequence[Episode],
+                   rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
+        """The reference part of a batch for ``eps`` (see the class docstring); ``rng`` draws the
+        realistic sensing of the images (needed only under ``realistic``)."""
         bsz, r = len(eps), self.pool.image_res
         refs = [tuple(e.reference_states(self.reference_setting)) if self.reference_setting
                 else (tuple(e.start),) for e in eps]
@@ -413,8 +474,12 @@ class PathFollowBatcher:
             origin = wd.lattice.pose(np.array(e.start))
             shift = np.array([origin[0], origin[1], 0.0])
             out["ref_states"][b] = st
-            out["ref_images"][b] = wd.images(st)
-            out["ref_poses"][b] = wd.lattice.pose(st) - shift
+            if wd.sensing.realistic:  # registered where the jittered camera was
+                out["ref_images"][b], pose = wd.sense(st, rng)
+                out["ref_poses"][b] = pose - shift
+            else:
+                out["ref_images"][b] = wd.images(st)
+                out["ref_poses"][b] = wd.lattice.pose(st) - shift
             out["ref_mask"][b, : len(s)] = True
             out["plan_actions"][b, : len(e.plan_actions)] = e.plan_actions
             if e.plan_states:
@@ -422,7 +487,7 @@ class PathFollowBatcher:
             if self.path_images:
                 ps = list(e.plan_states) or [tuple(e.start)]
                 ps = np.array(ps + [ps[-1]] * (lmax + 1 - len(ps)), np.int64)
-                out["path_images"][b] = wd.images(ps)
+                out["path_images"][b] = wd.sense(ps, rng)[0] if wd.sensing.realistic else wd.images(ps)
             out["start_pose"][b] = wd.lattice.pose(np.array(e.start)) - shift
             out["goal_pose"][b] = wd.lattice.pose(np.array(e.goal)) - shift
         return out
@@ -430,7 +495,7 @@ class PathFollowBatcher:
     def sample(self, rng: np.random.Generator, it: int = 0) -> dict[str, Any]:
         pick = rng.integers(len(self.episodes), size=self.batch_size)
         eps = [self.episodes[i] for i in pick]
-        refs = self.references(eps)
+        refs = self.references(eps, rng)
         if self.policy is not None and hasattr(self.policy, "reset"):
             self.policy.reset(refs)
         beta = float(self.beta(it)) if callable(self.beta) else float(self.beta)

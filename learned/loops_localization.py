@@ -57,10 +57,15 @@ class LocalizationBatcher:
             ph = np.array([e.pairs[i][1] for i in pick])
             x0, y0, x1, y1 = e.area
             shift = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
-            out["ref_images"].append(wd.images(refs))
-            out["ref_poses"].append((wd.lattice.pose(refs) - shift).astype(np.float32))
+            if wd.sensing.realistic:  # jittered renders with photometric noise, registered where taken
+                ref_im, ref_pose = wd.sense(refs, rng)
+                phi_im = wd.sense(ph, rng)[0]
+            else:
+                ref_im, ref_pose, phi_im = wd.images(refs), wd.lattice.pose(refs), wd.images(ph)
+            out["ref_images"].append(ref_im)
+            out["ref_poses"].append((ref_pose - shift).astype(np.float32))
             out["theta_poses"].append((wd.lattice.pose(th) - shift).astype(np.float32))
-            out["phi_images"].append(wd.images(ph))
+            out["phi_images"].append(phi_im)
             out["near"].append(np.array([e.pairs[i][2] for i in pick], np.float32))
         return {k: np.stack(v) for k, v in out.items()}
 

@@ -141,8 +141,11 @@ class FreeSpaceBatcher:
             rows = inside[_choose(rng, len(inside), n)]
             st = wd.valid[rows]
             out["states"][b] = st
-            out["images"][b] = wd.renders[rows] if wd.render_cache else wd.images(st)
-            pose = wd.lattice.pose(st)
+            if wd.sensing.realistic:  # jittered renders with photometric noise, registered where taken
+                out["images"][b], pose = wd.sense_rows(rows, rng)
+            else:
+                out["images"][b] = wd.renders[rows] if wd.render_cache else wd.images(st)
+                pose = wd.lattice.pose(st)
             cx, cy = x0 + self.area_m / 2, y0 + self.area_m / 2
             out["poses"][b] = np.stack([pose[:, 0] - cx, pose[:, 1] - cy, pose[:, 2]], -1)
             out["free"][b] = self.free_target(wd.lattice, x0, y0)
@@ -326,7 +329,10 @@ class MapPlanBatcher:
             pose = lat.pose(st)
             sp = lat.pose(start)
             gr, gc = int(g[1]) - iy0, int(g[0]) - ix0
-            out["images"][b] = wd.renders[rows] if wd.render_cache else wd.images(st)
+            if wd.sensing.realistic:  # jittered renders with photometric noise, registered where taken
+                out["images"][b], pose = wd.sense_rows(rows, rng)
+            else:
+                out["images"][b] = wd.renders[rows] if wd.render_cache else wd.images(st)
             out["states"][b] = st
             out["poses"][b] = np.stack([pose[:, 0] - cx, pose[:, 1] - cy, pose[:, 2]], -1)
             out["goal"][b, gr, gc] = 1.0

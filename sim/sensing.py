@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import CameraConfig, _rot_wc
+from .camera import CameraConfig
 from .config import check_choice, check_range
 
 SENSING_MODES = ("ideal", "realistic")
@@ -41,6 +41,8 @@ REGISTERED_STREAM = 1
 QUERY_STREAM = 2
 """Stream of :func:`frame_noise` for query views rendered like registered images (the
 localization sweep's queries; step 0, the query's index)."""
+TRAIN_STREAM = 3
+"""Stream of :func:`bank_jitter`: the jittered cameras of the training renders."""
 _SENSING_TAG = 0x73656E73  # "sens"
 _DRIFT_TAG = 0x64726674  # "drft"
 
@@ -144,10 +146,7 @@ def frame_noise(cfg: SensingConfig, noise_seed: int, stream: int, step: int, ind
     seed = (int(noise_seed), _SENSING_TAG, int(stream), int(step), int(index))
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     z = rng.standard_normal(10)
-    deg = math.pi / 180.0
-    jitter = np.array([cfg.xy_sigma_m * z[0], cfg.xy_sigma_m * z[1], cfg.height_sigma_m * z[2],
-                       cfg.yaw_sigma_deg * deg * z[3], cfg.pitch_sigma_deg * deg * z[4],
-                       cfg.roll_sigma_deg * deg * z[5]])
+    jitter = z[:6] * jitter_sigmas(cfg)
     gain = math.exp(cfg.gain_log_sigma * z[6]) * (1.0 + cfg.white_balance_sigma * z[7:10])
     return FrameNoise(jitter=jitter, gain=gain, seed=seed)
 
@@ -166,13 +165,28 @@ def camera_world_from_cam(pose, camera: CameraConfig, noise: FrameNoise | None) 
     ``tilt + dpitch``, then a roll ``droll`` about the optical axis (the frames of
     :mod:`sim.camera`)."""
     j = np.zeros(6) if noise is None else noise.jitter
-    x, y, yaw = (float(v) for v in np.asarray(pose, np.float64).reshape(3))
-    r = _rot_wc(np.array([yaw + j[3]]), math.radians(camera.tilt_deg) + j[4])[0]
-    c, s = math.cos(j[5]), math.sin(j[5])
-    roll = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    m = np.eye(4)
-    m[:3, :3] = r @ roll
-    m[:3, 3] = (x + j[0], y + j[1], camera.height_m + j[2])
+    return cameras_world_from_cam(np.asarray(pose, np.float64).reshape(1, 3), camera, j[None])[0]
+
+
+def cameras_world_from_cam(poses: np.ndarray, camera: CameraConfig, jitter: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) ``world_from_cam`` of robot poses (N, 3) with jitters (N, 6), as
+    :func:`camera_world_from_cam` builds one."""
+    p = np.asarray(poses, np.float64).reshape(-1, 3)
+    j = np.asarray(jitter, np.float64).reshape(-1, 6)
+    n = len(p)
+    m = np.zeros((n, 4, 4))
+    yaw, tilt = p[:, 2] + j[:, 3], math.radians(camera.tilt_deg) + j[:, 4]
+    cy, sy, ct, st = np.cos(yaw), np.sin(yaw), np.cos(tilt), np.sin(tilt)
+    r = np.zeros((n, 3, 3))  # columns: the camera's right, down and forward axes (sim.camera._rot_wc)
+    r[:, 0, 0], r[:, 1, 0] = sy, -cy
+    r[:, 0, 1], r[:, 1, 1], r[:, 2, 1] = -st * cy, -st * sy, -ct
+    r[:, 0, 2], r[:, 1, 2], r[:, 2, 2] = ct * cy, ct * sy, -st
+    c, s = np.cos(j[:, 5]), np.sin(j[:, 5])
+    roll = np.zeros((n, 3, 3))
+    roll[:, 0, 0], roll[:, 0, 1], roll[:, 1, 0], roll[:, 1, 1], roll[:, 2, 2] = c, -s, s, c, 1.0
+    m[:, :3, :3] = r @ roll
+    m[:, 0, 3], m[:, 1, 3], m[:, 2, 3] = p[:, 0] + j[:, 0], p[:, 1] + j[:, 1], camera.height_m + j[:, 2]
+    m[:, 3, 3] = 1.0
     return m
 
 
@@ -200,6 +214,45 @@ def apply_photometric(img: np.ndarray, cfg: SensingConfig, noise: FrameNoise | N
     return i.astype(np.uint8)
 
 
+def jitter_sigmas(cfg: SensingConfig) -> np.ndarray:
+    """(6,) standard deviations of a jitter ``dx, dy, dz, dyaw, dpitch, droll`` (metres, radians)."""
+    deg = math.pi / 180.0
+    return np.array([cfg.xy_sigma_m, cfg.xy_sigma_m, cfg.height_sigma_m, cfg.yaw_sigma_deg * deg,
+                     cfg.pitch_sigma_deg * deg, cfg.roll_sigma_deg * deg])
+
+
+def bank_jitter(cfg: SensingConfig, seed: int, variant: int, n: int) -> np.ndarray:
+    """(n, 6) camera jitters of training render bank ``variant`` of building ``seed`` (one per
+    valid state, in ``valid_states()`` order), as :func:`frame_noise` draws them for one frame.
+    Training renders every state once per variant with these cameras and adds the photometric
+    noise live (:func:`photometric_batch`); evaluation draws every frame anew."""
+    rng = np.random.default_rng(np.random.SeedSequence((int(seed), _SENSING_TAG, TRAIN_STREAM, int(variant))))
+    return rng.standard_normal((int(n), 6)) * jitter_sigmas(cfg)
+
+
+def photometric_batch(imgs: np.ndarray, cfg: SensingConfig, rng: np.random.Generator) -> np.ndarray:
+    """``imgs`` (N, H, W, 3) uint8 with the photometric noise of :func:`apply_photometric`, one
+    gain draw per image and the pixel noise from ``rng`` (training: no common random numbers)."""
+    a = np.asarray(imgs)
+    if a.ndim != 4 or a.shape[-1] != 3 or a.dtype != np.uint8:
+        raise ValueError(f"photometric_batch: imgs must be (N, H, W, 3) uint8, got {a.dtype} {a.shape}")
+    n = a.shape[0]
+    gain = np.exp(cfg.gain_log_sigma * rng.standard_normal((n, 1))) * (
+        1.0 + cfg.white_balance_sigma * rng.standard_normal((n, 3)))
+    i = a.astype(np.float32)
+    i *= (gain / 255.0).astype(np.float32)[:, None, None, :]
+    np.clip(i, 0.0, 1.0, out=i)
+    sd = i * np.float32(cfg.shot_noise**2)
+    sd += np.float32(cfg.read_noise**2)
+    np.sqrt(sd, out=sd)
+    sd *= rng.standard_normal(a.shape, dtype=np.float32)
+    i += sd
+    i *= np.float32(255.0)
+    np.rint(i, out=i)
+    np.clip(i, 0.0, 255.0, out=i)
+    return i.astype(np.uint8)
+
+
 def drift_draws(noise_seed: int, steps: int) -> np.ndarray:
     """(steps, 4) standard normals of the ``drift`` actuation, step ``t``'s row: forward
     length, lateral offset, heading change of a forward, error of a turn. A function of the
@@ -210,8 +263,8 @@ def drift_draws(noise_seed: int, steps: int) -> np.ndarray:
 
 __all__ = [
     "ACTUATION_MODES", "ACTUATION_PRESETS", "DRIFT", "FRAME_STREAM", "IDEAL", "LATTICE", "QUERY_STREAM",
-    "REALISTIC",
+    "REALISTIC", "TRAIN_STREAM",
     "REGISTERED_STREAM", "SENSING_MODES", "SENSING_PRESETS", "ActuationConfig", "FrameNoise",
-    "SensingConfig", "apply_photometric", "camera_world_from_cam", "drift_draws", "frame_noise",
-    "jittered_pose",
+    "SensingConfig", "apply_photometric", "bank_jitter", "camera_world_from_cam", "cameras_world_from_cam",
+    "drift_draws", "frame_noise", "jitter_sigmas", "jittered_pose", "photometric_batch",
 ]

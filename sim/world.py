@@ -19,7 +19,9 @@ from .sensing import (
     REGISTERED_STREAM,
     SensingConfig,
     apply_photometric,
+    bank_jitter,
     camera_world_from_cam,
+    cameras_world_from_cam,
     frame_noise,
     jittered_pose,
 )
@@ -196,3 +198,55 @@ def state_renders(
         return a
 
     return c.get_or_build(name, build, dump, load)
+
+
+def sensed_state_renders(
+    world: World,
+    resolution: int,
+    sensing: SensingConfig,
+    variant: int,
+    *,
+    cache: Cache | str | Path | None = None,
+    batch: int = 256,
+    progress: bool = False,
+):
+    """``(renders, poses)``: (M, res, res, 3) uint8 renders of every valid lattice state (in
+    ``world.lattice.valid_states()`` order) from the jittered cameras of training bank
+    ``variant`` (:func:`sim.sensing.bank_jitter`; no photometric noise: training adds it live),
+    cached per building, config, sensing config, resolution and variant; and (M, 3) float64 the
+    planar poses of those cameras (where the renders are registered)."""
+    import io
+
+    import numpy as np
+    from tqdm import tqdm
+
+    c = cache if isinstance(cache, Cache) else Cache(cache)
+    cfg = world.config
+    states = world.lattice.valid_states()
+    jit = bank_jitter(sensing, world.building.seed, variant, len(states))
+    poses = world.lattice.pose(states)
+    key = config_key(GENERATOR_VERSION, LATTICE_VERSION, to_dict(cfg.building), to_dict(cfg.lattice),
+                     to_dict(cfg.camera), to_dict(sensing), int(resolution), int(variant))
+    name = f"renders-{world.building.seed}-{resolution}-sensed{int(variant)}-{key}.npy"
+
+    def build():
+        out = np.empty((len(states), resolution, resolution, 3), np.uint8)
+        for s in tqdm(range(0, len(states), batch), desc=f"renders {world.building.building_id} v{variant}",
+                      disable=not progress):
+            wc = cameras_world_from_cam(poses[s : s + batch], cfg.camera, jit[s : s + batch])
+            out[s : s + batch] = world.renderer.render(poses[s : s + batch], resolution, depth=False,
+                                                       world_from_cam=wc).rgb
+        return out
+
+    def dump(a):
+        buf = io.BytesIO()
+        np.save(buf, a, allow_pickle=False)
+        return buf.getvalue()
+
+    def load(b):
+        a = np.load(io.BytesIO(b), allow_pickle=False)
+        if a.shape != (len(states), resolution, resolution, 3):
+            raise ValueError(f"cached sensed renders have shape {a.shape}")
+        return a
+
+    return c.get_or_build(name, build, dump, load), poses + jit[:, [0, 1, 3]]
