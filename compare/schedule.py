@@ -96,12 +96,14 @@ def train_in_processes(models: tuple[str, ...], args) -> None:
 
     def one(m: str) -> tuple[bool, float | None, Path]:
         log = args.workdir / f"{m}.log"
-        if is_finished(args.workdir / m / "final", args.preset):  # what `train --resume` would find
+        if is_finished(args.workdir / m / "final", args.preset, getattr(args, "sensing", "ideal")):
             return True, None, log
         cmd = [sys.executable, "-m", "compare.cli"]
         if args.cache_dir is not None:
             cmd += ["--cache-dir", str(args.cache_dir)]
         cmd += ["train", m, "--preset", args.preset, "--out", str(args.workdir / m), "--resume"]
+        if getattr(args, "sensing", "ideal") != "ideal":
+            cmd += ["--sensing", args.sensing]
         if m in PER_SETTING:
             base = PER_SETTING[m].base_model
             run = args.workdir / base / "final"

@@ -80,8 +80,15 @@ class TuneConfig:
     """Forward-failure probability of the trials' environment (0-1)."""
     seed: int = 0
     """Seed of the random search (0-2^31-1)."""
+    sensing: str = "ideal"
+    """How the trials' observations and registered images are sensed: ideal or realistic
+    (:data:`sim.sensing.SENSING_PRESETS`)."""
 
     def __post_init__(self) -> None:
+        from sim.sensing import SENSING_PRESETS
+
+        if self.sensing not in SENSING_PRESETS:
+            raise TuneError(f"--sensing {self.sensing!r} is not one of {', '.join(SENSING_PRESETS)}")
         for name, lo, hi in (("budget", 1, 1000), ("buildings", 1, 1000), ("episodes", 1, 1000)):
             v = getattr(self, name)
             if not isinstance(v, int) or not lo <= v <= hi:
@@ -150,8 +157,10 @@ def candidates(budget: int, seed: int) -> list[dict[str, Any]]:
 
 
 # ----------------------------------------------------------------------------- trials
-def evaluate(cfg, episodes: list, *, p_fail: float, cache=None, progress=None) -> dict[str, Any]:
-    """Run ``classical`` with ``cfg`` on ``episodes`` ((world, episode) pairs); metrics."""
+def evaluate(cfg, episodes: list, *, p_fail: float, cache=None, progress=None,
+             sensing=None) -> dict[str, Any]:
+    """Run ``classical`` with ``cfg`` on ``episodes`` ((world, episode) pairs); metrics. ``sensing``:
+    a :class:`sim.sensing.SensingConfig` (None: ideal)."""
     from classical.pipeline import ClassicalPathFollower
     from sim.env import NavEnv
     from sim.lattice import UNREACHABLE
@@ -162,8 +171,10 @@ def evaluate(cfg, episodes: list, *, p_fail: float, cache=None, progress=None) -
     steps = fixes = wrong = attempts = ok_replans = 0
     for world, e in episodes:
         lat = world.lattice
-        env = NavEnv([e], resolutions=(224,), world_loader=lambda s, w=world: w, p_fail=p_fail)
-        images = registered_images(world, e.references[SETTING], (224,))
+        env = NavEnv([e], resolutions=(224,), world_loader=lambda s, w=world: w, p_fail=p_fail,
+                     sensing=sensing)
+        images = registered_images(world, e.references[SETTING], (224,), sensing=sensing,
+                                   noise_seed=e.noise_seed)
         ex = ClassicalPathFollower(cfg, cache=cache)
         obs, info = env.reset(options={"episode": 0})
         ex.reset(episode_plan(world, e), images)
@@ -234,10 +245,20 @@ def _episodes(cfg: TuneConfig) -> list:
     return out
 
 
+def _tune_doc(cfg: TuneConfig) -> dict:
+    """The search's config as recorded (``sensing`` only when not ideal: older searches resume)."""
+    d = to_dict(cfg)
+    if d.get("sensing") == "ideal":
+        d.pop("sensing")
+    return d
+
+
 def tune(cfg: TuneConfig, workdir: Path, card_path: Path, *, resume: bool = False) -> dict:
     """Run the search (appending to ``workdir/trials.jsonl``; maps cached in ``workdir/maps``)
     and write the card; returns it."""
     from tqdm import tqdm
+
+    from sim.sensing import SENSING_PRESETS
 
     workdir = Path(workdir)
     log = workdir / "trials.jsonl"
@@ -245,7 +266,7 @@ def tune(cfg: TuneConfig, workdir: Path, card_path: Path, *, resume: bool = Fals
         raise TuneError(f"{log} exists: pass --resume to go on with it, or another --workdir")
     workdir.mkdir(parents=True, exist_ok=True)
     meta_path = workdir / "search.json"
-    meta = {"tune": to_dict(cfg), "space": {k: list(v) for k, v in SPACE.items()}, "schema": schema()}
+    meta = {"tune": _tune_doc(cfg), "space": {k: list(v) for k, v in SPACE.items()}, "schema": schema()}
     if resume and meta_path.exists():
         old = json.loads(meta_path.read_text())
         if old != json_safe(meta):
@@ -267,7 +288,8 @@ def tune(cfg: TuneConfig, workdir: Path, card_path: Path, *, resume: bool = Fals
             if i < len(done):
                 continue
             t0 = time.perf_counter()
-            metrics = evaluate(with_values(values), eps, p_fail=cfg.p_fail, cache=maps, progress=bar)
+            metrics = evaluate(with_values(values), eps, p_fail=cfg.p_fail, cache=maps, progress=bar,
+                               sensing=SENSING_PRESETS[cfg.sensing])
             trial = {"trial": i, "values": values, "metrics": metrics, "wall_s": time.perf_counter() - t0}
             with log.open("a") as fh:
                 fh.write(json.dumps(json_safe(trial)) + "\n")
@@ -288,7 +310,8 @@ def tune(cfg: TuneConfig, workdir: Path, card_path: Path, *, resume: bool = Fals
                    "rank": "success_rate, then mean_distance, then executor_s_per_episode + map_build_s "
                            "(the first trial's median map build time of the trial's map configuration)"},
         "wall_s": wall_before + time.perf_counter() - t_start,
-        "tune": to_dict(cfg),
+        "tune": _tune_doc(cfg),
+        "sensing": to_dict(SENSING_PRESETS[cfg.sensing]),
         "setting": SETTING,
         "seeds": {"search": cfg.seed, "buildings": [int(w.building.seed) for w, _ in eps[:: cfg.episodes]]},
     }

@@ -139,8 +139,14 @@ class FreeSpaceTrainConfig:
     ego_projection: Literal["none", "ground"] = "none"
     """Egocentric top view from the image feature (none, the paper's) or also the floor projection."""
 
+    sensing: Literal["ideal", "realistic"] = "ideal"
+    """Training views: ideal renders (the paper's) or realistic (jittered render banks, photometric noise)."""
+    sensing_variants: int = 2
+    """Realistic sensing: jittered renders of each state drawn from, in [1, 16]."""
+
     def __post_init__(self) -> None:
-        _check_fields(self, {"buildings": (1, 1000, True), "map_cells": (8, 512, True),
+        _check_fields(self, {"sensing_variants": (1, 16, True),
+                             "buildings": (1, 1000, True), "map_cells": (8, 512, True),
                              "fuse_blocks": (0, 64, True)})
         _checked(check_pair, "FreeSpaceTrainConfig", "n_images", self.n_images, 1, 1000)
         _check_image_res("FreeSpaceTrainConfig", self.image_res)
@@ -198,8 +204,14 @@ class MapPlanTrainConfig:
     model_name: str | None = None
     """The name on the card (None: mapper-planner; the paper's preset: mapper-planner-paper)."""
 
+    sensing: Literal["ideal", "realistic"] = "ideal"
+    """Training views: ideal renders (the paper's) or realistic (jittered render banks, photometric noise)."""
+    sensing_variants: int = 2
+    """Realistic sensing: jittered renders of each state drawn from, in [1, 16]."""
+
     def __post_init__(self) -> None:
-        _check_fields(self, {"buildings": (1, 1000, True), "map_cells": (8, 512, True),
+        _check_fields(self, {"sensing_variants": (1, 16, True),
+                             "buildings": (1, 1000, True), "map_cells": (8, 512, True),
                              "vi_iterations": (1, 1000, True), "free_space_loss": (0, 1000, False),
                              "val_plans": (1, 10000, True), "fuse_blocks": (0, 64, True)})
         for name in ("n_images", "path_images"):
@@ -274,8 +286,14 @@ class LocalizationTrainConfig:
     aux_loss_weight: float = AUX_LOSS_WEIGHT
     """Weight in [0, 1000] of the contrastive loss tying near pairs' synthesized features to real ones."""
 
+    sensing: Literal["ideal", "realistic"] = "ideal"
+    """Training views: ideal renders (the paper's) or realistic (jittered render banks, photometric noise)."""
+    sensing_variants: int = 2
+    """Realistic sensing: jittered renders of each state drawn from, in [1, 16]."""
+
     def __post_init__(self) -> None:
-        _check_fields(self, {"buildings": (1, 1000, True), "episodes": (1, 10**6, True),
+        _check_fields(self, {"sensing_variants": (1, 16, True),
+                             "buildings": (1, 1000, True), "episodes": (1, 10**6, True),
                              "pairs": (1, 4096, True), "weight_prior": (0, 100, False),
                              "aux_loss_weight": (0, 1000, False)})
         _checked(check_pair, "LocalizationTrainConfig", "n_images", self.n_images, 1, 1000)
@@ -410,10 +428,16 @@ class PolicyTrainConfig:
     model_name: str | None = None
     """The name on the card (None: policy-KIND, or policy-KIND@SETTING for other references)."""
 
+    sensing: Literal["ideal", "realistic"] = "ideal"
+    """Training views: ideal renders (the paper's) or realistic (jittered render banks, photometric noise)."""
+    sensing_variants: int = 2
+    """Realistic sensing: jittered renders of each state drawn from, in [1, 16]."""
+
     def __post_init__(self) -> None:
         if self.init is not None and not isinstance(self.init, str):  # a Path: plain data on the card
             object.__setattr__(self, "init", str(self.init))
-        _check_fields(self, {"buildings": (1, 1000, True), "episodes": (1, 10**7, True),
+        _check_fields(self, {"sensing_variants": (1, 16, True),
+                             "buildings": (1, 1000, True), "episodes": (1, 10**7, True),
                              "beta_until": (1, 10**8, True), "pointer_loss": (0, 1000, False),
                              "attention_sharpness": (0.05, 100, False),
                              "turn_weight": (0.001, 1000, False), "match_loss": (0, 1000, False),

@@ -261,11 +261,30 @@ class WorldPool:
         return self[self.seeds[int(rng.integers(len(self.seeds)))]]
 
 
+def sensing_kw(config: Any) -> dict[str, Any]:
+    """``{"sensing", "variants"}`` keywords of a batcher or pool for a training config's
+    ``sensing`` / ``sensing_variants`` fields (the paper's ideal renders when it has none)."""
+    from sim.sensing import SENSING_PRESETS
+
+    return {"sensing": SENSING_PRESETS[getattr(config, "sensing", "ideal")],
+            "variants": int(getattr(config, "sensing_variants", 2))}
+
+
+def sensing_seeds(config: Any) -> dict[str, Any]:
+    """The card's record of a realistic training run's sensing (nothing for the paper's ideal
+    renders, so that runs from before the field resume as they were)."""
+    mode = getattr(config, "sensing", "ideal")
+    return {} if mode == "ideal" else {"sensing": mode, "sensing_variants": int(config.sensing_variants)}
+
+
 def _pool(buildings, **kw) -> WorldPool:
     if isinstance(buildings, WorldPool):
         if buildings.image_res != kw.get("image_res", buildings.image_res):
             raise ValueError(f"WorldPool renders at {buildings.image_res} px, the batcher wants "
                              f"{kw['image_res']} px")
+        if kw.get("sensing") is not None and kw["sensing"] != buildings.sensing:
+            raise ValueError(f"WorldPool senses {buildings.sensing.mode}, the batcher wants "
+                             f"{kw['sensing'].mode}")
         return buildings
     return WorldPool(buildings, **kw)
 
@@ -435,13 +454,16 @@ class PathFollowBatcher:
         max_worlds: int = 4,
         render_cache: bool = True,
         path_images: bool = False,
+        sensing: SensingConfig | None = None,
+        variants: int = 2,
     ) -> None:
         if len(episodes) == 0:
             raise ValueError("PathFollowBatcher needs at least one episode")
         self.path_images = bool(path_images)
         self.episodes = list(episodes)
         self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
-                          world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache)
+                          world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache,
+                          sensing=sensing, variants=variants)
         self.policy, self.beta = policy, beta
         self.batch_size, self.steps, self.p_fail = int(batch_size), steps, float(p_fail)
         self.fresh_noise, self.reference_setting = fresh_noise, reference_setting
@@ -543,5 +565,6 @@ def perturb_observations(obs: np.ndarray, rng: np.random.Generator,
 
 __all__ = [
     "OBS_AUGMENTS", "OBS_AUGMENT_P", "PathFollowBatcher", "WorldData",
-    "WorldPool", "dagger_rollout", "expert_action", "perturb_observations", "worker_generator",
+    "WorldPool", "dagger_rollout", "expert_action", "perturb_observations", "sensing_kw", "sensing_seeds",
+    "worker_generator",
 ]

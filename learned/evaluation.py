@@ -21,11 +21,12 @@ from .tensors import float_images, to_device
 
 
 def execute_plans(model, eps, *, fsm=None, thresholds: tuple[float, ...] = (0.5,), cache=None,
-                   oracles: bool = True) -> tuple[dict[str, list[tuple[bool, int, bool]]],
-                                                  dict[str, list[float]]]:
+                   oracles: bool = True, sensing=None) -> tuple[dict[str, list[tuple[bool, int, bool]]],
+                                                                dict[str, list[float]]]:
     """The core of :func:`learned.probe.probe_plans` on a loaded mapper-planner: per variant, per episode
     ``(success, collisions, reached_goal_imagined)``; and the free-space sources' node APs.
-    ``oracles=False``: the plan as trained only."""
+    ``oracles=False``: the plan as trained only. ``sensing``: how the registered images are
+    sensed (:class:`sim.sensing.SensingConfig`; None: ideal)."""
     from sim.episodes import setting_reference_states
     from sim.metrics import SUCCESS_ACTIONS, average_precision
     from sim.world import load_world, registered_images
@@ -50,7 +51,8 @@ def execute_plans(model, eps, *, fsm=None, thresholds: tuple[float, ...] = (0.5,
         lat = world.lattice
         refs = setting_reference_states(lat, e, "40-from-env")
         sizes = {res} | ({int(fsm.mapper.cfg.encoder.resolution)} if fsm is not None else set())
-        images = registered_images(world, refs, tuple(sorted(sizes)))
+        images = registered_images(world, refs, tuple(sorted(sizes)), sensing=sensing,
+                                   noise_seed=e.noise_seed)
         (ix0, iy0), origin = lattice_plan_window(lat, e.start, e.goal, m)
         fmap = model.mapper.build_map(images, origin=origin).data["map"][None]
         s = (int(e.start[2]), int(e.start[1]) - iy0, int(e.start[0]) - ix0)
@@ -89,11 +91,11 @@ def execute_plans(model, eps, *, fsm=None, thresholds: tuple[float, ...] = (0.5,
 
 
 @torch.no_grad()
-def plan_success(model, episodes, *, cache=None) -> dict[str, float]:
+def plan_success(model, episodes, *, cache=None, sensing=None) -> dict[str, float]:
     """Success (final distance <= 3 actions after the episode's steps, no noise) and
     collisions per episode of a loaded mapper-planner's full-system plans, as trained, on
     ``episodes`` (its validation metric in :func:`learned.loops_mapper.train_mapper_planner`)."""
-    rows, _ = execute_plans(model, list(episodes), thresholds=(), cache=cache, oracles=False)
+    rows, _ = execute_plans(model, list(episodes), thresholds=(), cache=cache, oracles=False, sensing=sensing)
     r = rows.get("as_trained", [])
     return {"success": float(np.mean([x[0] for x in r])) if r else float("nan"),
             "collisions": float(np.mean([x[1] for x in r])) if r else float("nan")}

@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from sim.episodes import episode_set
 
 from .configs import LOCALIZATION_PRESETS, SELECT, LocalizationTrainConfig
-from .data import WorldPool
+from .data import WorldPool, sensing_kw, sensing_seeds
 from .encoder import EncoderConfig
 from .evaluation import localization_val_ap, localization_val_counts
 from .loops_common import device_of, seed_model_init, train_seeds, val_seeds
@@ -79,7 +79,8 @@ def localization_val_batcher(preset: str | LocalizationTrainConfig, val_seeds, *
     if episodes is None:
         episodes = episode_set("val", "localization", 16, num_buildings=len(val_seeds), cache=cache,
                                progress=False).episodes
-    return LocalizationBatcher(list(episodes), WorldPool(val_seeds, image_res=p.image_res, cache=cache),
+    return LocalizationBatcher(list(episodes), WorldPool(val_seeds, image_res=p.image_res, cache=cache,
+                                                         **sensing_kw(p)),
                                n_images=p.n_images, pairs=int(p.pairs), batch_size=4)
 
 
@@ -106,7 +107,7 @@ def train_synthesizer_localization(config: LocalizationTrainConfig, out_dir: str
         split = "train" if buildings is None else f"seeds:{min(seeds)}-{max(seeds)}"
         episodes = episode_set(split, "localization", int(p.episodes), num_buildings=len(seeds),
                                cache=cache, progress=tc.progress).episodes
-    pool = WorldPool(seeds, image_res=p.image_res, cache=cache, max_worlds=len(seeds))
+    pool = WorldPool(seeds, image_res=p.image_res, cache=cache, max_worlds=len(seeds), **sensing_kw(p))
     batcher = LocalizationBatcher(episodes, pool, n_images=p.n_images, pairs=int(p.pairs),
                                   batch_size=tc.batch_size)
 
@@ -135,6 +136,7 @@ def train_synthesizer_localization(config: LocalizationTrainConfig, out_dir: str
         return {"val_localization_ap": localization_val_ap(m, val, counts, dev)}
 
     trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="synthesizer-localization",
-                      model_config=cfg, seeds={"train_buildings": seeds, "val_buildings": vseeds},
+                      model_config=cfg, seeds={"train_buildings": seeds, "val_buildings": vseeds,
+                                               **sensing_seeds(p)},
                       move_batch=False, select=SELECT["synthesizer-localization"], training_config=config)
     return trainer.fit(resume=resume), trainer

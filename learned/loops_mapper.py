@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from sim.metrics import average_precision
 
 from .configs import SELECT, FreeSpaceTrainConfig, MapPlanTrainConfig
+from .data import sensing_kw, sensing_seeds
 from .encoder import EncoderConfig
 from .evaluation import plan_success
 from .loops_common import device_of, seed_model_init, train_seeds, val_seeds
@@ -44,7 +45,7 @@ def train_mapper_free_space(config: FreeSpaceTrainConfig, out_dir: str | Path, *
     model = FreeSpaceModel(mcfg)
     batcher = FreeSpaceBatcher(seeds, area_m=32.0, map_cells=p.map_cells, n_images=p.n_images,
                                image_res=p.image_res, batch_size=tc.batch_size, cache=cache,
-                               max_worlds=len(seeds))
+                               max_worlds=len(seeds), **sensing_kw(p))
     dev = device_of(tc)
 
     def loss_fn(batch):
@@ -56,7 +57,7 @@ def train_mapper_free_space(config: FreeSpaceTrainConfig, out_dir: str | Path, *
 
     vseeds = val_seeds(buildings)
     val = FreeSpaceBatcher(vseeds, area_m=32.0, map_cells=p.map_cells, n_images=p.n_images,
-                           image_res=p.image_res, batch_size=4, cache=cache)
+                           image_res=p.image_res, batch_size=4, cache=cache, **sensing_kw(p))
 
     def eval_fn(m):
         b = val(np.random.default_rng(12345), 0)
@@ -64,7 +65,8 @@ def train_mapper_free_space(config: FreeSpaceTrainConfig, out_dir: str | Path, *
         return {"val_free_space_ap": average_precision(logits.cpu().numpy(), b["free"] > 0.5)}
 
     trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name="mapper-free-space",
-                      model_config=mcfg, seeds={"train_buildings": seeds, "val_buildings": vseeds},
+                      model_config=mcfg, seeds={"train_buildings": seeds, "val_buildings": vseeds,
+                                                **sensing_seeds(p)},
                       move_batch=False, select=SELECT["mapper-free-space"], training_config=config)
     return trainer.fit(resume=resume), trainer
 
@@ -101,7 +103,7 @@ def train_mapper_planner(config: MapPlanTrainConfig, out_dir: str | Path, *, res
     n_images = p.n_images if p.train_images == "window" else tuple(p.path_images)
     batcher = MapPlanBatcher(seeds, area_m=16.0, map_cells=m, n_images=n_images, image_res=p.image_res,
                              batch_size=tc.batch_size, cache=cache, max_worlds=len(seeds),
-                             images=p.train_images)
+                             images=p.train_images, **sensing_kw(p))
     dev = device_of(tc)
 
     def loss_fn(batch):
@@ -125,7 +127,7 @@ def train_mapper_planner(config: MapPlanTrainConfig, out_dir: str | Path, *, res
 
     vseeds = val_seeds(buildings)
     val = MapPlanBatcher(vseeds, area_m=16.0, map_cells=m, n_images=p.n_images, image_res=p.image_res,
-                         batch_size=4, cache=cache)
+                         batch_size=4, cache=cache, **sensing_kw(p))
 
     # full-system plans from 40 environment images, executed without noise (what `compare run`
     # measures; `compare probe --plans` on more episodes)
@@ -135,7 +137,7 @@ def train_mapper_planner(config: MapPlanTrainConfig, out_dir: str | Path, *, res
 
     def eval_fn(_m):
         _, parts = loss_fn(val(np.random.default_rng(12345), 0))
-        ps = plan_success(model, plan_eps, cache=cache)
+        ps = plan_success(model, plan_eps, cache=cache, sensing=sensing_kw(p)["sensing"])
         out = {"val_greedy_optimal": parts["greedy_optimal"], "val_plan_success": ps["success"],
                "val_plan_collisions": ps["collisions"]}
         if "node_free_ap" in parts:
@@ -144,6 +146,7 @@ def train_mapper_planner(config: MapPlanTrainConfig, out_dir: str | Path, *, res
 
     trainer = Trainer(model, loss_fn, batcher, tc, out_dir, eval_fn, name=p.model_name or "mapper-planner",
                       model_config=cfg,
-                      seeds={"train_buildings": seeds, "val_buildings": vseeds}, move_batch=False,
+                      seeds={"train_buildings": seeds, "val_buildings": vseeds, **sensing_seeds(p)},
+                      move_batch=False,
                       select=SELECT[p.model_name or "mapper-planner"], training_config=config)
     return trainer.fit(resume=resume), trainer

@@ -28,7 +28,14 @@ from .configs import (
     PolicyTrainConfig,
     check_per_setting,
 )
-from .data import OBS_AUGMENT_P, PathFollowBatcher, dagger_rollout, perturb_observations
+from .data import (
+    OBS_AUGMENT_P,
+    PathFollowBatcher,
+    dagger_rollout,
+    perturb_observations,
+    sensing_kw,
+    sensing_seeds,
+)
 from .encoder import EncoderConfig
 from .loops_common import device_of, seed_model_init, train_seeds, val_seeds
 from .models import POLICY_KINDS, PolicyModel, PolicyModelConfig
@@ -148,7 +155,7 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
     batcher = PathFollowBatcher(episodes, seeds, policy=batched, beta=lambda it: max(0.0, 1.0 - it / until),
                                 batch_size=tc.batch_size, reference_setting=reference_setting,
                                 image_res=p.image_res, cache=cache, max_worlds=len(seeds),
-                                path_images=path_images)
+                                path_images=path_images, **sensing_kw(p))
 
     def batch_fn(rng, it):
         model.eval()  # rollouts run the current policy without dropout/grad
@@ -219,14 +226,15 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
     # every val world stays loaded: with fewer slots than buildings each episode reloaded its world
     val_batcher = PathFollowBatcher(val_eps, vseeds, batch_size=min(len(val_eps), VAL_CHUNK),
                                     max_worlds=len(vseeds),
-                                    reference_setting=reference_setting, image_res=p.image_res, cache=cache)
+                                    reference_setting=reference_setting, image_res=p.image_res, cache=cache,
+                                    **sensing_kw(p))
 
     def eval_fn(_m):
         val_policy = BatchedPolicy(model.policy, model.synthesizer, model.encoder, device=dev)
         d = []
         for i in range(0, len(val_eps), VAL_CHUNK):  # each episode's own noise: chunks change nothing
             chunk = val_eps[i:i + VAL_CHUNK]
-            val_policy.reset(val_batcher.references(chunk))
+            val_policy.reset(val_batcher.references(chunk, np.random.default_rng(54321)))
             r = dagger_rollout(chunk, val_policy, np.random.default_rng(12345), val_batcher.pool, beta=0.0,
                                fresh_noise=False)
             d.append(r["distance"][:, -1])
@@ -242,7 +250,8 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
                              "reference_setting": reference_setting,
                              **({"init_from": init_card} if init_card else {}),
                              **({"ramp": until} if p.ramp is not None else {}),
-                             **({"val_episodes": len(val_eps)} if p.val_episodes is not None else {})},
+                             **({"val_episodes": len(val_eps)} if p.val_episodes is not None else {}),
+                             **sensing_seeds(p)},
                       move_batch=False, select=SELECT["policy"], training_config=config,
                       channels_last=encoder_kind == "shallow")  # 1.2x per iteration (docs/notes)
     return trainer.fit(resume=resume), trainer

@@ -18,6 +18,7 @@ import numpy as np
 
 from sim.cache import Cache
 from sim.lattice import Lattice
+from sim.sensing import SensingConfig
 from sim.world import World, WorldConfig
 
 from .data import WorldData, WorldPool, _draw_count, _pool
@@ -67,9 +68,12 @@ class FreeSpaceBatcher:
         world_loader: Callable[[int], World] | None = None,
         max_worlds: int = 4,
         render_cache: bool = True,
+        sensing: SensingConfig | None = None,
+        variants: int = 2,
     ) -> None:
         self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
-                          world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache)
+                          world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache,
+                          sensing=sensing, variants=variants)
         self.area_m, self.map_cells = float(area_m), int(map_cells)
         self.n_images, self.batch_size = n_images, int(batch_size)
         self.image_res = int(image_res)
@@ -203,6 +207,8 @@ class MapPlanBatcher:
         render_cache: bool = True,
         images: str = "window",
         path_area_m: float = 8.0,
+        sensing: SensingConfig | None = None,
+        variants: int = 2,
     ) -> None:
         if images not in MAP_PLAN_IMAGES:
             raise ValueError(f"MapPlanBatcher: images {images!r} is not one of {', '.join(MAP_PLAN_IMAGES)}")
@@ -210,7 +216,8 @@ class MapPlanBatcher:
             raise ValueError(f"MapPlanBatcher: path_area_m = {path_area_m} must be in [0.4, {area_m}]")
         self.images, self.path_area_m = images, float(path_area_m)
         self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
-                          world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache)
+                          world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache,
+                          sensing=sensing, variants=variants)
         self.area_m, self.map_cells = float(area_m), int(map_cells)
         self.n_images, self.batch_size = n_images, int(batch_size)
         self.max_goal_actions, self.image_res = int(max_goal_actions), int(image_res)

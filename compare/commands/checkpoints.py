@@ -19,9 +19,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ck = parser
     ck.add_argument("--preset", default="cpu", help="smoke, cpu or gpu")
     ck.add_argument("--models", default=None, help="comma-separated subset (default: all shipped models)")
-    ck.add_argument("--out", type=Path, default=Path("checkpoints"), help="where NAME.pt/.json go")
-    ck.add_argument("--workdir", type=Path, default=Path("runs/train"),
-                    help="training runs (resumable) go to WORKDIR/MODEL")
+    ck.add_argument("--out", type=Path, default=None,
+                    help="where NAME.pt/.json go (default: checkpoints, or checkpoints/realistic with "
+                         "--sensing realistic)")
+    ck.add_argument("--workdir", type=Path, default=None,
+                    help="training runs (resumable) go to WORKDIR/MODEL (default: runs/train, or "
+                         "runs/train-realistic with --sensing realistic)")
+    ck.add_argument("--sensing", choices=["ideal", "realistic"], default="ideal",
+                    help="every model's training views: ideal renders (the paper's, default) or realistic "
+                         "(jittered render banks and photometric noise; sim.sensing)")
     ck.add_argument("--curves", type=Path, default=None, help="also plot the training curves here (PNG)")
     ck.add_argument("--jobs", type=_positive("--jobs", 1, 64), default=1,
                     help="train this many models at once, each in its own process with one torch "
@@ -43,6 +49,11 @@ def run(args) -> int:
     from learned.loops import LOCALIZATION_PRESETS, POLICY_PRESETS
     from learned.pretrained import SHIPPED, plot_curves, seed_run, ship_current, train_shipped
 
+    realistic = args.sensing == "realistic"
+    if args.out is None:
+        args.out = Path("checkpoints") / "realistic" if realistic else Path("checkpoints")
+    if args.workdir is None:
+        args.workdir = Path("runs/train-realistic") if realistic else Path("runs/train")
     models = tuple(m.strip() for m in args.models.split(",")) if args.models else SHIPPED
     bad = [m for m in models if m not in SHIPPED]
     if bad:
@@ -56,7 +67,7 @@ def run(args) -> int:
     if args.unfinished:
         from learned.pretrained import checkpoint_path, is_finished
 
-        done = [m for m in models if is_finished(checkpoint_path(m, args.out), args.preset)]
+        done = [m for m in models if is_finished(checkpoint_path(m, args.out), args.preset, args.sensing)]
         for m in done:
             print(f"{m}: finished in {args.out}; left as it is")
         models = tuple(m for m in models if m not in done)
@@ -78,7 +89,7 @@ def run(args) -> int:
                 _train_in_processes(models, args)
             # with --jobs the runs are finished: this resumes each (no training left) and ships it
             shipped = train_shipped(args.preset, args.out, workdir=args.workdir, models=models,
-                                    cache=Cache(args.cache_dir), select=args.select)
+                                    cache=Cache(args.cache_dir), select=args.select, sensing=args.sensing)
             for m, p in shipped.items():
                 print(f"{m}: {p}.pt")
     except CheckpointError as e:

@@ -69,3 +69,25 @@ def sensing_configs(args):
 
     return (SENSING_PRESETS[getattr(args, "sensing", None) or "ideal"],
             ACTUATION_PRESETS[getattr(args, "actuation", None) or "lattice"])
+
+
+def sensed_checkpoints(given, sensing: str, warn=None):
+    """The checkpoint directory a command reads for ``--sensing``: ``given`` when set; under
+    ``realistic`` the set trained on realistic views (``checkpoints/realistic``, from
+    ``compare checkpoints --sensing realistic``) when it exists, else the default (ideal) set,
+    said in one ``warn`` line; None (the default directory) under ``ideal``."""
+    from pathlib import Path
+
+    if given is not None or sensing != "realistic":
+        return given
+    from learned.catalog import checkpoint_dir
+
+    d = checkpoint_dir() / "realistic"
+    if d.is_dir() and any(d.glob("*.json")):
+        if warn is not None:
+            warn(f"--sensing realistic: the models trained on realistic views ({d})")
+        return Path(d)
+    if warn is not None:
+        warn(f"--sensing realistic: no models trained on realistic views in {d} (`compare checkpoints "
+             f"--sensing realistic`); the ideal-trained set runs")
+    return None

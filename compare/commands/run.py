@@ -8,7 +8,7 @@ from pathlib import Path
 
 from sim.cache import Cache
 
-from .common import UsageError, add_sensing_arguments, positive, sensing_configs
+from .common import UsageError, add_sensing_arguments, positive, sensed_checkpoints, sensing_configs
 
 HELP = "every method on the same episodes, images and noise draws"
 
@@ -65,6 +65,8 @@ def run(args) -> int:
     try:
         tasks = default_tasks(args.setting, args.task)
         cfgs = []
+        args.checkpoints = sensed_checkpoints(args.checkpoints, args.sensing,
+                                              warn=lambda m: print(m, file=sys.stderr))
         ck = None if args.checkpoints is None else str(args.checkpoints)
         sensing, actuation = sensing_configs(args)
         for task in tasks:  # validate every task's config before anything is printed or run

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from sim.cache import Cache
@@ -17,7 +18,7 @@ from ..sweep import (
     sweep,
     table,
 )
-from .common import UsageError, add_sensing_arguments
+from .common import UsageError, add_sensing_arguments, sensed_checkpoints
 
 HELP = ("factored sweeps (mapping, planning, localization, path-following) "
         "against the number of images, the noise or the texture richness")
@@ -66,7 +67,8 @@ def run(args) -> int:
                 split=args.split, episodes=_int_arg("--episodes", args.episodes, 1, 100_000),
                 seed=_int_arg("--seed", args.seed, 0, 2**31 - 1), out=args.out,
                 cache=Cache(getattr(args, "cache_dir", None)), methods=args.methods,
-                sensing=args.sensing, actuation=args.actuation)
+                sensing=args.sensing, actuation=args.actuation,
+                checkpoints=sensed_checkpoints(None, args.sensing, warn=lambda m: print(m, file=sys.stderr)))
     print(table(doc))
     print(f"wrote {args.out}/sweep.json and figures/{doc['sweep']}.png, .pdf")
     return 0

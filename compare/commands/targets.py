@@ -10,7 +10,7 @@ from pathlib import Path
 from sim.cache import Cache
 
 from ..targets import PARTS
-from .common import UsageError, add_sensing_arguments, positive
+from .common import UsageError, add_sensing_arguments, positive, sensed_checkpoints
 
 HELP = ("run the rows and sweeps the paper's bars need (1,000 episodes "
         "per row) and check each bar: targets.json, targets.md")
@@ -47,6 +47,8 @@ def run(args) -> int:
         raise UsageError(str(e)) from None
     out = args.out or Path("runs") / f"targets-{args.split.replace(':', '-')}"
     parts = tuple(p.strip() for p in args.parts.split(",") if p.strip())
+    args.checkpoints = sensed_checkpoints(args.checkpoints, args.sensing,
+                                          warn=lambda m: print(m, file=sys.stderr))
     try:
         doc = targets(split=args.split, episodes=args.episodes, out=out, parts=parts,
                       checkpoints=args.checkpoints, seed=args.seed,

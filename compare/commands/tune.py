@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import positive
+from .common import add_sensing_arguments, positive
 
 HELP = "choose the classical pipeline's settings on val (a search; writes checkpoints/classical.json)"
 
@@ -20,11 +20,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--episodes", type=positive("--episodes", 1, 1000), default=4,
                    help="path-following episodes per building (40-from-env)")
     t.add_argument("--seed", type=positive("--seed", 0, 2**31 - 1), default=0)
-    t.add_argument("--workdir", type=Path, default=Path("runs/tune-classical"),
-                   help="trials.jsonl and search.json go here")
+    t.add_argument("--workdir", type=Path, default=None,
+                   help="trials.jsonl and search.json go here (default: runs/tune-classical, or "
+                        "runs/tune-classical-realistic with --sensing realistic)")
     t.add_argument("--out", type=Path, default=None,
-                   help="the card (default: the checkpoint directory's classical.json)")
+                   help="the card (default: the checkpoint directory's classical.json; with --sensing "
+                        "realistic its realistic/classical.json)")
     t.add_argument("--resume", action="store_true", help="go on with the trials in --workdir")
+    add_sensing_arguments(t, actuation=False)
 
 
 def run(args) -> int:
@@ -33,9 +36,12 @@ def run(args) -> int:
     from ..tune import CARD, TuneConfig, tune
 
     cfg = TuneConfig(split=args.split, budget=args.budget, buildings=args.buildings, episodes=args.episodes,
-                     seed=args.seed)
-    out = args.out or checkpoint_dir() / CARD
-    card = tune(cfg, args.workdir, out, resume=args.resume)
+                     seed=args.seed, sensing=args.sensing)
+    base = checkpoint_dir() / "realistic" if args.sensing == "realistic" else checkpoint_dir()
+    out = args.out or base / CARD
+    workdir = args.workdir or Path("runs/tune-classical-realistic" if args.sensing == "realistic"
+                                   else "runs/tune-classical")
+    card = tune(cfg, workdir, out, resume=args.resume)
     m, d = card["val_metrics"], card["default_metrics"]
     print(f"chosen: {card['values'] or 'the defaults'}")
     print(f"val success {m['success_rate']:.1%} (defaults {d['success_rate']:.1%}), mean distance "

@@ -93,3 +93,46 @@ def test_the_mapper_batches_read_the_sensed_views(pool):
     c = FreeSpaceBatcher(ideal_pool, batch_size=1, image_res=RES)(np.random.default_rng(0), 0)
     assert b["images"].shape == c["images"].shape and not np.array_equal(b["images"], c["images"])
     assert np.array_equal(b["states"], c["states"])  # same draws of where, other views of it
+
+
+@pytest.mark.slow
+def test_a_realistic_training_run_says_so_and_ships_apart(world, cache_dir, tmp_path):
+    """``train_shipped(sensing="realistic")`` trains on sensed views and records it on the card;
+    a realistic card is not a finished ideal model (nor the reverse)."""
+    import json
+
+    from learned.checkpoint import read_card
+    from learned.pretrained import is_finished, train_shipped
+    from sim.cache import Cache
+
+    out = train_shipped("smoke", tmp_path / "ck", workdir=tmp_path / "runs", buildings=[world.building.seed],
+                        episodes=2, cache=Cache(cache_dir), iterations=2, models=("mapper-free-space",),
+                        sensing="realistic")
+    stem = out["mapper-free-space"]
+    card = read_card(stem)
+    assert card["seeds"]["sensing"] == "realistic" and card["training_config"]["sensing"] == "realistic"
+    # a finished run on the preset: finished for its own sensing only
+    path = stem.with_suffix(".json")
+    c = json.loads(path.read_text())
+    from learned.pretrained import preset_trainer
+
+    c["trainer"], c["finished"] = preset_trainer("mapper-free-space", "smoke"), True
+    path.write_text(json.dumps(c))
+    assert is_finished(stem, "smoke", "realistic") and not is_finished(stem, "smoke", "ideal")
+    c["seeds"].pop("sensing")
+    path.write_text(json.dumps(c))
+    assert is_finished(stem, "smoke", "ideal") and not is_finished(stem, "smoke", "realistic")
+
+
+def test_commands_read_the_realistic_set_when_there_is_one(tmp_path, monkeypatch):
+    from compare.commands.common import sensed_checkpoints
+
+    monkeypatch.setenv("NAVCOMPARE_CHECKPOINTS", str(tmp_path))
+    said = []
+    assert sensed_checkpoints(None, "ideal", said.append) is None and not said
+    assert sensed_checkpoints(None, "realistic", said.append) is None
+    assert "no models trained on realistic views" in said[-1]
+    (tmp_path / "realistic").mkdir()
+    (tmp_path / "realistic" / "policy-ours.json").write_text("{}")
+    assert sensed_checkpoints(None, "realistic", said.append) == tmp_path / "realistic"
+    assert sensed_checkpoints(tmp_path / "mine", "realistic", said.append) == tmp_path / "mine"
