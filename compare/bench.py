@@ -20,6 +20,7 @@ from sim.episodes import episode_set
 from sim.lattice import Lattice
 from sim.provenance import provenance
 from sim.render import bench_render
+from sim.sensing import SensingConfig
 from sim.splits import resolve_buildings
 from sim.world import WorldConfig
 
@@ -86,7 +87,7 @@ def _median(v: list[float]) -> float:
 
 
 def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split: str = "val",
-                    buildings: int = 1, variant: str = "track-replan") -> dict[str, Any]:
+                    buildings: int = 1, variant: str = "track-replan", sensing=None) -> dict[str, Any]:
     """Classical pipeline speed and localization quality for 40 registered 224x224 images
     (``40-from-env`` sets of ``split`` path-following episodes, ``episodes`` on each of the first
     ``buildings``; p_fail 0.2): map building (features, matching, triangulation, occupancy; no
@@ -103,7 +104,8 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
     same 40 views (:class:`classical.sfm.UnknownPoseConfig`'s defaults), the poses only as position
     priors and for alignment: ``unknown_pose_registered_fraction`` and
     ``unknown_pose_alignment_rmse_m`` (medians over the buildings), ``unknown_pose_seconds``,
-    ``unknown_pose`` (per building). Timings are medians."""
+    ``unknown_pose`` (per building). Timings are medians. ``sensing``: how the observations and
+    the registered images are sensed (a :class:`sim.sensing.SensingConfig`; None: ideal)."""
     from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower
     from classical.sfm import UnknownPoseConfig, reconstruct_unknown_poses
     from sim.env import NavEnv
@@ -126,9 +128,10 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
         world = load_world(ref.seed)
         lat = world.lattice
         eps = [make_episode(lat, ref, "path-following", i, EpisodeConfig()) for i in range(episodes)]
-        env = NavEnv(eps, resolutions=(224,), world_loader=lambda s, w=world: w)
+        env = NavEnv(eps, resolutions=(224,), world_loader=lambda s, w=world: w, sensing=sensing)
         for i, e in enumerate(eps):
-            images = registered_images(world, e.references["40-from-env"], (224,))
+            images = registered_images(world, e.references["40-from-env"], (224,), sensing=sensing,
+                                       noise_seed=e.noise_seed)
             t0 = time.perf_counter()
             m = ClassicalMapper(cfg).build_map(images)
             build_s.append(time.perf_counter() - t0)
@@ -205,7 +208,8 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
         "unknown_pose": unknown,
         "config": {"classical": to_dict(cfg), "unknown_pose": to_dict(UnknownPoseConfig()),
                    "variant": variant, "episodes": episodes, "split": split,
-                   "buildings": [r.seed for r in refs]},
+                   "buildings": [r.seed for r in refs],
+                   "sensing": to_dict(sensing or SensingConfig())},
     }
     out.update(provenance())
     return out

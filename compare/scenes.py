@@ -41,10 +41,20 @@ def random_views(world, n: int, seed: int) -> np.ndarray:
     return states[rng.choice(len(states), size=n, replace=len(states) < n)]
 
 
-def building_stats(world, ref: BuildingRef, *, sift_views: int = 20, seed: int = 0) -> dict:
+def _views(world, states, resolution: int, sensing, seed: int) -> np.ndarray:
+    """(N, R, R, 3) views of ``states`` as ``sensing`` senses them (None or ideal: the renders;
+    realistic: jittered cameras and photometric noise drawn from ``seed``)."""
+    if sensing is None or not sensing.realistic:
+        return world.renderer.render(world.lattice.pose(states), resolution, depth=False).rgb
+    from sim.world import registered_images
+
+    return registered_images(world, states, (resolution,), sensing=sensing, noise_seed=seed).rgb[resolution]
+
+
+def building_stats(world, ref: BuildingRef, *, sift_views: int = 20, seed: int = 0, sensing=None) -> dict:
     b, lat = world.building, world.lattice
     states = random_views(world, sift_views, seed)
-    imgs = world.renderer.render(lat.pose(states), 224, depth=False).rgb
+    imgs = _views(world, states, 224, sensing, seed)
     kp = sift_keypoints(imgs)
     rooms = [r for r in b.rooms if r.kind != "corridor"]
     return {
@@ -119,10 +129,11 @@ def overview_picture(world, path: Path) -> None:
     cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
 
 
-def views_sheet(world, path: Path, resolution: int, *, n: int = 16, seed: int = 0) -> None:
-    """A contact sheet of ``n`` first-person views from random valid states."""
+def views_sheet(world, path: Path, resolution: int, *, n: int = 16, seed: int = 0, sensing=None) -> None:
+    """A contact sheet of ``n`` first-person views from random valid states (sensed as
+    ``sensing`` says)."""
     states = random_views(world, n, seed + 1)
-    imgs = world.renderer.render(world.lattice.pose(states), resolution, depth=False).rgb
+    imgs = _views(world, states, resolution, sensing, seed + 1)
     cols = 4
     rows = int(np.ceil(n / cols))
     pad = 4
@@ -151,8 +162,11 @@ def write_scenes(
     config: WorldConfig | None = None,
     cache: Cache | None = None,
     progress: bool = True,
+    sensing=None,
 ) -> list[dict[str, Any]]:
-    """Write ``out/<building_id>/{topdown.png, views.png, overview.png, stats.json}`` per building.
+    """Write ``out/<building_id>/{topdown.png, views.png, overview.png, stats.json}`` per building;
+    ``sensing`` (a :class:`sim.sensing.SensingConfig`): how the views and the SIFT statistics'
+    images are sensed (None: ideal).
 
     Each building's folder is written to a temporary folder and moved into
     place at the end, so an interrupted run leaves no half-written folder.
@@ -164,14 +178,15 @@ def write_scenes(
     all_stats = []
     for ref in tqdm(refs, desc="scenes", unit="building", disable=not progress):
         world = load_world(ref.seed, cfg, cache=cache)
-        stats = building_stats(world, ref)
+        stats = building_stats(world, ref, sensing=sensing)
+        sensed = {} if sensing is None or not sensing.realistic else {"sensing": to_dict(sensing)}
         stats["config"] = {"building": to_dict(cfg.building), "lattice": to_dict(cfg.lattice),
-                           "camera": to_dict(cfg.camera), "views_resolution": resolution}
+                           "camera": to_dict(cfg.camera), "views_resolution": resolution, **sensed}
         stats.update(prov)
         tmp = Path(tempfile.mkdtemp(prefix=f".{world.building.building_id}.", dir=out))
         try:
             topdown_figure(world, tmp / "topdown.png")
-            views_sheet(world, tmp / "views.png", resolution)
+            views_sheet(world, tmp / "views.png", resolution, sensing=sensing)
             overview_picture(world, tmp / "overview.png")
             (tmp / "stats.json").write_text(json.dumps(json_safe(stats), indent=2) + "\n")
             final = out / world.building.building_id

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from sim.cache import Cache
 from sim.config import json_safe
 
-from .common import UsageError, positive
+from .common import UsageError, add_sensing_arguments, positive, sensed_checkpoints, sensing_configs
 
 HELP = "speed benchmarks"
 
@@ -40,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--checkpoints", type=Path, default=None,
                    help="classical: the directory of the tuned card classical.json (default checkpoints/; "
                         "without a card, the code's defaults)")
+    add_sensing_arguments(b, actuation=False)
     b.add_argument("--variant", default="track-replan",
                    choices=("track-replan", "relocalize-replan", "oracle-loc", "open-loop"),
                    help="classical: the executor variant (track-replan is `classical`, relocalize-replan "
@@ -89,12 +91,15 @@ def run(args) -> int:
         from ..methods import classical_config
         from ..tune import TuneError
 
+        args.checkpoints = sensed_checkpoints(args.checkpoints, args.sensing,
+                                              warn=lambda m: print(m, file=sys.stderr))
         try:  # what `compare run` runs: the tuned card when there is one
             ccfg = classical_config(args.checkpoints)
         except TuneError as e:
             raise UsageError(str(e)) from None
         res = bench_classical(config=ccfg, episodes=args.episodes or 5, split=args.split,
-                              buildings=args.buildings, variant=args.variant)
+                              buildings=args.buildings, variant=args.variant,
+                              sensing=sensing_configs(args)[0])
         from learned.catalog import checkpoint_dir
 
         from ..tune import CARD

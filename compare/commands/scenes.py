@@ -8,7 +8,7 @@ from pathlib import Path
 from sim.cache import Cache
 from sim.splits import resolve_buildings
 
-from .common import positive, world_config
+from .common import add_sensing_arguments, positive, sensing_configs, world_config
 
 HELP = "pictures and statistics of generated buildings"
 
@@ -22,6 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="first-person view resolution for views.png")
     s.add_argument("--texture-richness", type=float, default=None)
     s.add_argument("--texture-repetition", type=float, default=None)
+    add_sensing_arguments(s, actuation=False)
 
 
 def run(args) -> int:
@@ -30,7 +31,7 @@ def run(args) -> int:
     from ..scenes import write_scenes
 
     stats = write_scenes(refs, args.out, resolution=args.resolution, config=cfg,
-                         cache=Cache(args.cache_dir))
+                         cache=Cache(args.cache_dir), sensing=sensing_configs(args)[0])
     for s in stats:
         print(f"{s['building_id']}  {s['width_m']:.1f} x {s['depth_m']:.1f} m  rooms {s['rooms']:3d}  "
               f"doors {s['doors']:3d}  states {s['lattice_states']:6d}  free {s['free_fraction']:.2f}  "
