@@ -30,6 +30,7 @@ from .tables import (
     MD_HEADER,
     _by_setting,
     _caption,
+    audit_lines,
     full_rows,
     latex_grid,
     latex_table,
@@ -87,6 +88,9 @@ def table_blocks(inputs: Inputs) -> tuple[list[Block], list[str]]:
         cap = _caption(runs, title.split(" (")[0])
         blocks += [Heading(2, title), Para(cap), Table(tuple(MD_HEADER), tuple(map(tuple, md_rows(rows))))]
         tex.append(latex_table(rows, cap, label))
+        audits = audit_lines(runs)
+        if audits:
+            blocks.append(Bullets(tuple(audits)))
         if task == "full-system":
             for r in _by_setting(runs):
                 header, body = success_grid(r)

@@ -124,10 +124,12 @@ def _by_setting(runs: list[RunDir]) -> list[RunDir]:
 def path_rows(runs: list[RunDir]) -> list[Row]:
     """Rows of a Table-1-style table over runs of one task: per method (paper order), one
     row per setting; image-free methods once when every run agrees."""
+    from ..methods import AUDIT_METHODS
+
     runs = _by_setting(runs)
     multi = len({r.setting for r in runs}) > 1
     rows = []
-    for m in path_order(n for r in runs for n in r.methods):
+    for m in path_order(n for r in runs for n in r.methods if n not in AUDIT_METHODS):
         having = [r for r in runs if m in r.methods]
         if m in IMAGE_FREE and multi and _same_numbers([r.methods[m] for r in having]):
             rows.append(Row(method_label(m), m, having[0].label, having[0].methods[m]))
@@ -250,3 +252,21 @@ def latex_grid(run: RunDir, label: str) -> str:
     lines += [" & ".join(_latex_escape(c) for c in row) + r" \\" for row in body]
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
     return "\n".join(lines)
+
+
+def audit_lines(runs: list[RunDir]) -> list[str]:
+    """One sentence per run with the ``frame-identity`` audit row: its success beside open loop's
+    under the run's sensing, and whether the simulator leaks its noise through identical frames
+    (the audit recovers more than 3 points over open loop) or not."""
+    out = []
+    for r in runs:
+        fi, ol = r.methods.get("frame-identity"), r.methods.get("open-loop")
+        if not fi or not ol:
+            continue
+        mode = (r.summary.get("sensing") or {}).get("mode", "ideal")
+        gap = 100 * (float(fi["success_rate"]) - float(ol["success_rate"]))
+        verdict = ("the frames leak the noise" if gap > 3 else "no leak through identical frames")
+        out.append(f"Leak audit ({r.label}, {mode} sensing): `frame-identity` (dead reckoning corrected by "
+                   f"byte-identical frames; not a method) {_pct(fi['success_rate'])}% against open loop "
+                   f"{_pct(ol['success_rate'])}% ({gap:+.1f} points): {verdict}.")
+    return out

@@ -425,3 +425,25 @@ def test_the_papers_rows_sit_beside_ours_with_their_own_labels():
     got = full_order(["classical+ours", "learned-paper+ours-paper", "learned+ours",
                       "learned-paper+open-loop"])
     assert got == ["learned+ours", "learned-paper+open-loop", "learned-paper+ours-paper", "classical+ours"]
+
+
+def test_the_leak_audit_is_a_line_not_a_table_row():
+    """``frame-identity`` is printed as an audit sentence (leak or no leak) and kept out of the
+    method rows."""
+    from types import SimpleNamespace
+
+    from compare.report.tables import audit_lines, path_rows
+
+    def run(mode, fi, ol):
+        sensed = {"sensing": {"mode": mode}} if mode else {}
+        s = {"task": "path-following", "setting": "all-from-path", **sensed,
+             "methods": {"open-loop": {"success_rate": ol, "mean_distance": 5.0},
+                         "frame-identity": {"success_rate": fi, "mean_distance": 1.0}}}
+        return SimpleNamespace(label=f"r-{mode}", summary=s, methods=s["methods"], setting="all-from-path",
+                               task="path-following")
+
+    ideal, real = run(None, 0.96, 0.40), run("realistic", 0.41, 0.40)
+    lines = audit_lines([ideal, real])
+    assert "ideal sensing" in lines[0] and "the frames leak the noise" in lines[0] and "+56.0" in lines[0]
+    assert "realistic sensing" in lines[1] and "no leak" in lines[1]
+    assert all(r.method != "frame-identity" for r in path_rows([ideal]))
