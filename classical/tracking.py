@@ -128,7 +128,21 @@ class TrackerConfig:
     motion_min_matches: int = 15
     """Frame-to-frame matches needed to decide moved / still (4-100,000)."""
     still_px: float = 1.0
-    """Median displacement below which the robot did not move, pixels (0.01-50)."""
+    """``still_test`` flow: median displacement below which the robot did not move, pixels (0.01-50)."""
+    still_test: str = "flow"
+    """How a failed forward is told from the images: ``flow`` (the matches' median displacement
+    below ``still_px``: a still camera renders the same view) or ``parallax`` (the median
+    displacement left once the best-fitting camera rotation is removed, below
+    ``still_parallax_px``: a jittered camera turns a little without moving)."""
+    still_parallax_px: float = 4.0
+    """``still_test`` parallax: median residual displacement below which the robot did not move,
+    pixels (0.01-50). A 2 cm shake at 2 m moves points about 2 px, a 40 cm forward 10 px or more
+    away from the image centre."""
+    attitude_sigma_deg: float = 0.0
+    """Standard deviation of the tracked camera's pitch and roll about its mount, degrees (0-10).
+    0: the mount is exact (the upright solver's model). Else RANSAC scores with a margin of
+    ``f tan(2 sigma)`` pixels and the refinement estimates pitch and roll too, under a Gaussian
+    prior of this sigma, before the fix's (x, y, yaw) and covariance are read off."""
     motion_sigma_m: float = 0.02
     """Standard deviation of the frame-to-frame translation factor, metres (1e-4-10)."""
     motion_geometry: bool = False
@@ -168,6 +182,9 @@ class TrackerConfig:
         check_range(o, "lost_sigma_m", self.lost_sigma_m, 0.05, 100.0)
         check_range(o, "lost_after_rejections", self.lost_after_rejections, 1, 1000, integer=True)
         check_range(o, "still_px", self.still_px, 0.01, 50.0)
+        check_choice(o, "still_test", self.still_test, ("flow", "parallax"))
+        check_range(o, "still_parallax_px", self.still_parallax_px, 0.01, 50.0)
+        check_range(o, "attitude_sigma_deg", self.attitude_sigma_deg, 0.0, 10.0)
         check_range(o, "motion_sigma_m", self.motion_sigma_m, 1e-4, 10.0)
         check_range(o, "motion_sigma_rad", self.motion_sigma_rad, 1e-4, 3.0)
         check_range(o, "motion_sigma_lateral_m", self.motion_sigma_lateral_m, 1e-4, 10.0)
@@ -267,14 +284,21 @@ def project(points: np.ndarray, pose: np.ndarray, camera: CameraConfig, K: np.nd
 
 
 def project_many(poses: np.ndarray, points: np.ndarray, camera: CameraConfig, K: np.ndarray):
-    """``(u, v, z)``, each (H, P): world ``points`` (P, 3) seen from planar ``poses`` (H, 3).
+    """``(u, v, z)``, each (H, P): world ``points`` (P, 3) seen from planar ``poses`` (H, 3),
+    or from ``(x, y, yaw, dpitch, droll)`` (H, 5): the mount's tilt plus ``dpitch`` (down
+    positive), then a roll ``droll`` about the optical axis (as
+    :func:`sim.sensing.camera_world_from_cam` places a jittered camera).
 
     The camera frame of :mod:`sim.camera` written out (x right, y down, z forward, pitched
     down by the tilt), elementwise, so thousands of hypotheses cost a few array operations."""
-    poses = np.asarray(poses, np.float64).reshape(-1, 3)
+    poses = np.asarray(poses, np.float64)
+    poses = poses.reshape(-1, poses.shape[-1] if poses.ndim and poses.shape[-1] in (3, 5) else 3)
     c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
     t = math.radians(camera.tilt_deg)
-    ct, st = math.cos(t), math.sin(t)
+    if poses.shape[1] == 5:
+        ct, st = np.cos(t + poses[:, 3:4]), np.sin(t + poses[:, 3:4])
+    else:
+        ct, st = math.cos(t), math.sin(t)
     dx = points[None, :, 0] - poses[:, 0:1]
     dy = points[None, :, 1] - poses[:, 1:2]
     dz = points[None, :, 2] - camera.height_m
@@ -282,6 +306,9 @@ def project_many(poses: np.ndarray, points: np.ndarray, camera: CameraConfig, K:
     x = s * dx - c * dy
     y = -st * ahead - ct * dz
     z = ct * ahead - st * dz
+    if poses.shape[1] == 5:
+        cr, sr = np.cos(poses[:, 4:5]), np.sin(poses[:, 4:5])
+        x, y = cr * x + sr * y, -sr * x + cr * y
     zs = np.where(np.abs(z) < 1e-9, 1e-9, z)
     return K[0, 0] * x / zs + K[0, 2], K[1, 1] * y / zs + K[1, 2], z
 
@@ -321,6 +348,79 @@ def refine_planar(pose: np.ndarray, pts3: np.ndarray, uv: np.ndarray, camera: Ca
     except np.linalg.LinAlgError:
         cov = np.full((3, 3), np.inf)
     return p, cov, rms
+
+
+def refine_attitude(pose: np.ndarray, pts3: np.ndarray, uv: np.ndarray, camera: CameraConfig,
+                    K: np.ndarray, iterations: int, residual_floor_px: float, sigma_rad: float):
+    """Gauss-Newton on ``(x, y, yaw, dpitch, droll)`` (:func:`project_many`'s five-parameter
+    pose) with a zero-mean Gaussian prior of ``sigma_rad`` on the pitch and roll offsets.
+
+    ``pose``: (3,) or (5,). Returns ``(pose (5,), cov_world (3, 3), rms_px)``: the (x, y, yaw)
+    block of ``max(rms, floor)^2 (J^T J)^-1``, the prior's rows in ``J`` weighted so that one
+    sigma of attitude costs as much as ``residual_floor_px`` of reprojection error (inf when
+    degenerate)."""
+    p = np.zeros(5)
+    q0 = np.asarray(pose, np.float64).reshape(-1)
+    p[: len(q0)] = q0
+    eps = np.array([1e-4, 1e-4, 1e-5, 1e-5, 1e-5])
+    steps = np.concatenate([np.zeros((1, 5)), np.diag(eps), -np.diag(eps)])
+    w = residual_floor_px / max(float(sigma_rad), 1e-9)
+
+    def residual_and_jac(q):
+        u, v, _ = project_many(q + steps, pts3, camera, K)
+        r = np.stack([u - uv[None, :, 0], v - uv[None, :, 1]], axis=-1).reshape(11, -1)
+        J = ((r[1:6] - r[6:11]) / (2 * eps[:, None])).T
+        prior_r = w * q[3:5]
+        prior_J = np.zeros((2, 5))
+        prior_J[0, 3] = prior_J[1, 4] = w
+        return r[0], np.concatenate([r[0], prior_r]), np.concatenate([J, prior_J])
+
+    for _ in range(iterations):
+        _, r, J = residual_and_jac(p)
+        try:
+            step = np.linalg.solve(J.T @ J + 1e-9 * np.eye(5), -J.T @ r)
+        except np.linalg.LinAlgError:
+            break
+        p = p + step
+        p[2] = float(_wrap(p[2]))
+        if np.abs(step[:2]).max() < 1e-5 and np.abs(step[2:]).max() < 1e-6:
+            break
+    rp, _, J = residual_and_jac(p)
+    dof = max(len(rp) - 5, 1)
+    rms = math.sqrt(float(rp @ rp) / dof)
+    s2 = max(rms, residual_floor_px) ** 2
+    try:
+        cov = s2 * np.linalg.inv(J.T @ J)[:3, :3]
+    except np.linalg.LinAlgError:
+        cov = np.full((3, 3), np.inf)
+    return p, cov, rms
+
+
+def rotation_parallax_px(uv_a: np.ndarray, uv_b: np.ndarray, K: np.ndarray) -> float:
+    """Median displacement (pixels) between matched pixels ``uv_a`` -> ``uv_b`` (N, 2) left once
+    the camera rotation that best maps the one's bearings onto the other's is removed
+    (orthogonal Procrustes, refitted without the worst 30%): what a translation of the camera
+    leaves (parallax), not what a turn of it does."""
+    kinv = np.linalg.inv(K)
+
+    def bearings(uv):
+        h = np.concatenate([uv, np.ones((len(uv), 1))], axis=1) @ kinv.T
+        return h / np.linalg.norm(h, axis=1, keepdims=True)
+
+    a, b = bearings(np.asarray(uv_a, np.float64)), bearings(np.asarray(uv_b, np.float64))
+    keep = np.ones(len(a), bool)
+    res = np.zeros(len(a))
+    for _ in range(2):
+        u, _, vt = np.linalg.svd(a[keep].T @ b[keep])
+        d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+        r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T  # b ~ r @ a
+        pa = (a @ r.T) @ K.T
+        pa = pa[:, :2] / pa[:, 2:3]
+        res = np.linalg.norm(pa - uv_b, axis=1)
+        if keep.sum() < 8:
+            break
+        keep = res <= np.quantile(res, 0.7)
+    return float(np.median(res))
 
 
 def _level_directions(uv: np.ndarray, camera: CameraConfig, K: np.ndarray) -> np.ndarray:
@@ -403,8 +503,11 @@ def _inlier_counts(H: np.ndarray, uv: np.ndarray, pts3: np.ndarray, camera: Came
 
 def _inliers(pose: np.ndarray, uv: np.ndarray, pts3: np.ndarray, camera: CameraConfig, K: np.ndarray,
              max_error_px: float) -> np.ndarray:
-    proj, z = project(pts3, pose, camera, K)
-    return (z > 0.05) & (np.linalg.norm(proj - uv, axis=1) <= max_error_px)
+    """Correspondences within ``max_error_px`` of their projection from ``pose`` ((3,) planar or
+    (5,) with pitch and roll offsets)."""
+    u, v, z = project_many(np.asarray(pose, np.float64)[None], np.asarray(pts3, np.float64), camera, K)
+    proj = np.stack([u[0], v[0]], axis=1)
+    return (z[0] > 0.05) & (np.linalg.norm(proj - uv, axis=1) <= max_error_px)
 
 
 class Tracker:
@@ -493,27 +596,36 @@ class Tracker:
         p2 = feats.keypoints[qi].astype(np.float64)
         p3 = self.index.points[pi].astype(np.float64)
         t0 = time.perf_counter()
-        pose0, n0 = upright_ransac(p2, p3, self.camera, self.K, max_error_px=cfg.max_error_px,
+        att = math.radians(cfg.attitude_sigma_deg)
+        margin = float(self.K[0, 0]) * math.tan(2.0 * att) if att > 0 else 0.0
+        pose0, n0 = upright_ransac(p2, p3, self.camera, self.K, max_error_px=cfg.max_error_px + margin,
                                    max_trials=cfg.max_trials, init=init,
                                    confidence=cfg.ransac_confidence)
         timings["ransac"] = time.perf_counter() - t0
         if pose0 is None:
             return TrackResult(False, matches=nm, reason="RANSAC found no pose")
         t0 = time.perf_counter()
-        pose, inl = pose0, _inliers(pose0, p2, p3, self.camera, self.K, cfg.max_error_px)
+        pose, inl = pose0, _inliers(pose0, p2, p3, self.camera, self.K, cfg.max_error_px + margin)
         cov_w, rms = np.full((3, 3), np.inf), math.inf
-        for _ in range(2):  # refine on the inliers, then once more on the refined pose's inliers
-            if inl.sum() < 3:
+        for _ in range(3 if att > 0 else 2):  # refine on the inliers, then on the refined pose's
+            if inl.sum() < (5 if att > 0 else 3):
                 break
-            pose, cov_w, rms = refine_planar(pose, p3[inl], p2[inl], self.camera, self.K,
-                                             cfg.refine_iterations, cfg.residual_floor_px)
+            if att > 0:  # pitch and roll too, then the inliers at the plain threshold
+                pose, cov_w, rms = refine_attitude(pose, p3[inl], p2[inl], self.camera, self.K,
+                                                   cfg.refine_iterations, cfg.residual_floor_px, att)
+            else:
+                pose, cov_w, rms = refine_planar(pose, p3[inl], p2[inl], self.camera, self.K,
+                                                 cfg.refine_iterations, cfg.residual_floor_px)
             new = _inliers(pose, p2, p3, self.camera, self.K, cfg.max_error_px)
             if (new == inl).all():
                 break
             inl = new
+        if att > 0:
+            diag_att = {"dpitch_deg": math.degrees(float(pose[3])), "droll_deg": math.degrees(float(pose[4]))}
+            pose = np.asarray(pose[:3], np.float64)
         timings["refine"] = time.perf_counter() - t0
         n_inl = int(inl.sum())
-        diag = {"rms_px": rms, "ransac_inliers": int(n0)}
+        diag = {"rms_px": rms, "ransac_inliers": int(n0), **(diag_att if att > 0 else {})}
         if n_inl < cfg.min_inliers:
             return TrackResult(False, inliers=n_inl, matches=nm, diagnostics=diag,
                                reason=f"too few inliers ({n_inl} < {cfg.min_inliers})")
@@ -579,7 +691,12 @@ class Tracker:
             return None, {"matches": n}
         flow = float(np.median(np.linalg.norm(cur.keypoints[ci] - prev.keypoints[qi], axis=1)))
         diag: dict[str, Any] = {"matches": n, "median_flow_px": flow}
-        if flow < cfg.still_px:
+        if cfg.still_test == "parallax":
+            par = rotation_parallax_px(prev.keypoints[qi], cur.keypoints[ci], self.K)
+            diag["parallax_px"] = par
+            if par < cfg.still_parallax_px:
+                return "still", diag
+        elif flow < cfg.still_px:
             return "still", diag
         if cfg.motion_geometry:
             rel = self.relative_motion(prev.keypoints[qi], cur.keypoints[ci])

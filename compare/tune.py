@@ -53,6 +53,8 @@ SPACE: dict[str, tuple] = {
     "tracker.max_fix_sigma_m": (0.0, 0.2, 0.5),
     "tracker.fix_cov_scale": (1.0, 4.0, 16.0),
     "tracker.still_px": (0.5, 1.0, 2.0),
+    "tracker.still_test": ("flow", "parallax"),
+    "tracker.attitude_sigma_deg": (0.0, 1.0),
     "tracker.search_sigmas": (2.0, 3.0, 4.0),
     "replan.threshold_m": (0.2, 0.3),
     "replan.needs_fix": (True, False),
@@ -60,7 +62,14 @@ SPACE: dict[str, tuple] = {
 }
 """The declared search space: feature budgets (the map's, the tracked views') and the tracked
 views' first octave, ratio test, minimum inliers, RANSAC threshold and trials, gate, the loosest
-fix kept, fix noise, frame-to-frame threshold, matching window, replanning policy."""
+fix kept, fix noise, frame-to-frame threshold and test, the camera attitude's uncertainty,
+matching window, replanning policy."""
+
+NEUTRAL_FIELDS: tuple[str, ...] = ("tracker.still_test", "tracker.still_parallax_px",
+                                   "tracker.attitude_sigma_deg")
+"""ClassicalConfig fields added after cards were tuned whose defaults are the behaviour from
+before they existed: a card without them loads, with their defaults (any other difference of
+fields refuses the card)."""
 
 
 @dataclass(frozen=True)
@@ -335,10 +344,15 @@ def load_card(path: Path):
         raise TuneError(f"{path}: not a readable classical card ({type(e).__name__})") from e
     if card.get("kind") != "classical-config":
         raise TuneError(f"{path}: not a classical card (kind {card.get('kind')!r})")
-    if card.get("schema") != schema():
-        raise TuneError(f"{path} was tuned for another ClassicalConfig (schema {card.get('schema')} != "
-                        f"{schema()}): run `compare tune classical` again or remove it")
     leaves = _leaves(card["config"])
+    if card.get("schema") != schema():
+        from classical.pipeline import ClassicalConfig
+
+        code = set(_leaves(to_dict(ClassicalConfig())))
+        added = code - set(leaves)
+        if not (set(leaves) <= code and added and added <= set(NEUTRAL_FIELDS)):
+            raise TuneError(f"{path} was tuned for another ClassicalConfig (schema {card.get('schema')} != "
+                            f"{schema()}): run `compare tune classical` again or remove it")
     try:
         return with_values({k: _as_field(k, v) for k, v in leaves.items()})
     except (TypeError, ValueError) as e:

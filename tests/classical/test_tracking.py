@@ -18,7 +18,10 @@ from classical.tracking import (
     TrackResult,
     mahalanobis,
     project,
+    project_many,
+    refine_attitude,
     refine_planar,
+    rotation_parallax_px,
     upright_ransac,
 )
 from sim.cache import Cache
@@ -65,6 +68,39 @@ def test_upright_two_point_ransac_recovers_the_pose():
     assert 0.3 < rms < 0.8
     assert np.all(np.linalg.eigvalsh(cov_all) > 0) and np.trace(cov_few) > 2 * np.trace(cov_all)
 
+
+
+def test_the_attitude_refinement_recovers_pitch_and_roll():
+    """A camera pitched 1.5 deg and rolled -1 deg off its mount: the planar model leaves pixels of
+    error, the five-parameter refinement (pitch and roll under a 1 deg prior) recovers the pose."""
+    true5 = np.array([1.3, -0.7, 2.4, math.radians(1.5), math.radians(-1.0)])
+    pts, _ = _scene(true5[:3], outliers=0)
+    u, v, _ = project_many(true5[None], pts, CAM, K)
+    uv = np.stack([u[0], v[0]], 1) + np.random.default_rng(2).normal(0, 0.3, (len(pts), 2))
+    np.testing.assert_allclose(project_many(np.append(true5[:3], [0, 0])[None], pts, CAM, K)[0],
+                               project_many(true5[:3][None], pts, CAM, K)[0])  # zero offsets: planar
+    planar, _, rms_planar = refine_planar(true5[:3], pts, uv, CAM, K, 10, 0.1)
+    p5, cov, rms = refine_attitude(true5[:3], pts, uv, CAM, K, 10, 0.1, math.radians(1.0))
+    assert rms_planar > 1.5 and rms < 0.5, (rms_planar, rms)
+    assert np.hypot(*(p5[:2] - true5[:2])) < 0.01 and abs(p5[2] - true5[2]) < 0.002
+    assert np.abs(np.degrees(p5[3:] - true5[3:])).max() < 0.1
+    assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_rotation_parallax_tells_a_turned_camera_from_a_moved_one():
+    """A camera turned by 1.5 deg (and rolled 1 deg) leaves no parallax; one moved 40 cm forward
+    does, however little it turned."""
+    pose = np.array([0.0, 0.0, 0.0])
+    pts, _ = _scene(pose, outliers=0, n=200)
+    a = np.stack(project_many(np.append(pose, [0, 0])[None], pts, CAM, K)[:2], -1)[0]
+    turned = np.stack(project_many(np.array([[0.0, 0.0, math.radians(1.5), math.radians(0.5),
+                                              math.radians(1.0)]]), pts, CAM, K)[:2], -1)[0]
+    moved = np.stack(project_many(np.array([[0.4, 0.0, math.radians(1.0), 0.0, 0.0]]), pts, CAM, K)[:2],
+                     -1)[0]
+    flow_turned = np.median(np.linalg.norm(turned - a, axis=1))
+    assert flow_turned > 3.0  # the flow test would call this camera moved
+    assert rotation_parallax_px(a, turned, K) < 0.5
+    assert rotation_parallax_px(a, moved, K) > 4.0
 
 
 def test_adaptive_ransac_stops_early_with_the_same_pose(monkeypatch):

@@ -47,6 +47,24 @@ def test_card_round_trip_and_refusal(tmp_path):
     assert "\n" not in str(e.value)
 
 
+def test_a_card_from_before_the_neutral_fields_loads_with_their_defaults(tmp_path):
+    """A card tuned before ``NEUTRAL_FIELDS`` existed (its config lacks them, its schema is the
+    older one) loads with their defaults, the behaviour it was tuned with; a card lacking any
+    other field is refused."""
+    from compare.tune import NEUTRAL_FIELDS
+
+    cfg = with_values({"tracker.gate_chi2": 30.0})
+    old = to_dict(cfg)
+    for f in NEUTRAL_FIELDS:
+        del old["tracker"][f.split(".")[1]]
+    _card(tmp_path / "classical.json", cfg, schema="0123456789abcdef", config=old)
+    assert load_card(tmp_path / "classical.json") == cfg
+    del old["tracker"]["ratio"]
+    _card(tmp_path / "classical.json", cfg, schema="0123456789abcdef", config=old)
+    with pytest.raises(TuneError, match="tuned for another ClassicalConfig"):
+        load_card(tmp_path / "classical.json")
+
+
 def test_run_refuses_a_mismatched_card_before_writing(tmp_path, capsys):
     ck = tmp_path / "ck"
     ck.mkdir()
