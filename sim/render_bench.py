@@ -10,7 +10,7 @@ import numpy as np
 
 from .renderer import MAX_RAYS_PER_CAST, Renderer
 from .scene import Building
-from .sensing import FRAME_STREAM, REALISTIC, apply_photometric, camera_world_from_cam, frame_noise
+from .sensing import FRAME_STREAM, REALISTIC, apply_photometric, cameras_world_from_cam, frame_noise
 
 
 def random_poses(building: Building, n: int, seed: int = 0, margin: float = 0.3) -> np.ndarray:
@@ -34,7 +34,7 @@ def render_sensed(r: Renderer, poses: np.ndarray, res: int, *, realistic: bool, 
     if not realistic:
         return r.render(poses, res, depth=True)
     noises = [frame_noise(REALISTIC, seed, FRAME_STREAM, step, i) for i in range(len(poses))]
-    wc = np.stack([camera_world_from_cam(p, r.camera, z) for p, z in zip(poses, noises, strict=True)])
+    wc = cameras_world_from_cam(poses, r.camera, np.stack([z.jitter for z in noises]))
     out = r.render(poses, res, depth=True, world_from_cam=wc)
     for i, z in enumerate(noises):
         out.rgb[i] = apply_photometric(out.rgb[i], REALISTIC, z)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -190,6 +191,21 @@ def cameras_world_from_cam(poses: np.ndarray, camera: CameraConfig, jitter: np.n
     return m
 
 
+@lru_cache(maxsize=1)
+def _normal_table() -> np.ndarray:
+    """(65536,) float32 standard-normal quantiles at ``(k + 0.5) / 65536``: a uniform 16-bit draw
+    looked up here is a standard normal to far finer steps than the 8-bit output resolves, at a
+    fraction of the cost of drawing normals (most of a 64 px frame's photometric cost)."""
+    from scipy.special import ndtri
+
+    return ndtri((np.arange(65536) + 0.5) / 65536).astype(np.float32)
+
+
+def _normals(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Standard normals of ``shape`` (float32) through :func:`_normal_table`."""
+    return np.take(_normal_table(), rng.integers(0, 65536, size=shape, dtype=np.uint16))
+
+
 def apply_photometric(img: np.ndarray, cfg: SensingConfig, noise: FrameNoise | None) -> np.ndarray:
     """``img`` (H, W, 3) uint8 as the sensor gives it: gained per channel, read and shot noise
     added, clipped and quantized to 8 bits (``img`` itself when ``noise`` is None). The pixel
@@ -200,18 +216,19 @@ def apply_photometric(img: np.ndarray, cfg: SensingConfig, noise: FrameNoise | N
     if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
         raise ValueError(f"apply_photometric: img must be (H, W, 3) uint8, got {a.dtype} {a.shape}")
     rng = np.random.default_rng(np.random.SeedSequence((*noise.seed, int(a.shape[0]), int(a.shape[1]))))
-    i = a.astype(np.float32)
-    i *= np.asarray(noise.gain / 255.0, np.float32)
-    np.clip(i, 0.0, 1.0, out=i)
-    sd = i * np.float32(cfg.shot_noise**2)
-    sd += np.float32(cfg.read_noise**2)
-    np.sqrt(sd, out=sd)
-    sd *= rng.standard_normal(a.shape, dtype=np.float32)
-    i += sd
-    i *= np.float32(255.0)
-    np.rint(i, out=i)
-    np.clip(i, 0.0, 255.0, out=i)
-    return i.astype(np.uint8)
+    # per channel and input value: the gained, saturated intensity and its noise sigma (x 255)
+    import cv2
+
+    v = np.minimum(np.arange(256, dtype=np.float64)[:, None] * (noise.gain[None, :] / 255.0), 1.0)  # (256, 3)
+    mean = (255.0 * v).astype(np.float32)[None]
+    sd = (255.0 * np.sqrt(cfg.read_noise**2 + cfg.shot_noise**2 * v)).astype(np.float32)[None]
+    src = np.ascontiguousarray(a)
+    out = cv2.LUT(src, sd)  # (H, W, 3) float32: each pixel's sigma, by channel and value
+    out *= _normals(rng, a.shape)
+    out += cv2.LUT(src, mean)
+    np.rint(out, out=out)
+    np.clip(out, 0.0, 255.0, out=out)
+    return out.astype(np.uint8)
 
 
 def jitter_sigmas(cfg: SensingConfig) -> np.ndarray:
@@ -245,7 +262,7 @@ def photometric_batch(imgs: np.ndarray, cfg: SensingConfig, rng: np.random.Gener
     sd = i * np.float32(cfg.shot_noise**2)
     sd += np.float32(cfg.read_noise**2)
     np.sqrt(sd, out=sd)
-    sd *= rng.standard_normal(a.shape, dtype=np.float32)
+    sd *= _normals(rng, a.shape)
     i += sd
     i *= np.float32(255.0)
     np.rint(i, out=i)
