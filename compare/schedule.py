@@ -96,7 +96,8 @@ def train_in_processes(models: tuple[str, ...], args) -> None:
 
     def one(m: str) -> tuple[bool, float | None, Path]:
         log = args.workdir / f"{m}.log"
-        if is_finished(args.workdir / m / "final", args.preset, getattr(args, "sensing", "ideal")):
+        act = getattr(args, "actuation", "lattice") if m.startswith("policy-") else "lattice"
+        if is_finished(args.workdir / m / "final", args.preset, getattr(args, "sensing", "ideal"), act):
             return True, None, log
         cmd = [sys.executable, "-m", "compare.cli"]
         if args.cache_dir is not None:
@@ -104,6 +105,8 @@ def train_in_processes(models: tuple[str, ...], args) -> None:
         cmd += ["train", m, "--preset", args.preset, "--out", str(args.workdir / m), "--resume"]
         if getattr(args, "sensing", "ideal") != "ideal":
             cmd += ["--sensing", args.sensing]
+        if getattr(args, "actuation", "lattice") != "lattice" and m.startswith("policy-"):
+            cmd += ["--actuation", args.actuation]
         if m in PER_SETTING:
             base = PER_SETTING[m].base_model
             run = args.workdir / base / "final"

@@ -432,6 +432,8 @@ class PolicyTrainConfig:
     """Training views: ideal renders (the paper's) or realistic (jittered render banks, photometric noise)."""
     sensing_variants: int = 2
     """Realistic sensing: jittered renders of each state drawn from, in [1, 16]."""
+    actuation: Literal["lattice", "drift"] = "lattice"
+    """Rollouts move on the lattice (the paper's) or drift (continuous poses, views rendered live)."""
 
     def __post_init__(self) -> None:
         if self.init is not None and not isinstance(self.init, str):  # a Path: plain data on the card

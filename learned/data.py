@@ -41,7 +41,17 @@ import numpy as np
 from sim.cache import Cache
 from sim.episodes import Episode
 from sim.lattice import Lattice, forward_fail_draws
-from sim.sensing import SensingConfig, photometric_batch
+from sim.sensing import (
+    FRAME_STREAM,
+    ActuationConfig,
+    SensingConfig,
+    apply_photometric,
+    cameras_world_from_cam,
+    drift_draws,
+    drift_step,
+    frame_noise,
+    photometric_batch,
+)
 from sim.types import FORWARD, LEFT, RIGHT, STAY
 from sim.world import World, WorldConfig, load_world, sensed_state_renders, state_renders
 
@@ -170,6 +180,19 @@ class WorldData:
         flat = photometric_batch(img.reshape(-1, r, r, 3), self.sensing, rng)
         return flat.reshape(img.shape), pose
 
+    def render_views(self, poses, noise_seeds, step: int) -> np.ndarray:
+        """(n, R, R, 3) uint8 views rendered live at continuous robot poses (n, 3) (``drift``
+        rollouts), sensed as ``sensing`` says with each view's noise drawn from its episode's
+        noise seed and ``step`` (:func:`sim.sensing.frame_noise`)."""
+        p = np.asarray(poses, np.float64).reshape(-1, 3)
+        cam = self.world.config.camera
+        if not self.sensing.realistic:
+            return self.world.renderer.render(p, self.image_res, depth=False).rgb
+        noises = [frame_noise(self.sensing, int(s), FRAME_STREAM, int(step), 0) for s in noise_seeds]
+        wc = cameras_world_from_cam(p, cam, np.stack([z.jitter for z in noises]))
+        rgb = self.world.renderer.render(p, self.image_res, depth=False, world_from_cam=wc).rgb
+        return np.stack([apply_photometric(im, self.sensing, z) for im, z in zip(rgb, noises, strict=True)])
+
     def sense(self, states, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`sense_rows` of lattice ``states`` (..., 3); under ``ideal`` without the render
         cache the views are rendered live (as :meth:`images`)."""
@@ -215,10 +238,13 @@ class WorldPool:
         render_threads: int = 0,
         sensing: SensingConfig | None = None,
         variants: int = 2,
+        actuation: ActuationConfig | None = None,
     ) -> None:
         self.image_res = int(image_res)
         self.sensing = sensing or SensingConfig()
         self.variants = int(variants)
+        self.actuation = actuation or ActuationConfig()
+        """How the rollouts move the robot (``drift``: continuous poses, views rendered live)."""
         self.cache = cache if isinstance(cache, Cache) or cache is None else Cache(cache)
         self.render_cache = render_cache
         self._fixed: dict[int, WorldData] = {}
@@ -262,19 +288,26 @@ class WorldPool:
 
 
 def sensing_kw(config: Any) -> dict[str, Any]:
-    """``{"sensing", "variants"}`` keywords of a batcher or pool for a training config's
-    ``sensing`` / ``sensing_variants`` fields (the paper's ideal renders when it has none)."""
-    from sim.sensing import SENSING_PRESETS
+    """``{"sensing", "variants"[, "actuation"]}`` keywords of a batcher or pool for a training
+    config's ``sensing`` / ``sensing_variants`` (/ ``actuation``) fields (the paper's ideal
+    renders and lattice moves when it has none)."""
+    from sim.sensing import ACTUATION_PRESETS, SENSING_PRESETS
 
-    return {"sensing": SENSING_PRESETS[getattr(config, "sensing", "ideal")],
-            "variants": int(getattr(config, "sensing_variants", 2))}
+    out = {"sensing": SENSING_PRESETS[getattr(config, "sensing", "ideal")],
+           "variants": int(getattr(config, "sensing_variants", 2))}
+    if getattr(config, "actuation", "lattice") != "lattice":
+        out["actuation"] = ACTUATION_PRESETS[config.actuation]
+    return out
 
 
 def sensing_seeds(config: Any) -> dict[str, Any]:
     """The card's record of a realistic training run's sensing (nothing for the paper's ideal
     renders, so that runs from before the field resume as they were)."""
     mode = getattr(config, "sensing", "ideal")
-    return {} if mode == "ideal" else {"sensing": mode, "sensing_variants": int(config.sensing_variants)}
+    out = {} if mode == "ideal" else {"sensing": mode, "sensing_variants": int(config.sensing_variants)}
+    if getattr(config, "actuation", "lattice") != "lattice":
+        out["actuation"] = config.actuation
+    return out
 
 
 def _pool(buildings, **kw) -> WorldPool:
@@ -335,7 +368,10 @@ def dagger_rollout(
     * ``actions`` (B, T) int64 executed; ``policy_actions`` (B, T) int64 (-1 without a
       policy); ``expert_actions`` (B, T) int64; ``expert_used`` (B, T) bool;
     * ``forward_failed`` (B, T) bool (noise); ``collided`` (B, T) bool (blocked forward);
-    * ``noise_seed`` (B,) int64; ``building`` (B,) int64.
+    * ``noise_seed`` (B,) int64; ``building`` (B,) int64;
+    * under ``pool.actuation`` ``drift``: ``poses`` (B, T + 1, 3) float64 the continuous true
+      poses (the states are the valid lattice states nearest them; the views are rendered live
+      there, sensed as ``pool.sensing`` says from each rollout's noise seed and the step).
     """
     bsz = len(episodes)
     if bsz == 0:
@@ -369,19 +405,33 @@ def dagger_rollout(
         if not wd.lattice.is_valid(e.start):
             raise ValueError(f"episode {e.episode_id}: start {e.start} is not a valid state")
         idx[b] = wd.lattice.index(e.start)
+    act_cfg = getattr(pool, "actuation", None)
+    drift = act_cfg is not None and act_cfg.drift
+    if drift:  # continuous true poses; the state is the valid lattice state nearest each
+        zs = np.stack([drift_draws(int(s), t_max) for s in seeds])  # (B, T, 4)
+        cont = np.stack([wd.lattice.pose(np.asarray(e.start)) for wd, e in zip(wds, episodes, strict=True)])
+        out["poses"] = np.empty((bsz, t_max + 1, 3), np.float64)
     rows = np.empty(bsz, np.int64)
     for t in range(t_max + 1):
         for b, wd in enumerate(wds):
             st = wd.lattice.state_of(idx[b])
             out["states"][b, t] = st
             out["distance"][b, t] = dists[b][idx[b]]
+            if drift:
+                out["poses"][b, t] = cont[b]
             if t < t_max:
                 rows[b] = wd.rows(st)
-                if wd.sensing.realistic:  # the view as sensed: a jittered render, photometric noise
+                if drift:
+                    pass  # rendered live below, one call per building
+                elif wd.sensing.realistic:  # the view as sensed: a jittered render, photometric noise
                     out["obs"][b, t] = wd.sense_rows(rows[b : b + 1], rng)[0][0]
                 else:
                     out["obs"][b, t] = wd.renders[rows[b]] if wd.render_cache else wd.images(st)
                 out["optimal"][b, t] = wd.optimal(dists[b], idx[b])
+        if drift and t < t_max:
+            for seed_b in sorted({e.building_seed for e in episodes}):
+                bs = [b for b, e in enumerate(episodes) if e.building_seed == seed_b]
+                out["obs"][bs, t] = wds[bs[0]].render_views(cont[bs], seeds[bs], t)
         if t == t_max:
             break
         exp = expert_action(out["optimal"][:, t])
@@ -401,6 +451,12 @@ def dagger_rollout(
         out["actions"][:, t] = act
         for b, wd in enumerate(wds):
             a = int(act[b])
+            if drift:
+                cont[b], coll = drift_step(wd.lattice, cont[b], a, bool(fails[b, t]), zs[b, t], act_cfg)
+                out["forward_failed"][b, t] = a == FORWARD and bool(fails[b, t])
+                out["collided"][b, t] = coll
+                idx[b] = int(wd.lattice.index(wd.lattice.nearest_valid_state(cont[b])))
+                continue
             nxt = int(wd.lattice.successors()[idx[b], a])
             if a == FORWARD:
                 if fails[b, t]:
@@ -456,6 +512,7 @@ class PathFollowBatcher:
         path_images: bool = False,
         sensing: SensingConfig | None = None,
         variants: int = 2,
+        actuation: ActuationConfig | None = None,
     ) -> None:
         if len(episodes) == 0:
             raise ValueError("PathFollowBatcher needs at least one episode")
@@ -463,7 +520,7 @@ class PathFollowBatcher:
         self.episodes = list(episodes)
         self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
                           world_loader=world_loader, max_worlds=max_worlds, render_cache=render_cache,
-                          sensing=sensing, variants=variants)
+                          sensing=sensing, variants=variants, actuation=actuation)
         self.policy, self.beta = policy, beta
         self.batch_size, self.steps, self.p_fail = int(batch_size), steps, float(p_fail)
         self.fresh_noise, self.reference_setting = fresh_noise, reference_setting

@@ -173,14 +173,18 @@ def seed_run(name: str, run_dir: str | Path, directory: str | Path | None = None
     return True
 
 
-def is_finished(stem: str | Path, preset: str, sensing: str = "ideal") -> bool:
+def is_finished(stem: str | Path, preset: str, sensing: str = "ideal", actuation: str = "lattice") -> bool:
     """Whether the checkpoint at ``stem`` exists, finished training and was trained with
-    ``preset``'s trainer config on ``sensing``'s views (cards shipped before ``finished``
-    existed count as finished when their iteration count is the preset's)."""
+    ``preset``'s trainer config on ``sensing``'s views (a policy: with ``actuation``'s moves;
+    cards shipped before ``finished`` existed count as finished when their iteration count is
+    the preset's)."""
     if not checkpoint_exists(stem):
         return False
     card = read_card(stem)
-    if (card.get("seeds") or {}).get("sensing", "ideal") != sensing:
+    seeds = card.get("seeds") or {}
+    if seeds.get("sensing", "ideal") != sensing:
+        return False
+    if str(card.get("name", "")).startswith("policy-") and seeds.get("actuation", "lattice") != actuation:
         return False
     name = str(card.get("name"))
     try:
@@ -228,14 +232,15 @@ def ship_current(workdir: str | Path, models: tuple[str, ...], directory: str | 
 def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: str | Path = "runs/train",
                   models: tuple[str, ...] = SHIPPED, buildings=None, episodes: int | None = None,
                   cache=None, iterations: int | None = None, select: str = "final",
-                  sensing: str = "ideal") -> dict[str, Path]:
+                  sensing: str = "ideal", actuation: str = "lattice") -> dict[str, Path]:
     """Train (resuming any interrupted run in ``workdir/MODEL``, or an unfinished shipped one:
     :func:`seed_run`) and ship every model in
     ``models``: what ``make checkpoints`` runs. ``buildings``/``episodes``: a reduced data set
     (smoke tests: one building, a few episodes per task); ``select``: ship each run's
     ``final`` or ``best`` (on validation) weights (a per-setting policy starts from the
     policy shipped just before it); ``sensing``: every model's training views, ``ideal`` (the
-    paper's renders) or ``realistic`` (:mod:`sim.sensing`; ship those into their own directory)."""
+    paper's renders) or ``realistic`` (:mod:`sim.sensing`; ship those into their own directory);
+    ``actuation``: the policies' rollouts, ``lattice`` or ``drift``."""
     if select not in SELECTIONS:
         raise ValueError(f"unknown selection {select!r}; choose one of {', '.join(SELECTIONS)}")
     from sim.episodes import EpisodeConfig, make_episode
@@ -250,6 +255,9 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
         kw: dict[str, Any] = {"cache": cache, "iterations": iterations}
         if sensing != "ideal":
             kw["sensing"] = sensing
+        policy = m.startswith("policy-")
+        if actuation != "lattice" and policy:
+            kw["actuation"] = actuation
         if buildings is not None:
             kw["buildings"] = list(buildings)
             if episodes is not None and (m.startswith("policy-") or m == "synthesizer-localization"):
@@ -266,7 +274,8 @@ def train_shipped(preset: str, directory: str | Path | None = None, *, workdir: 
         if m in PER_SETTING:  # fine-tuned from the model shipped (just now) in `directory`
             kw["init"] = str(checkpoint_path(PER_SETTING[m].base_model, directory))
         seed_run(m, run_dir, directory, preset=preset, iterations=iterations)
-        if iterations is not None or not is_finished(run_dir / "final", preset, sensing):  # else nothing
+        act = actuation if policy else "lattice"
+        if iterations is not None or not is_finished(run_dir / "final", preset, sensing, act):  # else none
             train(m, preset, run_dir, resume=True, **kw)
         out[m] = ship(run_dir, m, directory, stem=_finished_stem(run_dir, select))
     return out

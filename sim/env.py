@@ -47,9 +47,10 @@ from .sensing import (
     apply_photometric,
     camera_world_from_cam,
     drift_draws,
+    drift_step,
     frame_noise,
 )
-from .types import FORWARD, LEFT, NUM_ACTIONS, RIGHT
+from .types import FORWARD, NUM_ACTIONS
 
 
 class NavEnv(gym.Env):
@@ -167,20 +168,7 @@ class NavEnv(gym.Env):
     def _drift(self, a: int, failed: bool) -> bool:
         """Move the continuous pose by action ``a`` (step ``t``'s draws); True on a collision."""
         z = self._drift_z[self.t] if self.t < len(self._drift_z) else np.zeros(4)
-        act = self.actuation
-        x, y, yaw = self.pose
-        collided = False
-        if a in (LEFT, RIGHT):
-            yaw += (np.pi / 2 if a == LEFT else -np.pi / 2) + np.radians(act.turn_sigma_deg) * z[3]
-        elif a == FORWARD and not failed:
-            lat = self._world.lattice
-            d = lat.config.step_m * (1.0 + act.forward_sigma * z[0])
-            s = act.lateral_sigma_m * z[1]
-            c, sn = np.cos(yaw), np.sin(yaw)
-            end = (x + d * c - s * sn, y + d * sn + s * c)
-            (x, y), collided = lat.sweep((x, y), end)
-            yaw += np.radians(act.heading_sigma_deg) * z[2]
-        self.pose = np.array([x, y, (yaw + np.pi) % (2 * np.pi) - np.pi])
+        self.pose, collided = drift_step(self._world.lattice, self.pose, a, failed, z, self.actuation)
         return collided
 
     # ---------------------------------------------------------------- gym API

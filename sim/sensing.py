@@ -270,6 +270,26 @@ def photometric_batch(imgs: np.ndarray, cfg: SensingConfig, rng: np.random.Gener
     return i.astype(np.uint8)
 
 
+def drift_step(lattice, pose, action: int, failed: bool, z, cfg: ActuationConfig) -> tuple[np.ndarray, bool]:
+    """``(pose (3,), collided)``: the continuous pose ``(x, y, yaw)`` after ``action`` under
+    ``drift`` actuation with step ``t``'s standard normals ``z`` (:func:`drift_draws`' row). A
+    turn is 90 degrees plus ``turn_sigma_deg`` noise; a forward that did not fail moves
+    ``step_m (1 + forward_sigma z0)`` ahead and ``lateral_sigma_m z1`` to the left, turns the
+    heading by ``heading_sigma_deg z2``, and stops where its swept segment leaves free space
+    (:meth:`sim.lattice.Lattice.sweep`; a collision). Stay (and a failed forward) stays."""
+    x, y, yaw = (float(v) for v in np.asarray(pose, np.float64).reshape(3))
+    collided = False
+    if action in (1, 2):  # left, right
+        yaw += (math.pi / 2 if action == 1 else -math.pi / 2) + math.radians(cfg.turn_sigma_deg) * float(z[3])
+    elif action == 3 and not failed:  # forward
+        d = lattice.config.step_m * (1.0 + cfg.forward_sigma * float(z[0]))
+        s = cfg.lateral_sigma_m * float(z[1])
+        c, sn = math.cos(yaw), math.sin(yaw)
+        (x, y), collided = lattice.sweep((x, y), (x + d * c - s * sn, y + d * sn + s * c))
+        yaw += math.radians(cfg.heading_sigma_deg) * float(z[2])
+    return np.array([x, y, (yaw + math.pi) % (2 * math.pi) - math.pi]), bool(collided)
+
+
 def drift_draws(noise_seed: int, steps: int) -> np.ndarray:
     """(steps, 4) standard normals of the ``drift`` actuation, step ``t``'s row: forward
     length, lateral offset, heading change of a forward, error of a turn. A function of the
@@ -283,5 +303,5 @@ __all__ = [
     "REALISTIC", "TRAIN_STREAM",
     "REGISTERED_STREAM", "SENSING_MODES", "SENSING_PRESETS", "ActuationConfig", "FrameNoise",
     "SensingConfig", "apply_photometric", "bank_jitter", "camera_world_from_cam", "cameras_world_from_cam",
-    "drift_draws", "frame_noise", "jitter_sigmas", "jittered_pose", "photometric_batch",
+    "drift_draws", "drift_step", "frame_noise", "jitter_sigmas", "jittered_pose", "photometric_batch",
 ]

@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ck.add_argument("--sensing", choices=["ideal", "realistic"], default="ideal",
                     help="every model's training views: ideal renders (the paper's, default) or realistic "
                          "(jittered render banks and photometric noise; sim.sensing)")
+    ck.add_argument("--actuation", choices=["lattice", "drift"], default="lattice",
+                    help="the policies' rollouts: lattice moves (default) or drift (continuous poses, views "
+                         "rendered live); the realistic set is `--sensing realistic --actuation drift`")
     ck.add_argument("--curves", type=Path, default=None, help="also plot the training curves here (PNG)")
     ck.add_argument("--jobs", type=_positive("--jobs", 1, 64), default=1,
                     help="train this many models at once, each in its own process with one torch "
@@ -67,7 +70,8 @@ def run(args) -> int:
     if args.unfinished:
         from learned.pretrained import checkpoint_path, is_finished
 
-        done = [m for m in models if is_finished(checkpoint_path(m, args.out), args.preset, args.sensing)]
+        done = [m for m in models if is_finished(checkpoint_path(m, args.out), args.preset, args.sensing,
+                                                 args.actuation if m.startswith("policy-") else "lattice")]
         for m in done:
             print(f"{m}: finished in {args.out}; left as it is")
         models = tuple(m for m in models if m not in done)
@@ -89,7 +93,8 @@ def run(args) -> int:
                 _train_in_processes(models, args)
             # with --jobs the runs are finished: this resumes each (no training left) and ships it
             shipped = train_shipped(args.preset, args.out, workdir=args.workdir, models=models,
-                                    cache=Cache(args.cache_dir), select=args.select, sensing=args.sensing)
+                                    cache=Cache(args.cache_dir), select=args.select, sensing=args.sensing,
+                                    actuation=args.actuation)
             for m, p in shipped.items():
                 print(f"{m}: {p}.pt")
     except CheckpointError as e:

@@ -136,3 +136,29 @@ def test_commands_read_the_realistic_set_when_there_is_one(tmp_path, monkeypatch
     (tmp_path / "realistic" / "policy-ours.json").write_text("{}")
     assert sensed_checkpoints(None, "realistic", said.append) == tmp_path / "realistic"
     assert sensed_checkpoints(tmp_path / "mine", "realistic", said.append) == tmp_path / "mine"
+
+
+def test_a_drift_rollout_without_noise_is_the_lattice_one_and_with_noise_drifts(world, cache_dir, episodes):
+    """Training rollouts under ``drift``: with zero noise the same states, actions and views as on
+    the lattice (views rendered live at the continuous poses); with the default noise the poses
+    leave the lattice and the states are the valid states nearest them."""
+    from learned.data import dagger_rollout
+    from sim.sensing import DRIFT, ActuationConfig
+
+    still = ActuationConfig(mode="drift", forward_sigma=0.0, lateral_sigma_m=0.0, heading_sigma_deg=0.0,
+                            turn_sigma_deg=0.0)
+    eps = episodes[:3]
+    base = dagger_rollout(eps, None, np.random.default_rng(0),
+                          WorldPool([world], image_res=RES, cache=cache_dir))
+    zero = dagger_rollout(eps, None, np.random.default_rng(0),
+                          WorldPool([world], image_res=RES, cache=cache_dir, actuation=still))
+    for k in ("states", "actions", "forward_failed", "distance", "obs"):
+        assert np.array_equal(base[k], zero[k]), k
+    noisy = dagger_rollout(eps, None, np.random.default_rng(0),
+                           WorldPool([world], image_res=RES, cache=cache_dir, actuation=DRIFT))
+    lat = world.lattice
+    off = np.hypot(*(noisy["poses"][..., :2] - lat.pose(noisy["states"])[..., :2]).transpose(2, 0, 1))
+    assert off.max() > 0.01 and off.max() < lat.config.step_m  # off the lattice, snapped to the nearest node
+    for b in range(len(eps)):
+        for t in range(noisy["poses"].shape[1]):
+            assert tuple(noisy["states"][b, t]) == lat.nearest_valid_state(noisy["poses"][b, t])
