@@ -261,21 +261,23 @@ def stale_checkpoints(old_config: dict, cards: dict) -> list[str]:
 
 
 def batched_methods(cfg: RunConfig) -> set[str]:
-    """The rows ``run`` evaluates in batches (learned policies on a given plan, clean
-    observations). A calibrated policy's start-view calibration is the identity on clean
-    observations (the first equals the start view byte for byte), so its batch skips it
-    (``tests/compare`` checks the batch against the one-episode executor)."""
+    """The rows ``run`` evaluates in batches (learned policies on a given plan, unperturbed
+    observations). A calibrated policy's start-view calibration is the identity on ideal
+    observations (the first equals the start view byte for byte), so its batch skips it; under
+    realistic sensing or drift the batch renders every view live and calibrated rows run one
+    episode at a time (``tests/compare`` checks the batch against the one-episode executor)."""
     if not cfg.batched or cfg.task not in ("path-following", "long"):
         return set()
-    if cfg.sensing.realistic or cfg.actuation.drift:  # the batch reads cached lattice renders
-        return set()
+    sensed = cfg.sensing.realistic or cfg.actuation.drift
     out = set()
     for m in cfg.methods:
         try:
             f, perturbed = M.path_factory(m)
         except KeyError:
             continue
-        if not perturbed and hasattr(f, "kind"):
+        # sensed frames: the batch renders every view live as the environment does, but a
+        # start-view calibration is no longer the identity, so calibrated rows run one by one
+        if not perturbed and hasattr(f, "kind") and not (sensed and getattr(f, "calibrated", False)):
             out.add(m)
     return out
 

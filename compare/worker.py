@@ -239,8 +239,10 @@ class Worker:
             # one pool per resolution for the whole run: worlds and their cached renders of
             # every state are loaded once, not once per batch
             known = set(pool.seeds) if pool is not None else set()
+            sensed = cfg.sensing.realistic or cfg.actuation.drift  # views rendered live, as the env does
             pool = WorldPool(sorted(known | set(seeds)), image_res=res, cache=self.cache,
-                             world_config=cfg.world, max_worlds=64)
+                             world_config=cfg.world, max_worlds=64, sensing=cfg.sensing,
+                             actuation=cfg.actuation, live_views=sensed)
             self._pools[res] = pool
         key = f"_run:{cfg.setting}"
         eps = [dataclasses.replace(e, references={

@@ -53,7 +53,7 @@ from sim.sensing import (
     photometric_batch,
 )
 from sim.types import FORWARD, LEFT, RIGHT, STAY
-from sim.world import World, WorldConfig, load_world, sensed_state_renders, state_renders
+from sim.world import World, WorldConfig, load_world, registered_images, sensed_state_renders, state_renders
 
 
 # ----------------------------------------------------------------------------- seeds
@@ -239,12 +239,16 @@ class WorldPool:
         sensing: SensingConfig | None = None,
         variants: int = 2,
         actuation: ActuationConfig | None = None,
+        live_views: bool = False,
     ) -> None:
         self.image_res = int(image_res)
         self.sensing = sensing or SensingConfig()
         self.variants = int(variants)
         self.actuation = actuation or ActuationConfig()
         """How the rollouts move the robot (``drift``: continuous poses, views rendered live)."""
+        self.live_views = bool(live_views)
+        """Rollouts render every view live, sensed from the rollout's noise seed and the step as
+        :class:`sim.env.NavEnv` senses it (evaluation), instead of reading the render banks."""
         self.cache = cache if isinstance(cache, Cache) or cache is None else Cache(cache)
         self.render_cache = render_cache
         self._fixed: dict[int, WorldData] = {}
@@ -369,9 +373,10 @@ def dagger_rollout(
       policy); ``expert_actions`` (B, T) int64; ``expert_used`` (B, T) bool;
     * ``forward_failed`` (B, T) bool (noise); ``collided`` (B, T) bool (blocked forward);
     * ``noise_seed`` (B,) int64; ``building`` (B,) int64;
-    * under ``pool.actuation`` ``drift``: ``poses`` (B, T + 1, 3) float64 the continuous true
-      poses (the states are the valid lattice states nearest them; the views are rendered live
-      there, sensed as ``pool.sensing`` says from each rollout's noise seed and the step).
+    * under ``pool.actuation`` ``drift`` (or ``pool.live_views``): ``poses`` (B, T + 1, 3)
+      float64 the true poses, continuous under drift (the states are the valid lattice states
+      nearest them); the views are rendered live there, sensed as ``pool.sensing`` says from
+      each rollout's noise seed and the step, as :class:`sim.env.NavEnv` senses them.
     """
     bsz = len(episodes)
     if bsz == 0:
@@ -407,8 +412,9 @@ def dagger_rollout(
         idx[b] = wd.lattice.index(e.start)
     act_cfg = getattr(pool, "actuation", None)
     drift = act_cfg is not None and act_cfg.drift
-    if drift:  # continuous true poses; the state is the valid lattice state nearest each
-        zs = np.stack([drift_draws(int(s), t_max) for s in seeds])  # (B, T, 4)
+    live = drift or bool(getattr(pool, "live_views", False))
+    if live:  # the true poses (continuous under drift); the state is the valid lattice state nearest each
+        zs = np.stack([drift_draws(int(s), t_max) for s in seeds]) if drift else None  # (B, T, 4)
         cont = np.stack([wd.lattice.pose(np.asarray(e.start)) for wd, e in zip(wds, episodes, strict=True)])
         out["poses"] = np.empty((bsz, t_max + 1, 3), np.float64)
     rows = np.empty(bsz, np.int64)
@@ -417,18 +423,18 @@ def dagger_rollout(
             st = wd.lattice.state_of(idx[b])
             out["states"][b, t] = st
             out["distance"][b, t] = dists[b][idx[b]]
-            if drift:
+            if live:
                 out["poses"][b, t] = cont[b]
             if t < t_max:
                 rows[b] = wd.rows(st)
-                if drift:
+                if live:
                     pass  # rendered live below, one call per building
                 elif wd.sensing.realistic:  # the view as sensed: a jittered render, photometric noise
                     out["obs"][b, t] = wd.sense_rows(rows[b : b + 1], rng)[0][0]
                 else:
                     out["obs"][b, t] = wd.renders[rows[b]] if wd.render_cache else wd.images(st)
                 out["optimal"][b, t] = wd.optimal(dists[b], idx[b])
-        if drift and t < t_max:
+        if live and t < t_max:
             for seed_b in sorted({e.building_seed for e in episodes}):
                 bs = [b for b, e in enumerate(episodes) if e.building_seed == seed_b]
                 out["obs"][bs, t] = wds[bs[0]].render_views(cont[bs], seeds[bs], t)
@@ -465,6 +471,8 @@ def dagger_rollout(
                 elif nxt == idx[b]:
                     out["collided"][b, t] = True
             idx[b] = nxt
+            if live:
+                cont[b] = wd.lattice.pose(wd.lattice.state_of(nxt))
     return out
 
 
@@ -553,7 +561,14 @@ class PathFollowBatcher:
             origin = wd.lattice.pose(np.array(e.start))
             shift = np.array([origin[0], origin[1], 0.0])
             out["ref_states"][b] = st
-            if wd.sensing.realistic:  # registered where the jittered camera was
+            if wd.sensing.realistic and getattr(self.pool, "live_views", False):
+                # evaluation: the registered images as compare run senses them (the episode's noise
+                # seed, image by image), registered where their camera was
+                reg = registered_images(wd.world, s, (r,), sensing=wd.sensing, noise_seed=e.noise_seed)
+                n = len(s)
+                out["ref_images"][b, :n], out["ref_images"][b, n:] = reg.rgb[r], reg.rgb[r][-1]
+                out["ref_poses"][b, :n], out["ref_poses"][b, n:] = reg.poses - shift, reg.poses[-1] - shift
+            elif wd.sensing.realistic:  # registered where the jittered camera was
                 out["ref_images"][b], pose = wd.sense(st, rng)
                 out["ref_poses"][b] = pose - shift
             else:

@@ -38,6 +38,31 @@ def test_batched_learned_rows_equal_the_one_episode_executor(tmp_path, world, us
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("actuation", ["lattice", "drift"])
+def test_batched_rows_equal_the_one_episode_executor_when_sensed(tmp_path, world, use_smoke_checkpoints,
+                                                                 actuation):
+    """Realistic sensing (and drift): the batch renders every view live from the episode's noise
+    seed and step and the registered images as the run does, so its trajectories are the
+    environment's, bit for bit; the calibrated ``ours`` runs one episode at a time."""
+    from compare.run import batched_methods
+    from sim.sensing import ACTUATION_PRESETS, REALISTIC
+
+    kw = dict(setting="10-from-path", methods=("gru", "nearest-neighbor", "ours-no-calibration"), episodes=3,
+              split=TEST0, sensing=REALISTIC, actuation=ACTUATION_PRESETS[actuation])
+    assert batched_methods(RunConfig(**kw)) == set(kw["methods"])
+    assert "ours" not in batched_methods(RunConfig(**{**kw, "methods": ("ours",)}))
+    run(RunConfig(**kw), tmp_path / "batched", progress=False)
+    run(RunConfig(**kw, batched=False), tmp_path / "single", progress=False)
+    a, b = _rows(tmp_path / "batched"), _rows(tmp_path / "single")
+    for col in ("method", "episode_id", "final_distance", "actions_taken", "collisions", "forward_failures"):
+        assert a[col].tolist() == b[col].tolist(), col
+    for ta, tb in zip(a["trajectory"], b["trajectory"], strict=True):
+        ta, tb = json.loads(ta), json.loads(tb)
+        for k in ("states", "actions", "forward_failed", "collided", "distance"):
+            assert ta[k] == tb[k], k
+
+
+@pytest.mark.slow
 def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkpoints, capsys):
     out = tmp_path / "run"
     argv = ["run", "--setting", "40-from-env", "--task", "all", "--episodes", "2",
