@@ -73,12 +73,56 @@ def bench_sim(*, buildings: int = 3, episodes: int = 0, repeats: int = 5,
     building = bb.pop("_last")
     out: dict[str, Any] = {}
     out.update(bench_render(building, resolutions=(64, 128), repeats=repeats))
+    out.update(bench_scenes(building, repeats=repeats))
     out.update(bb)
     if episodes:
         out.update(bench_episodes(episodes, cfg))
     out["config"] = {"building": to_dict(cfg.building), "lattice": to_dict(cfg.lattice),
                      "camera": to_dict(cfg.camera), "buildings": seeds, "repeats": repeats}
     out.update(provenance())
+    return out
+
+
+def bench_scenes(building, *, repeats: int = 5, resolution: int = 64, subdivide: int = 2) -> dict[str, Any]:
+    """Rendering an imported scene against the generated building it came from: ``building``
+    exported (:func:`sim.export.export_mesh`) as ``.glb`` (its textures in one atlas: the
+    per-pixel shaded texture path) and as ``.ply`` (vertex colours), each imported back
+    (:func:`sim.scene_import.import_scene`), and the ``.glb`` again with every triangle split
+    in 4^``subdivide`` (a scan's triangle count); one process, the same random poses as
+    :func:`sim.render_bench.bench_render`. Keys ``scene_<kind>_fps_R_1proc``,
+    ``scene_<kind>_triangles`` and ``scene_<kind>_cost_R`` (the generated building's frames/s
+    over the scene's; target <= 1.5), measured in one run beside ``fps_R_1proc``."""
+    import tempfile
+
+    import trimesh
+
+    from sim.cache import Cache
+    from sim.export import export_mesh
+    from sim.render_bench import bench_render
+    from sim.scans import ImportConfig
+    from sim.scene_import import import_scene
+    from sim.world import load_world
+
+    out: dict[str, Any] = {}
+    base = bench_render(building, resolutions=(resolution,), repeats=repeats, processes=(1,), realistic=False)
+    ref = base[f"fps_{resolution}_1proc"]
+    with tempfile.TemporaryDirectory() as d:
+        c = Cache(Path(d) / "cache")
+        glb = export_mesh(building, Path(d) / "b.glb", image_format="jpeg")
+        fine = trimesh.load(str(glb), force="mesh", process=False)
+        for _ in range(subdivide):
+            fine = fine.subdivide()
+        fine.export(str(Path(d) / "fine.glb"))
+        files = {"glb": (glb, "y"), "ply": (export_mesh(building, Path(d) / "b.ply"), "z"),
+                 "glb_fine": (Path(d) / "fine.glb", "y")}
+        for kind, (path, up) in files.items():
+            card = import_scene(path, kind.replace("_", "-"), ImportConfig(up=up), cache=c)
+            b = load_world(card["seed"], cache=c).building
+            r = bench_render(b, resolutions=(resolution,), repeats=repeats, processes=(1,), realistic=False)
+            out[f"scene_{kind}_fps_{resolution}_1proc"] = r[f"fps_{resolution}_1proc"]
+            out[f"scene_{kind}_triangles"] = b.num_triangles
+            out[f"scene_{kind}_cost_{resolution}"] = ref / r[f"fps_{resolution}_1proc"]
+    out[f"scene_reference_fps_{resolution}_1proc"] = ref
     return out
 
 

@@ -12,18 +12,34 @@ import sys
 from pathlib import Path
 
 from sim.config import ConfigError
+from sim.export import ExportError
+from sim.scans import SceneImportError
 from sim.splits import SplitError
 
-from .commands import bench, checkpoints, episodes, probe, report, run, scenes, sweep, targets, train, tune
+from .commands import (
+    bench,
+    checkpoints,
+    episodes,
+    export,
+    probe,
+    report,
+    run,
+    scenes,
+    sweep,
+    targets,
+    train,
+    tune,
+)
 from .commands.common import Parser, UsageError
 from .errors import ReportError, SweepError, TrainingError, TuneError
 
 COMMANDS = {"scenes": scenes, "run": run, "episodes": episodes, "train": train, "checkpoints": checkpoints,
             "probe": probe, "targets": targets, "sweep": sweep, "report": report, "bench": bench,
-            "tune": tune}
+            "tune": tune, "export": export}
 """Every subcommand's module (``HELP``, ``add_arguments``, ``run``), in ``--help`` order."""
 
-ERRORS = (UsageError, ConfigError, SplitError, ReportError, SweepError, TrainingError, TuneError)
+ERRORS = (UsageError, ConfigError, SplitError, SceneImportError, ExportError, ReportError, SweepError,
+          TrainingError, TuneError)
 """What ``main`` reports as ``compare: error: ...`` with exit status 2."""
 
 

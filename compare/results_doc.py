@@ -217,6 +217,11 @@ def _sim(d: dict[str, Any]) -> list[str]:
            ["realistic cost (ideal / realistic frames/s; target <= 1.3x)",
             f"{_f(d['realistic_cost_64_2proc'], 2)}x", f"{_f(d['realistic_cost_128_2proc'], 2)}x"]]
           if "fps_64_2proc_realistic" in d else []),
+        *([[f"imported scene ({k}, {d[f'scene_{k}_triangles']:,} triangles) frames/s, 1 process; cost "
+            "(target <= 1.5x)", f"{_f(d[f'scene_{k}_fps_64_1proc'], 0)} "
+            f"({_f(d[f'scene_{k}_cost_64'], 2)}x)", ""]
+           for k, _ in (("glb", "texture"), ("ply", "vertex colours"), ("glb_fine", "texture, 16x triangles"))
+           if f"scene_{k}_cost_64" in d]),
     ])
     out += ["", f"Batches of {d['batch']} random poses, median of {d['repeats']}. One building from "
             f"scratch: median {_f(d['building_seconds'], 2)} s, max {_f(d['building_seconds_max'], 2)} s; "

@@ -28,7 +28,8 @@ from tqdm import tqdm
 
 from .cache import Cache, config_key
 from .config import check_pair, check_range, to_dict
-from .lattice import Lattice
+from .lattice import UNREACHABLE, Lattice
+from .scans import is_scene_seed, scene_digest, stored_pointnav
 from .splits import BuildingRef, resolve_buildings
 from .types import State
 
@@ -180,10 +181,17 @@ def _sample_start(lat: Lattice, rng, goals: np.ndarray, starts: np.ndarray, lo: 
     raise RuntimeError(f"building {lat.building_id}: no start {lo}-{hi} actions from any goal tried")
 
 
-def _path_episode(lat, rng, dist_range, area_m, cfg: EpisodeConfig, with_subsets: bool):
-    valid = lat.valid_states()
-    # computed once per lattice: np.unique's sort per episode took 3/4 of generating a set
-    start, d = _sample_start(lat, rng, lat.valid_nodes(), valid, dist_range[0], dist_range[1])
+def _path_episode(lat, rng, dist_range, area_m, cfg: EpisodeConfig, with_subsets: bool, fixed=None):
+    if fixed is None:
+        valid = lat.valid_states()
+        # computed once per lattice: np.unique's sort per episode took 3/4 of generating a set
+        start, d = _sample_start(lat, rng, lat.valid_nodes(), valid, dist_range[0], dist_range[1])
+    else:  # a given start state and goal node (a scene's imported PointNav episode)
+        start = tuple(int(v) for v in fixed[0])
+        d = lat.distances((int(fixed[1][0]), int(fixed[1][1])))
+        if d[lat.index(start)] >= UNREACHABLE:
+            raise RuntimeError(f"building {lat.building_id}: goal {tuple(fixed[1])} is not reachable "
+                               f"from {start}")
     actions = lat.expert_plan(start, d)
     states = lat.rollout(start, actions)
     pool = _states_in_box(lat, path_area_box(lat, states, area_m))
@@ -210,9 +218,11 @@ def _area(lat: Lattice, rng, side: float) -> tuple[float, float, float, float]:
 
 
 def make_episode(
-    lat: Lattice, ref: BuildingRef, task: str, index: int, cfg: EpisodeConfig
+    lat: Lattice, ref: BuildingRef, task: str, index: int, cfg: EpisodeConfig, fixed=None,
 ) -> Episode:
-    """Episode ``index`` of ``task`` in the building of ``ref`` (deterministic)."""
+    """Episode ``index`` of ``task`` in the building of ``ref`` (deterministic). ``fixed``:
+    ``(start state, goal node)`` instead of drawn ones (path tasks only; a scene's imported
+    PointNav episode): its step budget keeps the drawn episodes' slack over the distance."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
     rng = np.random.default_rng(np.random.SeedSequence([_TASK_CODE[task], ref.seed, index]))
@@ -222,11 +232,14 @@ def make_episode(
                 building_seed=ref.seed, noise_seed=noise_seed)
     if task in ("path-following", "full-system", "long"):
         long = task == "long"
+        dist = cfg.long_distance if long else cfg.path_distance
         start, goal, d0, actions, states, refs = _path_episode(
-            lat, rng, cfg.long_distance if long else cfg.path_distance,
-            cfg.long_env_area_m if long else cfg.env_area_m, cfg, with_subsets=not long)
-        return Episode(**base, start=start, goal=goal, start_distance=d0,
-                       steps=cfg.long_steps if long else cfg.path_steps,
+            lat, rng, dist, cfg.long_env_area_m if long else cfg.env_area_m, cfg, with_subsets=not long,
+            fixed=fixed)
+        steps = cfg.long_steps if long else cfg.path_steps
+        if fixed is not None:
+            steps = max(steps, d0 + steps - dist[1])
+        return Episode(**base, start=start, goal=goal, start_distance=d0, steps=steps,
                        plan_actions=actions, plan_states=states, references=refs)
     side = cfg.mapping_planning_area_m if task == "mapping-planning" else cfg.mapping_area_m
     area = _area(lat, rng, side)
@@ -266,6 +279,7 @@ def make_episode(
 
 
 # ----------------------------------------------------------------------------- sets
+_PATH_TASKS = ("path-following", "full-system", "long")
 DEFAULT_BUILDINGS: dict[str, int] = {"train": 50, "val": 20, "test": 50}
 
 
@@ -328,6 +342,9 @@ def episode_set(
     versions = {"generator": GENERATOR_VERSION, "episodes": EPISODE_VERSION}
     conf = {"episodes": to_dict(cfg), "building": to_dict(wcfg.building),
             "lattice": to_dict(wcfg.lattice)}
+    scenes = [[scene_digest(r.seed, c), stored_pointnav(r.seed, c)] for r in refs if is_scene_seed(r.seed)]
+    if scenes:  # an imported scene's episodes follow its mesh (imported again: new episodes)
+        conf["scenes"] = scenes
     name = f"episodes-{split.replace(':', '_')}-{task}-{count}-{nb}-{config_key(versions, conf)}.json.gz"
 
     def build() -> EpisodeSet:
@@ -339,8 +356,13 @@ def episode_set(
             if not len(idx):
                 continue
             lat = load(ref.seed)
-            for i in idx:
-                eps[i] = make_episode(lat, ref, task, i, cfg)
+            given = stored_pointnav(ref.seed, c) if is_scene_seed(ref.seed) and task in _PATH_TASKS else None
+            for k, i in enumerate(idx):
+                fixed = None
+                if given:  # a scene's imported PointNav episodes, in their order, round and round
+                    g = given[k % len(given)]
+                    fixed = (g["start"], g["goal"])
+                eps[i] = make_episode(lat, ref, task, i, cfg, fixed=fixed)
                 bar.update(1)
         bar.close()
         return EpisodeSet(split, task, nb, conf, versions, tuple(eps))  # type: ignore[arg-type]

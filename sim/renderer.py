@@ -23,7 +23,9 @@ atlas, so a pixel costs one texel gather. Texture lookup is nearest-neighbor
 level ``floor(log2 f)`` where ``f`` is its footprint in full-resolution texels
 (``z / fx`` metres times the triangle's texel density), which removes most of
 the aliasing of distant noise textures and makes a 64 px view agree with a
-downsampled 224 px one. ``mipmap=False`` always reads full resolution.
+downsampled 224 px one. ``mipmap=False`` always reads full resolution. A vertex-coloured
+mesh (:attr:`~sim.scene.Building.vertex_rgb`, imported scans) interpolates its vertices'
+colours with the hit's barycentrics instead, shaded by the same factor.
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ def _without_classes(building: Building, classes: tuple[str, ...]) -> Building:
         tri_class=np.ascontiguousarray(building.tri_class[keep]),
         tri_tile=np.ascontiguousarray(building.tri_tile[keep]),
         tri_uv=np.ascontiguousarray(building.tri_uv[keep]),
-    )
+    )  # vertices (and their colours) stay: the kept triangles index them as before
 
 
 # --------------------------------------------------------------------------- renderer
@@ -169,8 +171,12 @@ class Renderer:
         # (+ a black block for misses). The atlas itself is built on first RGB use.
         levels = 256
         budget = 384 << 20
+        # An imported scan (sim.scans: few large textures, a normal per triangle) is shaded per
+        # pixel instead: its atlas holds each texture once, unshaded.
+        self._shade_pixels = b.generator_version.startswith("scan") and not b.vertex_coloured
+        key_shade = np.ones_like(shade) if self._shade_pixels else shade
         while True:
-            q = np.rint(shade * (levels - 1)).astype(np.int64)
+            q = np.rint(key_shade * (levels - 1)).astype(np.int64)
             key = q * n_tiles + b.tri_tile.astype(np.int64)
             uniq, inv = np.unique(key, return_inverse=True)
             if (len(uniq) + 1) * block * 3 <= budget or levels <= 8:
@@ -217,6 +223,14 @@ class Renderer:
         cls = np.zeros(t + 1, np.uint8)
         cls[:t] = b.tri_class
         self._cls = cls
+        # Vertex colours: per triangle the shaded corner-0 colour and the two edge differences
+        # (colour = c0 + b0 (c1 - c0) + b1 (c2 - c0)); the trailing miss row is black.
+        self._vcol = None
+        if b.vertex_coloured:
+            c = b.vertex_rgb.astype(np.float32)[b.triangles] * self.tri_shade[:t, None, None]
+            vt = np.zeros((3, t + 1, 3), np.float32)
+            vt[0, :t], vt[1, :t], vt[2, :t] = c[:, 0], c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+            self._vcol = vt
 
     @property
     def _atlas(self) -> np.ndarray:
@@ -442,6 +456,11 @@ class Renderer:
             np.take(self._cls, ids, out=sem)
         if rgb is None:
             return
+        if self._vcol is not None:
+            for s in range(0, m, SHADE_BLOCK):
+                e = min(m, s + SHADE_BLOCK)
+                self._vertex_colours(ids[s:e], bary[s:e, 0], bary[s:e, 1], rgb[s:e])
+            return
         dens = None
         if self.mipmap and footprint is not None:
             dens = self._texel_density * np.float32(footprint[1])
@@ -449,13 +468,38 @@ class Renderer:
                 t = None
         if self.bilinear:
             self._texels_bilinear(ids, bary[:, 0], bary[:, 1], rgb, dens, t)
-            return
-        # Blocks small enough for the temporaries to stay in cache.
-        blk = SHADE_BLOCK
-        for s in range(0, m, blk):
-            e = min(m, s + blk)
-            self._texels_nearest(ids[s:e], bary[s:e, 0], bary[s:e, 1], rgb[s:e], dens,
-                                 None if t is None else t[s:e])
+        else:
+            # Blocks small enough for the temporaries to stay in cache.
+            blk = SHADE_BLOCK
+            for s in range(0, m, blk):
+                e = min(m, s + blk)
+                self._texels_nearest(ids[s:e], bary[s:e, 0], bary[s:e, 1], rgb[s:e], dens,
+                                     None if t is None else t[s:e])
+        if self._shade_pixels:
+            for s in range(0, m, SHADE_BLOCK):
+                e = min(m, s + SHADE_BLOCK)
+                sh = self._buf("pshade", e - s, np.float32)
+                np.take(self.tri_shade, ids[s:e], out=sh)
+                f = self._buf("pshaded", 3 * (e - s), np.float32).reshape(e - s, 3)
+                np.multiply(rgb[s:e], sh[:, None], out=f)
+                f += 0.5
+                rgb[s:e] = f
+
+    def _vertex_colours(self, ids: np.ndarray, b0: np.ndarray, b1: np.ndarray, rgb: np.ndarray) -> None:
+        # c0 + b0 d1 + b1 d2 is a convex combination of shaded colours in [0, 255]: no clipping
+        c0, d1, d2 = self._vcol
+        m = ids.shape[0]
+        acc = self._buf("vacc", 3 * m, np.float32).reshape(m, 3)
+        tmp = self._buf("vtmp", 3 * m, np.float32).reshape(m, 3)
+        np.take(d1, ids, axis=0, out=acc)
+        acc *= b0[:, None]
+        np.take(d2, ids, axis=0, out=tmp)
+        tmp *= b1[:, None]
+        acc += tmp
+        np.take(c0, ids, axis=0, out=tmp)
+        acc += tmp
+        acc += 0.5
+        rgb[...] = acc  # truncation of x + 0.5: rounded
 
     def _texels_nearest(self, ids: np.ndarray, b0: np.ndarray, b1: np.ndarray,
                         rgb: np.ndarray, dens: np.ndarray | None = None,

@@ -11,7 +11,9 @@ Frames and units (all metres, radians):
 A :class:`Building` is a triangle mesh with, per triangle, a semantic class
 and a texture: ``tri_tile[t]`` indexes ``tiles`` (one square RGB texture per
 surface panel) and ``tri_uv[t]`` holds the (u, v) in [0, 1] of its three
-corners within that tile (u along tile columns, v along tile rows).
+corners within that tile (u along tile columns, v along tile rows). A mesh a user
+brings (:mod:`sim.scans`) may instead carry ``vertex_rgb``, colours at the vertices that the
+renderer interpolates (its tiles are then unused).
 """
 
 from __future__ import annotations
@@ -95,6 +97,9 @@ class Building:
     depth: float  #: extent along y (metres)
     rooms: tuple[Room, ...] = field(default_factory=tuple)
     doors: tuple[Door, ...] = field(default_factory=tuple)
+    vertex_rgb: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
+    """(V, 3) uint8 colours at the vertices (interpolated across each triangle), or (0, 3):
+    the tiles colour the mesh. Only imported scans (:mod:`sim.scans`) have them."""
 
     _ARRAYS = ("vertices", "triangles", "tri_class", "tri_tile", "tri_uv", "tiles")
 
@@ -115,15 +120,29 @@ class Building:
                 raise ValueError(f"Building.{name}: expected {dtype} {shape}, got {a.dtype} {a.shape}")
         if self.tiles.dtype != np.uint8 or self.tiles.ndim != 4 or self.tiles.shape[3] != 3:
             raise ValueError(f"Building.tiles: expected uint8 (N, S, S, 3), got {self.tiles.shape}")
+        vc = self.vertex_rgb
+        if vc.dtype != np.uint8 or vc.shape not in ((0, 3), (self.vertices.shape[0], 3)):
+            raise ValueError(f"Building.vertex_rgb: expected uint8 (0, 3) or (V, 3), "
+                             f"got {vc.dtype} {vc.shape}")
+
+    @property
+    def vertex_coloured(self) -> bool:
+        """Whether the vertices' colours (not the tiles) colour the mesh."""
+        return self.vertex_rgb.shape[0] > 0
 
     @property
     def num_triangles(self) -> int:
         return int(self.triangles.shape[0])
 
+    def _arrays(self) -> tuple[str, ...]:
+        # vertex colours only where there are any: a generated building's hash and payload
+        # are what they were before imported scans existed
+        return (*self._ARRAYS, "vertex_rgb") if self.vertex_coloured else self._ARRAYS
+
     def mesh_sha256(self) -> str:
         """SHA-256 over geometry, semantics and textures: same seed and config, same hash."""
         h = hashlib.sha256()
-        for name in self._ARRAYS:
+        for name in self._arrays():
             a = np.ascontiguousarray(getattr(self, name))
             h.update(name.encode())
             h.update(str(a.shape).encode())
@@ -149,7 +168,7 @@ class Building:
         buf = io.BytesIO()
         meta = json.dumps(self.meta(), sort_keys=True)
         np.savez(buf, meta=np.frombuffer(meta.encode(), dtype=np.uint8),
-                 **{n: getattr(self, n) for n in self._ARRAYS})
+                 **{n: getattr(self, n) for n in self._arrays()})
         return buf.getvalue()
 
     @classmethod
@@ -159,6 +178,8 @@ class Building:
             with np.load(io.BytesIO(data), allow_pickle=False) as z:
                 meta = json.loads(z["meta"].tobytes().decode())
                 arrays = {n: z[n] for n in cls._ARRAYS}
+                if "vertex_rgb" in z.files:
+                    arrays["vertex_rgb"] = z["vertex_rgb"]
         except Exception as e:  # zipfile.BadZipFile, KeyError, JSON errors, ...
             raise ValueError(f"malformed building payload: {e}") from e
         rooms = tuple(Room(**r) for r in meta.pop("rooms"))

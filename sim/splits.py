@@ -12,12 +12,15 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from .scans import SCENE_SEED_BASE, SCENE_SEED_SPAN, SceneImportError, scene_seed
+
 SPLITS: dict[str, range] = {
     "train": range(0, 100_000),
     "val": range(100_000, 110_000),
     "test": range(200_010, 210_000),
 }
 _SEEDS_RE = re.compile(r"^seeds:(\d+)-(\d+)$")
+_SCENES_PREFIX = "scenes:"
 
 
 class SplitError(ValueError):
@@ -55,6 +58,16 @@ def resolve_buildings(spec: str, count: int, *, for_eval: bool = False) -> list[
     """
     if count < 1:
         raise SplitError(f"count = {count} must be at least 1")
+    if spec.startswith(_SCENES_PREFIX):
+        names = [n for n in spec[len(_SCENES_PREFIX):].split(",") if n]
+        if not names:
+            raise SplitError(f"split {spec!r} names no scene; use scenes:NAME[,NAME...]")
+        if len(set(names)) != len(names):
+            raise SplitError(f"split {spec!r} names a scene twice")
+        try:
+            return [BuildingRef("scenes", i, scene_seed(n)) for i, n in enumerate(names[:count])]
+        except SceneImportError as e:
+            raise SplitError(str(e)) from e
     m = _SEEDS_RE.match(spec)
     if m:
         a, b = int(m.group(1)), int(m.group(2))
@@ -69,14 +82,17 @@ def resolve_buildings(spec: str, count: int, *, for_eval: bool = False) -> list[
         seeds = list(range(a, b + 1))[:count]
         return [BuildingRef("seeds", i, s) for i, s in enumerate(seeds)]
     if spec not in SPLITS:
-        raise SplitError(f"unknown split {spec!r}; choose one of {', '.join(SPLITS)} or seeds:A-B")
+        raise SplitError(f"unknown split {spec!r}; choose one of {', '.join(SPLITS)}, seeds:A-B "
+                         "or scenes:NAME,...")
     if for_eval and spec == "train":
         raise SplitError("split 'train' is refused for evaluation; use val, test or seeds:A-B")
     return [BuildingRef(spec, i, building_seed(spec, i)) for i in range(min(count, len(SPLITS[spec])))]
 
 
 def split_of_seed(seed: int) -> str:
-    """The split a seed belongs to, or ``"seeds"`` if none."""
+    """The split a seed belongs to, ``"scenes"`` for an imported scene's, or ``"seeds"``."""
+    if SCENE_SEED_BASE <= seed < SCENE_SEED_BASE + SCENE_SEED_SPAN:
+        return "scenes"
     for name, r in SPLITS.items():
         if seed in r:
             return name

@@ -14,6 +14,7 @@ from .camera import CameraConfig
 from .config import to_dict
 from .lattice import LATTICE_VERSION, Lattice, LatticeConfig
 from .renderer import Renderer
+from .scans import is_scene_seed, load_scene_building, scene_digest
 from .scene import Building
 from .sensing import (
     REGISTERED_STREAM,
@@ -62,9 +63,26 @@ def building_key(seed: int, cfg: BuildingConfig) -> str:
     return f"building-{seed}-{config_key(GENERATOR_VERSION, to_dict(cfg))}.npz"
 
 
-def lattice_key(seed: int, wcfg: WorldConfig) -> str:
-    key = config_key(GENERATOR_VERSION, LATTICE_VERSION, to_dict(wcfg.building), to_dict(wcfg.lattice))
+def content_parts(seed: int, cache: Cache | None = None) -> tuple:
+    """Extra key parts of everything derived from building ``seed``: none for a generated
+    building (its seed and config determine it), the mesh hash for an imported scene (a scene
+    imported again under its name is another building)."""
+    if not is_scene_seed(seed):
+        return ()
+    return ("scene", scene_digest(seed, cache if isinstance(cache, Cache) else Cache(cache)))
+
+
+def lattice_key(seed: int, wcfg: WorldConfig, cache: Cache | None = None) -> str:
+    key = config_key(GENERATOR_VERSION, LATTICE_VERSION, to_dict(wcfg.building), to_dict(wcfg.lattice),
+                     *content_parts(seed, cache))
     return f"lattice-{seed}-{key}.npz"
+
+
+def _building(seed: int, cfg: WorldConfig, c: Cache) -> Building:
+    if is_scene_seed(seed):  # an imported scene (sim.scans): stored, never generated
+        return load_scene_building(seed, c)
+    return c.get_or_build(building_key(seed, cfg.building), lambda: generate_building(seed, cfg.building),
+                          Building.to_bytes, Building.from_bytes)
 
 
 def load_world(
@@ -75,20 +93,17 @@ def load_world(
     render_threads: int = 0,
 ) -> World:
     """Building ``seed`` and its lattice, from the cache when present (else built and stored).
+    A scene seed (:func:`sim.scans.scene_seed`) loads the imported scene (its building is
+    never generated; :class:`sim.scans.SceneImportError` if it is not imported).
     ``render_threads``: Embree threads of the world's renderer (0 = all cores)."""
     cfg = config or WorldConfig()
     c = cache if isinstance(cache, Cache) else Cache(cache)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    building = c.get_or_build(
-        building_key(seed, cfg.building),
-        lambda: generate_building(seed, cfg.building),
-        Building.to_bytes,
-        Building.from_bytes,
-    )
+    building = _building(int(seed), cfg, c)
     t1 = time.perf_counter()
     lattice = c.get_or_build(
-        lattice_key(seed, cfg),
+        lattice_key(seed, cfg, c),
         lambda: Lattice.from_building(building, cfg.lattice),
         Lattice.to_bytes,
         Lattice.from_bytes,
@@ -141,6 +156,12 @@ def registered_images(
                             depth=dep, world_from_cam=wc)
 
 
+def _mesh_parts(world: World) -> tuple:
+    # renders of an imported scene are keyed by its mesh too (generated buildings: unchanged keys)
+    b = world.building
+    return ("scene", b.mesh_sha256()) if is_scene_seed(b.seed) else ()
+
+
 def episode_plan(world: World, episode) -> Plan:
     """The optimal plan stored with ``episode`` as a :class:`~sim.types.Plan` with poses."""
     import numpy as np
@@ -174,7 +195,7 @@ def state_renders(
     c = cache if isinstance(cache, Cache) else Cache(cache)
     cfg = world.config
     key = config_key(GENERATOR_VERSION, LATTICE_VERSION, to_dict(cfg.building), to_dict(cfg.lattice),
-                     to_dict(cfg.camera), int(resolution))
+                     to_dict(cfg.camera), int(resolution), *_mesh_parts(world))
     name = f"renders-{world.building.seed}-{resolution}-{key}.npy"
 
     def build():
@@ -226,7 +247,8 @@ def sensed_state_renders(
     jit = bank_jitter(sensing, world.building.seed, variant, len(states))
     poses = world.lattice.pose(states)
     key = config_key(GENERATOR_VERSION, LATTICE_VERSION, to_dict(cfg.building), to_dict(cfg.lattice),
-                     to_dict(cfg.camera), to_dict(sensing), int(resolution), int(variant))
+                     to_dict(cfg.camera), to_dict(sensing), int(resolution), int(variant),
+                     *_mesh_parts(world))
     name = f"renders-{world.building.seed}-{resolution}-sensed{int(variant)}-{key}.npy"
 
     def build():
