@@ -17,19 +17,27 @@ class Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def positive(name: str, lo: int = 1, hi: int = 10**6):
-    """An argparse ``type``: an integer in ``[lo, hi]``, else an error naming ``name``."""
-
-    def parse(s: str) -> int:
+def _bounded(name: str, lo, hi, cast, kind: str):
+    def parse(s: str):
         try:
-            v = int(s)
+            v = cast(s)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {s!r} is not an integer") from None
+            raise argparse.ArgumentTypeError(f"{name} {s!r} is not {kind}") from None
         if not lo <= v <= hi:
             raise argparse.ArgumentTypeError(f"{name} {v} is out of range [{lo}, {hi}]")
         return v
 
     return parse
+
+
+def positive(name: str, lo: int = 1, hi: int = 10**6):
+    """An argparse ``type``: an integer in ``[lo, hi]``, else an error naming ``name``."""
+    return _bounded(name, lo, hi, int, "an integer")
+
+
+def number(name: str, lo: float, hi: float):
+    """An argparse ``type``: a number in ``[lo, hi]``, else an error naming ``name``."""
+    return _bounded(name, lo, hi, float, "a number")
 
 
 def world_config(args):

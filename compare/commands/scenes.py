@@ -10,22 +10,9 @@ from pathlib import Path
 from sim.cache import Cache
 from sim.splits import resolve_buildings
 
-from .common import Parser, UsageError, add_sensing_arguments, positive, sensing_configs, world_config
+from .common import Parser, UsageError, add_sensing_arguments, number, positive, sensing_configs, world_config
 
 HELP = "pictures and statistics of generated buildings; `scenes import` brings your own mesh"
-
-
-def _float(name: str, lo: float, hi: float):
-    def parse(s: str) -> float:
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {s!r} is not a number") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"{name} {v} is out of range [{lo}, {hi}]")
-        return v
-
-    return parse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,10 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     imp.add_argument("--format", default="auto", help="auto (from the suffix), ply, obj, glb or gltf")
     imp.add_argument("--up", default="z", help="the mesh's up axis: z, or y (glTF, Habitat)")
     imp.add_argument("--units", default="m", help="the mesh's unit: m, cm or mm")
-    imp.add_argument("--floor-height", type=_float("--floor-height", -1000, 1000), default=None,
+    imp.add_argument("--floor-height", type=number("--floor-height", -1000, 1000), default=None,
                      help="the floor's height in metres after the unit and axis conversion "
                           "(default: the lowest level with the most floor area)")
-    imp.add_argument("--storey", type=_float("--storey", 2, 10), default=3.5,
+    imp.add_argument("--storey", type=number("--storey", 2, 10), default=3.5,
                      help="metres of the storey kept above the floor (default 3.5)")
     imp.add_argument("--texture-px", type=positive("--texture-px", 16, 4096), default=1024,
                      help="side of the square each image texture is resampled to (a power of two, "
