@@ -83,29 +83,31 @@ def bench_sim(*, buildings: int = 3, episodes: int = 0, repeats: int = 5,
     return out
 
 
-def bench_scenes(building, *, repeats: int = 5, resolution: int = 64, subdivide: int = 2) -> dict[str, Any]:
+def bench_scenes(building, *, repeats: int = 7, resolution: int = 64, subdivide: int = 2,
+                 batch: int = 64) -> dict[str, Any]:
     """Rendering an imported scene against the generated building it came from: ``building``
-    exported (:func:`sim.export.export_mesh`) as ``.glb`` (its textures in one atlas: the
-    per-pixel shaded texture path) and as ``.ply`` (vertex colours), each imported back
-    (:func:`sim.scene_import.import_scene`), and the ``.glb`` again with every triangle split
-    in 4^``subdivide`` (a scan's triangle count); one process, the same random poses as
-    :func:`sim.render_bench.bench_render`. Keys ``scene_<kind>_fps_R_1proc``,
-    ``scene_<kind>_triangles`` and ``scene_<kind>_cost_R`` (the generated building's frames/s
-    over the scene's; target <= 1.5), measured in one run beside ``fps_R_1proc``."""
+    exported (:func:`sim.export.export_mesh`) as ``.glb`` (its textures in one atlas: shaded
+    per pixel, magnified pixels bilinear) and as ``.ply`` (vertex colours), each imported back
+    (:func:`sim.scene_import.import_scene`, default options), and the ``.glb`` again with every
+    triangle split in 4^``subdivide`` (a scan's triangle count). One process, ``batch`` random
+    poses, RGB+depth; the renderers take turns within each of ``repeats`` rounds, so that a
+    ratio compares frames rendered side by side. Keys ``scene_<kind>_fps_R_1proc``,
+    ``scene_<kind>_triangles`` and ``scene_<kind>_cost_R`` (median over the rounds of the
+    generated building's frames/s over the scene's; target <= 1.5)."""
     import tempfile
 
     import trimesh
 
     from sim.cache import Cache
     from sim.export import export_mesh
-    from sim.render_bench import bench_render
+    from sim.render_bench import random_poses
+    from sim.renderer import Renderer
     from sim.scans import ImportConfig
     from sim.scene_import import import_scene
     from sim.world import load_world
 
     out: dict[str, Any] = {}
-    base = bench_render(building, resolutions=(resolution,), repeats=repeats, processes=(1,), realistic=False)
-    ref = base[f"fps_{resolution}_1proc"]
+    renderers = {"reference": Renderer(building)}
     with tempfile.TemporaryDirectory() as d:
         c = Cache(Path(d) / "cache")
         glb = export_mesh(building, Path(d) / "b.glb", image_format="jpeg")
@@ -117,12 +119,23 @@ def bench_scenes(building, *, repeats: int = 5, resolution: int = 64, subdivide:
                  "glb_fine": (Path(d) / "fine.glb", "y")}
         for kind, (path, up) in files.items():
             card = import_scene(path, kind.replace("_", "-"), ImportConfig(up=up), cache=c)
-            b = load_world(card["seed"], cache=c).building
-            r = bench_render(b, resolutions=(resolution,), repeats=repeats, processes=(1,), realistic=False)
-            out[f"scene_{kind}_fps_{resolution}_1proc"] = r[f"fps_{resolution}_1proc"]
-            out[f"scene_{kind}_triangles"] = b.num_triangles
-            out[f"scene_{kind}_cost_{resolution}"] = ref / r[f"fps_{resolution}_1proc"]
-    out[f"scene_reference_fps_{resolution}_1proc"] = ref
+            renderers[kind] = Renderer(load_world(card["seed"], cache=c).building)
+    poses = random_poses(building, batch)
+    for r in renderers.values():
+        r.render(poses, resolution)  # warm-up: atlases, rays
+    times: dict[str, list[float]] = {k: [] for k in renderers}
+    for _ in range(repeats):
+        for k, r in renderers.items():
+            t0 = time.perf_counter()
+            r.render(poses, resolution, depth=True)
+            times[k].append(time.perf_counter() - t0)
+    ref = np.asarray(times["reference"])
+    for k in files:
+        t = np.asarray(times[k])
+        out[f"scene_{k}_fps_{resolution}_1proc"] = batch / float(np.median(t))
+        out[f"scene_{k}_triangles"] = renderers[k].building.num_triangles
+        out[f"scene_{k}_cost_{resolution}"] = float(np.median(t / ref))
+    out[f"scene_reference_fps_{resolution}_1proc"] = batch / float(np.median(ref))
     return out
 
 

@@ -23,7 +23,9 @@ atlas, so a pixel costs one texel gather. Texture lookup is nearest-neighbor
 level ``floor(log2 f)`` where ``f`` is its footprint in full-resolution texels
 (``z / fx`` metres times the triangle's texel density), which removes most of
 the aliasing of distant noise textures and makes a 64 px view agree with a
-downsampled 224 px one. ``mipmap=False`` always reads full resolution. A vertex-coloured
+downsampled 224 px one. ``mipmap=False`` always reads full resolution. An imported scan's
+textures (:mod:`sim.scans`) are shaded per pixel, and its magnified pixels (a footprint under
+one texel) are filtered bilinearly. A vertex-coloured
 mesh (:attr:`~sim.scene.Building.vertex_rgb`, imported scans) interpolates its vertices'
 colours with the hit's barycentrics instead, shaded by the same factor.
 """
@@ -174,6 +176,9 @@ class Renderer:
         # An imported scan (sim.scans: few large textures, a normal per triangle) is shaded per
         # pixel instead: its atlas holds each texture once, unshaded.
         self._shade_pixels = b.generator_version.startswith("scan") and not b.vertex_coloured
+        # ... and its magnified pixels are filtered bilinearly (a GPU's LINEAR magnification with
+        # NEAREST_MIPMAP_NEAREST minification); generated buildings keep nearest everywhere
+        self._mag_linear = self._shade_pixels and self.mipmap
         key_shade = np.ones_like(shade) if self._shade_pixels else shade
         while True:
             q = np.rint(key_shade * (levels - 1)).astype(np.int64)
@@ -475,6 +480,16 @@ class Renderer:
                 e = min(m, s + blk)
                 self._texels_nearest(ids[s:e], bary[s:e, 0], bary[s:e, 1], rgb[s:e], dens,
                                      None if t is None else t[s:e])
+                if self._mag_linear and dens is not None and t is not None:
+                    # magnified pixels (under one level-0 texel each: level 0) read bilinearly
+                    f = np.take(dens, ids[s:e])
+                    f *= t[s:e]
+                    mag = np.flatnonzero(f < 1.0)
+                    if mag.size:
+                        k = mag + s
+                        out = np.empty((mag.size, 3), np.uint8)
+                        self._bilinear_block(ids[k], bary[k, 0], bary[k, 1], out, None, None)
+                        rgb[k] = out
         if self._shade_pixels:
             for s in range(0, m, SHADE_BLOCK):
                 e = min(m, s + SHADE_BLOCK)
@@ -556,39 +571,69 @@ class Renderer:
     def _texels_bilinear(self, ids: np.ndarray, b0: np.ndarray, b1: np.ndarray,
                          rgb: np.ndarray, dens: np.ndarray | None = None,
                          t: np.ndarray | None = None) -> None:
+        # Blocks small enough for the temporaries to stay in cache.
+        for s in range(0, ids.shape[0], SHADE_BLOCK):
+            e = min(ids.shape[0], s + SHADE_BLOCK)
+            self._bilinear_block(ids[s:e], b0[s:e], b1[s:e], rgb[s:e], dens, None if t is None else t[s:e])
+
+    def _bilinear_block(self, ids: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+                        rgb: np.ndarray, dens: np.ndarray | None, t: np.ndarray | None) -> None:
         u0, du1, du2, v0, dv1, dv2 = self._uvtab
-        col = u0[ids] + b0 * du1[ids] + b1 * du2[ids]
-        row = v0[ids] + b0 * dv1[ids] + b1 * dv2[ids]
-        base = self._base[ids].astype(np.int64)
+        col = np.take(u0, ids) + b0 * np.take(du1, ids) + b1 * np.take(du2, ids)
+        row = np.take(v0, ids) + b0 * np.take(dv1, ids) + b1 * np.take(dv2, ids)
+        base = np.take(self._base, ids).astype(np.int64)
         th, tw = self._th, self._tw
         if dens is not None:
-            f = dens[ids] if t is None else dens[ids] * t
+            f = np.take(dens, ids) if t is None else np.take(dens, ids) * t
             e = np.right_shift(np.ascontiguousarray(f, np.float32).view(np.int32), 23)
-            lv = self._lv_of_e[e]
-            base = base + self._lvl_off[lv]
+            lv = np.take(self._lv_of_e, e)
+            base += np.take(self._lvl_off, lv)
             scale = np.ldexp(np.float32(1.0), -lv).astype(np.float32)
-            col, row = col * scale, row * scale
+            col *= scale
+            row *= scale
             th, tw = np.right_shift(th, lv), np.right_shift(tw, lv)
-        col = col - 0.5
-        row = row - 0.5
+        col -= 0.5
+        row -= 0.5
         c0 = np.floor(col)
         r0 = np.floor(row)
-        fc = (col - c0)[:, None]
-        fr = (row - r0)[:, None]
+        col -= c0  # the fractions
+        row -= r0
+        fc = col[:, None]
+        fr = row[:, None]
         c0 = c0.astype(np.int64)
         r0 = r0.astype(np.int64)
-        c1 = np.clip(c0 + 1, 0, tw - 1)
-        r1 = np.clip(r0 + 1, 0, th - 1)
-        c0 = np.clip(c0, 0, tw - 1)
-        r0 = np.clip(r0, 0, th - 1)
+        c1 = np.minimum(c0 + 1, tw - 1)
+        np.maximum(c1, 0, out=c1)
+        r1 = np.minimum(r0 + 1, th - 1)
+        np.maximum(r1, 0, out=r1)
+        np.clip(c0, 0, tw - 1, out=c0)
+        np.clip(r0, 0, th - 1, out=r0)
         a = self._atlas
+        r0 *= tw
+        r0 += base
+        r1 *= tw
+        r1 += base
 
         def tex(r, c):
-            return a[base + r * tw + c].astype(np.float32)
+            return np.take(a, r + c, axis=0).astype(np.float32)
 
-        top = tex(r0, c0) * (1 - fc) + tex(r0, c1) * fc
-        bot = tex(r1, c0) * (1 - fc) + tex(r1, c1) * fc
-        rgb[...] = np.minimum(np.rint(top * (1 - fr) + bot * fr), 255).astype(np.uint8)
+        gc = 1 - fc
+        top = tex(r0, c0)
+        top *= gc
+        x = tex(r0, c1)
+        x *= fc
+        top += x
+        bot = tex(r1, c0)
+        bot *= gc
+        x = tex(r1, c1)
+        x *= fc
+        bot += x
+        top *= 1 - fr
+        bot *= fr
+        top += bot
+        np.rint(top, out=top)
+        np.minimum(top, 255, out=top)
+        rgb[...] = top
 
     # ---------------------------------------------------------------- render
 
