@@ -131,12 +131,15 @@ class FrameNoise:
 
     ``jitter`` (6,) float64: ``dx, dy`` (world, metres), ``dz`` (height, metres), ``dyaw``,
     ``dpitch`` (down positive), ``droll`` (radians). ``gain`` (3,) float64 per-channel gain
-    (exposure times white balance). ``seed`` the entropy of the pixel noise (one child per
-    resolution, so a frame's noise does not depend on which other resolutions are rendered)."""
+    (exposure times white balance). ``seed`` the frame's entropy. ``offset`` where the frame's
+    pixel noise starts in the shared bank of standard normals (:func:`_noise_bank`; each
+    resolution reads from its own place, so a frame's noise does not depend on which other
+    resolutions are rendered)."""
 
     jitter: np.ndarray
     gain: np.ndarray
     seed: tuple[int, ...]
+    offset: int = 0
 
 
 def frame_noise(cfg: SensingConfig, noise_seed: int, stream: int, step: int, index: int) -> FrameNoise | None:
@@ -149,7 +152,7 @@ def frame_noise(cfg: SensingConfig, noise_seed: int, stream: int, step: int, ind
     z = rng.standard_normal(10)
     jitter = z[:6] * jitter_sigmas(cfg)
     gain = math.exp(cfg.gain_log_sigma * z[6]) * (1.0 + cfg.white_balance_sigma * z[7:10])
-    return FrameNoise(jitter=jitter, gain=gain, seed=seed)
+    return FrameNoise(jitter=jitter, gain=gain, seed=seed, offset=int(rng.integers(NOISE_BANK_SIZE)))
 
 
 def jittered_pose(pose, noise: FrameNoise | None) -> np.ndarray:
@@ -201,30 +204,59 @@ def _normal_table() -> np.ndarray:
     return ndtri((np.arange(65536) + 0.5) / 65536).astype(np.float32)
 
 
+#: Standard normals in the pixel-noise bank (float32, 16 MiB a process, drawn once).
+NOISE_BANK_SIZE = 1 << 22
+
+
+@lru_cache(maxsize=1)
+def _noise_bank() -> np.ndarray:
+    """(NOISE_BANK_SIZE,) float32 standard normals, the same in every process: a frame's pixel
+    noise is a contiguous slice from its own offset (:attr:`FrameNoise.offset`), which costs a
+    slice instead of a generator and 3 H W draws (most of a 64 px frame's photometric cost)."""
+    rng = np.random.default_rng(np.random.SeedSequence((_SENSING_TAG, 0x6E6F697365)))
+    return rng.standard_normal(NOISE_BANK_SIZE, dtype=np.float32)
+
+
+def _bank_normals(noise: FrameNoise, shape: tuple[int, ...]) -> np.ndarray:
+    """Frame ``noise``'s standard normals of ``shape`` (H, W, 3) from the bank: the slice at its
+    offset moved by a multiplicative hash of the size (one place per resolution), wrapped."""
+    n = int(np.prod(shape))
+    bank = _noise_bank()
+    if n > NOISE_BANK_SIZE // 4:  # larger than any robot view: drawn from the frame's own seed
+        rng = np.random.default_rng(np.random.SeedSequence((*noise.seed, *map(int, shape))))
+        return rng.standard_normal(shape, dtype=np.float32)
+    start = (int(noise.offset) + 0x9E3779B1 * (int(shape[0]) * 8191 + int(shape[1]))) % NOISE_BANK_SIZE
+    if start + n <= NOISE_BANK_SIZE:
+        return bank[start:start + n].reshape(shape)
+    return np.concatenate([bank[start:], bank[: start + n - NOISE_BANK_SIZE]]).reshape(shape)
+
+
 def _normals(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
     """Standard normals of ``shape`` (float32) through :func:`_normal_table`."""
     return np.take(_normal_table(), rng.integers(0, 65536, size=shape, dtype=np.uint16))
 
 
+_RAMP = np.arange(256, dtype=np.float64)[:, None]
+
+
 def apply_photometric(img: np.ndarray, cfg: SensingConfig, noise: FrameNoise | None) -> np.ndarray:
     """``img`` (H, W, 3) uint8 as the sensor gives it: gained per channel, read and shot noise
     added, clipped and quantized to 8 bits (``img`` itself when ``noise`` is None). The pixel
-    noise is drawn from ``noise.seed`` and the image's size."""
+    noise is the frame's slice of the shared bank (:func:`_bank_normals`)."""
     if noise is None:
         return img
     a = np.asarray(img)
     if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
         raise ValueError(f"apply_photometric: img must be (H, W, 3) uint8, got {a.dtype} {a.shape}")
-    rng = np.random.default_rng(np.random.SeedSequence((*noise.seed, int(a.shape[0]), int(a.shape[1]))))
     # per channel and input value: the gained, saturated intensity and its noise sigma (x 255)
     import cv2
 
-    v = np.minimum(np.arange(256, dtype=np.float64)[:, None] * (noise.gain[None, :] / 255.0), 1.0)  # (256, 3)
+    v = np.minimum(_RAMP * (noise.gain[None, :] / 255.0), 1.0)  # (256, 3)
     mean = (255.0 * v).astype(np.float32)[None]
     sd = (255.0 * np.sqrt(cfg.read_noise**2 + cfg.shot_noise**2 * v)).astype(np.float32)[None]
     src = np.ascontiguousarray(a)
     out = cv2.LUT(src, sd)  # (H, W, 3) float32: each pixel's sigma, by channel and value
-    out *= _normals(rng, a.shape)
+    out *= _bank_normals(noise, a.shape)
     out += cv2.LUT(src, mean)
     np.rint(out, out=out)
     np.clip(out, 0.0, 255.0, out=out)
