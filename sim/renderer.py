@@ -23,9 +23,10 @@ atlas, so a pixel costs one texel gather. Texture lookup is nearest-neighbor
 level ``floor(log2 f)`` where ``f`` is its footprint in full-resolution texels
 (``z / fx`` metres times the triangle's texel density), which removes most of
 the aliasing of distant noise textures and makes a 64 px view agree with a
-downsampled 224 px one. ``mipmap=False`` always reads full resolution. An imported scan's
-textures (:mod:`sim.scans`) are shaded per pixel, and its magnified pixels (a footprint under
-one texel) are filtered bilinearly. A vertex-coloured
+downsampled 224 px one. ``mipmap=False`` always reads full resolution; ``magnify="linear"``
+filters the magnified pixels (a footprint under one texel) bilinearly (about 1.5x the frame
+time of a scan). An imported scan's textures (:mod:`sim.scans`) are shaded per pixel. A
+vertex-coloured
 mesh (:attr:`~sim.scene.Building.vertex_rgb`, imported scans) interpolates its vertices'
 colours with the hit's barycentrics instead, shaded by the same factor.
 """
@@ -100,7 +101,8 @@ class Renderer:
     :meth:`render` / :meth:`rays`. ``bilinear``: bilinear texture filtering
     (clamped at tile borders) instead of nearest-neighbor. ``mipmap``: pick the
     texture level from the pixel footprint (see the module docstring; ignored for
-    tiles that are not square powers of two).
+    tiles that are not square powers of two). ``magnify``: ``nearest`` (default) or ``linear``
+    (bilinear where a pixel covers less than a texel, with ``mipmap``).
 
     Memory: the pre-shaded pyramid holds about 4/3 x (distinct (tile, shade)
     pairs) x S^2 x 3 bytes, e.g. 210 MB for a generated building with 2,500
@@ -120,6 +122,7 @@ class Renderer:
         camera: CameraConfig | None = None,
         bilinear: bool = False,
         mipmap: bool = True,
+        magnify: str = "nearest",
     ) -> None:
         import open3d as o3d
 
@@ -131,6 +134,9 @@ class Renderer:
         self.camera = camera or CameraConfig()
         self.bilinear = bool(bilinear)
         self.mipmap = bool(mipmap)
+        if magnify not in ("nearest", "linear"):
+            raise ValueError(f"Renderer magnify = {magnify!r}; choose nearest or linear")
+        self.magnify = magnify
         self._o3c = o3d.core
         self.scene = o3d.t.geometry.RaycastingScene(nthreads=self.nthreads)
         self.scene.add_triangles(
@@ -176,9 +182,9 @@ class Renderer:
         # An imported scan (sim.scans: few large textures, a normal per triangle) is shaded per
         # pixel instead: its atlas holds each texture once, unshaded.
         self._shade_pixels = b.generator_version.startswith("scan") and not b.vertex_coloured
-        # ... and its magnified pixels are filtered bilinearly (a GPU's LINEAR magnification with
-        # NEAREST_MIPMAP_NEAREST minification); generated buildings keep nearest everywhere
-        self._mag_linear = self._shade_pixels and self.mipmap
+        # magnify="linear": magnified pixels bilinear (a GPU's LINEAR magnification with
+        # NEAREST_MIPMAP_NEAREST minification)
+        self._mag_linear = self.magnify == "linear" and self.mipmap
         key_shade = np.ones_like(shade) if self._shade_pixels else shade
         while True:
             q = np.rint(key_shade * (levels - 1)).astype(np.int64)

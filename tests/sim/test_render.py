@@ -420,3 +420,15 @@ def test_filament_render_subprocess():
     """)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=240)
     assert p.returncode == 0 and "OK" in p.stdout, p.stdout[-2000:] + p.stderr[-4000:]
+
+
+def test_linear_magnification_changes_only_magnified_pixels(room, renderer):
+    pose = (1.0, 2.0, 0.3)
+    a = renderer.render(pose, 224).rgb.astype(int)
+    lin = Renderer(room, magnify="linear")
+    b = lin.render(pose, 224).rgb.astype(int)
+    assert 0 < np.abs(a - b).mean() < 15
+    # at 16 px every pixel covers many texels: nothing is magnified, the same picture
+    assert np.array_equal(renderer.render(pose, 16).rgb, lin.render(pose, 16).rgb)
+    with pytest.raises(ValueError, match="magnify"):
+        Renderer(room, magnify="cubic")
