@@ -42,21 +42,24 @@ def render_sensed(r: Renderer, poses: np.ndarray, res: int, *, realistic: bool, 
 
 
 def _bench_worker(payload: bytes, res: int, batch: int, seed: int, windows: int,
-                  window_s: float, barrier, queue, realistic: bool = False) -> None:
-    """Worker of the multi-process benchmark: frames rendered in each timed window."""
+                  window_s: float, barrier, queue, realistic: bool = False, alternate: bool = False) -> None:
+    """Worker of the multi-process benchmark: frames rendered in each timed window (with
+    ``alternate``, odd windows sensed realistically, even ones ideal)."""
     bld = Building.from_bytes(payload)
     r = Renderer(bld, nthreads=1)
     poses = random_poses(bld, batch, seed=seed)
-    render_sensed(r, poses, res, realistic=realistic, seed=seed)  # warm-up (allocations, caches)
+    for warm in {realistic, alternate}:  # warm-up (allocations, caches, the noise bank)
+        render_sensed(r, poses, res, realistic=warm, seed=seed)
     counts = []
     step = 0
-    for _ in range(windows):
+    for w in range(windows):
+        sensed = realistic or (alternate and w % 2 == 1)
         barrier.wait(timeout=300)
         t0 = time.monotonic()
         frames = 0
         while True:
             step += 1
-            render_sensed(r, poses, res, realistic=realistic, seed=seed, step=step)
+            render_sensed(r, poses, res, realistic=sensed, seed=seed, step=step)
             frames += batch
             t1 = time.monotonic()
             if t1 - t0 >= window_s:
@@ -66,15 +69,18 @@ def _bench_worker(payload: bytes, res: int, batch: int, seed: int, windows: int,
 
 
 def _bench_multi(payload: bytes, res: int, batch: int, nproc: int, repeats: int,
-                 window_s: float, realistic: bool = False) -> float:
+                 window_s: float, realistic: bool = False, alternate: bool = False):
+    """Aggregate frames/s of ``nproc`` workers, median over ``repeats`` windows; with
+    ``alternate``, ``(ideal fps, realistic fps, cost)`` over ``repeats`` pairs of windows taken
+    in turn (cost: the median of each pair's ideal / realistic ratio)."""
     import queue as queue_mod
 
     ctx = mp.get_context("spawn")
     barrier = ctx.Barrier(nproc)
     queue = ctx.Queue()
     procs = [ctx.Process(target=_bench_worker, daemon=True,
-                         args=(payload, res, batch, 1000 + i, repeats, window_s, barrier, queue,
-                               realistic))
+                         args=(payload, res, batch, 1000 + i, 2 * repeats if alternate else repeats, window_s,
+                               barrier, queue, realistic, alternate))
              for i in range(nproc)]
     for p in procs:
         p.start()
@@ -95,11 +101,14 @@ def _bench_multi(payload: bytes, res: int, batch: int, nproc: int, repeats: int,
             if p.is_alive():
                 p.terminate()
     fps = []
-    for w in range(repeats):
+    for w in range(len(results[0])):
         start = min(r[w][0] for r in results)
         end = max(r[w][1] for r in results)
         frames = sum(r[w][2] for r in results)
         fps.append(frames / (end - start))
+    if alternate:
+        ideal, real = np.asarray(fps[0::2]), np.asarray(fps[1::2])
+        return float(np.median(ideal)), float(np.median(real)), float(np.median(ideal / real))
     return float(np.median(fps))
 
 
@@ -127,8 +136,9 @@ def bench_render(
     over ``repeats`` synchronized windows of ``window_s`` seconds, median;
     start-up and warm-up excluded). With ``realistic``, the same multi-process keys again with
     the ``realistic`` sensing of :mod:`sim.sensing` (``fps_R_Pproc_realistic``: noise drawn,
-    jittered cameras, photometric noise, all inside the timing; measured right after the ideal
-    keys of the same resolution) and their ratio ``realistic_cost_R_Pproc`` (ideal fps / realistic fps).
+    jittered cameras, photometric noise, all inside the timing), the ideal and realistic windows
+    taken in turn, and ``realistic_cost_R_Pproc``, the median over the pairs of windows of ideal
+    fps / realistic fps.
     """
     out: dict[str, Any] = {"batch": batch, "repeats": repeats, "nthreads_1proc": nthreads,
                            "num_triangles": building.num_triangles,
@@ -166,10 +176,13 @@ def bench_render(
     for res in resolutions:
         for nproc in processes:
             if nproc > 1:
-                out[f"fps_{res}_{nproc}proc"] = _bench_multi(payload, res, batch, nproc,
-                                                            repeats, window_s)
-                if realistic:
-                    k = f"fps_{res}_{nproc}proc_realistic"
-                    out[k] = _bench_multi(payload, res, batch, nproc, repeats, window_s, realistic=True)
-                    out[f"realistic_cost_{res}_{nproc}proc"] = out[f"fps_{res}_{nproc}proc"] / out[k]
+                if realistic:  # ideal and realistic windows in turn: each ratio side by side
+                    ideal, real, cost = _bench_multi(payload, res, batch, nproc, repeats, window_s,
+                                                     alternate=True)
+                    out[f"fps_{res}_{nproc}proc"] = ideal
+                    out[f"fps_{res}_{nproc}proc_realistic"] = real
+                    out[f"realistic_cost_{res}_{nproc}proc"] = cost
+                else:
+                    out[f"fps_{res}_{nproc}proc"] = _bench_multi(payload, res, batch, nproc,
+                                                                repeats, window_s)
     return out

@@ -396,7 +396,8 @@ def test_topdown_rgb_and_overview(room):
 def test_bench_render_smoke(room):
     out = R.bench_render(room, resolutions=(16,), batch=4, repeats=2, processes=(1, 2),
                          window_s=0.1)
-    for key in ("fps_16_1proc", "fps_16_2proc", "raycast_fps_16", "frame_over_raycast_16"):
+    for key in ("fps_16_1proc", "fps_16_2proc", "raycast_fps_16", "frame_over_raycast_16",
+                "fps_16_2proc_realistic", "realistic_cost_16_2proc"):
         assert out[key] > 0
 
 
