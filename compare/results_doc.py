@@ -219,7 +219,7 @@ def _sim(d: dict[str, Any]) -> list[str]:
           if "fps_64_2proc_realistic" in d else []),
         *([[f"imported scene ({k}, {d[f'scene_{k}_triangles']:,} triangles) frames/s, 1 process; cost "
             "(target <= 1.5x)", f"{_f(d[f'scene_{k}_fps_64_1proc'], 0)} "
-            f"({_f(d[f'scene_{k}_cost_64'], 2)}x)", ""]
+            f"({_f(d[f'scene_{k}_cost_64'], 2)}x)", "(64 only)"]
            for k, _ in (("glb", "texture"), ("ply", "vertex colours"), ("glb_fine", "texture, 16x triangles"))
            if f"scene_{k}_cost_64" in d]),
     ])
