@@ -24,8 +24,9 @@ level ``floor(log2 f)`` where ``f`` is its footprint in full-resolution texels
 (``z / fx`` metres times the triangle's texel density), which removes most of
 the aliasing of distant noise textures and makes a 64 px view agree with a
 downsampled 224 px one. ``mipmap=False`` always reads full resolution; ``magnify="linear"``
-filters the magnified pixels (a footprint under one texel) bilinearly (about 1.5x the frame
-time of a scan). An imported scan's textures (:mod:`sim.scans`) are shaded per pixel. A
+filters the magnified pixels (a footprint under one texel) bilinearly, in a compiled kernel
+(:mod:`sim.texture_kernels`): the default for an imported scan's textures (:mod:`sim.scans`),
+which are also shaded per pixel; generated buildings read the nearest texel. A
 vertex-coloured
 mesh (:attr:`~sim.scene.Building.vertex_rgb`, imported scans) interpolates its vertices'
 colours with the hit's barycentrics instead, shaded by the same factor.
@@ -101,8 +102,9 @@ class Renderer:
     :meth:`render` / :meth:`rays`. ``bilinear``: bilinear texture filtering
     (clamped at tile borders) instead of nearest-neighbor. ``mipmap``: pick the
     texture level from the pixel footprint (see the module docstring; ignored for
-    tiles that are not square powers of two). ``magnify``: ``nearest`` (default) or ``linear``
-    (bilinear where a pixel covers less than a texel, with ``mipmap``).
+    tiles that are not square powers of two). ``magnify``: ``nearest`` or ``linear`` (bilinear
+    where a pixel covers less than a texel, with ``mipmap``); None: ``linear`` for a textured
+    scan, ``nearest`` otherwise.
 
     Memory: the pre-shaded pyramid holds about 4/3 x (distinct (tile, shade)
     pairs) x S^2 x 3 bytes, e.g. 210 MB for a generated building with 2,500
@@ -122,7 +124,7 @@ class Renderer:
         camera: CameraConfig | None = None,
         bilinear: bool = False,
         mipmap: bool = True,
-        magnify: str = "nearest",
+        magnify: str | None = None,
     ) -> None:
         import open3d as o3d
 
@@ -134,6 +136,9 @@ class Renderer:
         self.camera = camera or CameraConfig()
         self.bilinear = bool(bilinear)
         self.mipmap = bool(mipmap)
+        if magnify is None:  # bilinear magnification for textured scans; generated buildings as they were
+            scan = building.generator_version.startswith("scan") and not building.vertex_coloured
+            magnify = "linear" if scan else "nearest"
         if magnify not in ("nearest", "linear"):
             raise ValueError(f"Renderer magnify = {magnify!r}; choose nearest or linear")
         self.magnify = magnify
@@ -488,14 +493,11 @@ class Renderer:
                                      None if t is None else t[s:e])
                 if self._mag_linear and dens is not None and t is not None:
                     # magnified pixels (under one level-0 texel each: level 0) read bilinearly
-                    f = np.take(dens, ids[s:e])
-                    f *= t[s:e]
-                    mag = np.flatnonzero(f < 1.0)
-                    if mag.size:
-                        k = mag + s
-                        out = np.empty((mag.size, 3), np.uint8)
-                        self._bilinear_block(ids[k], bary[k, 0], bary[k, 1], out, None, None)
-                        rgb[k] = out
+                    from .texture_kernels import magnify_bilinear
+
+                    u0, du1, du2, v0, dv1, dv2 = self._uvtab
+                    magnify_bilinear(ids[s:e], bary[s:e, 0], bary[s:e, 1], t[s:e], dens, u0, du1, du2,
+                                     v0, dv1, dv2, self._base, self._atlas, self._th, self._tw, rgb[s:e])
         if self._shade_pixels:
             for s in range(0, m, SHADE_BLOCK):
                 e = min(m, s + SHADE_BLOCK)

@@ -433,3 +433,4 @@ def test_linear_magnification_changes_only_magnified_pixels(room, renderer):
     assert np.array_equal(renderer.render(pose, 16).rgb, lin.render(pose, 16).rgb)
     with pytest.raises(ValueError, match="magnify"):
         Renderer(room, magnify="cubic")
+    assert renderer.magnify == "nearest"  # generated buildings: as they were

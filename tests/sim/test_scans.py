@@ -43,6 +43,7 @@ def test_two_rooms_y_up_in_centimetres_import_with_floor_orientation_scale_and_t
     assert east.depth[0, 32, 32] == pytest.approx(2.0, abs=0.05)
     want = np.array(QUADRANTS["red"]) * _shade([-1.0, 0.0, 0.0])
     assert np.abs(east.rgb[0, 32, 32].astype(float) - want).max() <= 2
+    assert w.renderer.magnify == "linear"  # a textured scan: bilinear where magnified
     west = w.renderer.render(np.array([[7.0, 1.0, np.pi]]), 64, depth=False).rgb[0, 32, 32]
     assert np.abs(west.astype(float) - np.array(QUADRANTS["blue"]) * _shade([1.0, 0.0, 0.0])).max() <= 2
     # up read as z (wrong): the walls' faces become floors; still a floor, but not this one
