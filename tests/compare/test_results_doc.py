@@ -115,7 +115,9 @@ def test_check_flags_a_hand_edit(tmp_path):
     assert results_doc.main(["--root", str(root)]) == 0
     assert results_doc.main(["--root", str(root), "--check"]) == 0
     md = root / results_doc.RESULTS_MD
-    md.write_text(md.read_text().replace("1,647", "1,700"))
+    text = md.read_text()
+    k = text.index("frames/s, 1 process | ") + len("frames/s, 1 process | ")  # a measured number
+    md.write_text(text[:k] + str((int(text[k]) + 1) % 10) + text[k + 1:])
     assert results_doc.main(["--root", str(root), "--check"]) == 1
 
 
