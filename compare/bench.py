@@ -89,8 +89,8 @@ def bench_scenes(building, *, repeats: int = 7, resolution: int = 64, subdivide:
     exported (:func:`sim.export.export_mesh`) as ``.glb`` (its textures in one atlas: shaded
     per pixel, magnified pixels bilinear) and as ``.ply`` (vertex colours), each imported back
     (:func:`sim.scene_import.import_scene`, default options), and the ``.glb`` again with every
-    triangle split in 4^``subdivide`` (a scan's triangle count). One process, ``batch`` random
-    poses, RGB+depth; the renderers take turns within each of ``repeats`` rounds, so that a
+    triangle split in 4^``subdivide`` (a scan's triangle count; 0: not measured). One process,
+    ``batch`` random poses, RGB+depth; the renderers take turns within each of ``repeats`` rounds, so that a
     ratio compares frames rendered side by side. Keys ``scene_<kind>_fps_R_1proc``,
     ``scene_<kind>_triangles`` and ``scene_<kind>_cost_R`` (median over the rounds of the
     generated building's frames/s over the scene's; target <= 1.5)."""
@@ -111,12 +111,13 @@ def bench_scenes(building, *, repeats: int = 7, resolution: int = 64, subdivide:
     with tempfile.TemporaryDirectory() as d:
         c = Cache(Path(d) / "cache")
         glb = export_mesh(building, Path(d) / "b.glb", image_format="jpeg")
-        fine = trimesh.load(str(glb), force="mesh", process=False)
-        for _ in range(subdivide):
-            fine = fine.subdivide()
-        fine.export(str(Path(d) / "fine.glb"))
-        files = {"glb": (glb, "y"), "ply": (export_mesh(building, Path(d) / "b.ply"), "z"),
-                 "glb_fine": (Path(d) / "fine.glb", "y")}
+        files = {"glb": (glb, "y"), "ply": (export_mesh(building, Path(d) / "b.ply"), "z")}
+        if subdivide:  # 0: no fine kind
+            fine = trimesh.load(str(glb), force="mesh", process=False)
+            for _ in range(subdivide):
+                fine = fine.subdivide()
+            fine.export(str(Path(d) / "fine.glb"))
+            files["glb_fine"] = (Path(d) / "fine.glb", "y")
         for kind, (path, up) in files.items():
             card = import_scene(path, kind.replace("_", "-"), ImportConfig(up=up), cache=c)
             renderers[kind] = Renderer(load_world(card["seed"], cache=c).building)

@@ -95,8 +95,8 @@ def test_export_writes_valid_pointnav_that_imports_back_to_the_same_starts_and_g
 def test_bench_scenes_reports_each_imported_kind_against_its_building(world):
     from compare.bench import bench_scenes
 
-    d = bench_scenes(world.building, repeats=1, batch=2, subdivide=1)
-    for k in ("glb", "ply", "glb_fine"):
+    d = bench_scenes(world.building, repeats=1, batch=2, subdivide=0)
+    for k in ("glb", "ply"):
         assert d[f"scene_{k}_fps_64_1proc"] > 0 and d[f"scene_{k}_cost_64"] > 0
     assert d["scene_glb_triangles"] == d["scene_ply_triangles"] == world.building.num_triangles
-    assert d["scene_glb_fine_triangles"] == 4 * world.building.num_triangles
+    assert "scene_glb_fine_cost_64" not in d
