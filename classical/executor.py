@@ -185,6 +185,8 @@ class ClassicalExecutor:
         self.replans = self.replan_failures = self.resyncs = self.rejoins = 0
         self._rejections = 0
         self._prev_feats = None
+        self._tracks = None  # klt: (pixels, map points) of the last fix's inliers
+        self._prev_gray = None
         self._goal_blocked = False
         self._failed_starts: set[tuple[int, int, int]] = set()
         self.goal = np.asarray(plan.poses[-1], np.float64) if plan.ok and len(plan.poses) else None
@@ -250,40 +252,28 @@ class ClassicalExecutor:
 
     # ------------------------------------------------------------------ tracking
     def _track(self, obs: dict[str, np.ndarray], rec: dict[str, Any]) -> None:
-        """Step (2) of ``"track-replan"``: motion, guided fix and gate, or relocalization."""
-        reasons: list[str] = rec["reasons"]
+        """Step (2) of ``"track-replan"``: motion, guided fix and gate, or relocalization. With
+        ``TrackerConfig.track`` ``klt`` the previous fix's inliers are followed into the view
+        first; SIFT only when too few survive (or tracking is lost)."""
         tr = self.tracker
         if tr is None:
             rec["loc"], rec["loc_reason"] = "no fix", "no tracker (no map)"
             self.fix_failures += 1
             return
+        cfg = tr.cfg
+        motion_done = False
+        if cfg.track == "klt":
+            done, motion_done = self._track_klt(obs, rec)
+            if done:
+                return
         try:
             feats = tr.observe(obs)
         except Exception as e:  # a bad or missing frame is data
             rec["loc"], rec["loc_reason"] = "no fix", f"features failed: {type(e).__name__}: {e}"
             self.fix_failures += 1
             return
-        cfg = tr.cfg
-        if cfg.motion and self._prev == FORWARD and self._prev_feats is not None:
-            outcome, mdiag = tr.motion(self._prev_feats, feats)
-            rec["motion"] = outcome
-            if outcome is not None:
-                delta = mdiag.get("delta")
-                if outcome == "still":
-                    d, sig = np.zeros(3), [cfg.motion_sigma_m, cfg.motion_sigma_m, cfg.motion_sigma_rad]
-                elif delta is not None:  # the essential matrix: heading and direction of travel
-                    d = np.asarray(delta)
-                    sig = [cfg.motion_sigma_m, cfg.motion_sigma_lateral_m, cfg.motion_sigma_rad]
-                else:  # moved, no geometry: the translation only, the heading stays the odometry's
-                    d = np.array([float(self.localizer_cfg.step_m), 0.0, 0.0])
-                    sig = [cfg.motion_sigma_m, cfg.motion_sigma_m, 10.0]
-                self.localizer.add_between(d, np.array(sig))
-                if outcome == "still":
-                    self.motion_still += 1
-                    # a failed forward seen in the images is evidence of leaving the plan
-                    self._fix_since_plan = True
-                else:
-                    self.motion_moved += 1
+        if cfg.motion and self._prev == FORWARD and self._prev_feats is not None and not motion_done:
+            self._add_motion(*tr.motion(self._prev_feats, feats), rec)
         self._prev_feats = feats
         if not cfg.fixes:
             rec["loc"] = "odometry"
@@ -300,16 +290,92 @@ class ClassicalExecutor:
         try:
             res = tr.relocalize(feats) if from_scratch else tr.guided_fix(feats, pred, pred_cov)
         except Exception as e:  # PnP on a hard scene: data, not a crash
-            res = None
-            why = f"{type(e).__name__}: {e}"
+            res, why = None, f"{type(e).__name__}: {e}"
         else:
             why = res.reason
+        self._accept(res, why, pred, pred_cov, lost=lost, gate=not from_scratch, rec=rec, sig_p=sig_p)
+
+    def _track_klt(self, obs: dict[str, np.ndarray], rec: dict[str, Any]) -> tuple[bool, bool]:
+        """The ``klt`` step: the previous fix's inliers followed into this view, the motion from
+        their flow and a fix from them. ``(done, motion added)``: not done when this view needs
+        SIFT (too few tracks, no fixes wanted, tracking lost, no earlier view), which refreshes
+        the tracks from its fix."""
+        import cv2
+
+        tr, cfg = self.tracker, self.tracker.cfg
+        key = f"rgb_{tr.res}"
+        try:
+            gray = cv2.cvtColor(np.ascontiguousarray(obs[key]), cv2.COLOR_RGB2GRAY)
+        except Exception:  # a bad or missing frame: the SIFT path records it
+            self._tracks = self._prev_gray = None
+            return False, False
+        prev_gray, self._prev_gray = self._prev_gray, gray
+        tracks, self._tracks = self._tracks, None
+        if tracks is None or prev_gray is None or not cfg.fixes:
+            return False, False
+        now, kept = tr.flow(prev_gray, gray, tracks[0])
+        rec["tracked"] = int(kept.sum())
+        if cfg.motion and self._prev == FORWARD and kept.sum() >= cfg.motion_min_matches:
+            self._add_motion(*tr.flow_motion(tracks[0][kept], now[kept]), rec)
+            motion_done = True
+        else:
+            motion_done = False
+        self._prev_feats = None  # SIFT features of an earlier view are stale now
+        if kept.sum() < cfg.klt_min_tracks:
+            return False, motion_done
+        try:
+            pred, pred_cov = self.localizer.estimate()
+        except Exception as e:
+            rec["loc"], rec["loc_reason"] = "no fix", f"localizer failed: {type(e).__name__}: {e}"
+            self.fix_failures += 1
+            return True, motion_done
+        sig_p = math.sqrt(max(float(np.linalg.eigvalsh(pred_cov[:2, :2]).max()), 0.0))
+        if cfg.guided and (sig_p > cfg.lost_sigma_m or self._rejections >= cfg.lost_after_rejections):
+            return False, motion_done  # lost: relocalized from scratch by the SIFT path
+        try:
+            res = tr.tracked_fix(now[kept], tracks[1][kept], pred)
+        except Exception as e:  # data, not a crash
+            res, why = None, f"{type(e).__name__}: {e}"
+        else:
+            why = res.reason
+        self._accept(res, why, pred, pred_cov, lost=False, gate=True, rec=rec, sig_p=sig_p)
+        return True, motion_done
+
+    def _add_motion(self, outcome: str | None, mdiag: dict[str, Any], rec: dict[str, Any]) -> None:
+        """The frame-to-frame factor of a forward command: still (a failed forward), moved (one
+        step, or the essential matrix's motion), or nothing when undecided."""
+        cfg = self.tracker.cfg
+        rec["motion"] = outcome
+        if outcome is None:
+            return
+        delta = mdiag.get("delta")
+        if outcome == "still":
+            d, sig = np.zeros(3), [cfg.motion_sigma_m, cfg.motion_sigma_m, cfg.motion_sigma_rad]
+        elif delta is not None:  # the essential matrix: heading and direction of travel
+            d = np.asarray(delta)
+            sig = [cfg.motion_sigma_m, cfg.motion_sigma_lateral_m, cfg.motion_sigma_rad]
+        else:  # moved, no geometry: the translation only, the heading stays the odometry's
+            d = np.array([float(self.localizer_cfg.step_m), 0.0, 0.0])
+            sig = [cfg.motion_sigma_m, cfg.motion_sigma_m, 10.0]
+        self.localizer.add_between(d, np.array(sig))
+        if outcome == "still":
+            self.motion_still += 1
+            # a failed forward seen in the images is evidence of leaving the plan
+            self._fix_since_plan = True
+        else:
+            self.motion_moved += 1
+
+    def _accept(self, res, why, pred, pred_cov, *, lost: bool, gate: bool, rec: dict[str, Any],
+                sig_p: float) -> None:
+        """Gate a fix attempt against the prediction and fuse it, recording the outcome; keeps
+        its inliers as the next view's tracks (``klt``)."""
+        cfg = self.tracker.cfg
         if res is None or not res.ok:
             rec["loc"], rec["loc_reason"] = ("lost" if lost else "no fix"), why
             self.fix_failures += 1
             self.lost += int(lost)
             return
-        if not from_scratch and cfg.gate_chi2 > 0:
+        if gate and cfg.gate_chi2 > 0:
             d2 = mahalanobis(pred, pred_cov, res.pose, res.cov)
             rec["gate_d2"] = d2
             if not d2 <= cfg.gate_chi2:
@@ -325,10 +391,12 @@ class ClassicalExecutor:
         self._fix_since_plan = True
         rec["fix_inliers"] = int(res.inliers)
         rec["fix_sigma_m"] = math.sqrt(max(float(np.linalg.eigvalsh(np.asarray(res.cov)[:2, :2]).max()), 0.0))
+        if res.inlier_uv is not None:
+            self._tracks = (res.inlier_uv, res.inlier_points)
         if lost:
             self.relocalizations += 1
             rec["loc"] = "relocalized"
-            reasons.append(f"tracking lost (position sigma {sig_p:.2f} m): relocalized")
+            rec["reasons"].append(f"tracking lost (position sigma {sig_p:.2f} m): relocalized")
         else:
             rec["loc"] = "fix"
 

@@ -155,6 +155,19 @@ class TrackerConfig:
     """Standard deviation of the essential matrix's heading change, radians (1e-4-3)."""
     motion_sigma_lateral_m: float = 0.06
     """Standard deviation of the essential matrix's sideways travel over one step, metres (1e-4-10)."""
+    track: str = "sift"
+    """How map points are found in each view: ``sift`` (SIFT of the whole view, matched inside
+    the prediction's windows) or ``klt`` (the previous fix's inliers followed into the view by
+    pyramidal Lucas-Kanade optical flow, SIFT only when fewer than ``klt_min_tracks`` survive)."""
+    klt_min_tracks: int = 30
+    """``klt``: tracked points below which the view falls back to SIFT (4-100,000)."""
+    klt_window_px: int = 15
+    """``klt``: side of the Lucas-Kanade window, pixels (5-101, odd)."""
+    klt_levels: int = 3
+    """``klt``: pyramid levels above the view (0-6)."""
+    klt_fb_px: float = 1.0
+    """``klt``: a track is kept when flowing it back lands within this of where it started,
+    pixels (0.05-20)."""
 
     def __post_init__(self) -> None:
         o = "TrackerConfig"
@@ -188,6 +201,13 @@ class TrackerConfig:
         check_range(o, "motion_sigma_m", self.motion_sigma_m, 1e-4, 10.0)
         check_range(o, "motion_sigma_rad", self.motion_sigma_rad, 1e-4, 3.0)
         check_range(o, "motion_sigma_lateral_m", self.motion_sigma_lateral_m, 1e-4, 10.0)
+        check_choice(o, "track", self.track, ("sift", "klt"))
+        check_range(o, "klt_min_tracks", self.klt_min_tracks, 4, 100_000, integer=True)
+        check_range(o, "klt_window_px", self.klt_window_px, 5, 101, integer=True)
+        if self.klt_window_px % 2 == 0:
+            raise ValueError(f"{o}.klt_window_px = {self.klt_window_px} must be odd")
+        check_range(o, "klt_levels", self.klt_levels, 0, 6, integer=True)
+        check_range(o, "klt_fb_px", self.klt_fb_px, 0.05, 20.0)
         for name in ("fixes", "guided", "motion", "motion_geometry"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{o}.{name} = {getattr(self, name)!r} must be a bool")
@@ -205,6 +225,8 @@ class TrackResult:
     matches: int = 0
     reason: str | None = None
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    inlier_uv: np.ndarray | None = None  #: (n, 2) pixels of the fix's inliers (``ok`` only)
+    inlier_points: np.ndarray | None = None  #: (n,) their map point indices
 
 
 @dataclass(frozen=True)
@@ -589,11 +611,16 @@ class Tracker:
 
     def _solve(self, feats: Features, qi: np.ndarray, pi: np.ndarray, init: np.ndarray | None,
                timings: dict[str, float]) -> TrackResult:
+        return self._solve_points(feats.keypoints[qi], pi, init, timings)
+
+    def _solve_points(self, uv: np.ndarray, pi: np.ndarray, init: np.ndarray | None,
+                      timings: dict[str, float]) -> TrackResult:
+        """A fix from pixels ``uv`` (n, 2) of map points ``pi`` (n,)."""
         cfg = self.cfg
-        nm = int(len(qi))
+        nm = int(len(pi))
         if nm < cfg.min_inliers:
             return TrackResult(False, matches=nm, reason=f"too few matches ({nm} < {cfg.min_inliers})")
-        p2 = feats.keypoints[qi].astype(np.float64)
+        p2 = np.asarray(uv, np.float64)
         p3 = self.index.points[pi].astype(np.float64)
         t0 = time.perf_counter()
         att = math.radians(cfg.attitude_sigma_deg)
@@ -639,7 +666,8 @@ class Tracker:
             return TrackResult(False, inliers=n_inl, matches=nm, diagnostics=diag,
                                reason=f"uninformative fix (position sigma {sig:.2f} m > "
                                       f"{cfg.max_fix_sigma_m:g})")
-        return TrackResult(True, pose, cov, n_inl, nm, None, diag)
+        return TrackResult(True, pose, cov, n_inl, nm, None, diag, inlier_uv=p2[inl].copy(),
+                           inlier_points=np.asarray(pi)[inl].copy())
 
     # ------------------------------------------------------------------ public
     def guided_fix(self, feats: Features, pred: np.ndarray, pred_cov: np.ndarray) -> TrackResult:
@@ -653,6 +681,42 @@ class Tracker:
         res = self._solve(feats, qi, pi, pred, timings)
         res.diagnostics.update(visible=int(len(vis)), timings_s=timings,
                                window_px=float(np.median(r)) if len(r) else None)
+        return res
+
+    def flow(self, prev_gray: np.ndarray, gray: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(uv_now (n, 2), kept (n,) bool)``: pixels ``uv`` of ``prev_gray`` followed into
+        ``gray`` by pyramidal Lucas-Kanade, kept where the flow back lands within ``klt_fb_px``
+        and inside the view."""
+        import cv2
+
+        cfg = self.cfg
+        if len(uv) == 0:
+            return np.zeros((0, 2)), np.zeros(0, bool)
+        # OpenCV's pixel (0, 0) is centred at 0; the suite's at 0.5
+        p0 = (np.asarray(uv, np.float32) - 0.5).reshape(-1, 1, 2)
+        lk = dict(winSize=(cfg.klt_window_px, cfg.klt_window_px), maxLevel=cfg.klt_levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_gray, gray, p0, None, **lk)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, prev_gray, p1, None, **lk)
+        fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
+        now = p1.reshape(-1, 2).astype(np.float64) + 0.5
+        inside = (now >= 0).all(axis=1) & (now < self.res).all(axis=1)
+        kept = (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (fb <= cfg.klt_fb_px) & inside
+        return now, kept
+
+    def flow_motion(self, uv_prev: np.ndarray, uv_now: np.ndarray) -> tuple[str | None, dict[str, Any]]:
+        """:meth:`motion`'s decision from points followed between two views (:meth:`flow`)."""
+        n = int(len(uv_now))
+        if n < self.cfg.motion_min_matches:
+            return None, {"matches": n}
+        return self._decide_motion(np.asarray(uv_prev, np.float64), np.asarray(uv_now, np.float64))
+
+    def tracked_fix(self, uv: np.ndarray, points: np.ndarray, pred: np.ndarray) -> TrackResult:
+        """A fix from map points followed into the view (:meth:`flow`), refined and with its
+        covariance (not gated: see :func:`mahalanobis`)."""
+        timings: dict[str, float] = {}
+        res = self._solve_points(uv, np.asarray(points, np.int64), pred, timings)
+        res.diagnostics.update(timings_s=timings, tracked=int(len(points)))
         return res
 
     def relocalize(self, feats: Features) -> TrackResult:
@@ -689,17 +753,22 @@ class Tracker:
         n = int(len(qi))
         if n < cfg.motion_min_matches:
             return None, {"matches": n}
-        flow = float(np.median(np.linalg.norm(cur.keypoints[ci] - prev.keypoints[qi], axis=1)))
-        diag: dict[str, Any] = {"matches": n, "median_flow_px": flow}
+        return self._decide_motion(prev.keypoints[qi], cur.keypoints[ci])
+
+    def _decide_motion(self, a: np.ndarray, b: np.ndarray) -> tuple[str, dict[str, Any]]:
+        """Still or moved from matched pixels ``a`` (earlier view) and ``b`` (this one)."""
+        cfg = self.cfg
+        flow = float(np.median(np.linalg.norm(b - a, axis=1)))
+        diag: dict[str, Any] = {"matches": int(len(a)), "median_flow_px": flow}
         if cfg.still_test == "parallax":
-            par = rotation_parallax_px(prev.keypoints[qi], cur.keypoints[ci], self.K)
+            par = rotation_parallax_px(a, b, self.K)
             diag["parallax_px"] = par
             if par < cfg.still_parallax_px:
                 return "still", diag
         elif flow < cfg.still_px:
             return "still", diag
         if cfg.motion_geometry:
-            rel = self.relative_motion(prev.keypoints[qi], cur.keypoints[ci])
+            rel = self.relative_motion(a, b)
             if rel is not None:
                 diag["delta"], diag["essential_inliers"] = rel
         return "moved", diag

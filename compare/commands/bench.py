@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="classical: the directory of the tuned card classical.json (default checkpoints/; "
                         "without a card, the code's defaults)")
     add_sensing_arguments(b, actuation=False)
+    b.add_argument("--track", choices=["card", "sift", "klt"], default="card",
+                   help="classical: how map points are found in each view (TrackerConfig.track): as the "
+                        "card says (default), sift, or klt (optical flow, SIFT to refresh)")
     b.add_argument("--variant", default="track-replan",
                    choices=("track-replan", "relocalize-replan", "oracle-loc", "open-loop"),
                    help="classical: the executor variant (track-replan is `classical`, relocalize-replan "
@@ -97,6 +100,10 @@ def run(args) -> int:
             ccfg = classical_config(args.checkpoints)
         except TuneError as e:
             raise UsageError(str(e)) from None
+        if args.track != "card":
+            import dataclasses
+
+            ccfg = dataclasses.replace(ccfg, tracker=dataclasses.replace(ccfg.tracker, track=args.track))
         res = bench_classical(config=ccfg, episodes=args.episodes or 5, split=args.split,
                               buildings=args.buildings, variant=args.variant,
                               sensing=sensing_configs(args)[0])

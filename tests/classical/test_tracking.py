@@ -346,7 +346,8 @@ def test_rejoin_back_onto_the_plan_where_the_map_has_a_way(world, episodes, gt_m
 
 @pytest.mark.parametrize("field, value", [("max_window_px", 2.0), ("gate_chi2", -1.0), ("ratio", 1.5),
                                           ("max_trials", 0), ("motion", 1), ("max_features", 5),
-                                          ("ransac_confidence", 0.2), ("max_fix_sigma_m", -1.0)])
+                                          ("ransac_confidence", 0.2), ("max_fix_sigma_m", -1.0),
+                                          ("track", "orb"), ("klt_window_px", 16)])
 def test_bad_tracker_config(field, value):
     with pytest.raises(ValueError, match=field):
         TrackerConfig(**{field: value})
@@ -408,3 +409,34 @@ def test_relative_motion_recovers_a_known_relative_pose(world):
         heading_ok = abs(dy - dyaw) < math.radians(2)
         good += heading_ok and abs(math.atan2(lft, fwd) - math.atan2(left, 0.4)) < math.radians(10)
     assert n >= 8 and good >= 0.75 * n, (good, n)
+
+
+@pytest.mark.slow
+def test_klt_tracking_follows_the_path_on_flow_and_sees_a_failed_forward(world, episodes, tmp_path):
+    """``track="klt"``: after the first SIFT fix most views are fixed from points followed by
+    optical flow (no SIFT), within 10 cm (median); with p_fail = 1 the flow says "still"."""
+    import dataclasses
+
+    from classical.pipeline import ClassicalConfig
+
+    base = ClassicalConfig()
+    cfg = dataclasses.replace(base, tracker=dataclasses.replace(base.tracker, track="klt"))
+    e = episodes[1]
+    images = registered_images(world, e.references["all-from-path"], (224,))
+    plan = episode_plan(world, e)
+    env = NavEnv([e], resolutions=(224,), world_loader=lambda s: world)
+    ex = ClassicalPathFollower(cfg, cache=Cache(tmp_path))
+    true = _drive(env, ex, plan, images, 0)
+    err = np.hypot(*(np.array([r["pose"] for r in ex.trace])[:, :2] - true[:, :2]).T)
+    on_flow = [r.get("tracked", 0) >= cfg.tracker.klt_min_tracks for r in ex.trace]
+    assert np.mean(on_flow) >= 0.5, [r.get("tracked") for r in ex.trace]
+    assert np.mean([r["loc"] == "fix" for r in ex.trace]) >= 0.6
+    assert np.median(err) < 0.1, err
+    e0 = episodes[0]
+    plan0 = episode_plan(world, e0)
+    env = NavEnv([e0], resolutions=(224,), world_loader=lambda s: world, p_fail=1.0)
+    ex = ClassicalPathFollower(cfg, cache=Cache(tmp_path))
+    acts = [FORWARD] * 4 if plan0.actions[:4] == (FORWARD,) * 4 else list(plan0.actions[:6])
+    _drive(env, ex, plan0, registered_images(world, e0.references["all-from-path"], (224,)), 0, acts)
+    motions = [r["motion"] for r, prev in zip(ex.trace[1:], acts[:-1], strict=True) if prev == FORWARD]
+    assert motions and all(m == "still" for m in motions), motions
