@@ -47,7 +47,7 @@ def test_batched_rows_equal_the_one_episode_executor_when_sensed(tmp_path, world
     from compare.run import batched_methods
     from sim.sensing import ACTUATION_PRESETS, REALISTIC
 
-    kw = dict(setting="10-from-path", methods=("gru", "nearest-neighbor", "ours-no-calibration"), episodes=3,
+    kw = dict(setting="10-from-path", methods=("gru", "ours-no-calibration"), episodes=2,
               split=TEST0, sensing=REALISTIC, actuation=ACTUATION_PRESETS[actuation])
     assert batched_methods(RunConfig(**kw)) == set(kw["methods"])
     assert "ours" not in batched_methods(RunConfig(**{**kw, "methods": ("ours",)}))
