@@ -117,3 +117,25 @@ def test_bad_meshes_are_refused_in_one_line_and_leave_nothing(tmp_path, capsys):
     assert [c["name"] for c in imported_scenes(Cache(root))] == ["rooms"]
     with pytest.raises(SceneImportError, match="no imported scene has seed"):
         load_world(scene_seed("other"), cache=Cache(root))
+
+
+def test_a_noisy_dense_offset_scan_gives_the_clean_mesh_lattice(tmp_path):
+    """A scan's floor is bumpy and its frame arbitrary: the two rooms split into 64x the
+    triangles, every vertex moved by N(0, 5 mm) vertically, the whole shifted in space."""
+    import trimesh
+
+    v, f, uv = two_rooms()
+    c = Cache(tmp_path / "cache")
+    clean = import_scene(write_mesh(tmp_path / "a.obj", v, f, uv), "clean", cache=c)
+    m = trimesh.Trimesh(v, f, process=False)
+    for _ in range(3):
+        m = m.subdivide()
+    vv = m.vertices.copy()
+    vv[:, 2] += np.random.default_rng(0).normal(0.0, 0.005, len(vv))
+    vv += [3.0, -2.0, 1.3]
+    grey = np.full((len(vv), 4), 180, np.uint8)
+    noisy = import_scene(write_mesh(tmp_path / "b.ply", vv, m.faces, vertex_colors=grey), "noisy", cache=c)
+    assert noisy["triangles_kept"] == 64 * len(f)
+    assert noisy["floor_height_m"] == pytest.approx(1.3, abs=0.01)
+    for k in ("lattice_states", "traversable_m2", "width_m", "depth_m"):
+        assert noisy[k] == clean[k], k
