@@ -86,7 +86,8 @@ def test_export_writes_valid_pointnav_that_imports_back_to_the_same_starts_and_g
     # and compare run runs on the scene
     run_out = tmp_path / "run"
     assert main(["--cache-dir", str(c.root), "run", "--split", "scenes:back", "--setting", "10-from-path",
-                 "--methods", "oracle,open-loop", "--episodes", "2", "--out", str(run_out)]) == 0
+                 "--methods", "oracle,open-loop", "--episodes", "2", "--workers", "1",
+                 "--out", str(run_out)]) == 0
     s = json.loads((run_out / "summary.json").read_text())
     assert s["split"] == "scenes:back" and s["methods"]["oracle"]["success_rate"] == 1.0
 
