@@ -66,7 +66,8 @@ def test_batched_rows_equal_the_one_episode_executor_when_sensed(tmp_path, world
 def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkpoints, capsys):
     out = tmp_path / "run"
     argv = ["run", "--setting", "40-from-env", "--task", "all", "--episodes", "2",
-            "--split", "seeds:200000-200001", "--out", str(out)]  # in process: the pool has its own tests
+            "--split", "seeds:200000-200001", "--workers", "1",  # in process: the pool has its own tests
+            "--out", str(out)]
     assert main(argv) == 0
     for task, names in (("path-following", PATH_METHODS), ("full-system", FULL_METHODS),
                         ("long", PATH_METHODS)):
