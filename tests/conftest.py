@@ -29,6 +29,21 @@ def _shared_dir(tmp_path_factory, name: str) -> Path:
     return tmp_path_factory.mktemp(name)
 
 
+@pytest.fixture(autouse=True)
+def _seeded_global_generators():
+    """Every test starts from the same global generator state (torch, numpy, random), so one
+    that builds a model without a generator of its own draws the same weights whatever ran
+    before it in its xdist worker (an order-dependent draw failed CI at 1b202b9)."""
+    import random
+
+    import numpy as np
+    import torch
+
+    random.seed(0)
+    np.random.seed(0)
+    torch.manual_seed(0)
+
+
 @pytest.fixture(scope="session")
 def cache_dir(tmp_path_factory):
     """A session-private cache so tests never read a developer's cache; the xdist workers

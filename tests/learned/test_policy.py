@@ -398,6 +398,10 @@ def test_signature_mask_equals_shorter_signature():
 
 
 def test_nearest_neighbor_picks_action_of_matching_view():
+    # The weights come from the global generator: seed it, or the test's outcome depends on what
+    # ran before it in the same worker (an unlucky draw made two of the six views nearly collinear
+    # for the untrained encoder, and the expected matched step fell between them: CI, 1b202b9).
+    torch.manual_seed(0)
     enc = Encoder(EncoderConfig(feature_dim=D))
     g = torch.Generator().manual_seed(8)
     views = torch.rand(1, 6, 3, 64, 64, generator=g)
