@@ -59,6 +59,7 @@ from sim.lattice import LatticeConfig
 from sim.types import FORWARD, STAY, Plan, RegisteredImages
 
 from .localization import LocalizerConfig, Pose2Localizer
+from .threads import one_blas_thread
 from .tracking import Tracker, mahalanobis
 
 VARIANTS: tuple[str, ...] = ("track-replan", "track-rgbd", "relocalize-replan", "open-loop", "oracle-loc")
@@ -194,6 +195,10 @@ class ClassicalExecutor:
         self.localizer.reset(start)
 
     def act(self, observation: dict[str, np.ndarray]) -> int:
+        with one_blas_thread():  # the step's products are small: BLAS threads cost more than they save
+            return self._act(observation)
+
+    def _act(self, observation: dict[str, np.ndarray]) -> int:
         if self.plan is None:
             raise RuntimeError("call reset(plan, images) before act()")
         t_step = time.perf_counter()

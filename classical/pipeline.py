@@ -31,6 +31,7 @@ from classical.occupancy import OccupancyConfig, occupancy_from_depth, occupancy
 from classical.planning import OmplGridPlanner, PlannerConfig
 from classical.pnp import PnPConfig, localize
 from classical.sfm import SfmConfig, triangulate_known_poses
+from classical.threads import one_blas_thread
 from classical.tracking import Tracker, TrackerConfig
 from classical.types import (
     OccupancyGrid,
@@ -151,6 +152,10 @@ class ClassicalMapper:
         return self.cache.get_or_build(name, lambda: self._build(images), _map_to_bytes, _map_from_bytes)
 
     def _build(self, images: RegisteredImages) -> MapOutput:
+        with one_blas_thread():  # the matcher's products are small (classical.threads)
+            return self._build_map(images)
+
+    def _build_map(self, images: RegisteredImages) -> MapOutput:
         cfg = self.cfg
         t0 = time.perf_counter()
         info: dict[str, Any] = {"source": cfg.source, "images": len(images)}
