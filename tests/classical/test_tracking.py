@@ -107,7 +107,7 @@ def test_adaptive_ransac_stops_early_with_the_same_pose(monkeypatch):
     """With 0.999 confidence and a good prediction the search ends after its first batch of 64
     hypotheses and finds the same pose as scoring all of them; without a prediction it still
     finds it (30 of ~100 correspondences are outliers)."""
-    import classical.tracking as T
+    import classical.pose_geometry as T
 
     true = np.array([-0.4, 2.2, -1.1])
     pts, uv = _scene(true, n=100, outliers=30)
