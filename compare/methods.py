@@ -277,7 +277,11 @@ The executor's replanning stays pessimistic: optimistic replanning lowered the c
 path follower's success with dense views (``tests/classical/test_pipeline.py``)."""
 
 
-def _classical_planner(source: str):
+def _classical_planner(source: str, algorithm: str | None = None):
+    """The classical planning stage on the ``source`` map ("sfm" or "rgbd"): OMPL by the tuned
+    card's planner, or ``algorithm`` (a :data:`classical.planning.PLANNERS` name, e.g.
+    "lattice-astar") on the same map and planning grid."""
+
     def plan(ctx: Context, episode, images) -> Plan:
         from dataclasses import replace
 
@@ -290,7 +294,10 @@ def _classical_planner(source: str):
             return Plan.failure(f"map: {m.reason}", points=m.info.get("points"))
         lat = ctx.world.lattice
         start, goal = lat.pose(np.array(episode.start)), lat.pose(np.array(episode.goal))
-        planner = OmplGridPlanner(replace(cfg.planner, mode=FULL_SYSTEM_PLANNER_MODE), cfg.lattice)
+        pcfg = replace(cfg.planner, mode=FULL_SYSTEM_PLANNER_MODE)
+        if algorithm is not None:
+            pcfg = replace(pcfg, planner=algorithm)
+        planner = OmplGridPlanner(pcfg, cfg.lattice)
         p = planner.plan(m, start, goal)
         info = {**p.info, "points": m.info.get("points"), "coverage": m.info.get("coverage")}
         return Plan(p.actions, p.states, p.poses, ok=p.ok, reason=p.reason, info=info)
@@ -345,6 +352,12 @@ EXECUTORS: dict[str, Callable[[Context], Any]] = {
     "classical": _classical("track-replan"),
     "ours-paper": learned_executor("ours-paper"),
 }
+EXTRA_PLANNERS: dict[str, Callable[[Context, Any, Any], Plan]] = {
+    "classical-astar": _classical_planner("sfm", "lattice-astar"),
+}
+"""Opt-in planning stages (not in the default grid): ``classical-astar`` plans by A* over the
+lattice on the classical map's planning grid instead of OMPL (the ablation of issue 41; OMPL
+stays the classical planning stage)."""
 GRID_EXECUTORS: tuple[str, ...] = ("open-loop", "ours", "classical")
 """The executors every planner is paired with; ``ours-paper`` runs behind the paper's planner
 only (``learned-paper+ours-paper``: the paper's full system)."""
@@ -352,6 +365,19 @@ NO_NOISE = "learned+open-loop-no-noise"
 PAPER_FULL = "learned-paper+ours-paper"
 FULL_METHODS: tuple[str, ...] = (*(f"{p}+{e}" for p in PLANNERS for e in GRID_EXECUTORS), NO_NOISE,
                                  PAPER_FULL)
+EXTRA_FULL_METHODS: tuple[str, ...] = tuple(f"{p}+{e}" for p in EXTRA_PLANNERS
+                                             for e in ("open-loop", "classical"))
+"""Full-system rows run only when named (``--methods classical-astar+classical``)."""
+
+
+def is_full(name: str) -> bool:
+    """Whether ``name`` is a full-system row (the default grid's or an opt-in one)."""
+    return name in FULL_METHODS or name in EXTRA_FULL_METHODS
+
+
+def planner(name: str) -> Callable[[Context, Any, Any], Plan]:
+    """The planning stage ``name`` (:data:`PLANNERS` or :data:`EXTRA_PLANNERS`)."""
+    return PLANNERS[name] if name in PLANNERS else EXTRA_PLANNERS[name]
 
 
 def split_full(name: str) -> tuple[str, str, bool]:
@@ -379,7 +405,7 @@ def checkpoints_needed(method: str, task: str, setting: str, checkpoints: Path |
             f = None
         if f is not None and hasattr(f, "kind"):
             out.append(policy_stem(f.kind, setting, checkpoints))
-    elif method in FULL_METHODS:
+    elif is_full(method):
         p, e, _ = split_full(method)
         if p in PLANNER_CHECKPOINTS:
             out.append(checkpoint_path(PLANNER_CHECKPOINTS[p], checkpoints))

@@ -96,7 +96,7 @@ def resolve_methods(spec: str | None, task: str = "path-following", setting: str
     in one ``warn`` line); a method asked for by name whose checkpoint is missing is an
     error."""
     named = M.methods_for(task)
-    allowed = (*named, *EXTRA_METHODS) if task != "full-system" else named
+    allowed = (*named, *EXTRA_METHODS) if task != "full-system" else (*named, *M.EXTRA_FULL_METHODS)
     if not spec:
         missing = M.missing_checkpoints(named, task, setting, checkpoints)
         if missing:
@@ -135,9 +135,10 @@ def split_methods(spec: str | None, tasks: tuple[str, ...]) -> dict[str, str | N
     names = [m.strip() for m in spec.split(",") if m.strip()]
     out: dict[str, list[str]] = {t: [] for t in tasks}
     for m in names:
-        full = m in M.FULL_METHODS
+        full = M.is_full(m)
         if not full and m not in M.PATH_METHODS and m not in EXTRA_METHODS and ":" not in m:
-            allowed = f"{_allowed_text(M.PATH_METHODS)}, {', '.join(M.FULL_METHODS)}"
+            full_names = (*M.FULL_METHODS, *M.EXTRA_FULL_METHODS)
+            allowed = f"{_allowed_text(M.PATH_METHODS)}, {', '.join(full_names)}"
             raise RunError(f"unknown method {m!r}; choose from {allowed} or give a factory as "
                            f"pkg.module:function")
         for t in tasks:

@@ -121,11 +121,11 @@ class Worker:
         if cfg.task == "full-system":
             plans: dict[str, Any] = {}
             for m in methods:
-                p, ex, noisy = M.split_full(m) if m in M.FULL_METHODS else ("gt-map", None, True)
+                p, ex, noisy = M.split_full(m) if M.is_full(m) else ("gt-map", None, True)
                 if p not in plans:
                     t0 = time.perf_counter()
                     try:
-                        plans[p] = (M.PLANNERS[p](ctx, e, images), time.perf_counter() - t0)
+                        plans[p] = (M.planner(p)(ctx, e, images), time.perf_counter() - t0)
                     except Exception as err:  # a planning stack's failure is data
                         from sim.types import Plan
 

@@ -52,11 +52,14 @@ PATH_LABELS = {
 #: when every run agrees).
 IMAGE_FREE = frozenset({"initial", "oracle", "open-loop", "learned-action"})
 
-PLANNERS: tuple[str, ...] = ("learned", "learned-paper", "classical", "classical-rgbd", "gt-map")
+PLANNERS: tuple[str, ...] = ("learned", "learned-paper", "classical", "classical-astar", "classical-rgbd",
+                             "gt-map")
 EXECUTORS: tuple[str, ...] = ("open-loop", "ours", "ours-paper", "classical")
 PLANNER_LABELS = {"learned": "Learned mapper + planner",
                   "learned-paper": "Learned mapper + planner (the paper's)",
-                  "classical": "Classical map (SfM)", "classical-rgbd": "Classical map (RGB-D)",
+                  "classical": "Classical map (SfM)",
+                  "classical-astar": "Classical map (SfM), lattice A* (not OMPL)",
+                  "classical-rgbd": "Classical map (RGB-D)",
                   "gt-map": "Ground-truth map"}
 EXECUTOR_LABELS = {"open-loop": "open loop", "ours": "ours", "ours-paper": "ours (the paper's)",
                    "classical": "classical", "open-loop-no-noise": "open loop (no noise)"}
