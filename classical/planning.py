@@ -136,6 +136,20 @@ def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt((d**2).sum(-1)).min(axis=1)
 
 
+def _backtrack(parent: dict, found: tuple, ox: int, oy: int) -> tuple[list[int], list[tuple[int, int, int]]]:
+    """Actions and states from the search's root to ``found`` through ``parent`` (state ->
+    (previous state, action) or None at the root), the states shifted by ``(ox, oy)``."""
+    actions, states = [], [found]
+    st = found
+    while parent[st] is not None:
+        st, a = parent[st]
+        actions.append(a)
+        states.append(st)
+    actions.reverse()
+    states.reverse()
+    return actions, [(x + ox, y + oy, th) for x, y, th in states]
+
+
 class OmplGridPlanner:
     """:class:`sim.types.Planner` on an occupancy map with OMPL (see the module docstring)."""
 
@@ -251,17 +265,7 @@ class OmplGridPlanner:
                     parent[nb] = (st, a)
                     heapq.heappush(heap, (g + 1 + abs(gx - nb[0]) + abs(gy - nb[1]), g + 1, count, nb))
                     count += 1
-        if found is None:
-            return None
-        actions, states = [], [found]
-        st = found
-        while parent[st] is not None:
-            st, a = parent[st]
-            actions.append(a)
-            states.append(st)
-        actions.reverse()
-        states.reverse()
-        return actions, [(x + ox, y + oy, th) for x, y, th in states]
+        return None if found is None else _backtrack(parent, found, ox, oy)
 
     def _bfs(self, log: _LatticeOnGrid, start, goal_node, allowed: np.ndarray):
         """Fewest actions from ``start`` (ix, iy, th) to any orientation at ``goal_node``
@@ -292,17 +296,7 @@ class OmplGridPlanner:
                 if nb not in parent:
                     parent[nb] = (st, a)
                     q.append(nb)
-        if found is None:
-            return None
-        actions, states = [], [found]
-        st = found
-        while parent[st] is not None:
-            st, a = parent[st]
-            actions.append(a)
-            states.append(st)
-        actions.reverse()
-        states.reverse()
-        return actions, [(x + ox, y + oy, th) for x, y, th in states]
+        return None if found is None else _backtrack(parent, found, ox, oy)
 
     # ------------------------------------------------------------------ plan
     def plan(self, world_map: MapOutput, start: np.ndarray, goal: np.ndarray) -> Plan:
