@@ -24,6 +24,8 @@ from sim.sensing import SensingConfig
 from sim.splits import resolve_buildings
 from sim.world import WorldConfig
 
+from .metrics import ClassicalStepTally
+
 
 def bench_building(seeds: list[int], cfg: WorldConfig) -> dict[str, Any]:
     """Seconds for one building from scratch: geometry + textures + traversability +
@@ -144,6 +146,10 @@ def _median(v: list[float]) -> float:
     return statistics.median(v) if v else float("nan")
 
 
+def _nan_if_none(x: float | None) -> float:
+    return float("nan") if x is None else x
+
+
 def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split: str = "val",
                     buildings: int = 1, variant: str = "track-replan", sensing=None) -> dict[str, Any]:
     """Classical pipeline speed and localization quality for 40 registered 224x224 images
@@ -168,7 +174,6 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
     from classical.sfm import UnknownPoseConfig, reconstruct_unknown_poses
     from sim.env import NavEnv
     from sim.episodes import EpisodeConfig, make_episode
-    from sim.lattice import UNREACHABLE
     from sim.world import episode_plan, load_world, registered_images
 
     cfg = config or ClassicalConfig()
@@ -176,9 +181,8 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
     outcomes: dict[str, int] = {}
     final: list[int] = []
     errors: list[float] = []
-    steps = fixes = wrong = 0
+    tally = ClassicalStepTally()
     loc_outcomes: dict[str, int] = {}
-    attempts = successes = 0
     unknown: list[dict[str, Any]] = []
     rng = np.random.default_rng(0)
     refs = resolve_buildings(split, buildings, for_eval=True)
@@ -216,18 +220,10 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
                 step_ms.append(ms)
                 ep_ms += ms
                 rec = ex.trace[-1]
-                steps += 1
+                tally.add(rec, true, lat, dist_goal)
                 errors.append(float(np.hypot(*(rec["pose"][:2] - true[:2]))))
                 loc = rec.get("loc", "fix" if rec.get("fix_inliers") is not None else "no fix")
                 loc_outcomes[loc] = loc_outcomes.get(loc, 0) + 1
-                if rec.get("fix_pose") is not None:
-                    fixes += 1
-                    wrong += int(np.hypot(*(rec["fix_pose"][:2] - true[:2])) > 0.5)
-                if rec.get("replan_from") is not None:
-                    s0 = tuple(rec["replan_from"])
-                    if lat.is_valid(s0) and dist_goal[int(lat.index(s0))] != UNREACHABLE:
-                        attempts += 1
-                        successes += int(bool(rec.get("replanned")))
                 obs, _, _, _, info = env.step(a)
             episode_s.append(ep_ms / 1000.0)
             final.append(int(info["distance"]))
@@ -250,11 +246,11 @@ def bench_classical(*, episodes: int = 5, queries: int = 20, config=None, split:
         "ompl_query_ms": _median([t for t, ok in ompl_ms if ok]),
         "ompl_query_ms_failed": _median([t for t, ok in ompl_ms if not ok]),
         "points_40_median": statistics.median(points),
-        "fix_rate": fixes / max(steps, 1),
-        "wrong_fix_rate": wrong / fixes if fixes else float("nan"),
+        "fix_rate": tally.fix_rate,
+        "wrong_fix_rate": _nan_if_none(tally.wrong_fix_rate),
         "position_error_m_median": _median(errors),
-        "replan_success_rate": successes / attempts if attempts else float("nan"),
-        "replan_attempts": attempts,
+        "replan_success_rate": _nan_if_none(tally.replan_success_rate),
+        "replan_attempts": tally.attempts,
         "localization_outcomes": loc_outcomes,
         "ompl_query_outcomes": outcomes,
         "closed_loop_final_distances": final,

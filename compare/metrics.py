@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim.lattice import UNREACHABLE
 from sim.metrics import SUCCESS_ACTIONS
 
 from .errors import MetricsError
@@ -113,3 +114,43 @@ def paired_difference(a_success, b_success, *, groups, seed: int = 0) -> dict:
     diff = np.asarray(a_success, float) - np.asarray(b_success, float)
     lo, hi = bootstrap_ci(diff, groups, seed=seed)
     return {"difference": float(diff.mean()), "ci95": [lo, hi], "significant": significant((lo, hi))}
+
+
+WRONG_FIX_M = 0.5
+"""An accepted fix further than this from the true position is a wrong fix (issue 41's
+``wrong_fix_rate``)."""
+
+
+class ClassicalStepTally:
+    """Localization and replanning counts over a classical executor's steps (``trace`` records),
+    against the true poses the harness reads after each step (the executor never sees them):
+    accepted fixes, wrong fixes (:data:`WRONG_FIX_M`), and replans attempted from a state from
+    which the true lattice reaches the goal."""
+
+    def __init__(self) -> None:
+        self.steps = self.fixes = self.wrong = self.attempts = self.replans_ok = 0
+
+    def add(self, rec: dict, true_pose, lattice, dist_goal) -> None:
+        """One step's record ``rec``; ``dist_goal`` the lattice's distances to the episode's goal."""
+        true = np.asarray(true_pose, np.float64)
+        self.steps += 1
+        if rec.get("fix_pose") is not None:
+            self.fixes += 1
+            self.wrong += int(np.hypot(*(np.asarray(rec["fix_pose"])[:2] - true[:2])) > WRONG_FIX_M)
+        if rec.get("replan_from") is not None:
+            s0 = tuple(rec["replan_from"])
+            if lattice.is_valid(s0) and dist_goal[int(lattice.index(s0))] != UNREACHABLE:
+                self.attempts += 1
+                self.replans_ok += int(bool(rec.get("replanned")))
+
+    @property
+    def fix_rate(self) -> float:
+        return self.fixes / max(self.steps, 1)
+
+    @property
+    def wrong_fix_rate(self) -> float | None:
+        return self.wrong / self.fixes if self.fixes else None
+
+    @property
+    def replan_success_rate(self) -> float | None:
+        return self.replans_ok / self.attempts if self.attempts else None

@@ -37,6 +37,7 @@ from sim.provenance import provenance
 from sim.splits import SPLITS, resolve_buildings
 
 from .errors import TuneError
+from .metrics import ClassicalStepTally
 
 CARD = "classical.json"
 SETTING = "40-from-env"
@@ -173,12 +174,11 @@ def evaluate(cfg, episodes: list, *, p_fail: float, cache=None, progress=None,
     a :class:`sim.sensing.SensingConfig` (None: ideal)."""
     from classical.pipeline import ClassicalPathFollower
     from sim.env import NavEnv
-    from sim.lattice import UNREACHABLE
     from sim.metrics import success
     from sim.world import episode_plan, registered_images
 
     finals, exec_s, map_s = [], [], []
-    steps = fixes = wrong = attempts = ok_replans = 0
+    tally = ClassicalStepTally()
     for world, e in episodes:
         lat = world.lattice
         env = NavEnv([e], resolutions=(224,), world_loader=lambda s, w=world: w, p_fail=p_fail,
@@ -194,16 +194,7 @@ def evaluate(cfg, episodes: list, *, p_fail: float, cache=None, progress=None,
         for _ in range(e.steps):
             true = np.asarray(info["pose"], np.float64)
             a = ex.act(obs)
-            rec = ex.trace[-1]
-            steps += 1
-            if rec.get("fix_pose") is not None:
-                fixes += 1
-                wrong += int(np.hypot(*(rec["fix_pose"][:2] - true[:2])) > 0.5)
-            if rec.get("replan_from") is not None:
-                s0 = tuple(rec["replan_from"])
-                if lat.is_valid(s0) and dist_goal[int(lat.index(s0))] != UNREACHABLE:
-                    attempts += 1
-                    ok_replans += int(bool(rec.get("replanned")))
+            tally.add(ex.trace[-1], true, lat, dist_goal)
             obs, _, _, _, info = env.step(a)
         exec_s.append(time.perf_counter() - t0)
         finals.append(int(info["distance"]))
@@ -211,8 +202,8 @@ def evaluate(cfg, episodes: list, *, p_fail: float, cache=None, progress=None,
             progress.update(1)
     f = np.array(finals)
     return {"success_rate": float(success(f).mean()), "mean_distance": float(f.mean()),
-            "fix_rate": fixes / max(steps, 1), "wrong_fix_rate": wrong / fixes if fixes else None,
-            "replan_success_rate": ok_replans / attempts if attempts else None, "replan_attempts": attempts,
+            "fix_rate": tally.fix_rate, "wrong_fix_rate": tally.wrong_fix_rate,
+            "replan_success_rate": tally.replan_success_rate, "replan_attempts": tally.attempts,
             "executor_s_per_episode": statistics.median(exec_s), "map_s_median": statistics.median(map_s),
             "episodes": len(finals)}
 

@@ -94,3 +94,24 @@ def test_same_seed_same_interval_and_bad_groups(monkeypatch):
         bootstrap_ci([1, 0], [0])
     with pytest.raises(TypeError):
         paired_difference([1], [0])  # the buildings are required
+
+
+def test_classical_step_tally_counts_fixes_wrong_fixes_and_replans_with_a_true_way(world):
+    from sim.lattice import UNREACHABLE
+
+    lat = world.lattice
+    valid = lat.valid_states()
+    dist = lat.distances(tuple(int(v) for v in valid[0][:2]))
+    reach = next(tuple(int(v) for v in s) for s in valid[1:] if dist[int(lat.index(tuple(s)))] != UNREACHABLE)
+    true = np.array([1.0, 2.0, 0.0])
+    tally = metrics.ClassicalStepTally()
+    tally.add({"fix_pose": true + [0.3, 0.0, 0.0]}, true, lat, dist)  # a fix 0.3 m off: right
+    tally.add({"fix_pose": true + [0.4, 0.4, 0.0]}, true, lat, dist)  # 0.57 m off: wrong
+    tally.add({"replan_from": reach, "replanned": True}, true, lat, dist)
+    tally.add({"replan_from": reach, "replanned": False}, true, lat, dist)
+    tally.add({"replan_from": (-5, -5, 0), "replanned": False}, true, lat, dist)  # off the lattice
+    tally.add({}, true, lat, dist)
+    assert (tally.steps, tally.fixes, tally.wrong, tally.attempts, tally.replans_ok) == (6, 2, 1, 2, 1)
+    assert tally.fix_rate == pytest.approx(2 / 6) and tally.wrong_fix_rate == 0.5
+    assert tally.replan_success_rate == 0.5
+    assert metrics.ClassicalStepTally().wrong_fix_rate is None
