@@ -13,6 +13,7 @@ from pathlib import Path
 
 from sim.config import ConfigError
 from sim.export import ExportError
+from sim.provenance import pin_commit
 from sim.scans import SceneImportError
 from sim.splits import SplitError
 
@@ -58,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        pin_commit()  # the files of a long run name the code it started with
         logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                             format="%(levelname)s %(name)s: %(message)s")
         return COMMANDS[args.command].run(args)

@@ -102,6 +102,8 @@ def _bootstrap(d: dict[str, Any]) -> str:
 def _target_value(t: dict[str, Any], *, short: bool) -> str:
     kind, v = t["kind"], t["value"]
     ci = t["ci95"]
+    if v is None:  # its row did not run (a missing checkpoint, a part not asked for)
+        return "-"
     if kind == "success rate":
         s = _pct(v)
         return s + (f" [{_pts(ci[0])}, {_pts(ci[1])}]" if ci else "")
@@ -168,12 +170,24 @@ def _targets_headline(docs: dict[str, dict[str, Any]]) -> list[str]:
     return out
 
 
+def _targets_of_parts(d: dict[str, Any]) -> list[dict[str, Any]]:
+    """The targets of the parts the run was asked for (``--parts``): a run of one part lists
+    every bar, the others as missing."""
+    parts = set(d["parts"])
+
+    def asked(t: dict[str, Any]) -> bool:
+        runs = t.get("runs") or []
+        return not runs or any(r.split("/")[0].removeprefix("sweep-") in parts for r in runs)
+
+    return [t for t in d["targets"] if asked(t)]
+
+
 def _targets_section(name: str, d: dict[str, Any]) -> list[str]:
     out = [f"### Split {_split_md(d)}", "",
            f"Source: `{name}`. Parts: {', '.join(d['parts'])}; {d['episodes']:,} episodes per row, "
            f"seed {d['seed']}. Intervals: {_bootstrap(d)}.", ""]
     rows = []
-    for t in d["targets"]:
+    for t in _targets_of_parts(d):
         thr = t["threshold"]
         if thr is None:
             bar = "-"

@@ -28,10 +28,27 @@ GIT_COMMIT_ENV = "NAVCOMPARE_GIT_COMMIT"
 the commit it was exported from."""
 
 
+_PINNED: str | None = None
+
+
+def pin_commit() -> str:
+    """Record the commit now: every later :func:`git_commit` of this process returns it. The
+    CLI pins at its start, so a run that lasts hours names the code it loaded, not whatever
+    HEAD has moved to when each of its files is written (a resumed run pins anew)."""
+    global _PINNED
+    _PINNED = None
+    _PINNED = git_commit()
+    return _PINNED
+
+
 def git_commit() -> str:
-    """The repository's HEAD commit (``+dirty`` if the tree has changes); outside a git
-    checkout ``$NAVCOMPARE_GIT_COMMIT`` (``+export`` appended), else ``"unknown"``."""
+    """The repository's HEAD commit (``+dirty`` if the tree has changes), or the commit pinned
+    by :func:`pin_commit`; outside a git checkout ``$NAVCOMPARE_GIT_COMMIT`` (``+export``
+    appended), else ``"unknown"``."""
     import os
+
+    if _PINNED is not None:
+        return _PINNED
 
     root = Path(__file__).resolve().parents[1]
     if not (root / ".git").exists():
