@@ -171,13 +171,14 @@ def _targets_headline(docs: dict[str, dict[str, Any]]) -> list[str]:
 
 
 def _targets_of_parts(d: dict[str, Any]) -> list[dict[str, Any]]:
-    """The targets of the parts the run was asked for (``--parts``): a run of one part lists
-    every bar, the others as missing."""
+    """The targets, less the missing ones of parts the run was not asked for (``--parts``: a
+    run of one part lists every bar, the others as missing)."""
     parts = set(d["parts"])
 
     def asked(t: dict[str, Any]) -> bool:
         runs = t.get("runs") or []
-        return not runs or any(r.split("/")[0].removeprefix("sweep-") in parts for r in runs)
+        return (t["status"] != "missing" or not runs
+                or any(r.split("/")[0].removeprefix("sweep-") in parts for r in runs))
 
     return [t for t in d["targets"] if asked(t)]
 

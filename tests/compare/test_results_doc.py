@@ -134,6 +134,7 @@ def test_the_classical_targets_section_renders_when_present(tmp_path):
     from compare.targets import _bar
 
     root = _copy_inputs(tmp_path)
+    shutil.rmtree(root / CLASSICAL_TARGETS.parent, ignore_errors=True)  # the shipped one, if any
     assert "classical pipeline's bars" not in render_results(root)
     bars = [_bar("gap", "success gap (oracle-loc - classical)", 0.05, ["a", "b"], 0.02, [0.0, 0.041], True,
                  significant=True, episodes=1000),
@@ -141,11 +142,14 @@ def test_the_classical_targets_section_renders_when_present(tmp_path):
                  steps=20000, p90=0.05),
             _bar("wrong", "wrong-fix rate", 0.01, ["a"], 0.004, None, True, fixes=12345),
             _bar("replan", "replan success rate", 0.9, ["a"], 0.95, None, True, replans=200),
-            _bar("bare", "episodes complete", 1.0, ["c"], 1.0, None, True, episodes=200)]
+            _bar("bare", "episodes complete", 1.0, ["c"], 1.0, None, True, episodes=200),
+            # a bar of a part not asked for (as the run lists it: missing) stays out of the table
+            _bar("Ours (all-from-path) success >= 80%", "success rate", 0.8,
+                 ["path-following/all-from-path/ours"], None, None, None)]
     doc = {"split": "test", "building_seeds": [200010], "episodes": 1000, "seed": 0, "parts": ["classical"],
            "bootstrap": {"unit": "building", "resamples": 2000, "buildings": 50}, "targets": bars,
            "skipped": {}, "checkpoints": {}, "git_commit": "abc1234"}
-    (root / CLASSICAL_TARGETS).parent.mkdir(parents=True)
+    (root / CLASSICAL_TARGETS).parent.mkdir(parents=True, exist_ok=True)
     (root / CLASSICAL_TARGETS).write_text(json.dumps(doc))
     md = render_results(root)
     assert "## The classical pipeline's bars" in md
@@ -156,3 +160,4 @@ def test_the_classical_targets_section_renders_when_present(tmp_path):
                  "| bare | 100.0% of 200 episodes | >= 100.0% | pass |"):
         assert cell in md, cell
     assert "compare targets --split test --episodes 1000 --parts classical" in md
+    assert "Ours (all-from-path)" not in md.split("## The classical pipeline's bars")[1]
