@@ -138,6 +138,19 @@ def extract_one(img: np.ndarray, cfg: FeatureConfig | None = None) -> Features:
     return Features(xy, root_sift(d), scale, ori)
 
 
+def detect_one(img: np.ndarray, cfg: FeatureConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT's keypoints of one image without descriptors (OpenCV's detector): ``(xy (K, 2)
+    half-pixel, scale (K,))``, the strongest ``max_features``."""
+    cfg = cfg or FeatureConfig()
+    if cfg.backend != "opencv":
+        raise ValueError(f"detect_one: backend {cfg.backend!r} has no separate detector; use 'opencv'")
+    kps = _opencv_sift(cfg).detect(_gray(img), None)[: cfg.max_features]
+    if not kps:
+        return np.zeros((0, 2)), np.zeros(0)
+    xy = np.array([k.pt for k in kps], np.float64) + 0.5
+    return xy, np.array([k.size for k in kps], np.float64) / 2.0
+
+
 def extract(images: np.ndarray, cfg: FeatureConfig | None = None) -> list[Features]:
     """SIFT features of each of (N, H, W, 3) uint8 images."""
     images = np.asarray(images)

@@ -246,7 +246,6 @@ class ClassicalPathFollower:
         needs_map = self.variant != "open-loop"
         t0 = time.perf_counter()
         self.world_map = self.mapper.build_map(images) if needs_map else None
-        self.map_s = time.perf_counter() - t0
         camera = CameraConfig(**images.camera)
         data = None if self.world_map is None else self.world_map.data
         reloc = tracker = None
@@ -258,9 +257,10 @@ class ClassicalPathFollower:
         elif data is not None and data.sparse is not None and len(data.sparse.points):
             if self.variant == "track-replan":
                 tracker = Tracker(data.sparse, camera, self.cfg.sfm.features, self.cfg.tracker,
-                                  step_m=self.cfg.localizer.step_m)
+                                  step_m=self.cfg.localizer.step_m, images=images)
             else:
                 reloc = make_relocalizer(data.sparse, camera, self.cfg.pnp)
+        self.map_s = time.perf_counter() - t0  # the map and what the tracker derives from it once
         replan = rejoin = None
         if self.world_map is not None and self.replanning:
             replan = make_replanner(self.world_map, self.planner)

@@ -50,8 +50,11 @@ import numpy as np
 
 from sim.config import check_choice, check_range
 from sim.render import CameraConfig, intrinsics, world_from_cam
+from sim.types import RegisteredImages
 
-from .features import FeatureConfig, Features, extract_one
+from .features import FeatureConfig, Features, detect_one, extract_one
+from .features import _gray as gray
+from .orb import OrbIndex, OrbSettings, all_distances, orb_features, orb_point_index, window_distances
 from .pose_geometry import (
     _inliers,
     body_cov_from_world,
@@ -169,8 +172,12 @@ class TrackerConfig:
     """Standard deviation of the essential matrix's sideways travel over one step, metres (1e-4-10)."""
     track: str = "sift"
     """How map points are found in each view: ``sift`` (SIFT of the whole view, matched inside
-    the prediction's windows) or ``klt`` (the previous fix's inliers followed into the view by
-    pyramidal Lucas-Kanade optical flow, SIFT only when fewer than ``klt_min_tracks`` survive)."""
+    the prediction's windows), ``klt`` (the previous fix's inliers followed into the view by
+    pyramidal Lucas-Kanade optical flow, SIFT only when fewer than ``klt_min_tracks`` survive) or
+    ``orb`` (SIFT's keypoints of the view without its descriptors, upright ORB descriptors at
+    them, matched inside the windows against ORB descriptors of the map's points at their
+    projections into the registered images, :mod:`classical.orb`; SIFT's descriptors only to
+    relocalize from scratch)."""
     klt_min_tracks: int = 30
     """``klt``: tracked points below which the view falls back to SIFT (4-100,000)."""
     klt_window_px: int = 15
@@ -180,6 +187,14 @@ class TrackerConfig:
     klt_fb_px: float = 1.0
     """``klt``: a track is kept when flowing it back lands within this of where it started,
     pixels (0.05-20)."""
+    orb_levels: int = 3
+    """``orb``: scales each map point is described at, centred on its registered image's own
+    (1-9, odd): a point seen nearer or further than there still finds a patch of its size."""
+    orb_scale: float = 1.2
+    """``orb``: scale between those levels (1.05-2)."""
+    orb_max_hamming: int = 64
+    """``orb``: a keypoint and a map point match only within this Hamming distance of 256 bits
+    (1-256); ``ratio`` and ``motion_ratio`` apply to the Hamming distance."""
 
     def __post_init__(self) -> None:
         o = "TrackerConfig"
@@ -213,13 +228,18 @@ class TrackerConfig:
         check_range(o, "motion_sigma_m", self.motion_sigma_m, 1e-4, 10.0)
         check_range(o, "motion_sigma_rad", self.motion_sigma_rad, 1e-4, 3.0)
         check_range(o, "motion_sigma_lateral_m", self.motion_sigma_lateral_m, 1e-4, 10.0)
-        check_choice(o, "track", self.track, ("sift", "klt"))
+        check_choice(o, "track", self.track, ("sift", "klt", "orb"))
         check_range(o, "klt_min_tracks", self.klt_min_tracks, 4, 100_000, integer=True)
         check_range(o, "klt_window_px", self.klt_window_px, 5, 101, integer=True)
         if self.klt_window_px % 2 == 0:
             raise ValueError(f"{o}.klt_window_px = {self.klt_window_px} must be odd")
         check_range(o, "klt_levels", self.klt_levels, 0, 6, integer=True)
         check_range(o, "klt_fb_px", self.klt_fb_px, 0.05, 20.0)
+        check_range(o, "orb_levels", self.orb_levels, 1, 9, integer=True)
+        if self.orb_levels % 2 == 0:
+            raise ValueError(f"{o}.orb_levels = {self.orb_levels} must be odd")
+        check_range(o, "orb_scale", self.orb_scale, 1.05, 2.0)
+        check_range(o, "orb_max_hamming", self.orb_max_hamming, 1, 256, integer=True)
         for name in ("fixes", "guided", "motion", "motion_geometry"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{o}.{name} = {getattr(self, name)!r} must be a bool")
@@ -263,10 +283,10 @@ def _map_key(sparse: SparseMap) -> str:
     return h.hexdigest()
 
 
-def point_index(sparse: SparseMap) -> PointIndex:
+def point_index(sparse: SparseMap, key: str | None = None) -> PointIndex:
     """The per-point descriptors of ``sparse``, built once per map (a small cache keyed on the
     map's content, so a map loaded again from the cache for the next episode reuses it)."""
-    key = _map_key(sparse)
+    key = key or _map_key(sparse)
     for k, idx in _INDEX_CACHE:
         if k == key:
             return idx
@@ -286,44 +306,75 @@ class Tracker:
     """Guided PnP, relocalization and frame-to-frame motion against one sparse map."""
 
     def __init__(self, sparse: SparseMap, camera: CameraConfig, features: FeatureConfig,
-                 cfg: TrackerConfig | None = None, *, step_m: float = 0.4) -> None:
+                 cfg: TrackerConfig | None = None, *, step_m: float = 0.4,
+                 images: RegisteredImages | None = None) -> None:
+        """``images``: the registered images the map was built from; ``track="orb"`` needs them
+        (its map descriptors are computed in them)."""
         self.cfg = cfg or TrackerConfig()
         self.camera = camera
         self.features_cfg = (features if not self.cfg.max_features
                              else dataclasses.replace(features, max_features=self.cfg.max_features))
-        self.index = point_index(sparse)
+        key = _map_key(sparse)
+        self.index = point_index(sparse, key)
         self.res = int(features.resolution)
         self.K = intrinsics(self.res, camera.hfov_deg)
         self.step_m = float(step_m)
+        self.orb: OrbSettings | None = None
+        self.orb_index: OrbIndex | None = None
+        self._last_view: np.ndarray | None = None
+        if self.cfg.track == "orb":
+            if images is None:
+                raise ValueError("Tracker: track='orb' needs the registered images (images=...)")
+            self.orb = OrbSettings(self.cfg.orb_levels, self.cfg.orb_scale)
+            self.orb_index = orb_point_index(sparse, key, images, camera, self.res, self.orb)
 
     # ------------------------------------------------------------------ features
     def observe(self, observation: dict[str, np.ndarray]) -> Features:
-        """SIFT features of the observation's ``rgb_{resolution}`` view."""
+        """Features of the observation's ``rgb_{resolution}`` view: ORB with ``track="orb"``,
+        else SIFT."""
+        rgb = self._view(observation)
+        if self.orb is None:
+            return self.extract(rgb)
+        self._last_view = rgb  # relocalization from scratch describes it by SIFT
+        return self.extract(rgb, descriptors="orb")
+
+    def _view(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         key = f"rgb_{self.res}"
         if key not in observation:
             raise ValueError(f"Tracker needs {key!r} in the observation")
-        return self.extract(observation[key])
+        rgb = np.asarray(observation[key])
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] != rgb.shape[1]:
+            raise ValueError(f"Tracker: rgb must be a square (res, res, 3) uint8 image, got {rgb.shape}")
+        return rgb
 
-    def extract(self, rgb: np.ndarray) -> Features:
-        """SIFT features of one (res, res, 3) uint8 view."""
+    def extract(self, rgb: np.ndarray, descriptors: str = "sift") -> Features:
+        """SIFT keypoints of one (res, res, 3) uint8 view with SIFT's descriptors, or with upright
+        ORB descriptors (``descriptors="orb"``: SIFT's detector only, :mod:`classical.orb`)."""
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] != rgb.shape[1]:
             raise ValueError(f"Tracker: rgb must be a square (res, res, 3) uint8 image, got {rgb.shape}")
+        orb = descriptors == "orb"
         if self.cfg.first_octave == -1:
-            return extract_one(rgb, self.features_cfg)
+            if not orb:
+                return extract_one(rgb, self.features_cfg)
+            xy, scale = detect_one(rgb, self.features_cfg)
+            return orb_features(gray(rgb), xy, scale, self.orb)
         # OpenCV's SIFT always starts one octave below the image (it doubles it first): the
         # half-size view, doubled inside, starts the pyramid at the view's own resolution
         import cv2
 
         half = cv2.resize(np.ascontiguousarray(rgb), (rgb.shape[1] // 2, rgb.shape[0] // 2),
                           interpolation=cv2.INTER_AREA)
+        s = np.array([rgb.shape[1] / half.shape[1], rgb.shape[0] / half.shape[0]])
+        if orb:
+            xy, scale = detect_one(half, self.features_cfg)
+            return orb_features(gray(rgb), xy * s, scale * s[0], self.orb)
         f = extract_one(half, self.features_cfg)
-        sx, sy = rgb.shape[1] / half.shape[1], rgb.shape[0] / half.shape[0]
-        return Features(f.keypoints * np.array([sx, sy]), f.descriptors, f.scale * sx, f.orientation)
+        return Features(f.keypoints * s, f.descriptors, f.scale * s[0], f.orientation)
 
     # ------------------------------------------------------------------ matching
     def _windows(self, pred: np.ndarray, pred_cov: np.ndarray):
-        """Visible points: (indices, uv, radius px) for the prediction and its covariance."""
+        """Visible points: (indices, uv, radius px, depth m) for the prediction and its covariance."""
         cfg = self.cfg
         uv, z = project(self.index.points, pred, self.camera, self.K)
         cov = np.asarray(pred_cov, np.float64)
@@ -339,9 +390,9 @@ class Tracker:
         inside = (front & (uv[:, 0] > -r) & (uv[:, 0] < self.res + r)
                   & (uv[:, 1] > -r) & (uv[:, 1] < self.res + r))
         vis = np.flatnonzero(inside)
-        return vis, uv[vis], r[vis]
+        return vis, uv[vis], r[vis], z[vis]
 
-    def _guided_matches(self, feats: Features, vis, uv, r):
+    def _guided_matches(self, feats: Features, vis, uv, r, z):
         """Keypoint-point pairs whose keypoint lies in the point's window, the ratio test among
         each keypoint's candidates, one keypoint per point (the closest).
 
@@ -355,8 +406,11 @@ class Tracker:
         inside = du * du + dv * dv <= (r * r)[None, :]
         if not inside.any():
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        sim = feats.descriptors @ self.index.desc[vis].T
-        d2 = np.where(inside, np.maximum(2.0 - 2.0 * sim, 0.0), np.inf)
+        if feats.descriptors.dtype == np.uint8:  # ORB against the map points' ORB descriptors
+            d2 = window_distances(feats, self.orb_index, vis, z, inside, self.cfg.orb_max_hamming, self.orb)
+        else:
+            sim = feats.descriptors @ self.index.desc[vis].T
+            d2 = np.where(inside, np.maximum(2.0 - 2.0 * sim, 0.0), np.inf)
         return _ratio_unique(d2, self.cfg.ratio, vis)
 
     def _solve(self, feats: Features, qi: np.ndarray, pi: np.ndarray, init: np.ndarray | None,
@@ -425,8 +479,8 @@ class Tracker:
         (not gated: see :func:`mahalanobis`)."""
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
-        vis, uv, r = self._windows(pred, pred_cov)
-        qi, pi = self._guided_matches(feats, vis, uv, r)
+        vis, uv, r, z = self._windows(pred, pred_cov)
+        qi, pi = self._guided_matches(feats, vis, uv, r, z)
         timings["match"] = time.perf_counter() - t0
         res = self._solve(feats, qi, pi, pred, timings)
         res.diagnostics.update(visible=int(len(vis)), timings_s=timings,
@@ -470,9 +524,12 @@ class Tracker:
         return res
 
     def relocalize(self, feats: Features) -> TrackResult:
-        """A fix from scratch: every keypoint against every point of the map."""
+        """A fix from scratch: every keypoint against every point of the map (SIFT: ORB
+        features of the last view observed are replaced by its SIFT features)."""
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
+        if feats.descriptors.dtype == np.uint8:
+            feats = self.extract(self._last_view)
         if len(feats) == 0 or len(self.index.points) == 0:
             qi = pi = np.zeros(0, np.int64)
         else:
@@ -492,8 +549,13 @@ class Tracker:
         cfg = self.cfg
         if len(prev) == 0 or len(cur) == 0:
             return None, {"matches": 0}
-        s = prev.descriptors @ cur.descriptors.T
-        d2 = np.maximum(2.0 - 2.0 * s, 0.0)
+        if prev.descriptors.dtype != cur.descriptors.dtype:
+            return None, {"matches": 0}
+        if cur.descriptors.dtype == np.uint8:
+            d2 = all_distances(prev, cur)
+            d2[d2 > float(cfg.orb_max_hamming) ** 2] = np.inf
+        else:
+            d2 = np.maximum(2.0 - 2.0 * (prev.descriptors @ cur.descriptors.T), 0.0)
         qi, ci = _ratio_unique(d2, cfg.motion_ratio, np.arange(len(cur)))
         # mutual: each current keypoint's best previous one is the one that chose it
         if len(qi):

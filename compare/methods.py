@@ -152,8 +152,9 @@ def _classical(variant: str, ablation: str | None = None):
     ``no-replan`` (no way back, no new plan), ``vo`` (odometry and frame-to-frame motion only,
     no fixes against the map), ``pnp-only`` (every view relocalized from scratch and taken
     ungated, flat odometry: no prior from the motion at all), or swaps one: ``astar`` (replans by
-    A* over the lattice on the same planning grid instead of OMPL) or ``klt`` (map points followed
-    by optical flow, ``TrackerConfig.track``)."""
+    A* over the lattice on the same planning grid instead of OMPL), ``klt`` (map points followed
+    by optical flow) or ``orb`` (upright ORB instead of SIFT in the tracked views): both
+    ``TrackerConfig.track``."""
 
     def make(ctx: Context):
         import dataclasses
@@ -170,8 +171,8 @@ def _classical(variant: str, ablation: str | None = None):
                                        sigma_stay_m=10.0, sigma_turn_rad=math.pi)
             cfg = dataclasses.replace(cfg, localizer=flat,
                                       tracker=dataclasses.replace(cfg.tracker, guided=False, motion=False))
-        elif ablation == "klt":
-            cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, track="klt"))
+        elif ablation in ("klt", "orb"):
+            cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, track=ablation))
         elif ablation == "astar":
             cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, planner="lattice-astar"))
         return ClassicalPathFollower(cfg, variant=variant, cache=ctx.cache,
@@ -216,6 +217,8 @@ EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
     "classical-astar": _classical("track-replan", "astar"),
     # map points followed from view to view by Lucas-Kanade flow, SIFT only to refresh them
     "classical-klt": _classical("track-replan", "klt"),
+    # upright ORB in the tracked views against ORB descriptors of the SIFT map's points
+    "classical-orb": _classical("track-replan", "orb"),
     # the sensing upper bound: an RGB-D camera, each view's depth registered to the map's by ICP
     "classical-rgbd": _classical("track-rgbd"),
     # an audit of the simulator, not a method: dead reckoning corrected by byte-identical frames

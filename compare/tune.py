@@ -68,7 +68,8 @@ matching window, replanning policy."""
 
 NEUTRAL_FIELDS: tuple[str, ...] = ("tracker.still_test", "tracker.still_parallax_px",
                                    "tracker.attitude_sigma_deg", "tracker.track", "tracker.klt_min_tracks",
-                                   "tracker.klt_window_px", "tracker.klt_levels", "tracker.klt_fb_px")
+                                   "tracker.klt_window_px", "tracker.klt_levels", "tracker.klt_fb_px",
+                                   "tracker.orb_levels", "tracker.orb_scale", "tracker.orb_max_hamming")
 """ClassicalConfig fields added after cards were tuned whose defaults are the behaviour from
 before they existed: a card without them loads, with their defaults (any other difference of
 fields refuses the card)."""

@@ -42,9 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="classical: the directory of the tuned card classical.json (default checkpoints/; "
                         "without a card, the code's defaults)")
     add_sensing_arguments(b, actuation=False)
-    b.add_argument("--track", choices=["card", "sift", "klt"], default="card",
+    b.add_argument("--track", choices=["card", "sift", "klt", "orb"], default="card",
                    help="classical: how map points are found in each view (TrackerConfig.track): as the "
-                        "card says (default), sift, or klt (optical flow, SIFT to refresh)")
+                        "card says (default), sift, klt (optical flow, SIFT to refresh) or orb (upright "
+                        "ORB against the map points' ORB descriptors)")
     b.add_argument("--variant", default="track-replan",
                    choices=("track-replan", "relocalize-replan", "oracle-loc", "open-loop"),
                    help="classical: the executor variant (track-replan is `classical`, relocalize-replan "

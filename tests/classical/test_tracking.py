@@ -347,7 +347,8 @@ def test_rejoin_back_onto_the_plan_where_the_map_has_a_way(world, episodes, gt_m
 @pytest.mark.parametrize("field, value", [("max_window_px", 2.0), ("gate_chi2", -1.0), ("ratio", 1.5),
                                           ("max_trials", 0), ("motion", 1), ("max_features", 5),
                                           ("ransac_confidence", 0.2), ("max_fix_sigma_m", -1.0),
-                                          ("track", "orb"), ("klt_window_px", 16)])
+                                          ("track", "surf"), ("klt_window_px", 16),
+                                          ("orb_levels", 0), ("orb_max_hamming", 300)])
 def test_bad_tracker_config(field, value):
     with pytest.raises(ValueError, match=field):
         TrackerConfig(**{field: value})
