@@ -26,13 +26,15 @@ from sim.types import FORWARD, STAY, Plan
 @dataclass
 class Context:
     """What a factory gets: the episode's world, the cache, the memory setting, the
-    checkpoint directory and the learned planner's value-iteration steps (None: as trained)."""
+    checkpoint directory, the learned planner's value-iteration steps (None: as trained) and
+    whether the views are sensed realistically (which classical card applies)."""
 
     world: Any
     cache: Any
     setting: str
     checkpoints: Path | None = None
     vi_iterations: int | None = None
+    realistic: bool = False
 
 
 class ExpertExecutor:
@@ -136,15 +138,29 @@ def calibrated(factory):
     return make
 
 
-def classical_config(checkpoints: Path | str | None = None):
-    """The classical pipeline's settings: the tuned card ``CHECKPOINTS/classical.json``
-    (``compare tune classical``, chosen on val) when there is one, else the code's defaults."""
-    from classical.pipeline import ClassicalConfig
+def classical_card_path(checkpoints: Path | str | None = None, realistic: bool = False) -> Path:
+    """Where the classical rows' tuned card is: ``CHECKPOINTS/classical.json``; under realistic
+    sensing with the default directory, the card tuned on realistic views
+    (``checkpoints/realistic/classical.json``, ``compare tune classical --sensing realistic``)
+    when there is one: the classical side's realistic set does not wait for the learned one."""
     from learned.catalog import checkpoint_dir
 
-    from .tune import CARD, load_card
+    from .tune import CARD
 
-    return load_card(checkpoint_dir(checkpoints) / CARD) or ClassicalConfig()
+    d = checkpoint_dir(checkpoints)
+    if realistic and checkpoints is None and (d / "realistic" / CARD).exists():
+        return d / "realistic" / CARD
+    return d / CARD
+
+
+def classical_config(checkpoints: Path | str | None = None, realistic: bool = False):
+    """The classical pipeline's settings: the tuned card (:func:`classical_card_path`; ``compare
+    tune classical``, chosen on val) when there is one, else the code's defaults."""
+    from classical.pipeline import ClassicalConfig
+
+    from .tune import load_card
+
+    return load_card(classical_card_path(checkpoints, realistic)) or ClassicalConfig()
 
 
 def _classical(variant: str, ablation: str | None = None):
@@ -161,7 +177,7 @@ def _classical(variant: str, ablation: str | None = None):
 
         from classical.pipeline import ClassicalPathFollower
 
-        cfg = classical_config(ctx.checkpoints)
+        cfg = classical_config(ctx.checkpoints, ctx.realistic)
         if variant == "track-rgbd":  # the RGB-D robot: its occupancy from depth too
             cfg = dataclasses.replace(cfg, source="rgbd")
         if ablation == "vo":
@@ -291,7 +307,7 @@ def _classical_planner(source: str, algorithm: str | None = None):
         from classical.pipeline import ClassicalMapper
         from classical.planning import OmplGridPlanner
 
-        cfg = replace(classical_config(ctx.checkpoints), source=source)
+        cfg = replace(classical_config(ctx.checkpoints, ctx.realistic), source=source)
         m = ClassicalMapper(cfg, cache=ctx.cache).build_map(images)
         if not m.ok:
             return Plan.failure(f"map: {m.reason}", points=m.info.get("points"))

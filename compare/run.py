@@ -231,21 +231,17 @@ def _checkpoint_cards(cfg: RunConfig) -> dict:
             out[stem.name] = {"path": str(stem), "iterations": c.get("iterations"),
                               "sha256": c.get("weights", {}).get("sha256"), "metrics": c.get("metrics")}
     if any("classical" in m for m in cfg.methods):
-        out["classical"] = _classical_card(ck)
+        out["classical"] = _classical_card(ck, cfg.sensing.realistic)
     return out
 
 
-def _classical_card(ck: Path | None) -> dict:
+def _classical_card(ck: Path | None, realistic: bool = False) -> dict:
     """The classical settings the run uses: the tuned card (path, SHA-256, chosen values) or the
     code's defaults; a card that does not match the code raises here, before anything is written."""
     import hashlib
 
-    from learned.catalog import checkpoint_dir
-
-    from .tune import CARD
-
-    path = checkpoint_dir(ck) / CARD
-    cfg = M.classical_config(ck)
+    path = M.classical_card_path(ck, realistic)
+    cfg = M.classical_config(ck, realistic)
     if not path.exists():
         return {"path": None, "sha256": None, "values": "defaults", "config": to_dict(cfg)}
     values = json.loads(path.read_text()).get("values")

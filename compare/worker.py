@@ -112,7 +112,7 @@ class Worker:
     def episode(self, e, methods) -> list[dict]:
         cfg = self.cfg
         world = self.load(e.building_seed)
-        ctx = M.Context(world, self.cache, cfg.setting, self.ckpt, cfg.vi_iterations)
+        ctx = M.Context(world, self.cache, cfg.setting, self.ckpt, cfg.vi_iterations, cfg.sensing.realistic)
         depth = (cfg.task == "full-system" and any(m.startswith("classical-rgbd+") for m in methods)) or any(
             _needs_depth(m) for m in methods)
         images = registered_images(world, self.references(world, e), self.res, depth=depth,

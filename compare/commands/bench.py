@@ -92,13 +92,14 @@ def run(args) -> int:
         keys = ["dagger_iters_per_second", "eval_episodes_per_second", "mapper_planner_ms_40",
                 "render_all_states_64_seconds"]
     elif args.target == "classical":
-        from ..methods import classical_config
+        from ..methods import classical_card_path, classical_config
         from ..tune import TuneError
 
         args.checkpoints = sensed_checkpoints(args.checkpoints, args.sensing,
                                               warn=lambda m: print(m, file=sys.stderr))
+        realistic = sensing_configs(args)[0].realistic
         try:  # what `compare run` runs: the tuned card when there is one
-            ccfg = classical_config(args.checkpoints)
+            ccfg = classical_config(args.checkpoints, realistic)
         except TuneError as e:
             raise UsageError(str(e)) from None
         if args.track != "card":
@@ -108,11 +109,7 @@ def run(args) -> int:
         res = bench_classical(config=ccfg, episodes=args.episodes or 5, split=args.split,
                               buildings=args.buildings, variant=args.variant,
                               sensing=sensing_configs(args)[0])
-        from learned.catalog import checkpoint_dir
-
-        from ..tune import CARD
-
-        card = checkpoint_dir(args.checkpoints) / CARD
+        card = classical_card_path(args.checkpoints, realistic)
         res["config"]["card"] = str(card) if card.exists() else None
         keys = ["map_build_seconds_40", "map_build_seconds_40_max", "closed_loop_step_ms",
                 "closed_loop_step_ms_p90", "executor_s_per_episode", "ompl_query_ms", "ompl_query_ms_failed",

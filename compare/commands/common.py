@@ -82,8 +82,10 @@ def sensing_configs(args):
 def sensed_checkpoints(given, sensing: str, warn=None):
     """The checkpoint directory a command reads for ``--sensing``: ``given`` when set; under
     ``realistic`` the set trained on realistic views (``checkpoints/realistic``, from
-    ``compare checkpoints --sensing realistic``) when it exists, else the default (ideal) set,
-    said in one ``warn`` line; None (the default directory) under ``ideal``."""
+    ``compare checkpoints --sensing realistic``) when it holds models, else the default (ideal)
+    set, said in one ``warn`` line with the classical card that applies (a realistic card alone
+    does not switch the learned set: :func:`compare.methods.classical_card_path`); None (the
+    default directory) under ``ideal``."""
     from pathlib import Path
 
     if given is not None or sensing != "realistic":
@@ -91,11 +93,13 @@ def sensed_checkpoints(given, sensing: str, warn=None):
     from learned.catalog import checkpoint_dir
 
     d = checkpoint_dir() / "realistic"
-    if d.is_dir() and any(d.glob("*.json")):
+    card = "the classical card tuned on realistic views" if (d / "classical.json").exists() else (
+        "the ideal classical card (no `compare tune classical --sensing realistic` yet)")
+    if d.is_dir() and any(d.glob("*.pt")):
         if warn is not None:
-            warn(f"--sensing realistic: the models trained on realistic views ({d})")
+            warn(f"--sensing realistic: the models trained on realistic views ({d}); {card}")
         return Path(d)
     if warn is not None:
         warn(f"--sensing realistic: no models trained on realistic views in {d} (`compare checkpoints "
-             f"--sensing realistic`); the ideal-trained set runs")
+             f"--sensing realistic`); the ideal-trained set runs, with {card}")
     return None

@@ -53,7 +53,7 @@ def _sweep_planning(cfg: SweepConfig, models, cache: Cache, progress: bool, chec
     for ei in _order(eps):
         e = eps[ei]
         world = worlds(e.building_seed)
-        ctx = M.Context(world, cache, "area", ck)
+        ctx = M.Context(world, cache, "area", ck, realistic=cfg.sensing_config.realistic)
         needs_images = bool(set(methods) - {"gt-map"})
         allim = registered_images(world, e.references["area"][:nmax], res, sensing=cfg.sensing_config,
                                   noise_seed=e.noise_seed) if needs_images else None

@@ -133,9 +133,27 @@ def test_commands_read_the_realistic_set_when_there_is_one(tmp_path, monkeypatch
     assert sensed_checkpoints(None, "realistic", said.append) is None
     assert "no models trained on realistic views" in said[-1]
     (tmp_path / "realistic").mkdir()
+    (tmp_path / "realistic" / "classical.json").write_text("{}")  # the classical side's card alone
+    assert sensed_checkpoints(None, "realistic", said.append) is None
+    assert "ideal-trained set runs, with the classical card tuned on realistic views" in said[-1]
     (tmp_path / "realistic" / "policy-ours.json").write_text("{}")
+    (tmp_path / "realistic" / "policy-ours.pt").write_bytes(b"")
     assert sensed_checkpoints(None, "realistic", said.append) == tmp_path / "realistic"
     assert sensed_checkpoints(tmp_path / "mine", "realistic", said.append) == tmp_path / "mine"
+
+
+def test_the_classical_card_under_realistic_sensing(tmp_path, monkeypatch):
+    """The classical rows read the realistic card under realistic sensing when it exists (with
+    the default directory), the ideal one otherwise; a given directory is taken as it is."""
+    from compare.methods import classical_card_path
+
+    monkeypatch.setenv("NAVCOMPARE_CHECKPOINTS", str(tmp_path))
+    assert classical_card_path(None, True) == tmp_path / "classical.json"
+    (tmp_path / "realistic").mkdir()
+    (tmp_path / "realistic" / "classical.json").write_text("{}")
+    assert classical_card_path(None, True) == tmp_path / "realistic" / "classical.json"
+    assert classical_card_path(None, False) == tmp_path / "classical.json"
+    assert classical_card_path(tmp_path / "mine", True) == tmp_path / "mine" / "classical.json"
 
 
 def test_a_drift_rollout_without_noise_is_the_lattice_one_and_with_noise_drifts(world, cache_dir, episodes):
