@@ -336,18 +336,20 @@ def _config_doc(cfg: SweepConfig) -> dict:
     d["metric"] = METRIC[cfg.sweep]
     if cfg.sweep != "path-following":
         d["episode_config"] = to_dict(_episode_config(cfg))
-        d["classical"] = to_dict(_classical_config())
+        d["classical"] = to_dict(_classical_config("sfm", cfg.sensing))
     d["world"] = to_dict(_world_config(None if cfg.texture_richness is None or cfg.axis == "texture_richness"
                                        else cfg.texture_richness[0]))
     d["success_actions"] = SUCCESS_ACTIONS
     return json_safe(d)
 
 
-def _classical_config(source: str = "sfm"):
-    """The classical pipeline's settings (the defaults, as ``compare run`` uses them)."""
-    from classical.pipeline import ClassicalConfig
+def _classical_config(source: str = "sfm", sensing: str = "ideal"):
+    """The classical pipeline's settings as ``compare run`` uses them: the tuned card for
+    ``sensing`` (:func:`compare.methods.classical_card_path`) or the code's defaults, with the
+    map's ``source``."""
+    from ..methods import classical_config
 
-    return ClassicalConfig(source=source)
+    return replace(classical_config(None, sensing == "realistic"), source=source)
 
 
 def _check_out(out: Path, doc: dict) -> None:

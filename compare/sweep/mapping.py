@@ -69,8 +69,8 @@ def _sweep_mapping(cfg: SweepConfig, models, cache: Cache, progress: bool):
     worlds = _Worlds(cache)
     res = _resolutions(cfg, models)
     methods = [m for m in cfg.methods if m != "learned" or "learned" in models]
-    mappers = {"classical": ClassicalMapper(_classical_config("sfm"), cache=cache),
-               "classical-rgbd": ClassicalMapper(_classical_config("rgbd"), cache=cache)}
+    mappers = {"classical": ClassicalMapper(_classical_config("sfm", cfg.sensing), cache=cache),
+               "classical-rgbd": ClassicalMapper(_classical_config("rgbd", cfg.sensing), cache=cache)}
     nv, ne = len(cfg.values), len(eps)
     scores = {m: np.full((nv, ne), np.nan) for m in methods}
     diag = {m: {"points": np.zeros((nv, ne)), "map_failures": np.zeros((nv, ne))}

@@ -180,3 +180,24 @@ def test_a_drift_rollout_without_noise_is_the_lattice_one_and_with_noise_drifts(
     for b in range(len(eps)):
         for t in range(noisy["poses"].shape[1]):
             assert tuple(noisy["states"][b, t]) == lat.nearest_valid_state(noisy["poses"][b, t])
+
+
+def test_sweeps_map_with_the_card_compare_run_uses(tmp_path, monkeypatch):
+    """The mapping sweep's classical settings are the ones ``compare run`` loads: under realistic
+    sensing the realistic card (here the shipped one), under ideal the ideal card or, with none,
+    the code's defaults."""
+    import dataclasses
+    import shutil
+
+    from classical.pipeline import ClassicalConfig
+    from compare.methods import classical_config
+    from compare.sweep.common import _classical_config
+    from learned.catalog import REPO_ROOT
+
+    monkeypatch.setenv("NAVCOMPARE_CHECKPOINTS", str(tmp_path))
+    (tmp_path / "realistic").mkdir()
+    shutil.copy(REPO_ROOT / "checkpoints" / "realistic" / "classical.json", tmp_path / "realistic")
+    real = _classical_config("rgbd", "realistic")
+    assert real.source == "rgbd" and real.tracker.still_test == "parallax"
+    assert real == dataclasses.replace(classical_config(None, True), source="rgbd")
+    assert _classical_config("sfm", "ideal") == ClassicalConfig()
