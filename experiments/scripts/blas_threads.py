@@ -11,28 +11,13 @@ import contextlib
 import time
 
 import numpy as np
+from val_jobs import val_jobs  # experiments/scripts/val_jobs.py
 
 import classical.executor as cx
 import classical.pipeline as cp
 from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower
 from classical.threads import one_blas_thread
-from compare.bench import resolve_buildings
-from sim.env import NavEnv
-from sim.episodes import EpisodeConfig, make_episode
-from sim.world import episode_plan, load_world, registered_images
-
-
-def _jobs(buildings: int = 2, episodes: int = 4):
-    jobs = []
-    for ref in resolve_buildings("val", buildings, for_eval=True):
-        world = load_world(ref.seed)
-        eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig())
-               for i in range(episodes)]
-        env = NavEnv(eps, resolutions=(224,), world_loader=lambda s, w=world: w)
-        for i, e in enumerate(eps):
-            images = registered_images(world, e.references["40-from-env"], (224,), noise_seed=e.noise_seed)
-            jobs.append((world, env, i, e, images))
-    return jobs
+from sim.world import episode_plan
 
 
 def _run(jobs, limited: bool):
@@ -59,7 +44,7 @@ def _run(jobs, limited: bool):
 
 
 def main(rounds: int = 4) -> None:
-    jobs = _jobs()
+    jobs = val_jobs(2, 4)
     out: dict[bool, list] = {True: [], False: []}
     for r in range(rounds):
         for limited in ((True, False) if r % 2 else (False, True)):

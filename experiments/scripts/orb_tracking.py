@@ -16,25 +16,10 @@ import sys
 import time
 
 import numpy as np
+from val_jobs import val_jobs  # experiments/scripts/val_jobs.py
 
 from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower
-from compare.bench import resolve_buildings
-from sim.env import NavEnv
-from sim.episodes import EpisodeConfig, make_episode
-from sim.world import episode_plan, load_world, registered_images
-
-
-def _jobs(buildings: int = 3, episodes: int = 4):
-    jobs = []
-    for ref in resolve_buildings("val", buildings, for_eval=True):
-        world = load_world(ref.seed)
-        eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig())
-               for i in range(episodes)]
-        env = NavEnv(eps, resolutions=(224,), world_loader=lambda s, w=world: w)
-        for i, e in enumerate(eps):
-            images = registered_images(world, e.references["40-from-env"], (224,), noise_seed=e.noise_seed)
-            jobs.append((world, env, i, e, images))
-    return jobs
+from sim.world import episode_plan
 
 
 def _run(jobs, maps: dict, track: str, **fields) -> dict:
@@ -62,7 +47,7 @@ def _run(jobs, maps: dict, track: str, **fields) -> dict:
 def main() -> None:
     rounds = int(sys.argv[1]) if len(sys.argv) > 1 else 2
     fields = {k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in sys.argv[2:])}
-    jobs, maps = _jobs(), {}
+    jobs, maps = val_jobs(3, 4), {}
     for r in range(rounds):
         for track in (("sift", "orb") if r % 2 == 0 else ("orb", "sift")):
             res = _run(jobs, maps, track, **(fields if track == "orb" else {}))

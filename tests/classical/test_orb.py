@@ -1,17 +1,13 @@
 """ORB descriptors for tracking (``TrackerConfig.track = "orb"``): the descriptors, the level a
-map point is compared at, and the executor on a rendered building."""
+map point is compared at (the executor on a rendered building: tests/classical/test_tracking.py)."""
 
 from __future__ import annotations
-
-import dataclasses
-import math
 
 import numpy as np
 import pytest
 
 from classical.features import FeatureConfig, Features
 from classical.orb import (
-    ORB_INDEX_BUILDS,
     PATCH_PX,
     OrbIndex,
     OrbSettings,
@@ -19,17 +15,9 @@ from classical.orb import (
     hamming,
     window_distances,
 )
-from classical.pipeline import ClassicalConfig, ClassicalPathFollower
 from classical.tracking import Tracker, TrackerConfig
 from classical.types import SparseMap
-from sim.cache import Cache
-from sim.env import NavEnv
-from sim.episodes import EpisodeConfig, make_episode
 from sim.render import CameraConfig
-from sim.splits import BuildingRef
-from sim.types import FORWARD
-from sim.world import episode_plan, load_world, registered_images
-from tests.seeds import WORLD_SEED
 
 
 def _texture(seed=0, size=160):
@@ -89,52 +77,3 @@ def test_orb_tracking_needs_the_registered_images():
                        np.zeros((1, 3)), (np.zeros(1, np.int64),))
     with pytest.raises(ValueError, match="registered images"):
         Tracker(sparse, CameraConfig(), FeatureConfig(), TrackerConfig(track="orb"))
-
-
-@pytest.fixture(scope="module")
-def world():
-    return load_world(WORLD_SEED)
-
-
-@pytest.mark.slow
-def test_orb_tracking_follows_the_path_and_sees_a_failed_forward(world, tmp_path):
-    """``track="orb"`` on all path images: fixes at most steps within 10 cm (median), the map's
-    ORB index built once for two episodes on one reference set; with p_fail = 1 the views say
-    "still" after every forward."""
-    ref = BuildingRef("seeds", 0, WORLD_SEED)
-    episodes = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
-    base = ClassicalConfig()
-    cfg = dataclasses.replace(base, tracker=dataclasses.replace(base.tracker, track="orb"))
-    e = episodes[1]
-    images = registered_images(world, e.references["all-from-path"], (224,))
-    plan = episode_plan(world, e)
-    before = ORB_INDEX_BUILDS[0]
-    errs, locs = [], []
-    for _ in range(2):
-        env = NavEnv([e], resolutions=(224,), world_loader=lambda s: world)
-        ex = ClassicalPathFollower(cfg, cache=Cache(tmp_path))
-        obs, info = env.reset(options={"episode": 0})
-        ex.reset(plan, images)
-        for _ in range(e.steps):
-            true = info["pose"]
-            obs, _, _, _, info = env.step(ex.act(obs))
-            errs.append(math.hypot(*(np.asarray(ex.trace[-1]["pose"])[:2] - np.asarray(true)[:2])))
-        locs += [r["loc"] for r in ex.trace]
-    assert ORB_INDEX_BUILDS[0] - before == 1
-    tr = ex._inner.tracker  # relocalization from scratch describes the last view by SIFT
-    feats = tr.observe(obs)
-    assert feats.descriptors.dtype == np.uint8 and tr.relocalize(feats).ok
-    assert np.mean([v == "fix" for v in locs]) >= 0.6, locs
-    assert np.median(errs) < 0.1, errs
-    e0 = episodes[0]
-    plan0 = episode_plan(world, e0)
-    env = NavEnv([e0], resolutions=(224,), world_loader=lambda s: world, p_fail=1.0)
-    ex = ClassicalPathFollower(cfg, cache=Cache(tmp_path))
-    acts = [FORWARD] * 4 if plan0.actions[:4] == (FORWARD,) * 4 else list(plan0.actions[:6])
-    obs, _ = env.reset(options={"episode": 0})
-    ex.reset(plan0, registered_images(world, e0.references["all-from-path"], (224,)))
-    for a in acts:
-        ex.act(obs)
-        obs, *_ = env.step(a)
-    motions = [r["motion"] for r, prev in zip(ex.trace[1:], acts[:-1], strict=True) if prev == FORWARD]
-    assert motions and all(m == "still" for m in motions), motions

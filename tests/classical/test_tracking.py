@@ -433,11 +433,47 @@ def test_klt_tracking_follows_the_path_on_flow_and_sees_a_failed_forward(world, 
     assert np.mean(on_flow) >= 0.5, [r.get("tracked") for r in ex.trace]
     assert np.mean([r["loc"] == "fix" for r in ex.trace]) >= 0.6
     assert np.median(err) < 0.1, err
-    e0 = episodes[0]
-    plan0 = episode_plan(world, e0)
-    env = NavEnv([e0], resolutions=(224,), world_loader=lambda s: world, p_fail=1.0)
+    _assert_failed_forwards_seen(world, episodes[0], cfg, tmp_path)
+
+
+def _assert_failed_forwards_seen(world, e, cfg, tmp_path):
+    """With p_fail = 1 the views say "still" after every forward of the episode's first steps."""
+    plan = episode_plan(world, e)
+    env = NavEnv([e], resolutions=(224,), world_loader=lambda s: world, p_fail=1.0)
     ex = ClassicalPathFollower(cfg, cache=Cache(tmp_path))
-    acts = [FORWARD] * 4 if plan0.actions[:4] == (FORWARD,) * 4 else list(plan0.actions[:6])
-    _drive(env, ex, plan0, registered_images(world, e0.references["all-from-path"], (224,)), 0, acts)
+    acts = [FORWARD] * 4 if plan.actions[:4] == (FORWARD,) * 4 else list(plan.actions[:6])
+    _drive(env, ex, plan, registered_images(world, e.references["all-from-path"], (224,)), 0, acts)
     motions = [r["motion"] for r, prev in zip(ex.trace[1:], acts[:-1], strict=True) if prev == FORWARD]
     assert motions and all(m == "still" for m in motions), motions
+
+
+@pytest.mark.slow
+def test_orb_tracking_follows_the_path_and_sees_a_failed_forward(world, episodes, tmp_path):
+    """``track="orb"`` on all path images: fixes at most steps within 10 cm (median), the map's
+    ORB index built once for two episodes on one reference set, relocalization by SIFT; with
+    p_fail = 1 the views say "still" after every forward."""
+    import dataclasses
+
+    from classical.orb import ORB_INDEX_BUILDS
+    from classical.pipeline import ClassicalConfig
+
+    base = ClassicalConfig()
+    cfg = dataclasses.replace(base, tracker=dataclasses.replace(base.tracker, track="orb"))
+    e = episodes[1]
+    images = registered_images(world, e.references["all-from-path"], (224,))
+    plan = episode_plan(world, e)
+    env = NavEnv([e], resolutions=(224,), world_loader=lambda s: world)
+    before = ORB_INDEX_BUILDS[0]
+    errs, locs = [], []
+    for _ in range(2):
+        ex = ClassicalPathFollower(cfg, cache=Cache(tmp_path))
+        true = _drive(env, ex, plan, images, 0)
+        errs += list(np.hypot(*(np.array([r["pose"] for r in ex.trace])[:, :2] - true[:, :2]).T))
+        locs += [r["loc"] for r in ex.trace]
+    assert ORB_INDEX_BUILDS[0] - before == 1
+    tr = ex._inner.tracker  # relocalization from scratch describes the view by SIFT
+    feats = tr.observe(env._obs)  # the view at the end of the path
+    assert feats.descriptors.dtype == np.uint8 and tr.relocalize(feats).ok
+    assert np.mean([v == "fix" for v in locs]) >= 0.6, locs
+    assert np.median(errs) < 0.1, errs
+    _assert_failed_forwards_seen(world, episodes[0], cfg, tmp_path)
