@@ -29,6 +29,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .paper_tables import markdown as tables_markdown
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_MD = Path("docs/results.md")
 README = Path("README.md")
@@ -206,6 +208,8 @@ def _targets_section(name: str, d: dict[str, Any]) -> list[str]:
             bar = f"> {_f(thr, 1)}"
         rows.append([t["target"], _target_value(t, short=False), bar, t["status"]])
     out += _table(["target", "measured [95% CI]", "bar", "status"], rows)
+    if d.get("tables"):  # files before the tables were added have none
+        out += ["", *tables_markdown(d["tables"], d.get("bootstrap"), level=4)]
     skipped = d["skipped"]
     if skipped:
         out += ["", "Skipped: " + "; ".join(f"{k}: {skipped[k]}" for k in sorted(skipped)) + "."]

@@ -4,7 +4,8 @@
 
 Runs what the bars need on one split, every row on the same episodes, and checks each bar:
 
-* **path following** (optimal plan given, the paper's Table 1): ``open-loop`` once, and
+* **path following** (optimal plan given, the paper's Table 1): ``open-loop`` and ``oracle``
+  once (they read no reference images), and
   ``ours``, ``ours-paper``, ``gru``, ``learned-action``, ``nearest-neighbor`` for every memory
   setting (5/10/all from path, 40 from env), plus ``ours-perturbed`` on all from path (and
   ``ours-uncalibrated-perturbed``, the network without its start-view calibration, shown
@@ -28,7 +29,8 @@ both rows' episodes together and is *significant* only when its interval exclude
 Output: ``DIR/targets.json`` (each bar: measured value, its 95% interval, the threshold,
 ``pass``/``fail``/``missing``, the run directories behind it and, for a paired difference,
 ``significant``; ``bootstrap``: ``{"unit": "building", "resamples": N, "buildings": B}``;
-the checkpoint cards and versions) and ``DIR/targets.md`` (the same as a table). Same
+``tables``: the paper's Tables 1 and 2 from the rows, :mod:`compare.paper_tables`; the checkpoint
+cards and versions) and ``DIR/targets.md`` (the same as tables). Same
 seed, same bytes.
 """
 
@@ -50,6 +52,9 @@ from sim.provenance import provenance
 from . import methods as M
 from .errors import TargetsError
 from .metrics import bootstrap_info, paired_difference
+from .paper_tables import SHARED
+from .paper_tables import markdown as tables_markdown
+from .paper_tables import tables as paper_tables
 
 SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
 POLICIES: tuple[str, ...] = ("ours", "ours-paper", "gru", "learned-action", "nearest-neighbor")
@@ -94,7 +99,8 @@ def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints, sensi
     common = dict(split=split, episodes=episodes, seed=seed, checkpoints=ck,
                   **_sensing_kw(sensing, actuation), **cfg_kw)
     if cfg_kw.get("task") == "path-following":
-        out.append(("path-following/all-from-path/open-loop", ("all-from-path", "open-loop")))
+        for m, s in SHARED:  # one run serves every setting: they read no reference images
+            out.append((f"path-following/{s}/{m}", (s, m)))
         for s in SETTINGS:
             for m in POLICIES:
                 out.append((f"path-following/{s}/{m}", (s, m)))
@@ -476,6 +482,7 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
         sweep(kind, images=SWEEP_IMAGES, split=split, episodes=sweep_episodes, seed=seed, out=d, cache=cache,
               checkpoints=checkpoints, progress=progress, sensing=sensing)
     bars = evaluate(out, seed=seed)
+    tabs = paper_tables(out, SETTINGS, POLICIES, FULL, seed=seed)
     seen = _buildings(out, [d for d, _ in plans])
     boot = bootstrap_info(seen)
     prov = provenance()
@@ -488,13 +495,15 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
                            "iterations": card.get("iterations"), "finished": card.get("finished")}
     doc = json_safe({"split": split, "building_seeds": seen, "episodes": int(episodes), "seed": seed,
                      "parts": list(parts), "sensing": to_dict(sens), "actuation": to_dict(act),
-                     "bootstrap": boot, "targets": bars, "skipped": skipped, "checkpoints": cards,
+                     "bootstrap": boot, "targets": bars, "tables": tabs, "skipped": skipped,
+                     "checkpoints": cards,
                      "versions": prov["versions"], "git_commit": prov["git_commit"]})
     flags = "".join(f" --{k} {v}" for k, v, d in (("sensing", sensing, "ideal"),
                                                    ("actuation", actuation, "lattice")) if v != d)
     header = (f"# Targets on split `{split}` ({episodes} episodes per row, seed {seed}"
               f"{flags.replace(' --', ', ')})\n\n"
               f"Produced by `compare targets --split {split} --episodes {episodes}{flags} --out {out}`.")
-    atomic_write_bytes(out / "targets.md", markdown(bars, header, boot).encode())
+    md = markdown(bars, header, boot) + "\n".join(["", *tables_markdown(tabs, boot)])
+    atomic_write_bytes(out / "targets.md", md.encode())
     atomic_write_bytes(out / "targets.json", (json.dumps(doc, indent=2) + "\n").encode())
     return doc

@@ -124,7 +124,9 @@ def test_check_flags_a_hand_edit(tmp_path):
 def test_imports_nothing_of_the_cli():
     code = "import sys, compare.results_doc; print(sorted(m for m in sys.modules if m.startswith('compare')))"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "['compare', 'compare.results_doc']"
+    # the tables' renderer and the metrics it needs, nothing of the CLI or the runners
+    assert out.stdout.strip() == ("['compare', 'compare.errors', 'compare.metrics', 'compare.paper_tables', "
+                                  "'compare.results_doc']")
 
 
 def test_the_classical_targets_section_renders_when_present(tmp_path):
@@ -161,3 +163,27 @@ def test_the_classical_targets_section_renders_when_present(tmp_path):
         assert cell in md, cell
     assert "compare targets --split test --episodes 1000 --parts classical" in md
     assert "Ours (all-from-path)" not in md.split("## The classical pipeline's bars")[1]
+
+
+def test_a_targets_file_with_tables_renders_them(tmp_path):
+    """A targets file written since `compare targets` records the paper's tables shows them under its
+    bars; the shipped files, written before, render as they did."""
+    root = _copy_inputs(tmp_path)
+    before = results_doc.render_results(root)
+    assert "Table 1: path following" not in before
+    p = root / results_doc.TARGETS_DIR / "test" / "targets.json"
+    d = json.loads(p.read_text())
+    row = {"method": "ours", "label": "Ours", "setting": "5-from-path",
+           "run": "path-following/5-from-path/ours", "episodes": 1000, "mean_distance": 3.25,
+           "mean_distance_ci95": [3.0, 3.5], "p75_distance": 4.0,
+           "success_rate": 0.5, "success_ci95": [0.45, 0.55], "spl": 0.4}
+    gru = {**row, "method": "gru", "label": "GRU", "success_rate": 0.25, "success_ci95": [0.2, 0.3],
+           "versus": {"reference": "ours", "episodes": 1000, "difference": 0.25, "ci95": [0.2, 0.3],
+                      "significant": True}}
+    d["tables"] = {"path-following": {"settings": ["5-from-path"], "reference": "ours", "rows": [gru, row]},
+                   "full-system": {"settings": ["40-from-env"], "reference": "learned+ours", "rows": []}}
+    p.write_text(json.dumps(d))
+    after = results_doc.render_results(root)
+    assert "#### Table 1: path following" in after and "Table 2" not in after
+    assert ("| GRU | 5-from-path | 3.25 [3.00, 3.50] | 4.0 | 25.0 [20.0, 30.0] | 0.400 | 25.0 [20.0, 30.0] * "
+            "| 1000 |") in after

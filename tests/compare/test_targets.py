@@ -33,7 +33,12 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     assert doc["bootstrap"] == {"unit": "building", "resamples": 2000, "buildings": 1}
     # the sweeps were not asked for: their bars say missing, with a reason
     assert bars["Mapper free-space AP increases with the number of images"]["status"] == "missing"
-    assert (out / "targets.md").read_text().count("\n|") == 29
+    # the bars' table, then Table 1 (initial, open-loop, oracle, 5 policies x 4 settings) and Table 2
+    # (initial and the 6 full-system rows) and Table 3 (the 7 ablation rows), each with its header and rule
+    assert (out / "targets.md").read_text().count("\n|") == 29 + 25 + 9 + 9
+    t1 = doc["tables"]["path-following"]["rows"]
+    assert [r["method"] for r in t1[:3]] == ["initial", "open-loop", "oracle"] and len(t1) == 23
+    assert all(r["episodes"] == 3 for r in t1) and len(doc["tables"]["full-system"]["rows"]) == 7
     shown = [b for n, b in bars.items() if n.startswith("(shown, not a bar of the issue)")]
     assert [b["runs"][1].rsplit("/", 1)[1] for b in shown] == [
         "ours-uncalibrated-perturbed", "ours-perturbed-step", "ours-uncalibrated-perturbed-step"]

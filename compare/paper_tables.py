@@ -1,0 +1,213 @@
+"""The paper's Tables 1 and 2, and an ablation table, from the rows of a ``compare targets`` directory.
+
+Table 1 (path following, the optimal plan given): the rows every memory setting shares
+(``initial``, the start's distance; ``open-loop``; ``oracle``, the expert on the true state,
+an upper bound), then each policy of :data:`compare.targets.POLICIES` in each setting. Table 2
+(full system, plans from 40 environment images): ``initial`` and the full-system rows. Each row
+gives the final distance to the goal in actions (mean with its interval, 75th percentile),
+success with its interval, SPL, and a paired success difference against ``ours`` of the same
+setting (Table 2: against ``learned+ours``) over the episodes both ran, *significant* when its
+interval excludes 0. Table 3 (all from path, clean and perturbed observations, :data:`ABLATION`):
+the paper's policy, ``ours`` with each evaluation-time addition switched off, and ``ours``,
+each paired with ``ours`` on the same observations. Every interval is the two-stage bootstrap
+of :func:`compare.metrics.bootstrap_ci` (buildings, then episodes within them).
+
+:func:`tables` reads ``DIR/path-following/SETTING/METHOD/episodes.parquet`` and
+``DIR/full-system/METHOD/episodes.parquet``; a row that did not run is left out.
+:func:`markdown` renders what :func:`tables` returns (``targets.md``, ``docs/results.md``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sim.metrics import SUCCESS_ACTIONS
+
+from .metrics import bootstrap_ci, paired_difference, spl
+
+INITIAL = "initial"
+"""The row of the episodes' start: its distance is where every method begins."""
+SHARED: tuple[tuple[str, str], ...] = (("open-loop", "all-from-path"), ("oracle", "all-from-path"))
+"""(method, the setting directory it runs in) of the Table 1 rows that read no reference images,
+so one run serves every memory setting."""
+ORDER: tuple[str, ...] = ("learned-action", "gru", "nearest-neighbor", "ours-paper", "ours")
+"""Table 1's policies in the paper's order (baselines first, Ours last); others follow."""
+ABLATION: tuple[tuple[str, str, str], ...] = (
+    ("clean", "ours-paper", "ours"), ("clean", "ours-no-match", "ours"), ("clean", "ours", "ours"),
+    ("perturbed", "ours-paper-perturbed", "ours-perturbed"),
+    ("perturbed", "ours-no-match-perturbed", "ours-perturbed"),
+    ("perturbed", "ours-uncalibrated-perturbed", "ours-perturbed"),
+    ("perturbed", "ours-perturbed", "ours-perturbed"))
+"""Table 3 (all from path), (observations, row, the row it is paired with): the paper's policy,
+``ours`` with one evaluation-time addition switched off (the matched pointer; the start-view
+calibration, which acts only on perturbed views), and ``ours`` with all of them."""
+PATH_REFERENCE = "ours"
+FULL_REFERENCE = "learned+ours"
+LABELS: dict[str, str] = {
+    INITIAL: "Initial", "open-loop": "Open-loop action execution", "oracle": "Oracle (true state)",
+    "learned-action": "Learned action execution", "gru": "GRU", "nearest-neighbor": "Nearest neighbor",
+    "ours-paper": "Ours, the paper's policy", "ours": "Ours",
+    "learned+open-loop": "Learned plan, open-loop execution", "learned+ours": "Learned plan, Ours",
+    "learned+open-loop-no-noise": "Learned plan, open-loop, no noise",
+    "learned-paper+open-loop": "The paper's planner, open-loop execution",
+    "learned-paper+ours": "The paper's planner, Ours",
+    "learned-paper+ours-paper": "The paper's planner and policy",
+    "ours-no-match": "Ours without the matched pointer", "ours-perturbed": "Ours",
+    "ours-paper-perturbed": "Ours, the paper's policy",
+    "ours-no-match-perturbed": "Ours without the matched pointer",
+    "ours-uncalibrated-perturbed": "Ours without start-view calibration",
+}
+
+
+def _episodes(run_dir: Path) -> pd.DataFrame | None:
+    f = Path(run_dir) / "episodes.parquet"
+    if not f.exists():
+        return None
+    cols = ["episode_id", "building_seed", "start_distance", "final_distance", "actions_taken"]
+    return pd.read_parquet(f, columns=cols).set_index("episode_id").sort_index()
+
+
+def _row(df: pd.DataFrame, *, method: str, setting: str | None, run: str | None, seed: int,
+         distance: str = "final_distance") -> dict[str, Any]:
+    d = df[distance].to_numpy(float)
+    g = df["building_seed"].to_numpy()
+    succ = (d <= SUCCESS_ACTIONS).astype(float)
+    row: dict[str, Any] = {"method": method, "label": LABELS.get(method, method), "setting": setting,
+                           "run": run, "episodes": int(len(df)), "mean_distance": float(d.mean()),
+                           "mean_distance_ci95": list(bootstrap_ci(d, g, seed=seed)),
+                           "p75_distance": float(np.percentile(d, 75)), "success_rate": float(succ.mean()),
+                           "success_ci95": list(bootstrap_ci(succ, g, seed=seed))}
+    if distance == "final_distance":
+        row["spl"] = float(spl(succ > 0, df["start_distance"].to_numpy(float),
+                               df["actions_taken"].to_numpy(float)).mean())
+    return row
+
+
+def _versus(row: dict, df: pd.DataFrame, ref: pd.DataFrame | None, ref_name: str, seed: int) -> dict:
+    """``row`` with ``versus``: the paired success difference ``ref - row`` over the episodes
+    both ran (its clustered interval, whether it excludes 0)."""
+    if ref is None:
+        return row
+    common = df.index.intersection(ref.index)
+    if len(common) == 0:
+        return row
+    a = (ref.loc[common, "final_distance"].to_numpy(float) <= SUCCESS_ACTIONS).astype(float)
+    b = (df.loc[common, "final_distance"].to_numpy(float) <= SUCCESS_ACTIONS).astype(float)
+    p = paired_difference(a, b, groups=df.loc[common, "building_seed"].to_numpy(), seed=seed)
+    row["versus"] = {"reference": ref_name, "episodes": int(len(common)), **p}
+    return row
+
+
+def _initial(dfs: list[pd.DataFrame], seed: int) -> dict | None:
+    if not dfs:
+        return None
+    return _row(dfs[0], method=INITIAL, setting=None, run=None, seed=seed, distance="start_distance")
+
+
+def tables(out: Path, settings: tuple[str, ...], policies: tuple[str, ...], full: tuple[str, ...], *,
+           seed: int = 0) -> dict[str, Any]:
+    """``{"path-following": {"settings", "reference", "rows"}, "full-system": {...},
+    "ablation": {...}}`` from the rows under ``out`` (see the module docstring); rows that did not
+    run are left out."""
+    out = Path(out)
+    pf, fs = out / "path-following", out / "full-system"
+    rows: list[dict] = []
+    seen: list[pd.DataFrame] = []
+    for m, s in SHARED:
+        df = _episodes(pf / s / m)
+        if df is not None:
+            seen.append(df)
+            rows.append(_row(df, method=m, setting=None, run=f"path-following/{s}/{m}", seed=seed))
+    for m in sorted(policies, key=lambda m: ORDER.index(m) if m in ORDER else len(ORDER)):
+        for s in settings:
+            df = _episodes(pf / s / m)
+            if df is None:
+                continue
+            seen.append(df)
+            row = _row(df, method=m, setting=s, run=f"path-following/{s}/{m}", seed=seed)
+            if m != PATH_REFERENCE:
+                row = _versus(row, df, _episodes(pf / s / PATH_REFERENCE), PATH_REFERENCE, seed)
+            rows.append(row)
+    init = _initial(seen, seed)
+    path = {"settings": list(settings), "reference": PATH_REFERENCE, "rows": ([init] if init else []) + rows}
+    rows, seen = [], []
+    ref = _episodes(fs / FULL_REFERENCE)
+    for m in full:
+        df = _episodes(fs / m)
+        if df is None:
+            continue
+        seen.append(df)
+        row = _row(df, method=m, setting="40-from-env", run=f"full-system/{m}", seed=seed)
+        if m != FULL_REFERENCE:
+            row = _versus(row, df, ref, FULL_REFERENCE, seed)
+        rows.append(row)
+    init = _initial(seen, seed)
+    fullsys = {"settings": ["40-from-env"], "reference": FULL_REFERENCE,
+               "rows": ([init] if init else []) + rows}
+    rows = []
+    for obs, m, ref_name in ABLATION:
+        df = _episodes(pf / "all-from-path" / m)
+        if df is None:
+            continue
+        row = _row(df, method=m, setting=obs, run=f"path-following/all-from-path/{m}", seed=seed)
+        if m != ref_name:
+            row = _versus(row, df, _episodes(pf / "all-from-path" / ref_name), ref_name, seed)
+        rows.append(row)
+    ablation = {"settings": ["clean", "perturbed"], "reference": PATH_REFERENCE, "rows": rows}
+    return {"path-following": path, "full-system": fullsys, "ablation": ablation}
+
+
+def _num(x: float | None, nd: int = 2) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _ci(v: float, ci: list | None, scale: float = 1.0, nd: int = 1) -> str:
+    if ci is None or not all(np.isfinite(ci)):
+        return f"{scale * v:.{nd}f}"
+    return f"{scale * v:.{nd}f} [{scale * ci[0]:.{nd}f}, {scale * ci[1]:.{nd}f}]"
+
+
+def _versus_cell(row: dict) -> str:
+    v = row.get("versus")
+    if v is None:
+        return "-"
+    mark = " *" if v["significant"] else ""
+    return f"{_ci(v['difference'], v['ci95'], 100.0)}{mark}"
+
+
+def markdown(doc: dict[str, Any], bootstrap: dict | None = None, *, level: int = 3) -> list[str]:
+    """Both tables as Markdown lines (a heading of ``level`` over each, a caption under it),
+    from :func:`tables`."""
+    how = ("two-stage bootstrap over buildings, then episodes within them" if bootstrap is None else
+           f"two-stage bootstrap over {bootstrap['buildings']} building(s), {bootstrap['resamples']} "
+           f"resamples: buildings, then episodes within them")
+    out: list[str] = []
+    for key, title, against in (("path-following", "Table 1: path following (the optimal plan given)",
+                                 "Ours - row"),
+                                ("full-system", "Table 2: full system (plans from 40 environment images)",
+                                 "Learned plan + Ours - row"),
+                                ("ablation", "Table 3: from the paper's policy to Ours (all from path)",
+                                 "Ours - row")):
+        t = doc.get(key) or {}
+        if not t.get("rows"):
+            continue
+        col = "Observations" if key == "ablation" else "Setting"
+        out += [f"{'#' * level} {title}", "",
+                f"| Method | {col} | Mean distance [95% CI] | 75th %ile | Success % [95% CI] | SPL | "
+                f"{against}, pts [95% CI] | Episodes |", "|---|---|---|---|---|---|---|---|"]
+        for r in t["rows"]:
+            dist = _ci(r["mean_distance"], r["mean_distance_ci95"], nd=2)
+            out.append(f"| {r['label']} | {r['setting'] or 'any'} | {dist} | {_num(r['p75_distance'], 1)} | "
+                       f"{_ci(r['success_rate'], r['success_ci95'], 100.0)} | {_num(r.get('spl'), 3)} | "
+                       f"{_versus_cell(r)} | {r['episodes']} |")
+        out += ["", f"Distance to the goal in actions after the episode (Initial: at its start); success: "
+                    f"within {SUCCESS_ACTIONS} actions. 95% CI: {how}. The paired column is the "
+                    f"success difference over the episodes both rows ran (Table 1: against Ours of the row's "
+                    f"setting; Table 3: against Ours on the same observations); * where its interval "
+                    f"excludes 0.",
+                ""]
+    return out
