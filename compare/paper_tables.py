@@ -179,35 +179,46 @@ def _versus_cell(row: dict) -> str:
     return f"{_ci(v['difference'], v['ci95'], 100.0)}{mark}"
 
 
-def markdown(doc: dict[str, Any], bootstrap: dict | None = None, *, level: int = 3) -> list[str]:
-    """Both tables as Markdown lines (a heading of ``level`` over each, a caption under it),
-    from :func:`tables`."""
+TITLES: tuple[tuple[str, str, str], ...] = (
+    ("path-following", "Table 1: path following (the optimal plan given)", "Ours - row"),
+    ("full-system", "Table 2: full system (plans from 40 environment images)", "Learned plan + Ours - row"),
+    ("ablation", "Table 3: from the paper's policy to Ours (all from path)", "Ours - row"))
+"""(key of :func:`tables`, title, heading of the paired column), in the order they are shown."""
+
+
+def caption(bootstrap: dict | None = None) -> str:
+    """What every table's numbers are and how their intervals were computed."""
     how = ("two-stage bootstrap over buildings, then episodes within them" if bootstrap is None else
            f"two-stage bootstrap over {bootstrap['buildings']} building(s), {bootstrap['resamples']} "
            f"resamples: buildings, then episodes within them")
-    out: list[str] = []
-    for key, title, against in (("path-following", "Table 1: path following (the optimal plan given)",
-                                 "Ours - row"),
-                                ("full-system", "Table 2: full system (plans from 40 environment images)",
-                                 "Learned plan + Ours - row"),
-                                ("ablation", "Table 3: from the paper's policy to Ours (all from path)",
-                                 "Ours - row")):
+    return (f"Distance to the goal in actions after the episode (Initial: at its start); success: within "
+            f"{SUCCESS_ACTIONS} actions. 95% CI: {how}. The paired column is the success difference over the "
+            f"episodes both rows ran (Table 1: against Ours of the row's setting; Table 3: against Ours on "
+            f"the same observations); * where its interval excludes 0.")
+
+
+def cells(doc: dict[str, Any]) -> list[tuple[str, str, list[str], list[list[str]]]]:
+    """``[(key, title, header, rows)]`` of the tables of :func:`tables` that have rows, as text."""
+    out = []
+    for key, title, against in TITLES:
         t = doc.get(key) or {}
         if not t.get("rows"):
             continue
-        col = "Observations" if key == "ablation" else "Setting"
-        out += [f"{'#' * level} {title}", "",
-                f"| Method | {col} | Mean distance [95% CI] | 75th %ile | Success % [95% CI] | SPL | "
-                f"{against}, pts [95% CI] | Episodes |", "|---|---|---|---|---|---|---|---|"]
-        for r in t["rows"]:
-            dist = _ci(r["mean_distance"], r["mean_distance_ci95"], nd=2)
-            out.append(f"| {r['label']} | {r['setting'] or 'any'} | {dist} | {_num(r['p75_distance'], 1)} | "
-                       f"{_ci(r['success_rate'], r['success_ci95'], 100.0)} | {_num(r.get('spl'), 3)} | "
-                       f"{_versus_cell(r)} | {r['episodes']} |")
-        out += ["", f"Distance to the goal in actions after the episode (Initial: at its start); success: "
-                    f"within {SUCCESS_ACTIONS} actions. 95% CI: {how}. The paired column is the "
-                    f"success difference over the episodes both rows ran (Table 1: against Ours of the row's "
-                    f"setting; Table 3: against Ours on the same observations); * where its interval "
-                    f"excludes 0.",
-                ""]
+        header = ["Method", "Observations" if key == "ablation" else "Setting", "Mean distance [95% CI]",
+                  "75th %ile", "Success % [95% CI]", "SPL", f"{against}, pts [95% CI]", "Episodes"]
+        rows = [[r["label"], r["setting"] or "any", _ci(r["mean_distance"], r["mean_distance_ci95"], nd=2),
+                 _num(r["p75_distance"], 1), _ci(r["success_rate"], r["success_ci95"], 100.0),
+                 _num(r.get("spl"), 3), _versus_cell(r), str(r["episodes"])] for r in t["rows"]]
+        out.append((key, title, header, rows))
+    return out
+
+
+def markdown(doc: dict[str, Any], bootstrap: dict | None = None, *, level: int = 3) -> list[str]:
+    """The tables as Markdown lines (a heading of ``level`` over each, the caption under it),
+    from :func:`tables`."""
+    out: list[str] = []
+    for _key, title, header, rows in cells(doc):
+        out += [f"{'#' * level} {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        out += ["| " + " | ".join(r) + " |" for r in rows]
+        out += ["", caption(bootstrap), ""]
     return out

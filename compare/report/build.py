@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from . import targets as targets_section
 from .diagnostics import geometry_breaks
 from .document import Block, Bullets, Figure, Heading, Para, Table, render_html, render_markdown
 from .figures import (
@@ -59,8 +60,15 @@ def provenance_blocks(inputs: Inputs, given: list[str]) -> list[Block]:
                      + ", ".join(_g(v) if _is_num(v) else str(v) for v in d["values"]),
                      str(d["config"].get("split", "")) if isinstance(d.get("config"), dict) else "",
                      "", str(d.get("git_commit") or "unknown")))
+    for t in inputs.targets:
+        d = t.doc
+        rows.append((t.label, "targets", str(t.path), ", ".join(d.get("parts", [])), "",
+                     str(d.get("split", "")), str(d.get("episodes", "")),
+                     str(d.get("git_commit") or "unknown")))
     vers: dict[str, list[str]] = {}
-    for label, doc in [(r.label, r.summary) for r in inputs.runs] + [(s.label, s.doc) for s in inputs.sweeps]:
+    docs = ([(r.label, r.summary) for r in inputs.runs] + [(s.label, s.doc) for s in inputs.sweeps]
+            + [(t.label, t.doc) for t in inputs.targets])
+    for label, doc in docs:
         v = doc.get("versions")
         line = ", ".join(f"{k} {v[k]}" for k in v) if isinstance(v, dict) and v else "not recorded"
         vers.setdefault(line, []).append(label)
@@ -231,7 +239,8 @@ def report(dirs: Sequence[str | Path], out: str | Path, *, episodes_per_figure: 
     given = [str(d) for d in dirs]
     inputs = load_inputs(dirs)
     out = Path(out)
-    resolved = [str(r.path.resolve()) for r in inputs.runs] + [str(s.path.resolve()) for s in inputs.sweeps]
+    resolved = ([str(r.path.resolve()) for r in inputs.runs] + [str(s.path.resolve()) for s in inputs.sweeps]
+                + [str(t.path.resolve()) for t in inputs.targets])
     _check_out(out, resolved)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
@@ -239,6 +248,9 @@ def report(dirs: Sequence[str | Path], out: str | Path, *, episodes_per_figure: 
         figdir = tmp / "figures"
         figdir.mkdir()
         tables, tex = table_blocks(inputs)
+        # the paper's tables first: what a paper takes
+        tables = [b for t in inputs.targets for b in targets_section.blocks(t, figdir)] + tables
+        tex = [x for t in inputs.targets for x in targets_section.latex(t)] + tex
         blocks: list[Block] = [Heading(1, "Navigation comparison report"), *provenance_blocks(inputs, given),
                                *tables, *_figure_blocks(inputs, figdir, episodes_per_figure, gif, cache),
                                Heading(2, "Where geometry breaks"), Bullets(tuple(geometry_breaks(inputs)))]
@@ -249,6 +261,7 @@ def report(dirs: Sequence[str | Path], out: str | Path, *, episodes_per_figure: 
         files = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file()) + ["report.json"]
         doc = {"report_version": REPORT_VERSION, "inputs": given, "inputs_resolved": resolved,
                "runs": [r.label for r in inputs.runs], "sweeps": [s.label for s in inputs.sweeps],
+               "targets": [t.label for t in inputs.targets],
                "figures": [b.path for b in blocks if isinstance(b, Figure)], "files": sorted(files)}
         (tmp / "report.json").write_text(json.dumps(doc, indent=2) + "\n")
         _move_into_place(tmp, out)

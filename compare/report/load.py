@@ -71,11 +71,22 @@ class SweepDir:
 
 
 @dataclass
+class TargetsDir:
+    """One ``compare targets`` directory (``targets.json``: its bars and the paper's tables)."""
+
+    path: Path
+    label: str
+    doc: dict
+
+
+@dataclass
 class Inputs:
     """Every input directory of one report, runs and sweeps in command-line order."""
 
     runs: list[RunDir] = field(default_factory=list)
     sweeps: list[SweepDir] = field(default_factory=list)
+    targets: list[TargetsDir] = field(default_factory=list)
+    """``compare targets`` directories: their tables and bars (their sweeps are in ``sweeps``)."""
 
 
 def _read_json(path: Path, what: str) -> dict:
@@ -224,9 +235,18 @@ def _slug(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "-", s).strip("-.") or "input"
 
 
+def load_targets(path: Path, label: str) -> TargetsDir:
+    """A ``compare targets`` directory's ``targets.json``, checked."""
+    doc = _read_json(path / "targets.json", "targets file")
+    if not isinstance(doc, dict) or not isinstance(doc.get("targets"), list) or "split" not in doc:
+        raise _error(f"{path / 'targets.json'} is not a compare targets file (no split or targets list)")
+    return TargetsDir(path, label, doc)
+
+
 def load_inputs(dirs: Sequence[str | Path]) -> Inputs:
     """Read every input directory (a parent of run/sweep directories expands to its
-    children, in task order). Raises the one-line usage error on the first bad one."""
+    children, in task order; a ``compare targets`` directory gives its tables and its sweeps).
+    Raises the one-line usage error on the first bad one."""
     if not dirs:
         raise _error("give at least one run or sweep directory")
     found: list[tuple[Path, str, str]] = []  # (path, label, kind)
@@ -237,6 +257,11 @@ def load_inputs(dirs: Sequence[str | Path]) -> Inputs:
                          f"directory (sweep.json)")
         if _is_run(p) or _is_sweep(p):
             found.append((p, p.resolve().name, "run" if _is_run(p) else "sweep"))
+            continue
+        if (p / "targets.json").is_file():
+            found.append((p, p.resolve().name, "targets"))
+            found += [(c, f"{p.resolve().name}/{c.name}", "sweep") for c in sorted(p.iterdir())
+                      if c.is_dir() and _is_sweep(c)]
             continue
         kids = sorted((c for c in p.iterdir() if c.is_dir() and (_is_run(c) or _is_sweep(c))),
                       key=lambda c: (TASK_ORDER.index(c.name) if c.name in TASK_ORDER else 99, c.name))
@@ -256,6 +281,8 @@ def load_inputs(dirs: Sequence[str | Path]) -> Inputs:
         labels.add(slug)
         if kind == "run":
             out.runs.append(load_run(p, slug))
+        elif kind == "targets":
+            out.targets.append(load_targets(p, slug))
         else:
             out.sweeps.append(load_sweep(p, slug))
     return out

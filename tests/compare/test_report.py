@@ -338,6 +338,9 @@ def _corrupt(kind: str, root):
         d.mkdir()
         (d / "sweep.json").write_text(json.dumps({"sweep": "mapping", "axis": "images", "values": [5, 10],
                                                   "methods": {"learned": [0.5]}}))
+    elif kind == "targets":
+        d.mkdir()
+        (d / "targets.json").write_text(json.dumps({"targets": "not a list"}))
     elif kind == "npz":
         _sweep(d)
         (d / "localization_maps.npz").write_bytes(b"PK\x03\x04 not a zip")
@@ -352,6 +355,7 @@ def _corrupt(kind: str, root):
     ("parquet", "not a readable parquet"),
     ("sweep", "must have 2 numbers"),
     ("npz", "not a readable .npz"),
+    ("targets", "not a compare targets file"),
 ])
 def test_bad_input_is_one_line_and_writes_nothing(kind, needle, tmp_path):
     bad = _corrupt(kind, tmp_path / "in")
@@ -447,3 +451,39 @@ def test_the_leak_audit_is_a_line_not_a_table_row():
     assert "ideal sensing" in lines[0] and "the frames leak the noise" in lines[0] and "+56.0" in lines[0]
     assert "realistic sensing" in lines[1] and "no leak" in lines[1]
     assert all(r.method != "frame-identity" for r in path_rows([ideal]))
+
+
+def test_a_targets_directory_gives_the_papers_tables_a_figure_and_latex(tmp_path):
+    """`compare report DIR` of a `compare targets` directory: its Tables 1-3 (Markdown and booktabs),
+    the success-by-setting figure, the bars, and its sweeps as sweep sections."""
+    from compare.paper_tables import tables
+    from compare.targets import FULL, POLICIES, SETTINGS
+
+    t = tmp_path / "targets-val"
+    b = [0] * 4 + [1] * 4
+    for rel, final in (("all-from-path/open-loop", [9, 0] * 4), ("all-from-path/ours", [0] * 8),
+                       ("5-from-path/ours", [0, 9] * 4), ("5-from-path/gru", [9] * 8)):
+        d = t / "path-following" / rel
+        d.mkdir(parents=True)
+        pd.DataFrame({"episode_id": [f"e{k}" for k in range(8)], "building_seed": b,
+                      "start_distance": [12] * 8, "final_distance": final,
+                      "actions_taken": [20] * 8}).to_parquet(d / "episodes.parquet")
+    _sweep(t / "sweep-mapping")
+    doc = {"split": "val", "episodes": 8, "parts": ["path-following"], "targets": [
+        {"target": "Ours (5-from-path) success >= 44%", "kind": "success rate", "value": 0.5,
+         "ci95": [0.25, 0.75], "threshold": 0.44, "status": "pass", "runs": []}],
+        "bootstrap": bootstrap_info(b), "tables": tables(t, SETTINGS, POLICIES, FULL), "git_commit": "abc"}
+    (t / "targets.json").write_text(json.dumps(doc))
+    out = tmp_path / "rep"
+    r = report([t], out, gif=False)
+    assert r["targets"] == ["targets-val"] and r["sweeps"] == ["targets-val-sweep-mapping"]
+    md = (out / "report.md").read_text()
+    assert "## The paper's tables (targets-val: split val, 8 episodes a row)" in md
+    assert "| GRU | 5-from-path | 9.00 [9.00, 9.00] | 9.0 | 0.0 [0.0, 0.0] | 0.000 | 50.0 [" in md
+    assert "| Ours (5-from-path) success >= 44% | 50.0% | [25.0%, 75.0%] | - | 44.0% | pass |" in md
+    assert "figures/targets-targets-val-table1.png" in md
+    assert (out / "figures/targets-targets-val-table1.pdf").exists()
+    assert md.index("## The paper's tables") < md.index("### mapping sweep (")
+    tex = (out / "tables.tex").read_text()
+    assert r"\label{tab:targets-targets-val-path-following}" in tex and r"Success \% [95\% CI]" in tex
+    assert "| targets-val | targets | " in md  # provenance names it
