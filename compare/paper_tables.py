@@ -161,6 +161,15 @@ def tables(out: Path, settings: tuple[str, ...], policies: tuple[str, ...], full
     return {"path-following": path, "full-system": fullsys, "ablation": ablation}
 
 
+def bar_value(x, pct: bool) -> str:
+    """A bar's value (or list of values) as text: a percentage with ``pct``, else 3 decimals."""
+    if x is None:
+        return "-"
+    if isinstance(x, list):
+        return ", ".join(bar_value(v, pct) for v in x)
+    return f"{100 * x:.1f}%" if pct else f"{x:.3f}"
+
+
 def _num(x: float | None, nd: int = 2) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
 

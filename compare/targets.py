@@ -53,6 +53,7 @@ from . import methods as M
 from .errors import TargetsError
 from .metrics import bootstrap_info, paired_difference
 from .paper_tables import SHARED
+from .paper_tables import bar_value as _fmt
 from .paper_tables import markdown as tables_markdown
 from .paper_tables import tables as paper_tables
 
@@ -376,14 +377,6 @@ def _sweep_bars(out: Path) -> list[dict]:
                          doc["methods"]["learned"], None, ok, images=doc["values"],
                          **{m: doc["methods"][m] for m in doc["methods"] if m != "learned"}))
     return bars
-
-
-def _fmt(x, pct: bool) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, list):
-        return ", ".join(_fmt(v, pct) for v in x)
-    return f"{100 * x:.1f}%" if pct else f"{x:.3f}"
 
 
 def caption(bootstrap: dict | None) -> str:

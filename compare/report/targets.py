@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..paper_tables import bar_value as _fmt
 from ..paper_tables import caption, cells
 from .document import Block, Figure, Heading, Para, Table
 from .figures import _colors, _plt, save_figure
@@ -18,14 +19,6 @@ FIGURE_METHODS: tuple[str, ...] = ("learned-action", "gru", "nearest-neighbor", 
 """Table 1's per-setting rows drawn as bars, in this order."""
 SHARED_LINES: tuple[str, ...] = ("open-loop", "oracle")
 """Table 1's rows that hold for every setting, drawn as horizontal lines."""
-
-
-def _fmt(x, pct: bool) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, list):
-        return ", ".join(_fmt(v, pct) for v in x)
-    return f"{100 * x:.1f}%" if pct else f"{x:.3f}"
 
 
 def _bars_table(doc: dict) -> Table:
