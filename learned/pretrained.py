@@ -121,6 +121,72 @@ def ship(run_dir: str | Path, name: str, directory: str | Path | None = None, *,
     return dst
 
 
+WEIGHT_DTYPES = ("float32", "float16")
+"""How a finished shipped model's weights are stored: as trained, or in half precision (half the
+bytes; the model loads them into its float32 parameters)."""
+
+
+def _half_state_dict(sd: dict) -> dict:
+    """``sd`` with every floating tensor in float16; tensors that were one view of one storage
+    (a module reachable under two names) stay one tensor, so the file keeps them once."""
+    import torch
+
+    done: dict[tuple, Any] = {}
+    out = {}
+    for k, v in sd.items():
+        if not (isinstance(v, torch.Tensor) and v.is_floating_point()):
+            out[k] = v
+            continue
+        key = (v.untyped_storage().data_ptr(), v.storage_offset(), tuple(v.shape), tuple(v.stride()), v.dtype)
+        if key not in done:
+            done[key] = v.detach().to(torch.float16)
+        out[k] = done[key]
+    return out
+
+
+def store_weights(directory: str | Path | None, models: tuple[str, ...], dtype: str = "float16"
+                  ) -> dict[str, tuple[int, int]]:
+    """Rewrite each *finished* shipped model of ``models`` in ``directory`` with its weights
+    stored as ``dtype`` (:data:`WEIGHT_DTYPES`), the card's ``weights`` entry (bytes, SHA-256,
+    ``dtype``) updated and the result loaded back as a check. ``{name: (bytes before, after)}``
+    of the models rewritten; unfinished models keep float32 (their training resumes from them),
+    models already stored so, or missing, are left out. ``float32`` rewrites nothing: a half
+    file gains no precision back."""
+    import io
+    import json
+
+    import torch
+
+    from sim.cache import atomic_write_bytes
+
+    from .checkpoint import _file_entry
+
+    if dtype not in WEIGHT_DTYPES:
+        raise ValueError(f"unknown weights dtype {dtype!r}; choose one of {', '.join(WEIGHT_DTYPES)}")
+    out: dict[str, tuple[int, int]] = {}
+    if dtype == "float32":
+        return out
+    for m in models:
+        stem = checkpoint_path(m, directory)
+        if not checkpoint_exists(stem):
+            continue
+        card = read_card(stem)
+        if not card.get("finished", True) or card.get("weights", {}).get("dtype") == dtype:
+            continue
+        w, c, _ = checkpoint_paths(stem)
+        before = w.read_bytes()
+        sd = torch.load(io.BytesIO(before), map_location="cpu", weights_only=True)
+        buf = io.BytesIO()
+        torch.save(_half_state_dict(sd), buf)
+        data = buf.getvalue()
+        card["weights"] = {**card["weights"], **_file_entry(w, data), "dtype": dtype}
+        atomic_write_bytes(w, data)
+        atomic_write_bytes(c, (json.dumps(card, indent=2) + "\n").encode())
+        load_model(stem)  # verify what was written
+        out[m] = (len(before), len(data))
+    return out
+
+
 def seed_run(name: str, run_dir: str | Path, directory: str | Path | None = None, *, preset: str,
              iterations: int | None = None) -> bool:
     """Start ``run_dir`` from the shipped unfinished checkpoint ``DIR/NAME`` (weights, training

@@ -41,10 +41,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ck.add_argument("--select", default="final",
                     help="what a finished run ships: final (its last iteration, the default) or best "
                          "(its best validation checkpoint, `best` in the run)")
+    ck.add_argument("--weights-dtype", default="float32",
+                    help="how the finished models in --out store their weights: float32 (as trained, the "
+                         "default) or float16 (half the bytes; they load into float32 parameters). "
+                         "Applied after training and shipping: fine-tunes start from their base as "
+                         "trained")
     ck.add_argument("--ship-only", action="store_true",
                     help="train nothing: ship what WORKDIR holds now (finished runs, and unfinished "
                          "ones with their training state, so that a later `compare checkpoints` on "
                          "any machine continues them exactly)")
+
+
+def _store(args, models: tuple[str, ...]) -> None:
+    """``--weights-dtype``: the finished models of ``models`` in ``--out`` stored so."""
+    from learned.pretrained import store_weights
+
+    for m, (a, b) in store_weights(args.out, models, args.weights_dtype).items():
+        print(f"{m}: weights stored as {args.weights_dtype} ({a / 1e6:.2f} -> {b / 1e6:.2f} MB)")
 
 
 def run(args) -> int:
@@ -67,6 +80,11 @@ def run(args) -> int:
 
     if args.select not in SELECTIONS:
         raise UsageError(f"unknown --select {args.select!r}; choose one of {', '.join(SELECTIONS)}")
+    from learned.pretrained import WEIGHT_DTYPES
+
+    if args.weights_dtype not in WEIGHT_DTYPES:
+        raise UsageError(f"unknown --weights-dtype {args.weights_dtype!r}; choose one of "
+                         f"{', '.join(WEIGHT_DTYPES)}")
     if args.unfinished:
         from learned.pretrained import checkpoint_path, is_finished
 
@@ -74,9 +92,12 @@ def run(args) -> int:
                                                  args.actuation if m.startswith("policy-") else "lattice")]
         for m in done:
             print(f"{m}: finished in {args.out}; left as it is")
-        models = tuple(m for m in models if m not in done)
+        requested, models = models, tuple(m for m in models if m not in done)
         if not models:
+            _store(args, requested)
             return 0
+    else:
+        requested = models
     try:
         if args.ship_only:
             got = ship_current(args.workdir, models, args.out, select=args.select)
@@ -97,6 +118,7 @@ def run(args) -> int:
                                     actuation=args.actuation)
             for m, p in shipped.items():
                 print(f"{m}: {p}.pt")
+        _store(args, requested)
     except CheckpointError as e:
         raise UsageError(str(e)) from None
     if args.curves:

@@ -222,3 +222,45 @@ def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_on
 
     with pytest.raises(CheckpointError, match="other data"):
         train(m, "smoke", stopped, buildings=b + b, cache=Cache(cache_dir))
+
+
+def test_weights_stored_in_half_precision_load_as_float32_and_keep_shared_tensors_once(
+        smoke_checkpoints, tmp_path, capsys):
+    import shutil
+
+    import torch
+
+    from compare.cli import main
+    from learned.checkpoint import read_card
+    from learned.pretrained import store_weights
+
+    ck = tmp_path / "ck"
+    shutil.copytree(smoke_checkpoints, ck)
+    before, card0 = load_model(ck / "policy-ours")
+    orig = {k: v.clone() for k, v in before.state_dict().items()}
+    sd = torch.load(ck / "policy-ours.pt", weights_only=True)
+    unique = {v.untyped_storage().data_ptr(): v.untyped_storage().nbytes() for v in sd.values()}
+    size = (ck / "policy-ours.pt").stat().st_size
+    # an unfinished model keeps float32: its training resumes from these weights
+    c = json.loads((ck / "policy-gru.json").read_text())
+    (ck / "policy-gru.json").write_text(json.dumps({**c, "finished": False}))
+    got = store_weights(ck, ("policy-ours", "policy-gru", "policy-teleport"))
+    assert set(got) == {"policy-ours"} and got["policy-ours"][0] == size
+    new = (ck / "policy-ours.pt").stat().st_size
+    assert new == got["policy-ours"][1] and new < 0.5 * sum(unique.values()) + 100_000  # each tensor once
+    card = read_card(ck / "policy-ours")
+    assert card["weights"]["dtype"] == "float16" and card["weights"]["bytes"] == new
+    model, _ = load_model(ck / "policy-ours")  # the SHA-256 on the card is checked on load
+    for k, v in model.state_dict().items():
+        assert v.dtype == orig[k].dtype
+        if v.is_floating_point():
+            assert torch.equal(v, orig[k].half().to(v.dtype)), k
+    assert store_weights(ck, ("policy-ours",)) == {} and store_weights(ck, ("policy-ours",), "float32") == {}
+    # the command line: after shipping (here nothing to ship), the finished models are stored so
+    assert main(["checkpoints", "--ship-only", "--models", "mapper-free-space", "--out", str(ck),
+                 "--workdir", str(tmp_path / "none"), "--weights-dtype", "float16"]) == 0
+    assert "mapper-free-space: weights stored as float16" in capsys.readouterr().out
+    assert read_card(ck / "mapper-free-space")["weights"]["dtype"] == "float16"
+    assert main(["checkpoints", "--ship-only", "--out", str(ck), "--weights-dtype", "int8"]) == 2
+    assert "unknown --weights-dtype 'int8'" in capsys.readouterr().err
+    assert card0["weights"].get("dtype") is None  # what training ships: as trained
