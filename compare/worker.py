@@ -8,9 +8,11 @@ actor for the per-episode shards.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import json
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +86,27 @@ def _localization_record(trace: list[dict], true_poses: list[np.ndarray], lattic
     return out
 
 
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """One torch intra-op thread inside the block (the number before it restored after).
+
+    An episode's executors and planners run the networks on one view or one set of registered
+    images at a time: small convolutions that a second thread barely speeds up, and whose
+    threads wait on a core that another process holds. Measured beside the two training jobs
+    (the shipped `policy-ours@40-from-env`'s encoder, one 64 x 64 view): 139 ms a forward with
+    torch's default two threads against 1.2 ms with one (docs/notes/2026-12-22-torch-threads.md).
+    The pool's workers run on one thread already (``torch_threads=1``); this gives the
+    in-process executor (``--workers 1``) the same. Setting the count costs under a microsecond."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
 class Worker:
     """Per-process state: the loaded world (one building at a time) and the cache."""
 
@@ -110,6 +133,12 @@ class Worker:
         return setting_reference_states(world.lattice, e, self.cfg.setting)
 
     def episode(self, e, methods) -> list[dict]:
+        """Every method's row on episode ``e``, its networks on one torch thread
+        (:func:`one_torch_thread`)."""
+        with one_torch_thread():
+            return self._episode(e, methods)
+
+    def _episode(self, e, methods) -> list[dict]:
         cfg = self.cfg
         world = self.load(e.building_seed)
         ctx = M.Context(world, self.cache, cfg.setting, self.ckpt, cfg.vi_iterations, cfg.sensing.realistic)

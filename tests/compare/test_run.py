@@ -136,3 +136,38 @@ def test_frame_identity_audit_reads_the_ideal_leak_and_is_open_loop_under_realis
     assert ideal["frame-identity"]["final_distance"].tolist() == ideal["oracle"]["final_distance"].tolist()
     # no leak: exactly open loop
     pd.testing.assert_frame_equal(real["frame-identity"], real["open-loop"])
+
+
+SEEN_THREADS: list[int] = []
+
+
+class _ThreadProbe:
+    """A user executor (``tests.compare.test_run:_ThreadProbe``) that stays put and records
+    torch's intra-op thread count at every step."""
+
+    def reset(self, plan, images, *, seed=None):
+        pass
+
+    def act(self, observation):
+        import torch
+
+        SEEN_THREADS.append(torch.get_num_threads())
+        return 0
+
+
+def test_in_process_episodes_run_their_networks_on_one_torch_thread(tmp_path, world):
+    """`--workers 1` runs an episode's executors as the pool's workers do, on one torch thread
+    (beside other processes a second thread made a view's forward 100x slower), and gives the
+    process its thread count back afterwards."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        SEEN_THREADS.clear()
+        run(_cfg(methods=("tests.compare.test_run:_ThreadProbe",), episodes=2), tmp_path / "r",
+            progress=False, workers=1, executor="inprocess")
+        assert SEEN_THREADS and set(SEEN_THREADS) == {1}
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
