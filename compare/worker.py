@@ -91,10 +91,12 @@ def one_torch_thread() -> Iterator[None]:
     """One torch intra-op thread inside the block (the number before it restored after).
 
     An episode's executors and planners run the networks on one view or one set of registered
-    images at a time: small convolutions that a second thread barely speeds up, and whose
-    threads wait on a core that another process holds. Measured beside the two training jobs
-    (the shipped `policy-ours@40-from-env`'s encoder, one 64 x 64 view): 139 ms a forward with
-    torch's default two threads against 1.2 ms with one (docs/notes/2026-12-22-torch-threads.md).
+    images at a time, and a batched row on a few dozen views: small convolutions that a second
+    thread does not speed up (on the quiet machine the batched rows took as long with one
+    thread), and whose threads wait on a core that another process holds. Measured beside the
+    two training jobs (the shipped `policy-ours@40-from-env`'s encoder, one 64 x 64 view): 139 ms
+    a forward with torch's default two threads against 1.2 ms with one
+    (docs/notes/2026-12-22-torch-threads.md).
     The pool's workers run on one thread already (``torch_threads=1``); this gives the
     in-process executor (``--workers 1``) the same. Setting the count costs under a microsecond."""
     import torch
@@ -250,7 +252,11 @@ class Worker:
     def batch(self, method: str, eps) -> list[dict]:
         """A learned path-following row for a batch of episodes at once: the policy steps
         all of them together on the lattice (:func:`learned.data.dagger_rollout` with the
-        episodes' own noise draws, no expert)."""
+        episodes' own noise draws, no expert), on one torch thread (:func:`one_torch_thread`)."""
+        with one_torch_thread():
+            return self._batch(method, eps)
+
+    def _batch(self, method: str, eps) -> list[dict]:
         import dataclasses
 
         import numpy as np

@@ -169,5 +169,12 @@ def test_in_process_episodes_run_their_networks_on_one_torch_thread(tmp_path, wo
             progress=False, workers=1, executor="inprocess")
         assert SEEN_THREADS and set(SEEN_THREADS) == {1}
         assert torch.get_num_threads() == 2
+        # a batched row (here with no episodes to step) gives the count back as well
+        from compare.worker import Worker
+
+        w = Worker(_cfg(), None)
+        seen = []
+        w._batch = lambda m, eps: seen.append(torch.get_num_threads()) or []
+        assert w.batch("ours", []) == [] and seen == [1] and torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
