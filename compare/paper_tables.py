@@ -102,6 +102,29 @@ def _versus(row: dict, df: pd.DataFrame, ref: pd.DataFrame | None, ref_name: str
     return row
 
 
+def compare_sets(a: Path, b: Path, *, seed: int = 0) -> list[dict[str, Any]]:
+    """Every row two ``compare targets`` directories both ran (``path-following/SETTING/METHOD``,
+    ``full-system/METHOD``), paired over the episodes both ran: ``{"run", "episodes",
+    "success_a", "success_b", "difference"}`` (a - b) with its clustered ``ci95`` and
+    ``significant``, sorted by run. For two sets of models evaluated on the same split and
+    sensing: how much one set loses against the other, row by row (issue 42's one set or two)."""
+    a, b = Path(a), Path(b)
+    rels = sorted({str(p.parent.relative_to(a)) for p in a.glob("*/**/episodes.parquet")}
+                  & {str(p.parent.relative_to(b)) for p in b.glob("*/**/episodes.parquet")})
+    out = []
+    for rel in rels:
+        da, db = _episodes(a / rel), _episodes(b / rel)
+        common = da.index.intersection(db.index)
+        if len(common) == 0:
+            continue
+        sa = (da.loc[common, "final_distance"].to_numpy(float) <= SUCCESS_ACTIONS).astype(float)
+        sb = (db.loc[common, "final_distance"].to_numpy(float) <= SUCCESS_ACTIONS).astype(float)
+        p = paired_difference(sa, sb, groups=da.loc[common, "building_seed"].to_numpy(), seed=seed)
+        out.append({"run": rel, "episodes": int(len(common)), "success_a": float(sa.mean()),
+                    "success_b": float(sb.mean()), **p})
+    return out
+
+
 def _initial(dfs: list[pd.DataFrame], seed: int) -> dict | None:
     if not dfs:
         return None

@@ -85,3 +85,21 @@ def test_targets_run_the_oracle_once_beside_open_loop():
     dirs = [d for d, _ in _rows({"task": "path-following"}, "val", 2, 0, None)]
     assert [d for d in dirs if d.endswith(("/open-loop", "/oracle"))] == [
         "path-following/all-from-path/open-loop", "path-following/all-from-path/oracle"]
+
+
+def test_two_sets_are_compared_row_by_row_over_the_episodes_both_ran(tmp_path):
+    """Issue 42's one set or two: the rows both targets directories ran, paired."""
+    from compare.paper_tables import compare_sets
+
+    a, b = tmp_path / "ideal-set", tmp_path / "realistic-set"
+    g = [0, 0, 1, 1]
+    _row(a / "path-following/5-from-path/ours", [0, 0, 0, 0], g)
+    _row(b / "path-following/5-from-path/ours", [0, 9, 0, 0], g)
+    _row(a / "full-system/learned+ours", [0, 9, 9, 9], g)
+    _row(b / "full-system/learned+ours", [0, 9, 9, 9], g)
+    _row(a / "path-following/5-from-path/gru", [0, 0, 0, 0], g)  # only in one: left out
+    rows = compare_sets(a, b)
+    assert [r["run"] for r in rows] == ["full-system/learned+ours", "path-following/5-from-path/ours"]
+    assert rows[0]["difference"] == 0.0 and rows[0]["ci95"] == [0.0, 0.0]
+    assert rows[1]["difference"] == 0.25 and rows[1]["success_a"] == 1.0 and rows[1]["episodes"] == 4
+    assert compare_sets(a, tmp_path / "none") == []
