@@ -187,13 +187,30 @@ def store_weights(directory: str | Path | None, models: tuple[str, ...], dtype: 
     return out
 
 
+def _curves_to_tb(run_dir: Path, curves: dict) -> None:
+    """Write a card's curves as TensorBoard scalars in ``run_dir/tb`` (so that a continued
+    run's curves start at step 0)."""
+    if not curves:
+        return
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(run_dir / "tb"))
+    for tag, pts in curves.items():
+        for s, v in pts:
+            writer.add_scalar(tag, float(v), int(s))
+    writer.close()
+
+
 def seed_run(name: str, run_dir: str | Path, directory: str | Path | None = None, *, preset: str,
-             iterations: int | None = None) -> bool:
+             iterations: int | None = None, finished: bool = False) -> bool:
     """Start ``run_dir`` from the shipped unfinished checkpoint ``DIR/NAME`` (weights, training
     state and curves), so that training resumes where the shipping machine stopped: the
-    same bytes as one uninterrupted run. Nothing happens (False) when ``run_dir`` already
-    holds a checkpoint, when nothing unfinished is shipped, or when the shipped run used
-    another trainer config than ``preset`` (a one-line reason is logged)."""
+    same bytes as one uninterrupted run. ``finished=True`` also takes a *finished* shipped
+    checkpoint, as the run's ``final`` (so that a set shipped half-way with ``--ship-only``
+    is picked up whole: its finished models are not trained again and ship as they are).
+    Nothing happens (False) when ``run_dir`` already holds a checkpoint, when nothing
+    unfinished (or, ``finished``, nothing) is shipped, or when the shipped run used another
+    trainer config than ``preset`` (a one-line reason is logged)."""
     import json
     import logging
     import shutil
@@ -208,7 +225,8 @@ def seed_run(name: str, run_dir: str | Path, directory: str | Path | None = None
     if not checkpoint_exists(src):
         return False
     card = read_card(src)
-    if card.get("finished", True) or not card.get("training_state"):
+    done = bool(card.get("finished", True))
+    if (done and not finished) or (not done and not card.get("training_state")):
         return False
     want = preset_trainer(name, preset, iterations)
     got = dict(card.get("trainer") or {})
@@ -217,25 +235,22 @@ def seed_run(name: str, run_dir: str | Path, directory: str | Path | None = None
         log.warning("not resuming %s from %s: it was trained with another %s (%s)", name, src,
                     "trainer config" if len(diff) > 1 else "setting", ", ".join(diff))
         return False
+    stem = run_dir / ("final" if done else "last")
     sw, _, _ = checkpoint_paths(src)
-    dw, dc, _ = checkpoint_paths(run_dir / "last")
+    dw, dc, _ = checkpoint_paths(stem)
     run_dir.mkdir(parents=True, exist_ok=True)
     card["weights"] = {**card["weights"], "file": dw.name}
     curves = card.pop("curves", None) or {}
-    for k in ("shipped_from", "finished"):
-        card.pop(k, None)
+    card.pop("shipped_from", None)
+    if not done:
+        card.pop("finished", None)
     shutil.copyfile(sw, dw)
-    card["training_state"] = copy_training_state(src, card["training_state"], run_dir / "last")
+    if not done:
+        card["training_state"] = copy_training_state(src, card["training_state"], stem)
     atomic_write_bytes(dc, (json.dumps(card, indent=2) + "\n").encode())
-    if curves:  # the shipped curves, so that the resumed run's TensorBoard starts at step 0
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(run_dir / "tb"))
-        for tag, pts in curves.items():
-            for s, v in pts:
-                writer.add_scalar(tag, float(v), int(s))
-        writer.close()
-    log.info("%s: resuming from the shipped checkpoint %s (iteration %d)", name, src, card["iterations"])
+    _curves_to_tb(run_dir, curves)
+    log.info("%s: %s the shipped checkpoint %s (iteration %d)", name,
+             "finished: taken from" if done else "resuming from", src, card["iterations"])
     return True
 
 

@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                     help="train nothing: ship what WORKDIR holds now (finished runs, and unfinished "
                          "ones with their training state, so that a later `compare checkpoints` on "
                          "any machine continues them exactly)")
+    ck.add_argument("--continue-from", type=Path, default=None, metavar="DIR",
+                    help="first seed WORKDIR from a set shipped half-way to DIR with --ship-only --out DIR "
+                         "(its unfinished runs continue from their training state, its finished ones are "
+                         "taken as they are); then train and ship into --out as usual")
 
 
 def _store(args, models: tuple[str, ...]) -> None:
@@ -98,6 +102,12 @@ def run(args) -> int:
             return 0
     else:
         requested = models
+    if args.continue_from is not None:
+        if not args.continue_from.is_dir():
+            raise UsageError(f"--continue-from {args.continue_from}: no such directory")
+        for m in models:
+            if seed_run(m, args.workdir / m, args.continue_from, preset=args.preset, finished=True):
+                print(f"{m}: continued from {args.continue_from}")
     try:
         if args.ship_only:
             got = ship_current(args.workdir, models, args.out, select=args.select)

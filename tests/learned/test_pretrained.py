@@ -151,7 +151,7 @@ def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_on
     import shutil
 
     from compare.cli import main
-    from learned.checkpoint import checkpoint_paths, read_card
+    from learned.checkpoint import checkpoint_exists, checkpoint_paths, read_card
     from learned.loops import train
     from learned.pretrained import read_curves, seed_run, train_shipped
     from sim.cache import Cache
@@ -209,6 +209,23 @@ def test_an_unfinished_shipped_run_continues_to_the_bytes_of_an_uninterrupted_on
     card = read_card(tmp_path / "ck-best" / m)
     assert card["finished"] is True and card["selected"]["metric"] == "val_free_space_ap"
     assert card["selected"]["run_iterations"] == 30 and card["shipped_from"].endswith("/best")
+    # --continue-from takes a set shipped half-way whole: its finished model ships as it is,
+    # without training again (no checkpoint of a new run), into another --out
+    carry = tmp_path / "carry"
+    assert main(["checkpoints", "--ship-only", "--models", m, "--workdir", str(tmp_path / "done"),
+                 "--out", str(carry), "--preset", "smoke"]) == 0
+    capsys.readouterr()
+    assert main(["checkpoints", "--continue-from", str(carry), "--models", m, "--workdir",
+                 str(tmp_path / "w2"), "--out", str(tmp_path / "ck2"), "--preset", "smoke"]) == 0
+    assert f"{m}: continued from {carry}" in capsys.readouterr().out
+    card = read_card(tmp_path / "ck2" / m)
+    assert card["finished"] is True and card["iterations"] == 30
+    assert card["weights"]["sha256"] == read_card(whole / "final")["weights"]["sha256"]
+    assert not checkpoint_exists(tmp_path / "w2" / m / "last") and (tmp_path / "w2" / m / "tb").is_dir()
+    assert main(["checkpoints", "--continue-from", str(tmp_path / "nowhere"), "--models", m,
+                 "--out", str(tmp_path / "ck3"), "--preset", "smoke"]) == 2
+    err = capsys.readouterr().err
+    assert "--continue-from" in err and "no such directory" in err and err.count("\n") == 1
     # ... and an unknown selection is a one-line error that ships nothing
     capsys.readouterr()
     assert main(["checkpoints", "--ship-only", "--select", "worst", "--models", m, "--workdir",
