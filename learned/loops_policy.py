@@ -151,7 +151,8 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
     # all-from-path (the path's own images), else the path states' views rendered as well
     aux_ok = uses and cfg.policy.aux_loss_weight > 0
     path_images = aux_ok and reference_setting != "all-from-path"
-    batched = BatchedPolicy(model.policy, model.synthesizer, model.encoder, device=dev)
+    batched = SharedSignaturePolicy(model, uses_features=uses, aux=aux_ok, path_images=path_images,
+                                    device=dev)
     batcher = PathFollowBatcher(episodes, seeds, policy=batched, beta=lambda it: max(0.0, 1.0 - it / until),
                                 batch_size=tc.batch_size, reference_setting=reference_setting,
                                 image_res=p.image_res, cache=cache, max_worlds=len(seeds),
@@ -164,13 +165,15 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
         finally:
             model.train()
         b["_p_synth"] = min(1.0, it / until)
+        b["_signature"], batched.shared = batched.shared, None
         if cfg.obs_augment != "none":  # drawn from the trainer's generator: exact resume
             b["obs"] = perturb_observations(b["obs"], rng, p=OBS_AUGMENT_P[cfg.obs_augment])
         return b
 
     def loss_fn(batch):
-        sig, f_real = training_signature(model, batch, uses_features=uses, aux=aux_ok,
-                                         path_images=path_images, device=dev)
+        shared = batch.get("_signature")  # built by the rollout's reset, with gradients
+        sig, f_real = shared if shared is not None else training_signature(
+            model, batch, uses_features=uses, aux=aux_ok, path_images=path_images, device=dev)
         parts: dict[str, float] = {}
         loss_aux = None
         if f_real is not None:
@@ -275,6 +278,30 @@ def training_signature(model: PolicyModel, batch: dict, *, uses_features: bool, 
     if f_real is not None:
         f_real = f_real[:, : sig.features.shape[1]]
     return sig, f_real
+
+
+class SharedSignaturePolicy(BatchedPolicy):
+    """The DAgger rollout's policy in training: its ``reset`` builds the batch's training
+    signature with gradients (:func:`training_signature`), starts the rollout from it
+    (detached) and keeps it in ``shared`` for the loss. psi and the synthesizer then run once
+    on an iteration's references instead of twice (once without gradients for the rollout,
+    once for the loss): 7-27% less per iteration, measured (docs/notes/2026-12-21-fair-retrain.md).
+    The same bytes: psi, the synthesizer and the policy have no dropout or batch statistics
+    (train and eval mode compute alike), and their outputs with gradients equal those without
+    (``tests/learned/test_loops.py``)."""
+
+    def __init__(self, model: PolicyModel, *, uses_features: bool, aux: bool, path_images: bool,
+                 device: str | torch.device = "cpu") -> None:
+        super().__init__(model.policy, model.synthesizer, model.encoder, device=device)
+        self._whole = model
+        self._kw = {"uses_features": uses_features, "aux": aux, "path_images": path_images}
+        self.shared: tuple[Any, torch.Tensor | None] | None = None
+        """``(signature, real features)`` of the last ``reset``, with gradients."""
+
+    def reset(self, refs: dict) -> None:
+        with torch.enable_grad():
+            self.shared = training_signature(self._whole, refs, device=self.device, **self._kw)
+        self.reset_with(self.shared[0])
 
 
 def _init_from(model: PolicyModel, cfg: PolicyModelConfig, init: str | Path) -> dict[str, Any]:

@@ -753,7 +753,17 @@ class BatchedPolicy:
         sig, _ = signature_from_batch(refs, uses_features=bool(self.model.cfg.uses_features),
                                       encoder=self.encoder, synthesizer=self.synthesizer,
                                       device=self.device, step_m=self.step_m)
-        self._state = self.model.init_state(sig)
+        self.reset_with(sig)
+
+    @torch.no_grad()
+    def reset_with(self, signature: Signature) -> None:
+        """``reset`` from a signature built elsewhere (its features are detached here): a
+        training loop that builds the batch's signature once, with gradients, for both its
+        rollout and its loss (:class:`learned.loops_policy.SharedSignaturePolicy`)."""
+        if signature.features is not None:
+            signature = Signature(signature.actions, signature.poses, signature.features.detach(),
+                                  signature.mask)
+        self._state = self.model.init_state(signature)
         self.eta = []
 
     @torch.no_grad()

@@ -647,3 +647,39 @@ def test_the_training_signature_encodes_the_path_images_once(setting, world):
     twice = grads(sig2, real2)
     assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-7) for a, b in zip(shared, twice, strict=True))
     assert any(a.abs().sum() > 0 for a in shared)
+
+
+@pytest.mark.slow
+def test_the_rollout_and_the_loss_share_one_signature_with_the_bytes_of_two(world, tmp_path, monkeypatch):
+    """The DAgger rollout's reset builds the training signature once, with gradients, for the
+    loss too (``SharedSignaturePolicy``): psi runs once on an iteration's references, and the
+    run ends on the same weights, byte for byte, as one that encodes them again for the loss
+    (all from path, and a fine-tune whose aux loss reads the path's views)."""
+    from learned.checkpoint import read_card
+    from learned.loops_policy import SharedSignaturePolicy
+    from learned.policy import BatchedPolicy
+
+    ref = BuildingRef("test", 0, world.building.seed)
+    eps = [make_episode(world.lattice, ref, "path-following", i, EpisodeConfig()) for i in range(2)]
+    b = [world.building.seed]
+
+    def run(tag):
+        train_policy("ours", "smoke", tmp_path / tag / "base", buildings=b, iterations=4, episodes=eps)
+        train("policy-ours@40-from-env", "smoke", tmp_path / tag / "ft", buildings=b, episodes=eps,
+              iterations=3, init=str(tmp_path / tag / "base" / "final"))
+        return [read_card(tmp_path / tag / r / "final")["weights"]["sha256"] for r in ("base", "ft")]
+
+    import learned.loops_policy as LP
+    import learned.policy as P
+
+    calls = []
+    for mod in (LP, P):  # every psi of a batch of image sets goes through encode_images
+        monkeypatch.setattr(mod, "encode_images", lambda enc, x, *a, _f=mod.encode_images, **k:
+                            calls.append(1) or _f(enc, x, *a, **k))
+    shared = run("shared")
+    n_shared = len(calls)
+    monkeypatch.setattr(SharedSignaturePolicy, "reset", BatchedPolicy.reset)  # the rollout encodes again
+    calls.clear()
+    twice = run("twice")
+    assert shared == twice
+    assert len(calls) - n_shared == 4 + 3  # one psi of the references fewer per iteration
