@@ -49,19 +49,15 @@ def test_every_shipped_checkpoint_loads_through_its_card_and_acts(world, tmp_pat
 def test_every_finished_shipped_checkpoint_is_a_run_of_the_cpu_preset():
     """``compare checkpoints --unfinished`` leaves the shipped models alone: every card
     marked finished was trained with the cpu preset's trainer config, per-kind and
-    per-preset overrides included (learned action execution's 7,500 iterations).
-
-    ``RETRAIN_PENDING``: the models whose cpu preset issue 40's equal budget changed (the
-    nearest neighbor from 2,000 to 6,000 iterations, learned action execution from 6,000 to
-    7,500) and whose shipped cards predate it; empty it once they are retrained."""
+    per-preset overrides included (learned action execution's 7,500 iterations, the nearest
+    neighbor's 6,000: issue 40's equal budget)."""
     from learned.pretrained import is_finished, read_card
 
-    retrain_pending = {"policy-nearest-neighbor", "policy-learned-action"}
     got = available(SHIPPED_DIR)
     finished = {n: s for n, s in got.items() if read_card(s).get("finished", True)}
     assert finished, f"no finished checkpoint in {SHIPPED_DIR}"
-    assert [n for n, s in finished.items() if not is_finished(s, "cpu") and n not in retrain_pending] == []
-    if "policy-learned-action" in finished and "policy-learned-action" not in retrain_pending:
+    assert [n for n, s in finished.items() if not is_finished(s, "cpu")] == []
+    if "policy-learned-action" in finished:
         assert read_card(finished["policy-learned-action"])["iterations"] == 7500
 
 
