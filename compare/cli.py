@@ -26,6 +26,7 @@ from .commands import (
     report,
     run,
     scenes,
+    select,
     sweep,
     targets,
     train,
@@ -35,8 +36,8 @@ from .commands.common import Parser, UsageError
 from .errors import ReportError, SweepError, TrainingError, TuneError
 
 COMMANDS = {"scenes": scenes, "run": run, "episodes": episodes, "train": train, "checkpoints": checkpoints,
-            "probe": probe, "targets": targets, "sweep": sweep, "report": report, "bench": bench,
-            "tune": tune, "export": export}
+            "probe": probe, "select": select, "targets": targets, "sweep": sweep, "report": report,
+            "bench": bench, "tune": tune, "export": export}
 """Every subcommand's module (``HELP``, ``add_arguments``, ``run``), in ``--help`` order."""
 
 ERRORS = (UsageError, ConfigError, SplitError, SceneImportError, ExportError, ReportError, SweepError,

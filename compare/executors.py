@@ -307,7 +307,7 @@ def checkpoint_files(cfg) -> dict[str, bytes]:
     ck = None if cfg.checkpoints is None else Path(cfg.checkpoints)
     out: dict[str, bytes] = {}
     for m in cfg.methods:
-        for stem in M.checkpoints_needed(m, cfg.task, cfg.setting, ck):
+        for stem in M.checkpoints_needed(m, cfg.task, cfg.setting, ck, cfg.selection):
             for p in checkpoint_paths(stem)[:2]:
                 out[p.name] = p.read_bytes()
     return out

@@ -26,8 +26,9 @@ from sim.types import FORWARD, STAY, Plan
 @dataclass
 class Context:
     """What a factory gets: the episode's world, the cache, the memory setting, the
-    checkpoint directory, the learned planner's value-iteration steps (None: as trained) and
-    whether the views are sensed realistically (which classical card applies)."""
+    checkpoint directory, the learned planner's value-iteration steps (None: as trained),
+    whether the views are sensed realistically (which classical card applies) and how a
+    policy's base or per-setting fine-tune is picked (:func:`policy_stem`)."""
 
     world: Any
     cache: Any
@@ -35,6 +36,7 @@ class Context:
     checkpoints: Path | None = None
     vi_iterations: int | None = None
     realistic: bool = False
+    selection: str = "val"
 
 
 class ExpertExecutor:
@@ -81,11 +83,13 @@ POLICY_OF = {"ours": "ours", "ours-paper": "ours-paper", "learned-action": "lear
 """Method name -> policy checkpoint family (``policy-KIND``, ``policy-KIND@SETTING``)."""
 
 
-def policy_stem(kind: str, setting: str, checkpoints: Path | None) -> Path:
-    """``policy-KIND@SETTING`` when it exists in ``checkpoints``, else ``policy-KIND``."""
+def policy_stem(kind: str, setting: str, checkpoints: Path | None, selection: str = "val") -> Path:
+    """The base ``policy-KIND`` or its fine-tune ``policy-KIND@SETTING`` in ``checkpoints``, as
+    ``selection`` picks (:func:`learned.catalog.policy_checkpoint`; ``val``: the directory's
+    ``selection.json``, decided on val by ``compare select``)."""
     from learned.pretrained import policy_checkpoint
 
-    return policy_checkpoint(kind, setting, checkpoints)
+    return policy_checkpoint(kind, setting, checkpoints, selection)
 
 
 class PolicyParts:
@@ -96,7 +100,7 @@ class PolicyParts:
         self.policy, self.synthesizer, self.encoder = policy, synthesizer, encoder
 
 
-def policy_parts(factory, setting: str, checkpoints: Path | None) -> PolicyParts:
+def policy_parts(factory, setting: str, checkpoints: Path | None, selection: str = "val") -> PolicyParts:
     """The modules a learned path factory (``factory.kind``, ``factory.policy_options``) runs
     in ``setting``: the cached checkpoint's, its policy with the options over its config (the
     weights shared, the cached model unchanged). The one-episode executor and the batched
@@ -104,7 +108,7 @@ def policy_parts(factory, setting: str, checkpoints: Path | None) -> PolicyParts
     from learned.policy import with_options
 
     kind = factory.kind
-    model, _ = load_cached(policy_stem(kind, setting, checkpoints), f"policy-{kind}")
+    model, _ = load_cached(policy_stem(kind, setting, checkpoints, selection), f"policy-{kind}")
     policy = with_options(model.policy, **getattr(factory, "policy_options", {}))
     return PolicyParts(policy, model.synthesizer, model.encoder)
 
@@ -116,7 +120,7 @@ def learned_executor(kind: str, **policy_options):
     def make(ctx: Context):
         from learned.policy import LearnedExecutor
 
-        parts = policy_parts(make, ctx.setting, ctx.checkpoints)
+        parts = policy_parts(make, ctx.setting, ctx.checkpoints, ctx.selection)
         return LearnedExecutor(parts.policy, parts.synthesizer, parts.encoder)
 
     make.kind = kind
@@ -412,8 +416,9 @@ def methods_for(task: str) -> tuple[str, ...]:
 
 
 # ----------------------------------------------------------------------------- checkpoints needed
-def checkpoints_needed(method: str, task: str, setting: str, checkpoints: Path | None) -> list[Path]:
-    """The checkpoint stems a named method loads."""
+def checkpoints_needed(method: str, task: str, setting: str, checkpoints: Path | None,
+                       selection: str = "val") -> list[Path]:
+    """The checkpoint stems a named method loads (``selection``: see :func:`policy_stem`)."""
     from learned.pretrained import checkpoint_path
 
     out = []
@@ -423,35 +428,37 @@ def checkpoints_needed(method: str, task: str, setting: str, checkpoints: Path |
         except KeyError:
             f = None
         if f is not None and hasattr(f, "kind"):
-            out.append(policy_stem(f.kind, setting, checkpoints))
+            out.append(policy_stem(f.kind, setting, checkpoints, selection))
     elif is_full(method):
         p, e, _ = split_full(method)
         if p in PLANNER_CHECKPOINTS:
             out.append(checkpoint_path(PLANNER_CHECKPOINTS[p], checkpoints))
         kind = getattr(EXECUTORS.get(e), "kind", None)
         if kind is not None:
-            out.append(policy_stem(kind, setting, checkpoints))
+            out.append(policy_stem(kind, setting, checkpoints, selection))
     return out
 
 
-def missing_checkpoints(methods, task: str, setting: str, checkpoints: Path | None) -> dict[str, Path]:
+def missing_checkpoints(methods, task: str, setting: str, checkpoints: Path | None,
+                        selection: str = "val") -> dict[str, Path]:
     """``{method: missing stem}`` for the named methods whose checkpoint is absent."""
     from learned.checkpoint import checkpoint_exists
 
     out = {}
     for m in methods:
-        for stem in checkpoints_needed(m, task, setting, checkpoints):
+        for stem in checkpoints_needed(m, task, setting, checkpoints, selection):
             if not checkpoint_exists(stem):
                 out[m] = stem
                 break
     return out
 
 
-def model_resolutions(methods, task: str, setting: str, checkpoints: Path | None) -> set[int]:
+def model_resolutions(methods, task: str, setting: str, checkpoints: Path | None,
+                      selection: str = "val") -> set[int]:
     """Image resolutions the learned methods' encoders take (loads their checkpoints)."""
     res = set()
     for m in methods:
-        for stem in checkpoints_needed(m, task, setting, checkpoints):
+        for stem in checkpoints_needed(m, task, setting, checkpoints, selection):
             model, _ = load_cached(stem)
             enc = getattr(model, "encoder", None)
             if enc is None and hasattr(model, "mapper"):

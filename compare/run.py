@@ -90,7 +90,7 @@ def _allowed_text(names) -> str:
 
 
 def resolve_methods(spec: str | None, task: str = "path-following", setting: str = "40-from-env",
-                    checkpoints: Path | None = None, *, warn=print) -> list[str]:
+                    checkpoints: Path | None = None, *, warn=print, selection: str = "val") -> list[str]:
     """Method names from ``--methods`` (comma-separated names or ``pkg.mod:factory``).
     Default: every named method of the task whose checkpoints exist (the others are named
     in one ``warn`` line); a method asked for by name whose checkpoint is missing is an
@@ -98,7 +98,7 @@ def resolve_methods(spec: str | None, task: str = "path-following", setting: str
     named = M.methods_for(task)
     allowed = (*named, *EXTRA_METHODS) if task != "full-system" else (*named, *M.EXTRA_FULL_METHODS)
     if not spec:
-        missing = M.missing_checkpoints(named, task, setting, checkpoints)
+        missing = _missing(named, task, setting, checkpoints, selection)
         if missing:
             stems = sorted({str(p) for p in missing.values()})
             warn(f"{task}: skipping {', '.join(missing)} (no checkpoint {', '.join(stems)}; "
@@ -117,13 +117,21 @@ def resolve_methods(spec: str | None, task: str = "path-following", setting: str
         out.append(m)
     if not out:
         raise RunError("--methods is empty")
-    missing = M.missing_checkpoints(out, task, setting,
-                                    checkpoints)
+    missing = _missing(out, task, setting, checkpoints, selection)
     if missing:
         m, stem = next(iter(missing.items()))
         raise RunError(f"method {m!r} needs checkpoint {stem} (.pt and .json), which is missing; "
                        f"run `make checkpoints` or set NAVCOMPARE_CHECKPOINTS")
     return out
+
+
+def _missing(methods, task, setting, checkpoints, selection) -> dict[str, Path]:
+    from learned.checkpoint import CheckpointError
+
+    try:
+        return M.missing_checkpoints(methods, task, setting, checkpoints, selection)
+    except CheckpointError as e:  # a stale selection.json
+        raise RunError(str(e)) from None
 
 
 def split_methods(spec: str | None, tasks: tuple[str, ...]) -> dict[str, str | None]:
@@ -181,6 +189,11 @@ class RunConfig:
     :mod:`sim.sensing`): ``ideal`` (the paper's deterministic renders) or ``realistic``."""
     actuation: ActuationConfig = field(default_factory=ActuationConfig)
     """How actions move the robot (``--actuation``): ``lattice`` (the paper's) or ``drift``."""
+    selection: str = "val"
+    """Which of a policy's two checkpoints a setting serves (``--checkpoint-selection``, one of
+    :data:`learned.catalog.SELECTIONS`): ``val`` (the base or the per-setting fine-tune, as
+    the checkpoint directory's ``selection.json`` decided on val; the fine-tune where it is
+    silent), ``fine-tune`` (the fine-tune whenever it exists) or ``base``."""
 
     def __post_init__(self) -> None:
         if self.task not in RUN_TASKS:
@@ -194,6 +207,10 @@ class RunConfig:
             raise RunError("no method to run")
         if self.vi_iterations is not None and not 1 <= self.vi_iterations <= 1000:
             raise RunError(f"--vi-iterations {self.vi_iterations} is out of range [1, 1000]")
+        from learned.catalog import SELECTIONS
+
+        if self.selection not in SELECTIONS:
+            raise RunError(f"--checkpoint-selection {self.selection!r} is not one of {', '.join(SELECTIONS)}")
         if self.perturbation not in PERTURBATIONS:
             raise RunError(f"--perturbation {self.perturbation!r} is not one of {', '.join(PERTURBATIONS)}")
         resolve_buildings(self.split, 1, for_eval=True)
@@ -214,6 +231,8 @@ def _config_doc(cfg: RunConfig) -> dict:
         d.pop("sensing", None)
     if cfg.actuation == ActuationConfig():
         d.pop("actuation", None)
+    if cfg.selection == "val":  # runs from before the field resume (their cards name what they loaded)
+        d.pop("selection", None)
     d["run_version"] = RUN_VERSION
     return d
 
@@ -225,7 +244,7 @@ def _checkpoint_cards(cfg: RunConfig) -> dict:
     out = {}
     ck = None if cfg.checkpoints is None else Path(cfg.checkpoints)
     for m in cfg.methods:
-        for stem in M.checkpoints_needed(m, cfg.task, cfg.setting, ck):
+        for stem in M.checkpoints_needed(m, cfg.task, cfg.setting, ck, cfg.selection):
             c = read_card(stem)
             M.load_cached(stem)  # verifies sizes, hashes, class and config before anything is written
             out[stem.name] = {"path": str(stem), "iterations": c.get("iterations"),
@@ -233,6 +252,19 @@ def _checkpoint_cards(cfg: RunConfig) -> dict:
     if any("classical" in m for m in cfg.methods):
         out["classical"] = _classical_card(ck, cfg.sensing.realistic)
     return out
+
+
+def _selection_record(cfg: RunConfig) -> dict:
+    """How the run picked between each policy's base and fine-tune: the mode and, under ``val``,
+    the selection file it read (path and SHA-256; None where the directory has none)."""
+    import hashlib
+
+    from learned.catalog import selection_path
+
+    p = selection_path(cfg.checkpoints)
+    if cfg.selection != "val" or not p.is_file():
+        return {"mode": cfg.selection, "path": None, "sha256": None}
+    return {"mode": cfg.selection, "path": str(p), "sha256": hashlib.sha256(p.read_bytes()).hexdigest()}
 
 
 def _classical_card(ck: Path | None, realistic: bool = False) -> dict:
@@ -321,7 +353,7 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
             raise RunError(f"--out {out} was run with other weights of {', '.join(changed)} (SHA-256 "
                            f"differs); choose another directory")
     out.mkdir(parents=True, exist_ok=True)
-    prov = {**provenance(), "checkpoints": cards}
+    prov = {**provenance(), "checkpoints": cards, "checkpoint_selection": _selection_record(cfg)}
     atomic_write_bytes(conf_path, (json.dumps({"config": json_safe(doc), **json_safe(prov)}, indent=2)
                                    + "\n").encode())
     done: set[tuple[str, str]] = set()

@@ -89,6 +89,20 @@ NO_NOISE_BAR = 0.70
 FULL_OURS_BAR = 0.27
 
 
+def _selection_doc(checkpoints) -> dict | None:
+    """The selection file the rows were served by (its path, SHA-256 and choices), or None."""
+    import hashlib
+
+    from learned.catalog import read_selection, selection_path
+
+    doc = read_selection(checkpoints)
+    if doc is None:
+        return None
+    p = selection_path(checkpoints)
+    return {"path": str(p), "sha256": hashlib.sha256(p.read_bytes()).hexdigest(), "rule": doc.get("rule"),
+            "serve": {k: {s: c["serve"] for s, c in per.items()} for k, per in doc["choices"].items()}}
+
+
 def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints, sensing=None,
           actuation=None) -> list[tuple[str, Any]]:
     """``[(relative run dir, RunConfig)]`` of every row whose checkpoints exist, and the
@@ -489,7 +503,7 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
     doc = json_safe({"split": split, "building_seeds": seen, "episodes": int(episodes), "seed": seed,
                      "parts": list(parts), "sensing": to_dict(sens), "actuation": to_dict(act),
                      "bootstrap": boot, "targets": bars, "tables": tabs, "skipped": skipped,
-                     "checkpoints": cards,
+                     "checkpoints": cards, "checkpoint_selection": _selection_doc(checkpoints),
                      "versions": prov["versions"], "git_commit": prov["git_commit"]})
     flags = "".join(f" --{k} {v}" for k, v, d in (("sensing", sensing, "ideal"),
                                                    ("actuation", actuation, "lattice")) if v != d)

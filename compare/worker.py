@@ -123,7 +123,7 @@ class Worker:
 
             torch.set_num_threads(int(torch_threads))
         self.res = sorted({64, CLASSICAL_RES} | M.model_resolutions(
-            cfg.methods, cfg.task, cfg.setting, self.ckpt))
+            cfg.methods, cfg.task, cfg.setting, self.ckpt, cfg.selection))
 
     def load(self, seed: int, render_threads: int = 0):
         if self.world is None or self.world.building.seed != seed:
@@ -143,7 +143,8 @@ class Worker:
     def _episode(self, e, methods) -> list[dict]:
         cfg = self.cfg
         world = self.load(e.building_seed)
-        ctx = M.Context(world, self.cache, cfg.setting, self.ckpt, cfg.vi_iterations, cfg.sensing.realistic)
+        ctx = M.Context(world, self.cache, cfg.setting, self.ckpt, cfg.vi_iterations, cfg.sensing.realistic,
+                        cfg.selection)
         depth = (cfg.task == "full-system" and any(m.startswith("classical-rgbd+") for m in methods)) or any(
             _needs_depth(m) for m in methods)
         images = registered_images(world, self.references(world, e), self.res, depth=depth,
@@ -266,7 +267,8 @@ class Worker:
 
         cfg = self.cfg
         t0 = time.perf_counter()
-        model = M.policy_parts(M.path_factory(method)[0], cfg.setting, self.ckpt)  # options as the executor's
+        # options as the executor's
+        model = M.policy_parts(M.path_factory(method)[0], cfg.setting, self.ckpt, cfg.selection)
         res = int(model.encoder.cfg.resolution)
         seeds = sorted({e.building_seed for e in eps})
         pool = self._pools.get(res)

@@ -7,8 +7,9 @@ or an explicit ``directory`` overrides it) as ``NAME.pt`` + ``NAME.json`` (see
 (``mapper-planner``, ``mapper-planner-paper``, ``mapper-free-space``,
 ``synthesizer-localization``, ``policy-ours``, ``policy-ours-paper``,
 ``policy-learned-action``, ``policy-gru``, ``policy-nearest-neighbor``), and per-memory-setting
-policies ``policy-KIND@SETTING`` (``policy-gru@10-from-path``, ...) that
-:func:`policy_checkpoint` prefers over the generic one for that setting.
+policies ``policy-KIND@SETTING`` (``policy-gru@10-from-path``, ...) fine-tuned from the
+generic one; :func:`policy_checkpoint` serves one of the two in each setting, as the
+directory's :data:`SELECTION_FILE` (decided on val by ``compare select``) says.
 
 A model is rebuilt from the config on its card (so ablations a researcher trained load
 too); :func:`learned.checkpoint.load_checkpoint` then verifies the files' sizes and
@@ -18,6 +19,7 @@ with a one-line :class:`~learned.checkpoint.CheckpointError`.
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import fields, is_dataclass
 from pathlib import Path
@@ -75,14 +77,84 @@ def available(directory: str | Path | None = None) -> dict[str, Path]:
     return {p.stem: d / p.stem for p in sorted(d.glob("*.json")) if checkpoint_exists(d / p.stem)}
 
 
-def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Path | None = None) -> Path:
-    """The policy checkpoint for ``kind`` (ours, gru, ...): ``policy-KIND@SETTING`` when that
-    exists, else ``policy-KIND``."""
-    if setting is not None:
-        p = checkpoint_path(f"policy-{kind}@{setting}", directory)
-        if checkpoint_exists(p):
-            return p
-    return checkpoint_path(f"policy-{kind}", directory)
+SELECTION_FILE = "selection.json"
+"""The file in a checkpoint directory that says, per policy kind and memory setting, whether
+the base (``policy-KIND``) or the per-setting fine-tune (``policy-KIND@SETTING``) is served;
+written by ``compare select`` from validation runs (:mod:`compare.selection`)."""
+SELECTIONS: tuple[str, ...] = ("val", "fine-tune", "base")
+"""How :func:`policy_checkpoint` picks between a base and its per-setting fine-tune: ``val``
+(what the directory's :data:`SELECTION_FILE` decided on val; the fine-tune where it is silent),
+``fine-tune`` (the fine-tune whenever it exists) or ``base`` (always the base)."""
+
+
+def selection_path(directory: str | Path | None = None) -> Path:
+    """The selection file of the checkpoint directory (no check that it exists)."""
+    return checkpoint_dir(directory) / SELECTION_FILE
+
+
+def read_selection(directory: str | Path | None = None) -> dict | None:
+    """The directory's selection document, or None where it has none; a file that is not a
+    selection document raises a one-line CheckpointError."""
+    p = selection_path(directory)
+    if not p.is_file():
+        return None
+    try:
+        doc = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"{p}: not a selection file ({e})") from None
+    choices = doc.get("choices") if isinstance(doc, dict) else None
+    if not isinstance(choices, dict) or not all(
+            isinstance(v, dict) and all(isinstance(c, dict) and c.get("serve") in ("base", "fine-tune")
+                                        for c in v.values()) for v in choices.values()):
+        raise CheckpointError(f"{p}: not a selection file (needs choices.KIND.SETTING.serve = base or "
+                              f"fine-tune)")
+    return doc
+
+
+def _weights_sha(stem: Path) -> str | None:
+    return (read_card(stem).get("weights") or {}).get("sha256")
+
+
+def stale_selection(directory: str | Path | None = None) -> list[str]:
+    """Names of the checkpoints whose weights differ from those the directory's selection file
+    was decided on (retrained since, or gone); [] without a file."""
+    doc = read_selection(directory)
+    out = set()
+    for kind, per in ((doc or {}).get("choices") or {}).items():
+        for setting, choice in per.items():
+            for name, key in ((f"policy-{kind}", "base"), (f"policy-{kind}@{setting}", "fine_tune")):
+                stem = checkpoint_path(name, directory)
+                if not checkpoint_exists(stem) or (choice.get(key) or {}).get("sha256") != _weights_sha(stem):
+                    out.add(name)
+    return sorted(out)
+
+
+def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Path | None = None,
+                      selection: str = "val") -> Path:
+    """The policy checkpoint for ``kind`` (ours, gru, ...) in ``setting``: the base
+    ``policy-KIND`` or its fine-tune ``policy-KIND@SETTING``, picked by ``selection`` (one of
+    :data:`SELECTIONS`). Under ``val`` a choice decided on other weights than the files now in
+    the directory raises a one-line CheckpointError (run ``compare select`` again)."""
+    if selection not in SELECTIONS:
+        raise CheckpointError(f"checkpoint selection {selection!r} is not one of {', '.join(SELECTIONS)}")
+    base = checkpoint_path(f"policy-{kind}", directory)
+    if setting is None or selection == "base":
+        return base
+    tuned = checkpoint_path(f"policy-{kind}@{setting}", directory)
+    if not checkpoint_exists(tuned):
+        return base
+    if selection == "fine-tune":
+        return tuned
+    choice = ((read_selection(directory) or {}).get("choices") or {}).get(kind, {}).get(setting)
+    if choice is None:
+        return tuned
+    for stem, key in ((base, "base"), (tuned, "fine_tune")):
+        decided = (choice.get(key) or {}).get("sha256")
+        if checkpoint_exists(stem) and decided != _weights_sha(stem):
+            raise CheckpointError(f"{selection_path(directory)} chose between {kind}'s base and fine-tune "
+                                  f"at {setting} on other weights of {stem.name}; run `compare select` "
+                                  f"again or pass --checkpoint-selection fine-tune")
+    return base if choice["serve"] == "base" else tuned
 
 
 # ----------------------------------------------------------------------------- configs from cards

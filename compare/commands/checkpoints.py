@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from sim.cache import Cache
@@ -129,6 +130,13 @@ def run(args) -> int:
             for m, p in shipped.items():
                 print(f"{m}: {p}.pt")
         _store(args, requested)
+        from learned.catalog import selection_path, stale_selection
+
+        stale = stale_selection(args.out)
+        if stale:
+            print(f"{selection_path(args.out)} was decided on other weights of {', '.join(stale)}: "
+                  f"`compare run` refuses it until `compare select` decides again on val (or pass "
+                  f"--checkpoint-selection fine-tune)", file=sys.stderr)
     except CheckpointError as e:
         raise UsageError(str(e)) from None
     if args.curves:

@@ -45,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--perturbation", choices=["episode", "step"], default="episode",
                    help="the NAME-perturbed rows: one camera change drawn per episode (episode; the "
                         "paper's) or a new one before every step's observation (step; not in the paper)")
+    r.add_argument("--checkpoint-selection", choices=["val", "fine-tune", "base"], default="val",
+                   help="which of a policy's checkpoints a setting serves: val (the base or the per-setting "
+                        "fine-tune, as the checkpoint directory's selection.json decided on val; default), "
+                        "fine-tune (the fine-tune whenever it exists) or base")
     add_sensing_arguments(r)
     r.add_argument("--out", type=Path, default=None, help="default: runs/<setting>")
     r.add_argument("--resume", action="store_true")
@@ -73,18 +77,20 @@ def run(args) -> int:
             RunConfig(setting=args.setting, task=task, methods=("initial",), episodes=args.episodes,
                       split=args.split, p_fail=args.p_fail, seed=args.seed, checkpoints=ck,
                       vi_iterations=args.vi_iterations, perturbation=args.perturbation,
-                      sensing=sensing, actuation=actuation)
+                      sensing=sensing, actuation=actuation, selection=args.checkpoint_selection)
         specs = split_methods(args.methods, tasks)
         tasks = tuple(specs)
         for task in tasks:
             methods = resolve_methods(specs[task], task, args.setting, args.checkpoints,
-                                      warn=lambda m: print(m, file=sys.stderr))
+                                      warn=lambda m: print(m, file=sys.stderr),
+                                      selection=args.checkpoint_selection)
             if not methods:
                 raise RunError(f"{task}: no method can run (every one needs a missing checkpoint)")
             cfgs.append(RunConfig(setting=args.setting, task=task, methods=tuple(methods),
                                   episodes=args.episodes, split=args.split, p_fail=args.p_fail,
                                   seed=args.seed, checkpoints=ck, vi_iterations=args.vi_iterations,
-                                  perturbation=args.perturbation, sensing=sensing, actuation=actuation))
+                                  perturbation=args.perturbation, sensing=sensing, actuation=actuation,
+                                  selection=args.checkpoint_selection))
         dirs = [out if len(cfgs) == 1 else out / c.task for c in cfgs]
         if out.exists() and any(out.iterdir()) and not args.resume:
             raise RunError(f"--out {out} already holds files; pass --resume to continue that run "

@@ -1,0 +1,59 @@
+"""``compare select``: base or fine-tune in each setting, decided on val (:mod:`compare.selection`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from sim.cache import Cache
+
+from .common import UsageError, add_sensing_arguments, positive, sensed_checkpoints, sensing_configs
+
+HELP = "decide on val which policy checkpoint (base or per-setting fine-tune) each setting serves"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    p = parser
+    p.add_argument("--runs", type=Path, nargs="+", default=None, metavar="DIR",
+                   help="decide from these `compare run` directories (split val, path following, one run "
+                        "per candidate; e.g. one with --checkpoint-selection fine-tune and one with base) "
+                        "instead of running them")
+    p.add_argument("--episodes", type=positive("--episodes", 1, 100_000), default=200,
+                   help="val episodes per setting when the runs are made here (default 200)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=positive("--workers", 1, 64), default=None,
+                   help="worker processes (default: one per core)")
+    p.add_argument("--workdir", type=Path, default=Path("runs/select"),
+                   help="where the val runs go (SETTING-base, SETTING-fine-tune; resumed; default "
+                        "runs/select)")
+    p.add_argument("--checkpoints", type=Path, default=None,
+                   help="checkpoint directory whose selection.json is written (default: "
+                        "$NAVCOMPARE_CHECKPOINTS or checkpoints/)")
+    add_sensing_arguments(p)
+    p.add_argument("--dry-run", action="store_true", help="print the decision, write nothing")
+
+
+def run(args) -> int:
+    from ..executors import default_workers
+    from ..run import RunConfig, RunError
+    from ..selection import decide, run_candidates, table, write_selection
+
+    ck = sensed_checkpoints(args.checkpoints, args.sensing, warn=lambda m: print(m, file=sys.stderr))
+    try:
+        if args.runs is None:
+            sensing, actuation = sensing_configs(args)
+            base = RunConfig(split="val", sensing=sensing, actuation=actuation)
+            dirs = run_candidates(args.workdir, episodes=args.episodes, seed=args.seed, checkpoints=ck,
+                                  workers=args.workers or default_workers(), cache=Cache(args.cache_dir),
+                                  base_config=base)
+        else:
+            dirs = args.runs
+        doc = decide(dirs, ck)
+    except RunError as e:
+        raise UsageError(str(e)) from None
+    print(table(doc))
+    if args.dry_run:
+        return 0
+    print(f"wrote {write_selection(doc, ck)}")
+    return 0

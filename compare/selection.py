@@ -1,0 +1,186 @@
+"""Base or fine-tune, decided on val: what ``compare select`` writes into a checkpoint directory.
+
+Every learned policy kind with per-setting fine-tunes (``ours``, ``ours-paper``, ``gru``,
+``nearest-neighbor``) has two candidates in each memory setting: its base ``policy-KIND``
+(trained on all-from-path references) and its fine-tune ``policy-KIND@SETTING``. One rule,
+the same for every kind (:data:`RULE`), picks which a setting serves, from path-following
+runs on the **val** split that evaluated both on the same episodes; the result goes to the
+directory's ``selection.json`` (:data:`learned.catalog.SELECTION_FILE`), which ``compare
+run`` reads (``--checkpoint-selection val``, the default) and records in each run's
+``config.json``.
+
+The document holds, per kind and setting: what is served, each candidate's checkpoint name,
+weights SHA-256, val success with its building-clustered 95% interval and episodes, and the
+paired difference fine-tune minus base over the same episodes (:func:`compare.metrics.
+paired_difference`); plus the rule, the runs' directories and configs, versions and commit.
+A choice whose weights are not the directory's files any more is refused when it is read
+(:func:`learned.catalog.policy_checkpoint`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pandas as pd
+
+from sim.cache import atomic_write_bytes
+from sim.config import json_safe
+from sim.metrics import SUCCESS_ACTIONS
+from sim.provenance import provenance
+
+from .errors import RunError
+from .metrics import bootstrap_ci, paired_difference
+
+KINDS: tuple[str, ...] = ("ours", "ours-paper", "gru", "nearest-neighbor")
+"""The policy kinds with per-setting fine-tunes (:data:`learned.configs.PER_SETTING`); each is
+evaluated as the path-following method of the same name."""
+SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
+RULE = ("serve the fine-tune policy-KIND@SETTING unless the base policy-KIND has the higher val "
+        "success on the same path-following episodes (a tie serves the fine-tune); the same rule "
+        "for every kind")
+
+
+class SelectionError(RunError):
+    """Runs that cannot decide a selection (wrong split, unpaired, other weights): one line."""
+
+
+def _read_run(d: Path) -> dict:
+    conf, eps = d / "config.json", d / "episodes.parquet"
+    if not conf.is_file() or not eps.is_file():
+        raise SelectionError(f"{d} is not a finished `compare run` directory (needs config.json and "
+                             f"episodes.parquet)")
+    doc = json.loads(conf.read_text())
+    c = doc["config"]
+    if c.get("split") != "val":
+        raise SelectionError(f"{d} ran on split {c.get('split')!r}; a selection is decided on val only")
+    if c.get("task") != "path-following":
+        raise SelectionError(f"{d} ran task {c.get('task')!r}; a selection is decided on path-following runs")
+    return {"dir": d, "config": c, "checkpoints": doc.get("checkpoints") or {},
+            "episodes": pd.read_parquet(eps)}
+
+
+def _pairing_key(c: dict) -> str:
+    """What two runs must share to be compared: everything but where and how the checkpoints
+    were picked."""
+    return json.dumps({k: v for k, v in c.items() if k not in ("checkpoints", "selection", "methods")},
+                      sort_keys=True)
+
+
+def _candidate(run: dict, kind: str, name: str) -> dict:
+    df = run["episodes"]
+    d = df[df["method"] == kind].sort_values("episode_id")
+    success = (d["final_distance"] <= SUCCESS_ACTIONS).astype(float)
+    lo, hi = bootstrap_ci(success.to_numpy(), d["building_seed"].to_numpy(),
+                          seed=int(run["config"].get("seed", 0)))
+    return {"name": name, "sha256": run["checkpoints"][name].get("sha256"), "run": str(run["dir"]),
+            "episodes": int(len(d)), "val_success": float(success.mean()), "val_success_ci95": [lo, hi],
+            "_frame": d}
+
+
+def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
+    """The selection document from ``compare run`` directories on val (path following, the
+    methods of :data:`KINDS`): each (kind, setting) needs one run that loaded the base and one
+    that loaded the fine-tune, on the same episodes, with the weights now in ``checkpoints``."""
+    from learned.catalog import checkpoint_exists, checkpoint_path, read_card
+
+    runs = [_read_run(Path(d)) for d in run_dirs]
+    if not runs:
+        raise SelectionError("no run directory given")
+    found: dict[tuple[str, str], dict[str, dict]] = {}
+    for run in runs:
+        c = run["config"]
+        setting = c["setting"]
+        for kind in KINDS:
+            if kind not in c.get("methods", ()):
+                continue
+            base, tuned = f"policy-{kind}", f"policy-{kind}@{setting}"
+            if not checkpoint_exists(checkpoint_path(tuned, checkpoints)):
+                continue  # one candidate: nothing to decide (the base is served)
+            loaded = run["checkpoints"]
+            which = "fine_tune" if tuned in loaded else "base" if base in loaded else None
+            if which is None:
+                continue
+            name = tuned if which == "fine_tune" else base
+            prev = found.setdefault((kind, setting), {}).get(which)
+            if prev is not None:
+                raise SelectionError(f"{prev['run']} and {run['dir']} both evaluated {name} at {setting}; "
+                                     f"give one run per candidate")
+            cand = _candidate(run, kind, name)
+            cand["_key"] = _pairing_key(c)
+            now = checkpoint_path(name, checkpoints)
+            now_sha = (read_card(now).get("weights") or {}).get("sha256") if checkpoint_exists(now) else None
+            if now_sha != cand["sha256"]:
+                raise SelectionError(f"{run['dir']} evaluated other weights of {name} than {now} holds; "
+                                     f"run it again with the current checkpoints")
+            found[(kind, setting)][which] = cand
+    choices: dict[str, dict[str, dict]] = {}
+    order = {(k, s): (KINDS.index(k), SETTINGS.index(s) if s in SETTINGS else len(SETTINGS), s)
+             for k, s in found}
+    for (kind, setting), pair in sorted(found.items(), key=lambda kv: order[kv[0]]):
+        if set(pair) != {"base", "fine_tune"}:
+            missing = "fine-tune" if "base" in pair else "base"
+            raise SelectionError(f"{kind} at {setting}: no val run of its {missing}; give a run of both")
+        b, t = pair["base"], pair["fine_tune"]
+        if b["_key"] != t["_key"]:
+            raise SelectionError(f"{b['run']} and {t['run']} ran other episodes or settings; pair runs that "
+                                 f"differ only in their checkpoints")
+        fb, ft = b.pop("_frame").set_index("episode_id"), t.pop("_frame").set_index("episode_id")
+        if list(fb.index) != list(ft.index):
+            raise SelectionError(f"{b['run']} and {t['run']} hold other episodes of {kind}")
+        b.pop("_key"), t.pop("_key")
+        diff = paired_difference((ft["final_distance"] <= SUCCESS_ACTIONS).astype(float),
+                                 (fb["final_distance"] <= SUCCESS_ACTIONS).astype(float),
+                                 groups=fb["building_seed"], seed=int(runs[0]["config"].get("seed", 0)))
+        serve = "base" if b["val_success"] > t["val_success"] else "fine-tune"
+        choices.setdefault(kind, {})[setting] = {"serve": serve, "base": b, "fine_tune": t,
+                                                 "fine_tune_minus_base": diff}
+    prov = provenance()
+    return json_safe({"format": "navcompare-selection/1", "rule": RULE, "split": "val",
+                      "choices": choices, "runs": [str(r["dir"]) for r in runs],
+                      "versions": prov["versions"], "git_commit": prov["git_commit"]})
+
+
+def write_selection(doc: dict, checkpoints: str | Path | None = None, out: str | Path | None = None) -> Path:
+    """Write ``doc`` to ``out`` (default: the checkpoint directory's selection file)."""
+    from learned.catalog import selection_path
+
+    p = Path(out) if out is not None else selection_path(checkpoints)
+    atomic_write_bytes(p, (json.dumps(doc, indent=2, sort_keys=False) + "\n").encode())
+    return p
+
+
+def run_candidates(workdir: str | Path, *, settings=SETTINGS, episodes: int = 200, seed: int = 0,
+                   checkpoints: str | Path | None = None, workers: int = 1, cache=None,
+                   base_config=None, progress: bool = True) -> list[Path]:
+    """Evaluate every kind's base and fine-tune in each setting on val (path following, the
+    same episodes; ``WORKDIR/SETTING-base`` and ``WORKDIR/SETTING-fine-tune``, resumed where they
+    exist); returns the run directories for :func:`decide`. ``base_config``: a
+    :class:`compare.run.RunConfig` whose sensing and actuation the runs take."""
+    from .run import RunConfig, run
+
+    out = []
+    for setting in settings:
+        for selection in ("fine-tune", "base"):
+            cfg = RunConfig(setting=setting, task="path-following", methods=KINDS, episodes=episodes,
+                            split="val", seed=seed, selection=selection,
+                            checkpoints=None if checkpoints is None else str(checkpoints))
+            if base_config is not None:
+                cfg = replace(cfg, sensing=base_config.sensing, actuation=base_config.actuation)
+            d = Path(workdir) / f"{setting}-{selection}"
+            run(cfg, d, resume=True, cache=cache, progress=progress, workers=workers)
+            out.append(d)
+    return out
+
+
+def table(doc: dict) -> str:
+    """The selection as a plain-text table (one row per kind and setting)."""
+    lines = [f"{'kind':<18} {'setting':<14} {'base':>7} {'fine-tune':>10} {'ft - base [95% CI]':>26}  serves"]
+    for kind, per in doc["choices"].items():
+        for setting, c in per.items():
+            d = c["fine_tune_minus_base"]
+            ci = f"{100 * d['difference']:+6.1f} [{100 * d['ci95'][0]:+6.1f}, {100 * d['ci95'][1]:+6.1f}]"
+            lines.append(f"{kind:<18} {setting:<14} {100 * c['base']['val_success']:6.1f}% "
+                         f"{100 * c['fine_tune']['val_success']:9.1f}% {ci:>26}  {c['serve']}")
+    return "\n".join(lines)

@@ -1,0 +1,176 @@
+"""Base or fine-tune per setting (issue 40): the rule decided on val runs, the file a checkpoint
+directory holds, what ``compare run`` loads under each ``--checkpoint-selection`` and what it
+records."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+
+import pandas as pd
+import pytest
+
+from compare.cli import main
+from compare.selection import RULE, SelectionError, decide, table, write_selection
+from learned.catalog import REPO_ROOT, SELECTION_FILE, policy_checkpoint, read_selection
+from learned.checkpoint import CARD_FORMAT, CheckpointError, read_card
+
+
+def _fake_checkpoint(d, name, weights: bytes):
+    d.mkdir(parents=True, exist_ok=True)
+    (d / f"{name}.pt").write_bytes(weights)
+    card = {"format": CARD_FORMAT, "name": name, "weights": {"sha256": hashlib.sha256(weights).hexdigest()}}
+    (d / f"{name}.json").write_text(json.dumps(card))
+    return card["weights"]["sha256"]
+
+
+def _fake_run(d, ck, setting, loaded: dict[str, str], success: dict[str, list[int]], split="val", seed=0):
+    """A finished path-following run directory: ``loaded`` {method: checkpoint name}; ``success``
+    {method: final distance per episode} (two buildings)."""
+    d.mkdir(parents=True)
+    cards = {name: {"path": str(ck / name), "sha256": read_card(ck / name)["weights"]["sha256"]}
+             for name in loaded.values()}
+    conf = {"config": {"setting": setting, "task": "path-following", "methods": list(loaded), "episodes": 4,
+                       "split": split, "seed": seed, "checkpoints": str(ck)}, "checkpoints": cards}
+    (d / "config.json").write_text(json.dumps(conf))
+    rows = [{"method": m, "episode_id": f"{split}/path-following/{i:05d}", "building_seed": 100000 + i // 2,
+             "final_distance": fd} for m, fds in success.items() for i, fd in enumerate(fds)]
+    pd.DataFrame(rows).to_parquet(d / "episodes.parquet")
+    return d
+
+
+@pytest.fixture
+def two_candidates(tmp_path):
+    ck = tmp_path / "ck"
+    for k in ("gru", "ours"):
+        _fake_checkpoint(ck, f"policy-{k}", f"{k} base".encode())
+        _fake_checkpoint(ck, f"policy-{k}@10-from-path", f"{k} tuned".encode())
+    # gru: base 3/4 reached, fine-tune 1/4; ours: base 2/4, fine-tune 2/4 (a tie)
+    tuned = _fake_run(tmp_path / "tuned", ck, "10-from-path",
+                      {"gru": "policy-gru@10-from-path", "ours": "policy-ours@10-from-path"},
+                      {"gru": [0, 9, 9, 9], "ours": [0, 0, 9, 9]})
+    base = _fake_run(tmp_path / "base", ck, "10-from-path", {"gru": "policy-gru", "ours": "policy-ours"},
+                     {"gru": [0, 0, 0, 9], "ours": [9, 0, 9, 0]})
+    return ck, tuned, base
+
+
+def test_the_rule_serves_the_fine_tune_unless_the_base_is_ahead_on_val(two_candidates):
+    ck, tuned, base = two_candidates
+    doc = decide([tuned, base], ck)
+    assert doc["rule"] == RULE and doc["split"] == "val"
+    gru, ours = doc["choices"]["gru"]["10-from-path"], doc["choices"]["ours"]["10-from-path"]
+    assert gru["serve"] == "base" and ours["serve"] == "fine-tune"  # a tie serves the fine-tune
+    assert gru["base"]["val_success"] == 0.75 and gru["fine_tune"]["val_success"] == 0.25
+    assert gru["fine_tune_minus_base"]["difference"] == pytest.approx(-0.5)
+    assert gru["base"]["sha256"] == read_card(ck / "policy-gru")["weights"]["sha256"]
+    assert "gru" in table(doc) and "base" in table(doc)
+
+
+def test_the_file_decides_what_a_setting_loads_and_stale_weights_are_refused(two_candidates):
+    ck, tuned, base = two_candidates
+    # no file: the fine-tune wherever it exists (what the directory served before)
+    assert policy_checkpoint("gru", "10-from-path", ck).name == "policy-gru@10-from-path"
+    write_selection(decide([tuned, base], ck), ck)
+    assert read_selection(ck)["choices"]["gru"]["10-from-path"]["serve"] == "base"
+    assert policy_checkpoint("gru", "10-from-path", ck).name == "policy-gru"
+    assert policy_checkpoint("ours", "10-from-path", ck).name == "policy-ours@10-from-path"
+    assert policy_checkpoint("gru", "10-from-path", ck, "fine-tune").name == "policy-gru@10-from-path"
+    assert policy_checkpoint("ours", "10-from-path", ck, "base").name == "policy-ours"
+    assert policy_checkpoint("gru", "5-from-path", ck).name == "policy-gru"  # no fine-tune there
+    with pytest.raises(CheckpointError, match="not one of val, fine-tune, base"):
+        policy_checkpoint("gru", "10-from-path", ck, "best")
+    _fake_checkpoint(ck, "policy-gru@10-from-path", b"retrained")  # retrained after the decision
+    with pytest.raises(CheckpointError, match="other weights of policy-gru@10-from-path.*compare select"):
+        policy_checkpoint("gru", "10-from-path", ck)
+    assert policy_checkpoint("gru", "10-from-path", ck, "fine-tune").name == "policy-gru@10-from-path"
+    (ck / SELECTION_FILE).write_text('{"choices": {"gru": {"10-from-path": {"serve": "best"}}}}')
+    with pytest.raises(CheckpointError, match="not a selection file"):
+        read_selection(ck)
+
+
+def test_a_selection_is_decided_on_paired_val_runs_of_the_current_weights(two_candidates, tmp_path):
+    ck, tuned, base = two_candidates
+    with pytest.raises(SelectionError, match="no val run of its base"):
+        decide([tuned], ck)
+    test = _fake_run(tmp_path / "test", ck, "10-from-path", {"gru": "policy-gru"}, {"gru": [0, 0, 0, 0]},
+                     split="test")
+    with pytest.raises(SelectionError, match="split 'test'; a selection is decided on val only"):
+        decide([tuned, test], ck)
+    other = _fake_run(tmp_path / "other", ck, "10-from-path", {"gru": "policy-gru", "ours": "policy-ours"},
+                      {"gru": [0, 0, 0, 0], "ours": [0, 0, 0, 0]}, seed=1)
+    with pytest.raises(SelectionError, match="other episodes or settings"):
+        decide([tuned, other], ck)
+    _fake_checkpoint(ck, "policy-ours", b"retrained")
+    with pytest.raises(SelectionError, match="other weights of policy-ours"):
+        decide([tuned, base], ck)
+
+
+def test_compare_select_refuses_a_test_run_in_one_line_and_writes_nothing(two_candidates, tmp_path, capsys):
+    ck, tuned, _ = two_candidates
+    test = _fake_run(tmp_path / "test", ck, "10-from-path", {"gru": "policy-gru"}, {"gru": [0, 0, 0, 0]},
+                     split="test")
+    assert main(["select", "--runs", str(tuned), str(test), "--checkpoints", str(ck)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "decided on val only" in err[0]
+    assert not (ck / SELECTION_FILE).exists()
+
+
+def test_compare_run_loads_and_records_what_the_selection_serves(tmp_path, world, smoke_checkpoints):
+    from compare.run import RunConfig, run
+
+    ck = tmp_path / "ck"
+    shutil.copytree(smoke_checkpoints, ck)
+    sha = {n: read_card(ck / n)["weights"]["sha256"] for n in ("policy-gru", "policy-gru@10-from-path")}
+    doc = {"choices": {"gru": {"10-from-path": {"serve": "base", "base": {"sha256": sha["policy-gru"]},
+                                                "fine_tune": {"sha256": sha["policy-gru@10-from-path"]}}}}}
+    write_selection(doc, ck)
+    kw = dict(setting="10-from-path", methods=("gru",), episodes=1, split="seeds:200000-200000",
+              checkpoints=str(ck))
+    loaded = {}
+    for mode in ("val", "fine-tune"):
+        run(RunConfig(**kw, selection=mode), tmp_path / mode, progress=False)
+        conf = json.loads((tmp_path / mode / "config.json").read_text())
+        loaded[mode] = set(conf["checkpoints"])
+        assert conf["checkpoint_selection"]["mode"] == mode
+    assert loaded == {"val": {"policy-gru"}, "fine-tune": {"policy-gru@10-from-path"}}
+    conf = json.loads((tmp_path / "val" / "config.json").read_text())
+    want = hashlib.sha256((ck / SELECTION_FILE).read_bytes()).hexdigest()
+    assert conf["checkpoint_selection"]["sha256"] == want
+    assert "selection" not in conf["config"]  # the default: runs from before the field resume
+
+
+def test_the_shipped_selection_was_decided_on_val_on_the_shipped_weights():
+    doc = read_selection(REPO_ROOT / "checkpoints")
+    assert doc is not None and doc["split"] == "val" and doc["rule"] == RULE
+    for kind, per in doc["choices"].items():
+        for setting, c in per.items():
+            for key, name in (("base", f"policy-{kind}"), ("fine_tune", f"policy-{kind}@{setting}")):
+                card = read_card(REPO_ROOT / "checkpoints" / name)
+                assert c[key]["sha256"] == card["weights"]["sha256"], (kind, setting, key)
+            serve = "base" if c["base"]["val_success"] > c["fine_tune"]["val_success"] else "fine-tune"
+            assert c["serve"] == serve, (kind, setting)
+
+
+@pytest.mark.slow
+def test_compare_select_runs_both_candidates_on_val_and_writes_the_decision(tmp_path, smoke_checkpoints,
+                                                                           capsys):
+    ck = tmp_path / "ck"
+    shutil.copytree(smoke_checkpoints, ck)
+    work = tmp_path / "select"
+    args = ["select", "--episodes", "1", "--workers", "1", "--workdir", str(work), "--checkpoints", str(ck)]
+    assert main(args) == 0
+    doc = read_selection(ck)
+    assert sorted(p.name for p in work.iterdir()) == sorted(
+        f"{s}-{m}" for s in ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
+        for m in ("base", "fine-tune"))
+    # a choice for every kind and setting the smoke set holds a fine-tune of, none for the others
+    held = {(k, s) for k in doc["choices"] for s in doc["choices"][k]}
+    want = {(k, s) for k in ("ours", "ours-paper", "gru", "nearest-neighbor")
+            for s in ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
+            if (ck / f"policy-{k}@{s}.pt").exists()}
+    assert held == want and ("gru", "40-from-env") not in held
+    assert f"wrote {ck / SELECTION_FILE}" in capsys.readouterr().out
+    # decided from the runs it made: the same document from --runs
+    again = decide(sorted(work.iterdir()), ck)
+    assert again["choices"] == doc["choices"]
