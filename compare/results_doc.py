@@ -9,7 +9,7 @@ command that writes that file, with the arguments its ``config`` records).
 
 Inputs, relative to the repository root (:data:`BENCH_FILES`, :data:`TARGETS_DIR`):
 ``bench/{sim,classical,learned,compare,scale,train,train-jobs1}.json`` and
-``bench/targets-*/{test,seeds}/targets.json``.
+``bench/targets-*/{test,seeds}/targets.json`` and ``checkpoints/selection.json``.
 
 The output is a function of the input bytes only: keys are visited in a fixed order,
 numbers have fixed formats, nothing reads the clock or the environment. A file that is
@@ -402,6 +402,29 @@ BENCH_FILES: tuple[tuple[str, str, Callable[[dict[str, Any]], list[str]], str | 
 )
 
 
+SELECTION = Path("checkpoints/selection.json")
+"""Which checkpoint each setting serves, decided on val (``compare select``)."""
+
+
+def _selection(d: dict[str, Any]) -> list[str]:
+    rows = []
+    for kind, per in d["choices"].items():
+        for setting, c in per.items():
+            diff = c["fine_tune_minus_base"]
+            lo, hi = diff["ci95"]
+            star = " *" if diff["significant"] else ""
+            rows.append([f"`{kind}`", setting, _pct(c["base"]["val_success"]),
+                         _pct(c["fine_tune"]["val_success"]),
+                         f"{_pts(diff['difference'])} [{_pts(lo)}, {_pts(hi)}]{star}",
+                         f"**{c['serve']}**" if c["serve"] == "base" else c["serve"]])
+    n = sorted({c["base"]["episodes"] for per in d["choices"].values() for c in per.values()})
+    return [f"Rule: {d['rule']}. Val success of each candidate on the same {', '.join(map(str, n))} "
+            f"path-following episodes; the paired difference fine-tune minus base in points, with its "
+            f"95% two-stage bootstrap over buildings (`*`: excludes 0). `compare run` serves the last "
+            f"column (`--checkpoint-selection fine-tune`: every fine-tune).", "",
+            *_table(["kind", "setting", "base", "fine-tune", "fine-tune - base", "serves"], rows)]
+
+
 # ----------------------------------------------------------------------------- loading
 def _load(root: Path, rel: str | Path) -> dict[str, Any]:
     path = root / rel
@@ -468,6 +491,13 @@ def render_results(root: Path = ROOT) -> str:
                 "on at most 200 episodes. A gap is oracle-loc minus classical, paired over episodes.", ""]
         out += _render(CLASSICAL_TARGETS, lambda d=d: _targets_section(str(CLASSICAL_TARGETS), d))
         out.append("")
+    if (root / SELECTION).exists():
+        d = _load(root, SELECTION)
+        out += ["## Base or fine-tune in each setting, decided on val (`compare select`)", "",
+                f"Source: `{SELECTION}`.", "",
+                *_render(SELECTION, lambda d=d: _selection(d)), "",
+                _provenance("compare select --runs ... (docs/notes/2026-12-21-fair-retrain.md, session 50)",
+                            d["git_commit"]), ""]
     for rel, title, fn, command in BENCH_FILES:
         d = _load(root, rel)
 
