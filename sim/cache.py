@@ -90,6 +90,74 @@ class Cache:
         p.unlink(missing_ok=True)
         return None
 
+    def read_array(self, name: str):
+        """An ``.npy`` payload as a read-only ``np.memmap`` of the cache file (its pages are the
+        OS's page cache, shared between processes and never copied into this one), after the
+        whole payload's SHA-256 is checked in chunks; ``None`` if missing or corrupt (a corrupt
+        file is deleted). Another process replacing the file keeps this map on the old one."""
+        import numpy as np
+
+        p = self.path(name)
+        head = len(_MAGIC) + 65
+        try:
+            f = open(p, "rb")
+        except FileNotFoundError:
+            return None
+        with f:
+            top = f.read(head)
+            ok = len(top) == head and top[: len(_MAGIC)] == _MAGIC
+            if ok:
+                h = hashlib.sha256()
+                for chunk in iter(lambda: f.read(1 << 22), b""):
+                    h.update(chunk)
+                ok = h.hexdigest().encode() == top[len(_MAGIC) : head - 1]
+            if ok:
+                try:
+                    f.seek(head)
+                    major, _ = np.lib.format.read_magic(f)
+                    read_header = (np.lib.format.read_array_header_1_0 if major == 1
+                                   else np.lib.format.read_array_header_2_0)
+                    shape, fortran, dtype = read_header(f)
+                    offset = f.tell()
+                except ValueError:
+                    ok = False
+        if ok and not dtype.hasobject:
+            n = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+            if p.stat().st_size - offset == n:
+                if n == 0:
+                    return np.zeros(shape, dtype)
+                return np.memmap(p, dtype=dtype, mode="r", offset=offset, shape=shape,
+                                 order="F" if fortran else "C")
+        log.warning("cache file %s is corrupt or truncated; rebuilding it", p)
+        p.unlink(missing_ok=True)
+        return None
+
+    def get_or_build_array(self, name: str, build: Callable[[], Any], check: Callable[[Any], None]) -> Any:
+        """:meth:`get_or_build` for one numpy array stored as ``.npy``: a hit is memory-mapped
+        (:meth:`read_array`), not read into memory; ``check(array)`` raises ValueError on an
+        array that does not fit (it is then rebuilt); a miss is built, stored, and mapped back."""
+        import io
+
+        import numpy as np
+
+        if self.enabled:
+            a = self.read_array(name)
+            if a is not None:
+                try:
+                    check(a)
+                    return a
+                except ValueError as e:
+                    log.warning("cache file %s failed to load (%s); rebuilding it", self.path(name), e)
+                    del a
+                    self.path(name).unlink(missing_ok=True)
+        obj = build()
+        if not self.enabled:
+            return obj
+        buf = io.BytesIO()
+        np.save(buf, np.ascontiguousarray(obj), allow_pickle=False)
+        self.write(name, buf.getvalue())
+        return obj
+
     def get_or_build(
         self,
         name: str,

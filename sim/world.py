@@ -187,7 +187,6 @@ def state_renders(
     of rendering each step (``Lattice.index`` -> row via ``np.searchsorted`` on the
     flat indices of ``valid_states()``).
     """
-    import io
 
     import numpy as np
     from tqdm import tqdm
@@ -207,18 +206,11 @@ def state_renders(
             out[s : s + batch] = world.renderer.render(poses, resolution, depth=False).rgb
         return out
 
-    def dump(a):
-        buf = io.BytesIO()
-        np.save(buf, a, allow_pickle=False)
-        return buf.getvalue()
+    def check(a):
+        if a.shape != (len(world.lattice.valid_states()), resolution, resolution, 3) or a.dtype != np.uint8:
+            raise ValueError(f"cached renders have shape {a.shape} and dtype {a.dtype}")
 
-    def load(b):
-        a = np.load(io.BytesIO(b), allow_pickle=False)
-        if a.shape[1:] != (resolution, resolution, 3) or len(a) != len(world.lattice.valid_states()):
-            raise ValueError(f"cached renders have shape {a.shape}")
-        return a
-
-    return c.get_or_build(name, build, dump, load)
+    return c.get_or_build_array(name, build, check)
 
 
 def sensed_state_renders(
@@ -236,7 +228,6 @@ def sensed_state_renders(
     ``variant`` (:func:`sim.sensing.bank_jitter`; no photometric noise: training adds it live),
     cached per building, config, sensing config, resolution and variant; and (M, 3) float64 the
     planar poses of those cameras (where the renders are registered)."""
-    import io
 
     import numpy as np
     from tqdm import tqdm
@@ -260,15 +251,8 @@ def sensed_state_renders(
                                                        world_from_cam=wc).rgb
         return out
 
-    def dump(a):
-        buf = io.BytesIO()
-        np.save(buf, a, allow_pickle=False)
-        return buf.getvalue()
+    def check(a):
+        if a.shape != (len(states), resolution, resolution, 3) or a.dtype != np.uint8:
+            raise ValueError(f"cached sensed renders have shape {a.shape} and dtype {a.dtype}")
 
-    def load(b):
-        a = np.load(io.BytesIO(b), allow_pickle=False)
-        if a.shape != (len(states), resolution, resolution, 3):
-            raise ValueError(f"cached sensed renders have shape {a.shape}")
-        return a
-
-    return c.get_or_build(name, build, dump, load), poses + jit[:, [0, 1, 3]]
+    return c.get_or_build_array(name, build, check), poses + jit[:, [0, 1, 3]]

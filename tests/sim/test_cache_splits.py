@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import io
+
 import pytest
 
 from sim.cache import Cache, atomic_write_bytes
@@ -71,6 +73,43 @@ def test_cache_roundtrip_and_corruption(tmp_path):
         raise ValueError("nope")
 
     assert c.get_or_build("x.bin", build, lambda b: b, bad_load) == a
+
+
+def test_an_array_entry_is_memory_mapped_checked_and_rebuilt_when_corrupt(tmp_path):
+    import numpy as np
+
+    c = Cache(tmp_path)
+    want = np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3)
+    built = []
+
+    def build():
+        built.append(1)
+        return want.copy()
+
+    def check(a):
+        if a.shape != want.shape:
+            raise ValueError("shape")
+
+    first = c.get_or_build_array("r.npy", build, check)
+    hit = c.get_or_build_array("r.npy", build, check)
+    assert isinstance(hit, np.memmap) and not hit.flags.writeable and len(built) == 1
+    np.testing.assert_array_equal(first, want)
+    np.testing.assert_array_equal(hit, want)
+    # the same file format as before: a plain np.save payload behind the checksummed header
+    assert np.load(io.BytesIO(c.read("r.npy"))).tolist() == want.tolist()
+    p = tmp_path / "r.npy"
+    raw = p.read_bytes()
+    for bad in (raw[:-5], raw[:-1] + b"\x07", b""):
+        p.write_bytes(bad)
+        assert c.read_array("r.npy") is None and not p.exists()
+        np.testing.assert_array_equal(c.get_or_build_array("r.npy", build, check), want)
+    assert len(built) == 4
+    # a checksummed array that does not fit what the caller expects is rebuilt too
+    buf = io.BytesIO()
+    np.save(buf, want[:2])
+    c.write("r.npy", buf.getvalue())
+    np.testing.assert_array_equal(c.get_or_build_array("r.npy", build, check), want)
+    assert len(built) == 5 and c.read_array("r.npy").shape == want.shape
 
 
 def test_atomic_write_leaves_no_temp(tmp_path):
