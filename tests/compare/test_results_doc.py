@@ -187,3 +187,17 @@ def test_a_targets_file_with_tables_renders_them(tmp_path):
     assert "#### Table 1: path following" in after and "Table 2" not in after
     assert ("| GRU | 5-from-path | 3.25 [3.00, 3.50] | 4.0 | 25.0 [20.0, 30.0] | 0.400 | 25.0 [20.0, 30.0] * "
             "| 1000 |") in after
+
+
+def test_a_targets_file_says_which_rows_served_their_base(tmp_path):
+    root = _copy_inputs(tmp_path)
+    p = root / results_doc.TARGETS_DIR / "test" / "targets.json"
+    d = json.loads(p.read_text())
+    assert "Base or fine-tune per setting" not in results_doc.render_results(root)  # files before it
+    d["checkpoint_selection"] = {"path": "/x/checkpoints/selection.json", "sha256": "ab" * 32, "rule": "r",
+                                 "serve": {"ours": {"all-from-path": "fine-tune"},
+                                           "gru": {"all-from-path": "base", "5-from-path": "fine-tune"}}}
+    p.write_text(json.dumps(d))
+    assert ("Base or fine-tune per setting as `checkpoints/selection.json` (SHA-256 `abababababab`) decided "
+            "on val: every row its setting's fine-tune except `gru` at all-from-path (the base).") \
+        in results_doc.render_results(root)
