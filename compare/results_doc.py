@@ -34,8 +34,8 @@ from .paper_tables import markdown as tables_markdown
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_MD = Path("docs/results.md")
 README = Path("README.md")
-TARGETS_DIR = Path("bench/targets-2026-12-21")
-TARGET_SPLITS = ("test", "seeds")
+TARGETS_DIR = Path("bench/targets-2026-12-25")
+TARGET_SPLITS = ("test",)
 CLASSICAL_TARGETS = Path("bench/targets-classical/test/targets.json")
 """``compare targets --parts classical`` on test (issue 41's bars); rendered when present."""
 HEADLINE_BEGIN = "<!-- results:headline -->"
@@ -153,11 +153,20 @@ def _targets_command(d: dict[str, Any]) -> str:
     return f"compare targets --split {d['split']} --episodes {d['episodes']}{parts}"
 
 
-def _targets_headline(docs: dict[str, dict[str, Any]]) -> list[str]:
-    """Every target row of the first split, one column per split."""
+def _targets_headline(docs: dict[str, dict[str, Any]], classical: dict[str, Any] | None = None) -> list[str]:
+    """Every target row of the first split, one column per split; a bar the split's file has as
+    missing is taken from ``classical`` (the classical part, run on its own) when that ran on the
+    same split."""
     splits = [docs[s] for s in TARGET_SPLITS]
     names = [t["target"] for t in splits[0]["targets"]]
     by = [{t["target"]: t for t in d["targets"]} for d in splits]
+    filled = False
+    for d, b in zip(splits, by, strict=True):
+        if classical is not None and classical["split"] == d["split"] and "building_seeds" in d:
+            for t in classical["targets"]:
+                if t["status"] != "missing" and b.get(t["target"], {}).get("status", "missing") == "missing":
+                    b[t["target"]] = t
+                    filled = True
     header = ["bar"] + [_split_md(d) for d in splits] + ["status"]
     rows = []
     for n in names:
@@ -166,7 +175,7 @@ def _targets_headline(docs: dict[str, dict[str, Any]]) -> list[str]:
         rows.append([n] + cells + [status])
     out = _table(header, rows)
     out.append("")
-    for d in splits:
+    for d in splits + ([classical] if filled else []):
         out.append(_provenance(_targets_command(d), d["git_commit"])[:-2]
                    + f"; {d['episodes']:,} episodes per row, seed {d['seed']}; intervals: {_bootstrap(d)}.*")
     return out
@@ -465,8 +474,9 @@ def render_headline(root: Path = ROOT) -> str:
     """The README's headline block (between the markers, markers excluded)."""
     t = _targets(root)
     docs = {s: d for s, (_, d) in t.items()}
+    classical = _load(root, CLASSICAL_TARGETS) if (root / CLASSICAL_TARGETS).exists() else None
     rels = " and ".join(f"`{p}`" for p, _ in t.values())
-    lines = _render(rels, lambda: _targets_headline(docs))
+    lines = _render(rels, lambda: _targets_headline(docs, classical))
     return "\n".join(lines) + "\n"
 
 

@@ -22,6 +22,33 @@ def _copy_inputs(tmp_path: Path) -> Path:
     return tmp_path
 
 
+@pytest.fixture
+def old_targets(monkeypatch):
+    """The files of the set shipped before (2026-12-21: no building bootstrap, no buildings, no
+    tables, no selection recorded) as the rendered targets."""
+    monkeypatch.setattr(results_doc, "TARGETS_DIR", Path("bench/targets-2026-12-21"))
+    monkeypatch.setattr(results_doc, "TARGET_SPLITS", ("test", "seeds"))
+
+
+def test_the_shipped_targets_are_the_fair_protocol_set_on_the_fifty_test_buildings():
+    d = json.loads((ROOT / results_doc.TARGETS_DIR / "test" / "targets.json").read_text())
+    assert d["split"] == "test" and d["episodes"] == 1000
+    assert d["building_seeds"] == list(range(200010, 200060))
+    assert d["bootstrap"] == {"unit": "building", "resamples": 2000, "buildings": 50}
+    # what served each row: the selection shipped with the set, decided on val
+    assert d["checkpoint_selection"]["serve"]["gru"]["all-from-path"] == "base"
+    for name, card in d["checkpoints"].items():
+        shipped = json.loads((ROOT / "checkpoints" / f"{name}.json").read_text())
+        assert card["sha256"] == shipped["weights"]["sha256"], name
+    md = results_doc.render_results(ROOT)
+    assert "### Split `test`" in md and "#### Table 1: path following" in md
+    assert "except `gru` at all-from-path, `nearest-neighbor` at all-from-path (the base)" in md
+    # the classical part ran on its own on the same split: the headline takes its bars
+    head = results_doc.render_headline(ROOT)
+    assert "| Classical: median per-step position error <= 10 cm | 1.04 cm | pass |" in head
+    assert "--parts classical" in head
+
+
 def test_repo_docs_equal_what_the_generator_renders():
     outs = results_doc.outputs(ROOT)
     assert set(outs) == {results_doc.RESULTS_MD, results_doc.README}
@@ -41,7 +68,7 @@ def test_rendering_is_deterministic_and_reads_the_json(tmp_path):
     assert "| mapper + planner, 40 images | 99.9" not in first
 
 
-def test_targets_say_which_bootstrap_their_intervals_came_from(tmp_path):
+def test_targets_say_which_bootstrap_their_intervals_came_from(tmp_path, old_targets):
     import json
 
     root = _copy_inputs(tmp_path)
@@ -62,7 +89,7 @@ def test_targets_say_which_bootstrap_their_intervals_came_from(tmp_path):
     assert "; intervals: 95% two-stage bootstrap over 50 buildings" in results_doc.render_headline(root)
 
 
-def test_a_test_file_without_its_buildings_is_shown_as_the_old_test_buildings(tmp_path):
+def test_a_test_file_without_its_buildings_is_shown_as_the_old_test_buildings(tmp_path, old_targets):
     """The shipped targets on ``test`` ran when test was seeds 200000-200009 (they record no
     ``building_seeds``): they are labelled so, never as today's test split."""
     import json
@@ -103,7 +130,7 @@ def test_malformed_file_raises_one_line_naming_it(tmp_path, rel, content, match)
 
 def test_malformed_targets_and_cli_exit_status(tmp_path):
     root = _copy_inputs(tmp_path)
-    rel = results_doc.TARGETS_DIR / "seeds" / "targets.json"
+    rel = results_doc.TARGETS_DIR / "test" / "targets.json"
     (root / rel).write_text('{"split": "x"}')
     with pytest.raises(ResultsDocError, match=str(rel)):
         results_doc.render_headline(root)
@@ -165,7 +192,7 @@ def test_the_classical_targets_section_renders_when_present(tmp_path):
     assert "Ours (all-from-path)" not in md.split("## The classical pipeline's bars")[1]
 
 
-def test_a_targets_file_with_tables_renders_them(tmp_path):
+def test_a_targets_file_with_tables_renders_them(tmp_path, old_targets):
     """A targets file written since `compare targets` records the paper's tables shows them under its
     bars; the shipped files, written before, render as they did."""
     root = _copy_inputs(tmp_path)
@@ -189,7 +216,7 @@ def test_a_targets_file_with_tables_renders_them(tmp_path):
             "| 1000 |") in after
 
 
-def test_a_targets_file_says_which_rows_served_their_base(tmp_path):
+def test_a_targets_file_says_which_rows_served_their_base(tmp_path, old_targets):
     root = _copy_inputs(tmp_path)
     p = root / results_doc.TARGETS_DIR / "test" / "targets.json"
     d = json.loads(p.read_text())
