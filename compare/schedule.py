@@ -27,6 +27,7 @@ _FINETUNED = ("ours", "gru", "ours-paper", "nearest-neighbor")
 TRAINING_ORDER = (*(f"policy-{k}" for k in _FINETUNED),
                   *(f"policy-{k}@{s}" for s in ("40-from-env", "5-from-path", "10-from-path", "all-from-path")
                     for k in _FINETUNED),
+                  *(f"policy-{k}@env" for k in ("ours", "gru", "nearest-neighbor")),
                   "synthesizer-localization", "mapper-planner", "policy-learned-action",
                   "mapper-planner-paper", "mapper-free-space")
 

@@ -49,6 +49,7 @@ SHIPPED: tuple[str, ...] = (
     "policy-ours", "policy-ours-paper", "policy-learned-action", "policy-gru", "policy-nearest-neighbor",
     *(f"policy-{k}@{s}" for k in ("ours", "gru", "nearest-neighbor", "ours-paper")
       for s in ("40-from-env", "5-from-path", "10-from-path", "all-from-path")),
+    *(f"policy-{k}@env" for k in ("ours", "gru", "nearest-neighbor")),
 )
 """A per-setting policy (:data:`learned.configs.PER_SETTING`) comes after the one it is
 fine-tuned from (its ``base_model``)."""

@@ -325,6 +325,11 @@ MAX_VAL_EPISODES = 2000
 
 REFERENCE_SETTINGS = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
 """The memory settings a policy trains on (``sim.episodes.PATH_SETTINGS`` and 40-from-env)."""
+FAMILIES = ("env", "path")
+"""The setting families a policy can train on at once (``sim.episodes.SETTING_FAMILIES``): the
+count of environment (``env``) or path (``path``) images drawn per batch from ``counts``."""
+MAX_FAMILY_IMAGES = 400
+"""The most images a family policy's ``counts`` may reach (``compare run``'s N-from-env bound)."""
 
 
 @dataclass(frozen=True)
@@ -381,8 +386,13 @@ class PolicyTrainConfig:
     """Training path-following episodes (of the train split), in [1, 10**7]."""
     beta_until: int = 2000
     """Iterations over which the expert mixing falls from 1 to 0 (from scratch), in [1, 10**8]."""
-    references: Literal["5-from-path", "10-from-path", "all-from-path", "40-from-env"] = "all-from-path"
-    """Reference images during training: 5-from-path, 10-from-path, all-from-path or 40-from-env."""
+    references: Literal["5-from-path", "10-from-path", "all-from-path", "40-from-env", "env", "path"] = \
+        "all-from-path"
+    """Reference images during training: 5-from-path, 10-from-path, all-from-path, 40-from-env, or a
+    family (not in the paper): env (N-from-env) or path (k-from-path) with the count drawn per batch."""
+    counts: tuple[int, int] = (5, 160)
+    """A family's image counts (lo, hi), 1 <= lo <= hi <= 400, drawn log-uniformly per batch (path: a
+    count at least the path's states is all of them); unused for a single setting."""
     augment: Literal["none", "perturb", "perturb-half"] = "none"
     """Train on perturbed observations (perturb; perturb-half: each episode with probability 1/2)."""
     attention: Literal["pointer", "uniform"] | None = None
@@ -447,6 +457,13 @@ class PolicyTrainConfig:
                              "val_episodes": (1, MAX_VAL_EPISODES, True)})
         _check_lr("PolicyTrainConfig", self.lr)
         _check_image_res("PolicyTrainConfig", self.image_res)
+        if not isinstance(self.counts, tuple):  # a list from a card's JSON
+            object.__setattr__(self, "counts", tuple(self.counts))
+        lo, hi = (self.counts + (0, 0))[:2]
+        ints = all(isinstance(v, int) and not isinstance(v, bool) for v in self.counts)
+        if len(self.counts) != 2 or not ints or not 1 <= lo <= hi <= MAX_FAMILY_IMAGES:
+            raise TrainingConfigError(f"PolicyTrainConfig.counts = {self.counts!r} must be two integers "
+                                      f"1 <= lo <= hi <= {MAX_FAMILY_IMAGES}")
         pointer = self.kind in ("ours", "learned-action") and self.attention != "uniform"
         for name, on in (("pointer_loss", bool(self.pointer_loss)),
                          ("pointer_update", self.pointer_update != "after"),
@@ -594,6 +611,11 @@ _OURS: dict[str, PerSetting] = {
                                             options=(("pointer_match", "window"),
                                                      ("attention_sharpness", 2.0), ("match_loss", 1.0),
                                                      ("val_episodes", 200))),
+    # not in the paper: one policy per setting family, trained for any count (issue 45): the
+    # environment images' count drawn per batch from 5-160, the path's from 5 to all of them
+    # (its paths have 17-19 states, so about a third of the batches read all of them)
+    "policy-ours@env": PerSetting("ours", "env", options=(("counts", (5, 160)),)),
+    "policy-ours@path": PerSetting("ours", "path", options=(("counts", (5, 32)),)),
 }
 
 

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from sim.cache import Cache
-from sim.episodes import Episode
+from sim.episodes import SETTING_FAMILIES, Episode, setting_reference_states
 from sim.lattice import Lattice, forward_fail_draws
 from sim.sensing import (
     FRAME_STREAM,
@@ -79,6 +79,41 @@ def _draw_count(rng: np.random.Generator, n: int | tuple[int, int] | Sequence[in
     if not 1 <= lo <= hi:
         raise ValueError(f"n_images range {n!r} must be (lo, hi) with 1 <= lo <= hi")
     return int(rng.integers(lo, hi + 1))
+
+
+# ----------------------------------------------------------------------------- setting families
+FAMILY_EVAL_COUNTS: dict[str, tuple[int | None, ...]] = {"env": (5, 10, 20, 40, 80, 160),
+                                                         "path": (5, 10, None)}
+"""The counts a family policy is validated on, one per val episode in turn (``None``: all
+the path's states): the sweep's image counts for ``env``, the paper's settings for ``path``."""
+
+
+def draw_family_count(rng: np.random.Generator, counts: tuple[int, int]) -> int:
+    """An image count drawn log-uniformly from the inclusive range ``counts`` (as many draws
+    between 5 and 10 as between 80 and 160): one draw from ``rng``."""
+    lo, hi = (int(v) for v in counts)
+    if not 1 <= lo <= hi:
+        raise ValueError(f"image counts {counts!r} must be (lo, hi) with 1 <= lo <= hi")
+    return int(np.clip(np.rint(np.exp(rng.uniform(np.log(lo), np.log(hi)))), lo, hi))
+
+
+def family_setting(family: str, count: int | None) -> str:
+    """The reference setting of ``count`` images of ``family`` (``None``: all the path's)."""
+    if family not in SETTING_FAMILIES:
+        raise ValueError(f"setting family {family!r} is not one of {', '.join(SETTING_FAMILIES)}")
+    if count is None:
+        if family != "path":
+            raise ValueError("only the path family has an all-images setting")
+        return "all-from-path"
+    return f"{int(count)}-from-{family}"
+
+
+def family_eval_settings(family: str, counts: tuple[int, int]) -> tuple[str, ...]:
+    """The settings a ``family`` policy trained on ``counts`` is validated on, in turn
+    (:data:`FAMILY_EVAL_COUNTS` within the range; all of the path's states always)."""
+    lo, hi = (int(v) for v in counts)
+    return tuple(family_setting(family, n) for n in FAMILY_EVAL_COUNTS[family]
+                 if n is None or lo <= n <= hi)
 
 
 # ----------------------------------------------------------------------------- worlds
@@ -481,6 +516,11 @@ class PathFollowBatcher:
     ``episodes`` (with replacement), their reference images, and a :func:`dagger_rollout`
     by ``policy`` mixed with the expert at ``beta`` (a number or ``beta(it)``).
 
+    ``reference_setting`` is a setting (``40-from-env``) or a family (``env``, ``path``:
+    :data:`sim.episodes.SETTING_FAMILIES`); a family batch draws its count from ``counts``
+    (:func:`draw_family_count`, once per batch, from the batch's generator) and
+    :meth:`references` then needs the settings given.
+
     Before each rollout, ``policy.reset(refs)`` is called when the policy has a ``reset``
     method (``refs``: the reference part of the batch below), so that a recurrent policy can
     build its path signature and zero its state. ``policy=None`` rolls out the expert.
@@ -521,9 +561,14 @@ class PathFollowBatcher:
         sensing: SensingConfig | None = None,
         variants: int = 2,
         actuation: ActuationConfig | None = None,
+        counts: tuple[int, int] = (5, 160),
     ) -> None:
         if len(episodes) == 0:
             raise ValueError("PathFollowBatcher needs at least one episode")
+        self.family = reference_setting if reference_setting in SETTING_FAMILIES else None
+        self.counts = (int(counts[0]), int(counts[1]))
+        if self.family is not None:
+            draw_family_count(np.random.default_rng(0), self.counts)  # ValueError on a bad range
         self.path_images = bool(path_images)
         self.episodes = list(episodes)
         self.pool = _pool(buildings, image_res=image_res, cache=cache, world_config=world_config,
@@ -533,13 +578,20 @@ class PathFollowBatcher:
         self.batch_size, self.steps, self.p_fail = int(batch_size), steps, float(p_fail)
         self.fresh_noise, self.reference_setting = fresh_noise, reference_setting
 
-    def references(self, eps: Sequence[Episode],
-                   rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
+    def references(self, eps: Sequence[Episode], rng: np.random.Generator | None = None,
+                   settings: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         """The reference part of a batch for ``eps`` (see the class docstring); ``rng`` draws the
-        realistic sensing of the images (needed only under ``realistic``)."""
+        realistic sensing of the images (needed only under ``realistic``); ``settings``: each
+        episode's reference setting (default: the batcher's; a family batcher needs them)."""
         bsz, r = len(eps), self.pool.image_res
-        refs = [tuple(e.reference_states(self.reference_setting)) if self.reference_setting
-                else (tuple(e.start),) for e in eps]
+        if settings is None:
+            if self.family is not None:
+                raise ValueError(f"a {self.family}-family batcher needs each episode's setting")
+            settings = [self.reference_setting] * bsz
+        if len(settings) != bsz:
+            raise ValueError(f"{len(settings)} settings for {bsz} episodes")
+        refs = [setting_reference_states(self.pool[e.building_seed].lattice, e, st) if st
+                else (tuple(e.start),) for e, st in zip(eps, settings, strict=True)]
         k = max(len(s) for s in refs)
         lmax = max(max(len(e.plan_actions) for e in eps), 1)
         out = {
@@ -589,7 +641,10 @@ class PathFollowBatcher:
     def sample(self, rng: np.random.Generator, it: int = 0) -> dict[str, Any]:
         pick = rng.integers(len(self.episodes), size=self.batch_size)
         eps = [self.episodes[i] for i in pick]
-        refs = self.references(eps, rng)
+        settings = None
+        if self.family is not None:  # one count per batch, drawn after the episodes
+            settings = [family_setting(self.family, draw_family_count(rng, self.counts))] * len(eps)
+        refs = self.references(eps, rng, settings)
         if self.policy is not None and hasattr(self.policy, "reset"):
             self.policy.reset(refs)
         beta = float(self.beta(it)) if callable(self.beta) else float(self.beta)
@@ -636,7 +691,8 @@ def perturb_observations(obs: np.ndarray, rng: np.random.Generator,
 
 
 __all__ = [
-    "OBS_AUGMENTS", "OBS_AUGMENT_P", "PathFollowBatcher", "WorldData",
+    "FAMILY_EVAL_COUNTS", "OBS_AUGMENTS", "OBS_AUGMENT_P", "PathFollowBatcher", "draw_family_count",
+    "family_eval_settings", "family_setting", "WorldData",
     "WorldPool", "dagger_rollout", "expert_action", "perturb_observations", "sensing_kw", "sensing_seeds",
     "worker_generator",
 ]

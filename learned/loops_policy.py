@@ -23,6 +23,7 @@ from .catalog import checkpoint_path, load_model
 from .checkpoint import CheckpointError
 from .configs import (
     AUX_LOSS_WEIGHT,
+    FAMILIES,
     POLICY_KIND_PRESETS,
     SELECT,
     PolicyTrainConfig,
@@ -32,6 +33,7 @@ from .data import (
     OBS_AUGMENT_P,
     PathFollowBatcher,
     dagger_rollout,
+    family_eval_settings,
     perturb_observations,
     sensing_kw,
     sensing_seeds,
@@ -153,10 +155,11 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
     path_images = aux_ok and reference_setting != "all-from-path"
     batched = SharedSignaturePolicy(model, uses_features=uses, aux=aux_ok, path_images=path_images,
                                     device=dev)
+    family = reference_setting in FAMILIES
     batcher = PathFollowBatcher(episodes, seeds, policy=batched, beta=lambda it: max(0.0, 1.0 - it / until),
                                 batch_size=tc.batch_size, reference_setting=reference_setting,
                                 image_res=p.image_res, cache=cache, max_worlds=len(seeds),
-                                path_images=path_images, **sensing_kw(p))
+                                path_images=path_images, counts=p.counts, **sensing_kw(p))
 
     def batch_fn(rng, it):
         model.eval()  # rollouts run the current policy without dropout/grad
@@ -230,14 +233,18 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
     val_batcher = PathFollowBatcher(val_eps, vseeds, batch_size=min(len(val_eps), VAL_CHUNK),
                                     max_worlds=len(vseeds),
                                     reference_setting=reference_setting, image_res=p.image_res, cache=cache,
-                                    **sensing_kw(p))
+                                    counts=p.counts, **sensing_kw(p))
+    # a family policy is validated on its counts in turn, one per episode (the same every time)
+    ev = family_eval_settings(reference_setting, p.counts) if family else (reference_setting,)
+    val_settings = [ev[i % len(ev)] for i in range(len(val_eps))]
 
     def eval_fn(_m):
         val_policy = BatchedPolicy(model.policy, model.synthesizer, model.encoder, device=dev)
         d = []
         for i in range(0, len(val_eps), VAL_CHUNK):  # each episode's own noise: chunks change nothing
             chunk = val_eps[i:i + VAL_CHUNK]
-            val_policy.reset(val_batcher.references(chunk, np.random.default_rng(54321)))
+            val_policy.reset(val_batcher.references(chunk, np.random.default_rng(54321),
+                                                    val_settings[i:i + VAL_CHUNK]))
             r = dagger_rollout(chunk, val_policy, np.random.default_rng(12345), val_batcher.pool, beta=0.0,
                                fresh_noise=False)
             d.append(r["distance"][:, -1])
@@ -251,6 +258,8 @@ def train_policy(config: PolicyTrainConfig, out_dir: str | Path, *, resume: bool
     trainer = Trainer(model, loss_fn, batch_fn, tc, out_dir, eval_fn, name=tname, model_config=cfg,
                       seeds={"train_buildings": seeds, "val_buildings": vseeds,
                              "reference_setting": reference_setting,
+                             **({"reference_counts": list(p.counts), "val_settings": list(ev)}
+                                if family else {}),
                              **({"init_from": init_card} if init_card else {}),
                              **({"ramp": until} if p.ramp is not None else {}),
                              **({"val_episodes": len(val_eps)} if p.val_episodes is not None else {}),

@@ -12,6 +12,10 @@ Reference ("registered") images per episode, as lattice states:
   ``all-from-path``: every state of the path;
 * ``N-from-env`` (default 40): random valid states (random orientation) in an
   ``env_area_m`` square centred on the trajectory's bounding box.
+
+The settings form two families (:func:`setting_family`): ``path`` (``k-from-path``,
+``all-from-path``) and ``env`` (``N-from-env``); a count outside the stored sets is drawn by
+:func:`path_reference_states` / :func:`env_reference_states`.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from __future__ import annotations
 import gzip
 import json
 import logging
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -41,6 +46,27 @@ TASKS: tuple[str, ...] = (
 )
 _TASK_CODE = {t: i + 1 for i, t in enumerate(TASKS)}
 PATH_SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path")
+SETTING_FAMILIES: tuple[str, ...] = ("path", "env")
+"""The two families of reference settings: images along the path (``k-from-path``,
+``all-from-path``) and images of the environment around it (``N-from-env``)."""
+_SETTING = re.compile(r"^(?:([0-9]+)|all)-from-(path|env)$")
+
+
+def parse_setting(setting: str) -> tuple[str, int | None]:
+    """``(family, count)`` of a reference setting: ``("path", 5)`` for ``5-from-path``,
+    ``("path", None)`` for ``all-from-path``, ``("env", 40)`` for ``40-from-env``; ValueError
+    naming the setting otherwise (``all-from-env`` and a count of 0 included)."""
+    m = _SETTING.fullmatch(str(setting))
+    if m is None or (m.group(1) is None and m.group(2) == "env") or (m.group(1) is not None
+                                                                      and int(m.group(1)) < 1):
+        raise ValueError(f"reference setting {setting!r} is not k-from-path, all-from-path or N-from-env "
+                         f"(k, N >= 1)")
+    return m.group(2), None if m.group(1) is None else int(m.group(1))
+
+
+def setting_family(setting: str) -> str:
+    """The family (:data:`SETTING_FAMILIES`) of a reference setting (see :func:`parse_setting`)."""
+    return parse_setting(setting)[0]
 
 
 @dataclass(frozen=True)
@@ -403,22 +429,37 @@ def env_reference_states(
     return tuple(tuple(int(v) for v in pool[i]) for i in order[:n])
 
 
+def path_reference_states(episode: Episode, k: int) -> tuple[State, ...]:
+    """``k``-from-path reference states for any ``k``: ``k`` distinct states of the episode's
+    plan in path order, drawn from a permutation seeded by the episode (the same episode always
+    gets the same states); every state of the plan when it has at most ``k``."""
+    if k < 1:
+        raise ValueError(f"k = {k} reference images must be at least 1")
+    states = tuple(episode.plan_states) or (tuple(episode.start),)
+    if k >= len(states):
+        return tuple(states)
+    rng = np.random.default_rng(np.random.SeedSequence(
+        [_TASK_CODE[episode.task], episode.building_seed, episode.index, 0x504154]))
+    return tuple(states[i] for i in np.sort(rng.permutation(len(states))[:k]))
+
+
 def setting_reference_states(lat: Lattice, episode: Episode, setting: str) -> tuple[State, ...]:
     """The registered-image states of ``setting`` for ``episode``, as ``compare run`` uses
     them: the episode's stored ones, the plan's states for ``all-from-path``, else
-    :func:`env_reference_states` for any ``N-from-env`` (in an 8 m area, 12 m for long
-    paths). ValueError naming the setting otherwise."""
-    import re
-
+    :func:`path_reference_states` for any ``k-from-path`` and :func:`env_reference_states` for
+    any ``N-from-env`` (in an 8 m area, 12 m for long paths). ValueError naming the setting
+    otherwise."""
     if setting in episode.references:
         return tuple(episode.references[setting])
-    if setting == "all-from-path":
-        return tuple(episode.plan_states)
-    m = re.fullmatch(r"([0-9]+)-from-env", setting)
-    if m is None:
+    try:
+        family, n = parse_setting(setting)
+    except ValueError:
         raise ValueError(f"episode {episode.episode_id} has no reference setting {setting!r}; it has "
-                         f"{', '.join(episode.references) or 'none'} (or use all-from-path or N-from-env)")
-    return env_reference_states(lat, episode, int(m.group(1)), area_m=12.0 if episode.task == "long" else 8.0)
+                         f"{', '.join(episode.references) or 'none'} (or use k-from-path, all-from-path or "
+                         f"N-from-env)") from None
+    if family == "path":
+        return tuple(episode.plan_states) if n is None else path_reference_states(episode, n)
+    return env_reference_states(lat, episode, n, area_m=12.0 if episode.task == "long" else 8.0)
 
 
 def registered_states(episode: Episode, setting: str) -> Sequence[State]:

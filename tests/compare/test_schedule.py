@@ -67,7 +67,8 @@ def test_a_base_not_being_trained_does_not_hold_its_dependent():
 def test_the_training_order_names_every_shipped_model_once_with_bases_first():
     assert sorted(TRAINING_ORDER) == sorted(SHIPPED)
     for m, r in PER_SETTING.items():
-        assert TRAINING_ORDER.index(r.base_model) < TRAINING_ORDER.index(m)
+        if m in SHIPPED:  # the family models not shipped yet train by name (`compare train`)
+            assert TRAINING_ORDER.index(r.base_model) < TRAINING_ORDER.index(m)
 
 
 def test_a_chain_after_a_failed_base_is_settled_and_a_cycle_is_refused():

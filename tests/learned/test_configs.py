@@ -126,7 +126,7 @@ def test_every_policy_trains_as_long_as_ours_in_every_setting_on_its_schedule_an
     )
 
     ours = ours_total_iterations(preset)
-    assert set(ours) == {"5-from-path", "10-from-path", "all-from-path", "40-from-env"}
+    assert set(ours) == {"5-from-path", "10-from-path", "all-from-path", "40-from-env", "env", "path"}
     for kind in ("ours", "gru", "nearest-neighbor", "ours-paper"):
         assert total_iterations(f"policy-{kind}", preset) == POLICY_KIND_PRESETS["policy-ours"][
             preset].run_trainer.iterations, kind
@@ -139,8 +139,8 @@ def test_every_policy_trains_as_long_as_ours_in_every_setting_on_its_schedule_an
             a, b = got.run_trainer, want.run_trainer
             sched = ("iterations", "lr", "lr_step", "lr_gamma", "batch_size")
             assert [getattr(a, k) for k in sched] == [getattr(b, k) for k in sched], m
-            assert (got.run_ramp, got.references, got.val_episodes, got.episodes, got.buildings) == (
-                want.run_ramp, want.references, want.val_episodes, want.episodes, want.buildings), m
+            same = ("run_ramp", "references", "counts", "val_episodes", "episodes", "buildings")
+            assert [getattr(got, k) for k in same] == [getattr(want, k) for k in same], m
             assert got.base == f"policy-{kind}" and got.model_name == m
             if kind != "ours-paper":
                 assert got.augment == want.augment and got.kind == kind
