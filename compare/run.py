@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import json
 import re
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -254,6 +256,30 @@ def _checkpoint_cards(cfg: RunConfig) -> dict:
     return out
 
 
+def _served(cfg: RunConfig) -> tuple[dict, list[str]]:
+    """Which policy checkpoint each method runs at the run's setting: ``{method: {checkpoint,
+    trained_on, note}}`` (``trained_on``: the card's reference setting and counts), and the
+    one-line notes for those trained for another image count or setting family."""
+    from learned.catalog import served_note, trained_references
+    from learned.checkpoint import read_card
+
+    out, notes = {}, []
+    ck = None if cfg.checkpoints is None else Path(cfg.checkpoints)
+    for m in cfg.methods:
+        for stem in M.checkpoints_needed(m, cfg.task, cfg.setting, ck, cfg.selection):
+            if not stem.name.startswith("policy-"):
+                continue
+            kind = stem.name.removeprefix("policy-").split("@")[0]
+            family, counts = trained_references(read_card(stem))
+            note = served_note(kind, cfg.setting, stem)
+            out[m] = {"setting": cfg.setting, "checkpoint": stem.name,
+                      "trained_on": {"family": family, "counts": None if counts is None else list(counts)},
+                      "note": note}
+            if note is not None:
+                notes.append(f"{m}: {note}")
+    return out, notes
+
+
 def _selection_record(cfg: RunConfig) -> dict:
     """How the run picked between each policy's base and fine-tune: the mode and, under ``val``,
     the selection file it read (path and SHA-256; None where the directory has none)."""
@@ -316,8 +342,11 @@ def batched_methods(cfg: RunConfig) -> set[str]:
 # ----------------------------------------------------------------------------- the run
 def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None = None,
         progress: bool = True, workers: int = 1, executor: str = "local",
-        address: str | None = None) -> dict:
-    """Run ``cfg`` into ``out`` with ``workers`` processes; returns the summary.
+        address: str | None = None, warn: Callable[[str], None] | None = None) -> dict:
+    """Run ``cfg`` into ``out`` with ``workers`` processes; returns the summary. ``warn``: where
+    the one-line notes go (a method running a model trained for another image count; default
+    stderr); ``config.json`` records them with the checkpoint each method ran
+    (``checkpoint_served``).
     ``executor``: ``inprocess``, ``local`` (a process pool; one worker runs in this
     process) or ``ray`` (``address``: None for a local Ray instance, ``auto`` or
     ``HOST:PORT`` for a cluster); see :mod:`compare.executors`."""
@@ -338,6 +367,7 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
     doc = _config_doc(cfg)
     try:
         cards = _checkpoint_cards(cfg)
+        served, notes = _served(cfg)
     except Exception as e:  # a corrupt card
         raise RunError(str(e).splitlines()[0]) from None
     if out.exists() and any(out.iterdir()):
@@ -353,7 +383,10 @@ def run(cfg: RunConfig, out: Path, *, resume: bool = False, cache: Cache | None 
             raise RunError(f"--out {out} was run with other weights of {', '.join(changed)} (SHA-256 "
                            f"differs); choose another directory")
     out.mkdir(parents=True, exist_ok=True)
-    prov = {**provenance(), "checkpoints": cards, "checkpoint_selection": _selection_record(cfg)}
+    for note in notes:  # a model trained for another N (or family) is never used silently
+        (warn or (lambda msg: print(msg, file=sys.stderr)))(f"run: {note}")
+    prov = {**provenance(), "checkpoints": cards, "checkpoint_selection": _selection_record(cfg),
+            "checkpoint_served": served}
     atomic_write_bytes(conf_path, (json.dumps({"config": json_safe(doc), **json_safe(prov)}, indent=2)
                                    + "\n").encode())
     done: set[tuple[str, str]] = set()

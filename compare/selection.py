@@ -1,8 +1,10 @@
 """Base or fine-tune, decided on val: what ``compare select`` writes into a checkpoint directory.
 
 Every learned policy kind with per-setting fine-tunes (``ours``, ``ours-paper``, ``gru``,
-``nearest-neighbor``) has two candidates in each memory setting: its base ``policy-KIND``
-(trained on all-from-path references) and its fine-tune ``policy-KIND@SETTING``. One rule,
+``nearest-neighbor``) has two candidates in each memory setting: its base, of the setting's
+family (:func:`learned.catalog.base_candidate`: ``policy-KIND``, trained on all-from-path
+references, in a path setting; the environment family model ``policy-KIND@env`` in an
+environment setting), and its fine-tune ``policy-KIND@SETTING``. One rule,
 the same for every kind (:data:`RULE`), picks which a setting serves, from path-following
 runs on the **val** split that evaluated both on the same episodes; the result goes to the
 directory's ``selection.json`` (:data:`learned.catalog.SELECTION_FILE`), which ``compare
@@ -37,9 +39,9 @@ KINDS: tuple[str, ...] = ("ours", "ours-paper", "gru", "nearest-neighbor")
 """The policy kinds with per-setting fine-tunes (:data:`learned.configs.PER_SETTING`); each is
 evaluated as the path-following method of the same name."""
 SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
-RULE = ("serve the fine-tune policy-KIND@SETTING unless the base policy-KIND has the higher val "
-        "success on the same path-following episodes (a tie serves the fine-tune); the same rule "
-        "for every kind")
+RULE = ("serve the fine-tune policy-KIND@SETTING unless the base of its setting family (policy-KIND "
+        "in a path setting, policy-KIND@env in an environment setting) has the higher val success on "
+        "the same path-following episodes (a tie serves the fine-tune); the same rule for every kind")
 
 
 class SelectionError(RunError):
@@ -83,7 +85,7 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
     """The selection document from ``compare run`` directories on val (path following, the
     methods of :data:`KINDS`): each (kind, setting) needs one run that loaded the base and one
     that loaded the fine-tune, on the same episodes, with the weights now in ``checkpoints``."""
-    from learned.catalog import checkpoint_exists, checkpoint_path, read_card
+    from learned.catalog import base_candidate, checkpoint_exists, checkpoint_path, read_card
 
     runs = [_read_run(Path(d)) for d in run_dirs]
     if not runs:
@@ -95,9 +97,11 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
         for kind in KINDS:
             if kind not in c.get("methods", ()):
                 continue
-            base, tuned = f"policy-{kind}", f"policy-{kind}@{setting}"
-            if not checkpoint_exists(checkpoint_path(tuned, checkpoints)):
-                continue  # one candidate: nothing to decide (the base is served)
+            base_stem = base_candidate(kind, setting, checkpoints)
+            base, tuned = base_stem.name, f"policy-{kind}@{setting}"
+            if base == tuned or not checkpoint_exists(base_stem) or \
+                    not checkpoint_exists(checkpoint_path(tuned, checkpoints)):
+                continue  # one candidate: nothing to decide (it is served)
             loaded = run["checkpoints"]
             which = "fine_tune" if tuned in loaded else "base" if base in loaded else None
             if which is None:

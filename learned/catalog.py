@@ -20,12 +20,16 @@ with a one-line :class:`~learned.checkpoint.CheckpointError`.
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
 from torch import nn
+
+from sim.episodes import SETTING_FAMILIES, parse_setting
 
 from .checkpoint import CheckpointError, checkpoint_exists, checkpoint_paths, load_checkpoint, read_card
 from .encoder import EncoderConfig
@@ -123,32 +127,88 @@ def stale_selection(directory: str | Path | None = None) -> list[str]:
     out = set()
     for kind, per in ((doc or {}).get("choices") or {}).items():
         for setting, choice in per.items():
-            for name, key in ((f"policy-{kind}", "base"), (f"policy-{kind}@{setting}", "fine_tune")):
-                stem = checkpoint_path(name, directory)
+            for stem, key in ((base_candidate(kind, setting, directory), "base"),
+                              (checkpoint_path(f"policy-{kind}@{setting}", directory), "fine_tune")):
+                name = stem.name
+                if key == "base" and name == f"policy-{kind}@{setting}":
+                    continue  # the setting's own model is its only candidate
                 if not checkpoint_exists(stem) or (choice.get(key) or {}).get("sha256") != _weights_sha(stem):
                     out.add(name)
     return sorted(out)
 
 
+IMAGE_FREE_KINDS: tuple[str, ...] = ("learned-action",)
+"""Policy kinds that read no reference images: one checkpoint ``policy-KIND`` serves every setting."""
+
+
+def _family(setting: str) -> tuple[str, int | None]:
+    try:
+        return parse_setting(setting)
+    except ValueError as e:
+        raise CheckpointError(str(e)) from None
+
+
+def _nearest_env(kind: str, n: int, directory: str | Path | None) -> Path | None:
+    """The per-count environment policy ``policy-KIND@M-from-env`` with M nearest ``n`` (in
+    ratio; a tie goes to the larger M), or None without any."""
+    counts = []
+    for p in checkpoint_dir(directory).glob(f"policy-{kind}@*-from-env.json"):
+        m = re.fullmatch(rf"policy-{re.escape(kind)}@([0-9]+)-from-env", p.stem)
+        if m and checkpoint_exists(p.with_suffix("")):
+            counts.append(int(m.group(1)))
+    if not counts:
+        return None
+    best = min(counts, key=lambda m: (abs(math.log(m / n)), -m))
+    return checkpoint_path(f"policy-{kind}@{best}-from-env", directory)
+
+
+def base_candidate(kind: str, setting: str, directory: str | Path | None = None) -> Path:
+    """The base a setting's own fine-tune ``policy-KIND@SETTING`` is weighed against, always of
+    the setting's family: ``policy-KIND`` (trained on all-from-path) for the path family;
+    for the environment family its family model ``policy-KIND@env`` (trained for any count),
+    else the per-count ``policy-KIND@M-from-env`` with M nearest N; ``policy-KIND@env``
+    (missing) when the directory has no environment policy of the kind at all."""
+    family, n = _family(setting)
+    if family == "path":
+        return checkpoint_path(f"policy-{kind}", directory)
+    fam = checkpoint_path(f"policy-{kind}@env", directory)
+    if checkpoint_exists(fam):
+        return fam
+    return _nearest_env(kind, int(n), directory) or fam
+
+
 def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Path | None = None,
                       selection: str = "val") -> Path:
-    """The policy checkpoint for ``kind`` (ours, gru, ...) in ``setting``: the base
-    ``policy-KIND`` or its fine-tune ``policy-KIND@SETTING``, picked by ``selection`` (one of
-    :data:`SELECTIONS`). Under ``val`` a choice decided on other weights than the files now in
-    the directory raises a one-line CheckpointError (run ``compare select`` again)."""
+    """The policy checkpoint for ``kind`` (ours, gru, ...) in ``setting``, never one of the other
+    setting family (:func:`sim.episodes.setting_family`): the setting's own fine-tune
+    ``policy-KIND@SETTING`` or its :func:`base_candidate`, picked by ``selection`` (one of
+    :data:`SELECTIONS`). A path setting without its own fine-tune is served by the path family
+    model ``policy-KIND@path`` if there is one, else ``policy-KIND``; an environment setting
+    without one by its base candidate (the family model ``policy-KIND@env`` first). Under
+    ``val`` the directory's selection file decides where it has a choice; where it is silent
+    an environment setting serves its family model if there is one (what sweeps over N use),
+    a path setting its fine-tune. A choice decided on other weights than the files now in the
+    directory raises a one-line CheckpointError (run ``compare select`` again). An image-free
+    kind (:data:`IMAGE_FREE_KINDS`) is always its ``policy-KIND``."""
     if selection not in SELECTIONS:
         raise CheckpointError(f"checkpoint selection {selection!r} is not one of {', '.join(SELECTIONS)}")
-    base = checkpoint_path(f"policy-{kind}", directory)
-    if setting is None or selection == "base":
+    plain = checkpoint_path(f"policy-{kind}", directory)
+    if setting is None or kind in IMAGE_FREE_KINDS:
+        return plain
+    family, _ = _family(setting)
+    base = base_candidate(kind, setting, directory)
+    if selection == "base":
         return base
     tuned = checkpoint_path(f"policy-{kind}@{setting}", directory)
     if not checkpoint_exists(tuned):
-        return base
-    if selection == "fine-tune":
+        fam = checkpoint_path(f"policy-{kind}@path", directory)
+        return fam if family == "path" and checkpoint_exists(fam) else base
+    if selection == "fine-tune" or base == tuned:  # base == tuned: one candidate, nothing chosen
         return tuned
     choice = ((read_selection(directory) or {}).get("choices") or {}).get(kind, {}).get(setting)
     if choice is None:
-        return tuned
+        return base if family == "env" and base.name == f"policy-{kind}@env" and checkpoint_exists(base) \
+            else tuned
     for stem, key in ((base, "base"), (tuned, "fine_tune")):
         decided = (choice.get(key) or {}).get("sha256")
         if checkpoint_exists(stem) and decided != _weights_sha(stem):
@@ -156,6 +216,36 @@ def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Pa
                                   f"at {setting} on other weights of {stem.name}; run `compare select` "
                                   f"again or pass --checkpoint-selection fine-tune")
     return base if choice["serve"] == "base" else tuned
+
+
+def trained_references(card: dict) -> tuple[str, tuple[int, int] | None]:
+    """``(family, counts)`` a policy card was trained on: ``("path", None)`` for all the path's
+    images, ``("env", (40, 40))`` for 40-from-env, ``("env", (5, 160))`` for an env family model."""
+    seeds = card.get("seeds") or {}
+    ref = str(seeds.get("reference_setting") or "all-from-path")
+    if ref in SETTING_FAMILIES:
+        lo, hi = seeds.get("reference_counts") or (1, 10**6)
+        return ref, (int(lo), int(hi))
+    family, n = parse_setting(ref)
+    return family, None if n is None else (n, n)
+
+
+def served_note(kind: str, setting: str, stem: Path) -> str | None:
+    """One line when ``stem`` (what ``kind`` runs at ``setting``) was trained for another image
+    count or family than ``setting``'s, else None (an image-free kind: None)."""
+    if kind in IMAGE_FREE_KINDS:
+        return None
+    family, n = _family(setting)
+    got, counts = trained_references(read_card(stem))
+    trained = "all the path's images" if counts is None else (
+        f"{counts[0]}-from-{got}" if counts[0] == counts[1] else f"{counts[0]}-{counts[1]} {got} images")
+    if got != family:
+        return f"{kind} at {setting} runs {stem.name}, trained on {trained} (the other setting family)"
+    inside = counts is None and n is None or (counts is not None and n is not None
+                                             and counts[0] <= n <= counts[1])
+    if inside:
+        return None
+    return f"{kind} at {setting} runs {stem.name}, trained on {trained}"
 
 
 # ----------------------------------------------------------------------------- configs from cards

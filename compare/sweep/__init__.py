@@ -155,6 +155,7 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, split: 
         "crossover": crossover(values, vals, ref, ch),
         "diagnostics": counters,
         "skipped": dict(skipped),
+        "checkpoint_per_value": {m: [e["name"] for e in es] for m, es in cfg.served.items()},
         "config": doc_cfg,
         "versions": prov["versions"], "git_commit": prov["git_commit"],
         "seeds": {"seed": cfg.seed, "split": cfg.split, "buildings": seeds_b, "episodes": ep_ids},

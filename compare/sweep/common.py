@@ -97,6 +97,9 @@ class SweepConfig:
     """Localization maps: reference images used (0: the largest value <= 40, else the smallest)."""
     checkpoints: dict[str, Any] = field(default_factory=dict)
     """Learned methods: checkpoint name, weights SHA-256 and iterations (from the cards)."""
+    served: dict[str, Any] = field(default_factory=dict)
+    """Path following: the policy checkpoint each learned method runs at each axis value (name,
+    weights SHA-256, what it was trained on), one entry per value."""
     sensing: str = "ideal"
     """How registered images and observations are sensed: ``ideal`` or ``realistic``
     (:data:`sim.sensing.SENSING_PRESETS`)."""
@@ -280,22 +283,42 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
                       sensing=sensing, actuation=actuation)
     run_cfgs: list[Any] = []
     if kind == "path-following":
+        from learned.catalog import IMAGE_FREE_KINDS, trained_references
+        from learned.checkpoint import CheckpointError
+
         from .. import methods as M
         from ..run import RunConfig, RunError
 
+        served: dict[str, list] = {}
         for v in cfg.values:
             n, p, t = _point(cfg, v)
             setting = f"{n}-from-env"
             here = []
             for m in meths:
-                stems = M.checkpoints_needed(m, "path-following", setting, ck) if ":" not in m else []
+                try:
+                    stems = M.checkpoints_needed(m, "path-following", setting, ck) if ":" not in m else []
+                except CheckpointError as e:
+                    raise _usage(f"{m} at {axis} = {_fmt(v)}: {e}") from None
                 gone = next((st for st in stems if _missing(st)), None)
                 if gone is not None:
                     skipped.setdefault(m, f"no checkpoint {gone.name} in {gone.parent} "
                                           f"(run `make checkpoints`)")
                     continue
                 for st in stems:
-                    cards.setdefault(m, _card_entry(st, _load_checked(st)[1]))
+                    card = _load_checked(st)[1]
+                    cards.setdefault(m, _card_entry(st, card))
+                    kind = st.name.removeprefix("policy-").split("@")[0]
+                    if not st.name.startswith("policy-") or kind in IMAGE_FREE_KINDS:
+                        continue
+                    family, counts = trained_references(card)
+                    if family != "env":  # a sweep over N must not run a model of the path family
+                        raise _usage(f"{m} at {axis} = {_fmt(v)} would run {st.name}, trained on "
+                                     f"{'all-from-path' if counts is None else f'{counts[0]}-{counts[1]}'} "
+                                     f"path images, not environment images; give it a policy-{kind}@env or "
+                                     f"policy-{kind}@N-from-env")
+                    served.setdefault(m, []).append(
+                        {"value": v, "setting": setting, **_card_entry(st, card),
+                         "trained_on": {"family": family, "counts": list(counts)}})
                 here.append(m)
             if not here:
                 raise _usage(f"no method left to run at {axis} = {_fmt(v)}: "
@@ -309,6 +332,7 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
                                           actuation=ACTUATION_PRESETS[actuation]))
             except (RunError, ConfigError) as e:
                 raise _usage(f"path-following at {axis} = {_fmt(v)}: {e}") from None
+        cfg = replace(cfg, served=served)
     cfg = replace(cfg, checkpoints=cards)
     return cfg, models, skipped, run_cfgs
 
@@ -328,6 +352,8 @@ def _fmt(v) -> str:
 
 def _config_doc(cfg: SweepConfig) -> dict:
     d = to_dict(cfg)
+    if not d.get("served"):  # sweeps without policies resume as they were
+        d.pop("served", None)
     for k, default in (("sensing", "ideal"), ("actuation", "lattice")):
         if d.get(k) == default:  # the paper's: sweeps from before the fields resume as they were
             d.pop(k)

@@ -85,9 +85,10 @@ def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkp
             gt = df[df["method"] == "gt-map+open-loop"]
             assert gt["plan_ok"].all()
         conf = json.loads((d / "config.json").read_text())
-        ours = "policy-ours@40-from-env"  # the per-setting policy, not the all-from-path one
+        ours = "policy-ours@env"  # the env family's model (no selection file), never the all-from-path one
         assert ours in conf["checkpoints"] and conf["checkpoints"][ours]["sha256"]
         assert "policy-ours" not in conf["checkpoints"]
+        assert conf["checkpoint_served"]["ours"]["checkpoint"] == ours
         assert conf["checkpoints"]["classical"]["values"] == "defaults"  # no tuned card in the smoke set
         if task == "path-following":  # the classical map apart from the executor's time
             c = s["methods"]["classical"]

@@ -13,7 +13,7 @@ import pytest
 
 from compare.cli import main
 from compare.selection import RULE, SelectionError, decide, table, write_selection
-from learned.catalog import REPO_ROOT, SELECTION_FILE, policy_checkpoint, read_selection
+from learned.catalog import REPO_ROOT, SELECTION_FILE, base_candidate, policy_checkpoint, read_selection
 from learned.checkpoint import CARD_FORMAT, CheckpointError, read_card
 
 
@@ -145,8 +145,10 @@ def test_the_shipped_selection_was_decided_on_val_on_the_shipped_weights():
     assert doc is not None and doc["split"] == "val" and doc["rule"] == RULE
     for kind, per in doc["choices"].items():
         for setting, c in per.items():
-            for key, name in (("base", f"policy-{kind}"), ("fine_tune", f"policy-{kind}@{setting}")):
-                card = read_card(REPO_ROOT / "checkpoints" / name)
+            ck = REPO_ROOT / "checkpoints"
+            tuned = ck / f"policy-{kind}@{setting}"
+            for key, stem in (("base", base_candidate(kind, setting, ck)), ("fine_tune", tuned)):
+                card = read_card(stem)
                 assert c[key]["sha256"] == card["weights"]["sha256"], (kind, setting, key)
             serve = "base" if c["base"]["val_success"] > c["fine_tune"]["val_success"] else "fine-tune"
             assert c["serve"] == serve, (kind, setting)

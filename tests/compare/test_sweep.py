@@ -195,6 +195,7 @@ def test_path_following_sweep_over_images(tmp_path, use_smoke_checkpoints, cache
             pytest.approx(s["methods"][m]["success_rate"]) for m in ("ours", "open-loop")]
     assert doc["crossover"]["reference"] == "ours"
     assert set(doc["diagnostics"]["classical"]) >= {"points", "map_failures"}
+    assert doc["checkpoint_per_value"] == {"ours": ["policy-ours@env"] * 2}  # the env family's model
 
 
 def test_path_following_sweep_over_p_fail_and_texture(tmp_path, world, cache_dir):
