@@ -64,3 +64,22 @@ def test_a_run_with_a_model_trained_for_another_count_says_so_and_records_it(tmp
     run(RunConfig(setting="40-from-env", methods=("ours",), episodes=1, split=TEST0, checkpoints=str(ck)),
         tmp_path / "run40", progress=False)
     assert not [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("run:")]
+
+
+@pytest.mark.slow
+def test_the_family_check_pairs_the_family_model_with_the_per_count_one(tmp_path, smoke_checkpoints):
+    from compare.families import COUNTS, check, table
+
+    doc = check(TEST0, 1, tmp_path / "check", checkpoints=smoke_checkpoints, progress=False)
+    rows = [r for r in doc["rows"] if r["kind"] == "ours"]  # the smoke set has no gru/nn @40-from-env
+    assert [r["images"] for r in rows] == list(COUNTS)
+    assert {r["family"]["checkpoint"] for r in rows} == {"policy-ours@env"}
+    assert {r["per_count"]["checkpoint"] for r in rows} == {"policy-ours@40-from-env"}
+    for r in rows:
+        d = r["family_minus_per_count"]["difference"]
+        assert d == pytest.approx(r["family"]["success"] - r["per_count"]["success"])
+        assert r["targets"]["at_least_per_count"] == (d >= 0)
+    assert "within_2_points_at_40" in rows[COUNTS.index(40)]["targets"]
+    assert table(doc).count("\n") == len(doc["rows"]) + 1
+    sel = tmp_path / "check" / "ck-family"
+    assert not (sel / "selection.json").exists() and not (sel / "policy-ours@40-from-env.json").exists()
