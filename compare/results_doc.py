@@ -418,6 +418,20 @@ BENCH_FILES: tuple[tuple[str, str, Callable[[dict[str, Any]], list[str]], str | 
 )
 
 
+FAMILIES_DIR = Path("bench/families-2026-12-25")
+"""Issue 45's family check (:mod:`compare.families`), one ``SPLIT.json`` per split run."""
+
+
+def _families(d: dict[str, Any]) -> list[str]:
+    from .families import table
+
+    return [f"Split `{d['split']}`, {d['episodes']} path-following episodes per count, the same for every "
+            f"row; success in %, differences in points with their 95% two-stage bootstrap "
+            f"({_bootstrap(d)}). `family`: `policy-KIND@env` at every count; `per-count`: "
+            f"`policy-KIND@40-from-env` at every count (what N-from-env fell back to before).", "",
+            table(d)]
+
+
 SELECTION = Path("checkpoints/selection.json")
 """Which checkpoint each setting serves, decided on val (``compare select``)."""
 
@@ -508,6 +522,13 @@ def render_results(root: Path = ROOT) -> str:
                 "on at most 200 episodes. A gap is oracle-loc minus classical, paired over episodes.", ""]
         out += _render(CLASSICAL_TARGETS, lambda d=d: _targets_section(str(CLASSICAL_TARGETS), d))
         out.append("")
+    for split in ("val", "test"):
+        rel = FAMILIES_DIR / f"{split}.json"
+        if (root / rel).exists():
+            d = _load(root, rel)
+            out += [f"## One policy for any number of environment images, on {split} (issue 45)", "",
+                    f"Source: `{rel}`.", "", *_render(rel, lambda d=d: _families(d)), "",
+                    _provenance(d["produced_by"], d["git_commit"], _prov(d)), ""]
     if (root / SELECTION).exists():
         d = _load(root, SELECTION)
         out += ["## Base or fine-tune in each setting, decided on val (`compare select`)", "",
