@@ -71,8 +71,9 @@ def smoke_models() -> tuple[str, ...]:
     """The shipped models the suite trains on the smoke preset: all of them but the
     per-setting fine-tunes of the baselines and of the paper's policy on 5 from path and 40
     from env (gru, nearest-neighbor) or 5 and 10 from path (ours-paper), which load as their
-    base does there; every kind keeps a fine-tune on two settings (issue 40: each smoke model
-    costs about 20 s of the suite's 10 minutes)."""
+    family's base does there (``policy-KIND``; at 40 from env the family model
+    ``policy-KIND@env``); every kind keeps a fine-tune on two settings (issue 40: each smoke
+    model costs about 20 s of the suite's 10 minutes)."""
     from learned.pretrained import SHIPPED
 
     skip = {*(f"policy-{k}@{s}" for k in ("gru", "nearest-neighbor") for s in ("5-from-path", "40-from-env")),
