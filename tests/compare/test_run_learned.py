@@ -88,7 +88,7 @@ def test_end_to_end_every_method_two_buildings(tmp_path, world, use_smoke_checkp
         ours = "policy-ours@env"  # the env family's model (no selection file), never the all-from-path one
         assert ours in conf["checkpoints"] and conf["checkpoints"][ours]["sha256"]
         assert "policy-ours" not in conf["checkpoints"]
-        assert conf["checkpoint_served"]["ours"]["checkpoint"] == ours
+        assert ours in {v["checkpoint"] for v in conf["checkpoint_served"].values()}  # or PLANNER+ours
         assert conf["checkpoints"]["classical"]["values"] == "defaults"  # no tuned card in the smoke set
         if task == "path-following":  # the classical map apart from the executor's time
             c = s["methods"]["classical"]
