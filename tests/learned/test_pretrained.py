@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from learned.checkpoint import CheckpointError
-from learned.pretrained import REPO_ROOT, SHIPPED, available, load_model
+from learned.pretrained import REPO_ROOT, SHIPPED, available, load_model, policy_checkpoint
 
 SHIPPED_DIR = REPO_ROOT / "checkpoints"
 
@@ -39,11 +39,13 @@ def test_every_shipped_checkpoint_loads_through_its_card_and_acts(world, tmp_pat
                           split="seeds:200000-200000", checkpoints=str(SHIPPED_DIR)),
                 tmp_path / "run", progress=False)
         assert set(s["methods"]) == set(policies)
-    if "policy-ours@40-from-env" in got:  # the per-setting policy is what ours loads for its setting
+    if "policy-ours@40-from-env" in got:  # an env model (as selection.json chose) is what ours loads there
         s = run(RunConfig(setting="40-from-env", methods=("ours",), episodes=2, split="seeds:200000-200000",
                           checkpoints=str(SHIPPED_DIR)), tmp_path / "run40", progress=False)
         cfg = json.loads((tmp_path / "run40" / "config.json").read_text())
-        assert set(cfg["checkpoints"]) == {"policy-ours@40-from-env"}, cfg["checkpoints"]
+        want = policy_checkpoint("ours", "40-from-env", SHIPPED_DIR).name
+        assert want in ("policy-ours@env", "policy-ours@40-from-env")
+        assert set(cfg["checkpoints"]) == {want}, cfg["checkpoints"]
 
 
 def test_every_finished_shipped_checkpoint_is_a_run_of_the_cpu_preset():
