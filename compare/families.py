@@ -34,6 +34,8 @@ class FamilyCheckError(RunError):
 COUNTS = (5, 10, 20, 40, 80, 160)
 KINDS = ("ours", "gru", "nearest-neighbor")
 AT_40_POINTS = 0.02
+TARGET_KIND = "ours"
+"""The kind issue 45's bars are about; the baselines' rows are shown beside."""
 
 
 def model_dir(out: Path, source: Path, which: str) -> Path:
@@ -86,6 +88,9 @@ def compare(out: Path, seed: int = 0) -> dict:
             })
     for r in rows:
         d, o = r["family_minus_per_count"], r["family_minus_open_loop"]
+        if r["kind"] != TARGET_KIND:  # the baselines are shown beside, under no bar of their own
+            r["targets"] = {}
+            continue
         r["targets"] = {"at_least_per_count": d["difference"] >= 0.0, "above_open_loop": o["ci95"][0] > 0.0}
         if r["images"] == 40:
             r["targets"]["within_2_points_at_40"] = d["difference"] >= -AT_40_POINTS
@@ -99,12 +104,13 @@ def table(doc: dict) -> str:
     for r in doc["rows"]:
         d, o = r["family_minus_per_count"], r["family_minus_open_loop"]
         ok = ", ".join(k for k, v in r["targets"].items() if not v)
+        verdict = "shown" if not r["targets"] else "all met" if not ok else "missed: " + ok
         lines.append(f"| {r['images']} | {r['kind']} | {100 * r['family']['success']:.1f} "
                      f"| {100 * r['per_count']['success']:.1f} "
                      f"| {100 * d['difference']:+.1f} [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}] "
                      f"| {100 * r['open_loop']:.1f} "
                      f"| {100 * o['difference']:+.1f} [{100 * o['ci95'][0]:+.1f}, {100 * o['ci95'][1]:+.1f}] "
-                     f"| {'all met' if not ok else 'missed: ' + ok} |")
+                     f"| {verdict} |")
     return "\n".join(lines)
 
 
@@ -128,4 +134,7 @@ def check(split: str, episodes: int, out: Path, *, seed: int = 0, checkpoints: P
     return json_safe({"split": split, "episodes": episodes, "seed": seed, **doc,
                       "produced_by": f"python experiments/scripts/family_check.py --split {split} "
                                      f"--episodes {episodes} --out {out}",
-                      "versions": prov["versions"], "git_commit": prov["git_commit"]})
+                      "versions": prov["versions"], "git_commit": prov["git_commit"], "host": prov["host"],
+                      "cpus": prov["cpus"],
+                      "sweep_commits": {k: json.loads((out / k / "sweep.json").read_text())["git_commit"]
+                                        for k in ("family", "per-count")}})
