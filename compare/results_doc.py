@@ -443,15 +443,19 @@ def _selection(d: dict[str, Any]) -> list[str]:
             diff = c["fine_tune_minus_base"]
             lo, hi = diff["ci95"]
             star = " *" if diff["significant"] else ""
+            tuned = c["fine_tune"]
+            other = "" if tuned.get("name", f"policy-{kind}@{setting}") == f"policy-{kind}@{setting}" \
+                else f" (`{tuned['name']}`)"  # an environment count served by the nearest count's model
             rows.append([f"`{kind}`", setting, _pct(c["base"]["val_success"]),
-                         _pct(c["fine_tune"]["val_success"]),
+                         _pct(tuned["val_success"]) + other,
                          f"{_pts(diff['difference'])} [{_pts(lo)}, {_pts(hi)}]{star}",
                          f"**{c['serve']}**" if c["serve"] == "base" else c["serve"]])
     n = sorted({c["base"]["episodes"] for per in d["choices"].values() for c in per.values()})
     return [f"Rule: {d['rule']}. Val success of each candidate on the same {', '.join(map(str, n))} "
             f"path-following episodes; the paired difference fine-tune minus base in points, with its "
             f"95% two-stage bootstrap over buildings (`*`: excludes 0). `compare run` serves the last "
-            f"column (`--checkpoint-selection fine-tune`: every fine-tune).", "",
+            f"column (`--checkpoint-selection fine-tune`: every fine-tune). At an environment count "
+            f"without its own fine-tune, the fine-tune column is the nearest count's model, named.", "",
             *_table(["kind", "setting", "base", "fine-tune", "fine-tune - base", "serves"], rows)]
 
 
@@ -534,7 +538,7 @@ def render_results(root: Path = ROOT) -> str:
         out += ["## Base or fine-tune in each setting, decided on val (`compare select`)", "",
                 f"Source: `{SELECTION}`.", "",
                 *_render(SELECTION, lambda d=d: _selection(d)), "",
-                _provenance("compare select --runs ... (docs/notes/2026-12-21-fair-retrain.md, session 50)",
+                _provenance("compare select --runs ... (docs/notes/2026-12-25-setting-families.md)",
                             d["git_commit"]), ""]
     for rel, title, fn, command in BENCH_FILES:
         d = _load(root, rel)

@@ -4,7 +4,9 @@ Every learned policy kind with per-setting fine-tunes (``ours``, ``ours-paper``,
 ``nearest-neighbor``) has two candidates in each memory setting: its base, of the setting's
 family (:func:`learned.catalog.base_candidate`: ``policy-KIND``, trained on all-from-path
 references, in a path setting; the environment family model ``policy-KIND@env`` in an
-environment setting), and its fine-tune ``policy-KIND@SETTING``. One rule,
+environment setting), and its per-count model (:func:`learned.catalog.fine_tune_candidate`:
+the fine-tune ``policy-KIND@SETTING``; at an environment count without one, the per-count
+model of the nearest count, e.g. ``policy-KIND@40-from-env`` at 20-from-env). One rule,
 the same for every kind (:data:`RULE`), picks which a setting serves, from path-following
 runs on the **val** split that evaluated both on the same episodes; the result goes to the
 directory's ``selection.json`` (:data:`learned.catalog.SELECTION_FILE`), which ``compare
@@ -27,6 +29,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from learned.data import FAMILY_EVAL_COUNTS
 from sim.cache import atomic_write_bytes
 from sim.config import json_safe
 from sim.metrics import SUCCESS_ACTIONS
@@ -38,10 +41,15 @@ from .metrics import bootstrap_ci, paired_difference
 KINDS: tuple[str, ...] = ("ours", "ours-paper", "gru", "nearest-neighbor")
 """The policy kinds with per-setting fine-tunes (:data:`learned.configs.PER_SETTING`); each is
 evaluated as the path-following method of the same name."""
-SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
-RULE = ("serve the fine-tune policy-KIND@SETTING unless the base of its setting family (policy-KIND "
-        "in a path setting, policy-KIND@env in an environment setting) has the higher val success on "
-        "the same path-following episodes (a tie serves the fine-tune); the same rule for every kind")
+SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path",
+                             *(f"{n}-from-env" for n in FAMILY_EVAL_COUNTS["env"]))
+"""The settings ``compare select`` decides by default: the paper's memory settings and the
+environment counts of the sweeps (:data:`learned.data.FAMILY_EVAL_COUNTS`)."""
+RULE = ("serve the per-count model (the fine-tune policy-KIND@SETTING; for an environment count without "
+        "one, the per-count policy-KIND@M-from-env of the nearest count M) unless the base of its setting "
+        "family (policy-KIND in a path setting, policy-KIND@env in an environment setting) has the higher "
+        "val success on the same path-following episodes (a tie serves the model trained for the "
+        "setting's count: its fine-tune, else the family base); the same rule for every kind")
 
 
 class SelectionError(RunError):
@@ -85,7 +93,13 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
     """The selection document from ``compare run`` directories on val (path following, the
     methods of :data:`KINDS`): each (kind, setting) needs one run that loaded the base and one
     that loaded the fine-tune, on the same episodes, with the weights now in ``checkpoints``."""
-    from learned.catalog import base_candidate, checkpoint_exists, checkpoint_path, read_card
+    from learned.catalog import (
+        base_candidate,
+        checkpoint_exists,
+        checkpoint_path,
+        fine_tune_candidate,
+        read_card,
+    )
 
     runs = [_read_run(Path(d)) for d in run_dirs]
     if not runs:
@@ -97,10 +111,10 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
         for kind in KINDS:
             if kind not in c.get("methods", ()):
                 continue
-            base_stem = base_candidate(kind, setting, checkpoints)
-            base, tuned = base_stem.name, f"policy-{kind}@{setting}"
-            if base == tuned or not checkpoint_exists(base_stem) or \
-                    not checkpoint_exists(checkpoint_path(tuned, checkpoints)):
+            base_stem, tuned_stem = base_candidate(kind, setting, checkpoints), \
+                fine_tune_candidate(kind, setting, checkpoints)
+            base, tuned = base_stem.name, tuned_stem.name
+            if base == tuned or not checkpoint_exists(base_stem) or not checkpoint_exists(tuned_stem):
                 continue  # one candidate: nothing to decide (it is served)
             loaded = run["checkpoints"]
             which = "fine_tune" if tuned in loaded else "base" if base in loaded else None
@@ -137,7 +151,9 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
         diff = paired_difference((ft["final_distance"] <= SUCCESS_ACTIONS).astype(float),
                                  (fb["final_distance"] <= SUCCESS_ACTIONS).astype(float),
                                  groups=fb["building_seed"], seed=int(runs[0]["config"].get("seed", 0)))
-        serve = "base" if b["val_success"] > t["val_success"] else "fine-tune"
+        own = t["name"] == f"policy-{kind}@{setting}"  # else trained for the nearest count
+        ahead = b["val_success"] > t["val_success"] or (b["val_success"] == t["val_success"] and not own)
+        serve = "base" if ahead else "fine-tune"
         choices.setdefault(kind, {})[setting] = {"serve": serve, "base": b, "fine_tune": t,
                                                  "fine_tune_minus_base": diff}
     prov = provenance()

@@ -127,13 +127,13 @@ def stale_selection(directory: str | Path | None = None) -> list[str]:
     out = set()
     for kind, per in ((doc or {}).get("choices") or {}).items():
         for setting, choice in per.items():
-            for stem, key in ((base_candidate(kind, setting, directory), "base"),
-                              (checkpoint_path(f"policy-{kind}@{setting}", directory), "fine_tune")):
-                name = stem.name
-                if key == "base" and name == f"policy-{kind}@{setting}":
-                    continue  # the setting's own model is its only candidate
+            pair = ((base_candidate(kind, setting, directory), "base"),
+                    (fine_tune_candidate(kind, setting, directory), "fine_tune"))
+            if pair[0][0] == pair[1][0]:
+                continue  # one candidate: it is served whatever the file says
+            for stem, key in pair:
                 if not checkpoint_exists(stem) or (choice.get(key) or {}).get("sha256") != _weights_sha(stem):
-                    out.add(name)
+                    out.add(stem.name)
     return sorted(out)
 
 
@@ -177,17 +177,32 @@ def base_candidate(kind: str, setting: str, directory: str | Path | None = None)
     return _nearest_env(kind, int(n), directory) or fam
 
 
+def fine_tune_candidate(kind: str, setting: str, directory: str | Path | None = None) -> Path:
+    """The per-count candidate a setting's :func:`base_candidate` is weighed against: its own
+    fine-tune ``policy-KIND@SETTING``; for an environment count without one, the per-count
+    ``policy-KIND@M-from-env`` with M nearest N (trained for another count); the setting's own
+    name (missing) where neither exists. Never a model of the other setting family."""
+    own = checkpoint_path(f"policy-{kind}@{setting}", directory)
+    if checkpoint_exists(own):
+        return own
+    family, n = _family(setting)
+    if family == "env":
+        return _nearest_env(kind, int(n), directory) or own
+    return own
+
+
 def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Path | None = None,
                       selection: str = "val") -> Path:
     """The policy checkpoint for ``kind`` (ours, gru, ...) in ``setting``, never one of the other
     setting family (:func:`sim.episodes.setting_family`): the setting's own fine-tune
-    ``policy-KIND@SETTING`` or its :func:`base_candidate`, picked by ``selection`` (one of
-    :data:`SELECTIONS`). A path setting without its own fine-tune is served by the path family
-    model ``policy-KIND@path`` if there is one, else ``policy-KIND``; an environment setting
-    without one by its base candidate (the family model ``policy-KIND@env`` first). Under
-    ``val`` the directory's selection file decides where it has a choice; where it is silent
-    an environment setting serves its family model if there is one (what sweeps over N use),
-    a path setting its fine-tune. A choice decided on other weights than the files now in the
+    (:func:`fine_tune_candidate`: ``policy-KIND@SETTING``, or for an environment count without
+    one the per-count model of the nearest count) or its :func:`base_candidate`, picked by
+    ``selection`` (one of :data:`SELECTIONS`). A path setting without its own fine-tune is
+    served by the path family model ``policy-KIND@path`` if there is one, else ``policy-KIND``;
+    an environment setting without any per-count model by its base candidate. Under ``val`` the
+    directory's selection file decides where it has a choice; where it is silent an environment
+    setting serves its family model if there is one (what sweeps over N use), a path setting
+    its fine-tune. A choice decided on other weights than the files now in the
     directory raises a one-line CheckpointError (run ``compare select`` again). An image-free
     kind (:data:`IMAGE_FREE_KINDS`) is always its ``policy-KIND``."""
     if selection not in SELECTIONS:
@@ -199,7 +214,7 @@ def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Pa
     base = base_candidate(kind, setting, directory)
     if selection == "base":
         return base
-    tuned = checkpoint_path(f"policy-{kind}@{setting}", directory)
+    tuned = fine_tune_candidate(kind, setting, directory)
     if not checkpoint_exists(tuned):
         fam = checkpoint_path(f"policy-{kind}@path", directory)
         return fam if family == "path" and checkpoint_exists(fam) else base

@@ -21,6 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "instead of running them")
     p.add_argument("--episodes", type=positive("--episodes", 1, 100_000), default=200,
                    help="val episodes per setting when the runs are made here (default 200)")
+    p.add_argument("--settings", default=None, metavar="S,S",
+                   help="settings whose candidates are run here (comma-separated; default: the paper's "
+                        "5-from-path, 10-from-path, all-from-path and the environment counts "
+                        "5,10,20,40,80,160-from-env)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=positive("--workers", 1, 64), default=None,
                    help="worker processes (default: one per core)")
@@ -35,18 +39,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from sim.episodes import parse_setting
+
     from ..executors import default_workers
     from ..run import RunConfig, RunError
-    from ..selection import decide, run_candidates, table, write_selection
+    from ..selection import SETTINGS, decide, run_candidates, table, write_selection
 
+    settings = SETTINGS if args.settings is None else \
+        tuple(v.strip() for v in args.settings.split(",") if v.strip())
+    for v in settings:
+        try:
+            parse_setting(v)
+        except ValueError as e:
+            raise UsageError(f"--settings: {e}") from None
+    if not settings:
+        raise UsageError("--settings: give at least one setting")
     ck = sensed_checkpoints(args.checkpoints, args.sensing, warn=lambda m: print(m, file=sys.stderr))
     try:
         if args.runs is None:
             sensing, actuation = sensing_configs(args)
             base = RunConfig(split="val", sensing=sensing, actuation=actuation)
-            dirs = run_candidates(args.workdir, episodes=args.episodes, seed=args.seed, checkpoints=ck,
-                                  workers=args.workers or default_workers(), cache=Cache(args.cache_dir),
-                                  base_config=base)
+            dirs = run_candidates(args.workdir, settings=settings, episodes=args.episodes, seed=args.seed,
+                                  checkpoints=ck, workers=args.workers or default_workers(),
+                                  cache=Cache(args.cache_dir), base_config=base)
         else:
             dirs = args.runs
         doc = decide(dirs, ck)

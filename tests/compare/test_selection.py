@@ -13,7 +13,14 @@ import pytest
 
 from compare.cli import main
 from compare.selection import RULE, SelectionError, decide, table, write_selection
-from learned.catalog import REPO_ROOT, SELECTION_FILE, base_candidate, policy_checkpoint, read_selection
+from learned.catalog import (
+    REPO_ROOT,
+    SELECTION_FILE,
+    base_candidate,
+    fine_tune_candidate,
+    policy_checkpoint,
+    read_selection,
+)
 from learned.checkpoint import CARD_FORMAT, CheckpointError, read_card
 
 
@@ -65,6 +72,36 @@ def test_the_rule_serves_the_fine_tune_unless_the_base_is_ahead_on_val(two_candi
     assert gru["fine_tune_minus_base"]["difference"] == pytest.approx(-0.5)
     assert gru["base"]["sha256"] == read_card(ck / "policy-gru")["weights"]["sha256"]
     assert "gru" in table(doc) and "base" in table(doc)
+
+
+def test_an_env_count_without_its_fine_tune_weighs_the_family_model_against_the_nearest_count(tmp_path):
+    ck = tmp_path / "ck"
+    for k in ("gru", "ours"):
+        _fake_checkpoint(ck, f"policy-{k}@env", f"{k} family".encode())
+        _fake_checkpoint(ck, f"policy-{k}@40-from-env", f"{k} 40".encode())
+    for n, results in ((20, {"gru": ([0, 0, 9, 9], [0, 9, 9, 9]), "ours": ([0, 9, 9, 9], [0, 9, 9, 9])}),
+                       (40, {"gru": ([0, 0, 9, 9], [0, 0, 9, 9]), "ours": ([0, 0, 0, 9], [0, 9, 9, 9])})):
+        s = f"{n}-from-env"
+        tuned = {k: f"policy-{k}@40-from-env" for k in results}
+        first = {k: a for k, (a, _) in results.items()}
+        per_count = _fake_run(tmp_path / f"{s}-fine-tune", ck, s, tuned, first)
+        family = _fake_run(tmp_path / f"{s}-base", ck, s, {k: f"policy-{k}@env" for k in results},
+                           {k: v[1] for k, v in results.items()})
+    doc = decide(sorted(tmp_path.glob("*-from-env-*")), ck)
+    assert list(doc["choices"]["gru"]) == ["20-from-env", "40-from-env"]
+    twenty = doc["choices"]["gru"]["20-from-env"]
+    assert twenty["fine_tune"]["name"] == "policy-gru@40-from-env"
+    assert twenty["base"]["name"] == "policy-gru@env"
+    assert twenty["serve"] == "fine-tune"  # 2/4 against 1/4
+    # a tie serves the model trained for the count: the family model at 20, the fine-tune at 40
+    assert doc["choices"]["ours"]["20-from-env"]["serve"] == "base"
+    assert doc["choices"]["gru"]["40-from-env"]["serve"] == "fine-tune"
+    assert doc["choices"]["ours"]["40-from-env"]["serve"] == "fine-tune"
+    write_selection(doc, ck)
+    assert policy_checkpoint("gru", "20-from-env", ck).name == "policy-gru@40-from-env"
+    assert policy_checkpoint("ours", "20-from-env", ck).name == "policy-ours@env"
+    assert policy_checkpoint("gru", "80-from-env", ck).name == "policy-gru@env"  # undecided: the family
+    assert per_count.exists() and family.exists()
 
 
 def test_the_file_decides_what_a_setting_loads_and_stale_weights_are_refused(two_candidates):
@@ -146,12 +183,14 @@ def test_the_shipped_selection_was_decided_on_val_on_the_shipped_weights():
     for kind, per in doc["choices"].items():
         for setting, c in per.items():
             ck = REPO_ROOT / "checkpoints"
-            tuned = ck / f"policy-{kind}@{setting}"
+            tuned = fine_tune_candidate(kind, setting, ck)
             for key, stem in (("base", base_candidate(kind, setting, ck)), ("fine_tune", tuned)):
                 card = read_card(stem)
                 assert c[key]["sha256"] == card["weights"]["sha256"], (kind, setting, key)
-            serve = "base" if c["base"]["val_success"] > c["fine_tune"]["val_success"] else "fine-tune"
-            assert c["serve"] == serve, (kind, setting)
+                assert c[key]["name"] == stem.name, (kind, setting, key)
+            b, t = c["base"]["val_success"], c["fine_tune"]["val_success"]
+            own = tuned.name == f"policy-{kind}@{setting}"
+            assert c["serve"] == ("base" if b > t or (b == t and not own) else "fine-tune"), (kind, setting)
 
 
 @pytest.mark.slow

@@ -11,8 +11,10 @@ import torch
 
 from learned.catalog import (
     base_candidate,
+    fine_tune_candidate,
     policy_checkpoint,
     served_note,
+    stale_selection,
     trained_references,
 )
 from learned.checkpoint import CARD_FORMAT, CheckpointError
@@ -180,6 +182,32 @@ def test_an_env_selection_weighs_the_family_model_and_a_stale_one_is_refused(tmp
         (ck / "selection.json").write_text(json.dumps({"choices": {"ours": {"40-from-env": choice}}}))
         assert policy_checkpoint("ours", "40-from-env", ck).name == want
     assert policy_checkpoint("ours", "80-from-env", ck).name == "policy-ours@env"
+
+
+def test_a_count_without_its_own_model_weighs_the_family_model_against_the_nearest_count(tmp_path):
+    ck = tmp_path / "ck"
+    _fake(ck, "policy-ours")
+    _fake(ck, "policy-ours@40-from-env", "40-from-env")
+    _fake(ck, "policy-ours@env", "env", [5, 160])
+    assert fine_tune_candidate("ours", "20-from-env", ck).name == "policy-ours@40-from-env"
+    assert fine_tune_candidate("ours", "40-from-env", ck).name == "policy-ours@40-from-env"
+    assert fine_tune_candidate("ours", "5-from-path", ck).name == "policy-ours@5-from-path"  # missing
+    assert fine_tune_candidate("gru", "20-from-env", ck).name == "policy-gru@20-from-env"
+    # without a choice the family model serves; --checkpoint-selection fine-tune the nearest count
+    assert policy_checkpoint("ours", "20-from-env", ck).name == "policy-ours@env"
+    assert policy_checkpoint("ours", "20-from-env", ck, "fine-tune").name == "policy-ours@40-from-env"
+    assert policy_checkpoint("ours", "20-from-env", ck, "base").name == "policy-ours@env"
+    choice = {"serve": "fine-tune", "base": {"name": "policy-ours@env", "sha256": "policy-ours@env"},
+              "fine_tune": {"name": "policy-ours@40-from-env", "sha256": "policy-ours@40-from-env"}}
+    (ck / "selection.json").write_text(json.dumps({"choices": {"ours": {"20-from-env": choice}}}))
+    assert policy_checkpoint("ours", "20-from-env", ck).name == "policy-ours@40-from-env"
+    assert policy_checkpoint("ours", "10-from-env", ck).name == "policy-ours@env"  # no choice there
+    assert stale_selection(ck) == []
+    # a per-count model nearer 20 arrives: the choice was made against another candidate
+    _fake(ck, "policy-ours@20-from-env", "20-from-env")
+    assert stale_selection(ck) == ["policy-ours@20-from-env"]
+    with pytest.raises(CheckpointError, match="compare select"):
+        policy_checkpoint("ours", "20-from-env", ck)
 
 
 def test_a_model_trained_for_another_count_or_family_is_named_in_one_line(tmp_path):
