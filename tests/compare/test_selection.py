@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from compare.cli import main
-from compare.selection import RULE, SelectionError, decide, table, write_selection
+from compare.selection import RULE, SETTINGS, SelectionError, decide, table, write_selection
 from learned.catalog import (
     REPO_ROOT,
     SELECTION_FILE,
@@ -202,15 +202,14 @@ def test_compare_select_runs_both_candidates_on_val_and_writes_the_decision(tmp_
     args = ["select", "--episodes", "1", "--workers", "1", "--workdir", str(work), "--checkpoints", str(ck)]
     assert main(args) == 0
     doc = read_selection(ck)
-    assert sorted(p.name for p in work.iterdir()) == sorted(
-        f"{s}-{m}" for s in ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
-        for m in ("base", "fine-tune"))
-    # a choice for every kind and setting the smoke set holds a fine-tune and its family's base of
-    # (ours-paper has no policy-ours-paper@env), none for the others
+    made = sorted(p.name for p in work.iterdir())
+    assert made == sorted(f"{s}-{m}" for s in SETTINGS for m in ("base", "fine-tune"))
+    # a choice for every kind and setting the smoke set holds a per-count model and its family's
+    # base of (ours-paper has no policy-ours-paper@env), none for the others
     held = {(k, s) for k in doc["choices"] for s in doc["choices"][k]}
-    want = {(k, s) for k in ("ours", "ours-paper", "gru", "nearest-neighbor")
-            for s in ("5-from-path", "10-from-path", "all-from-path", "40-from-env")
-            if (ck / f"policy-{k}@{s}.pt").exists() and base_candidate(k, s, ck).name != f"policy-{k}@{s}"}
+    want = {(k, s) for k in ("ours", "ours-paper", "gru", "nearest-neighbor") for s in SETTINGS
+            if (tuned := fine_tune_candidate(k, s, ck)).with_suffix(".pt").exists()
+            and base_candidate(k, s, ck).with_suffix(".pt").exists() and base_candidate(k, s, ck) != tuned}
     assert held == want and ("gru", "40-from-env") not in held
     assert f"wrote {ck / SELECTION_FILE}" in capsys.readouterr().out
     # decided from the runs it made: the same document from --runs
