@@ -245,6 +245,34 @@ def cells(doc: dict[str, Any]) -> list[tuple[str, str, list[str], list[list[str]
     return out
 
 
+def side_by_side(docs: list[tuple[str, dict[str, Any]]], keys: tuple[str, ...] = ("path-following",
+                                                                             "full-system")
+                 ) -> list[tuple[str, str, list[str], list[list[str]]]]:
+    """The same tables measured in several modes (``[(label, tables doc)]``, e.g. ideal,
+    realistic and realistic + drift sensing), one success column per mode with its interval:
+    ``[(key, title, header, rows)]``; a row a mode did not run reads ``-``. Rows in the first
+    mode's order, then any the others add."""
+    out = []
+    for key, title, _ in TITLES:
+        if key not in keys:
+            continue
+        per = [{(r["method"], r["setting"]): r for r in (d.get(key) or {}).get("rows", [])} for _, d in docs]
+        order: list[tuple[str, str | None]] = []
+        for rows in per:
+            order += [k for k in rows if k not in order]
+        if not order:
+            continue
+        header = ["Method", "Setting", *(f"{label}: success % [95% CI]" for label, _ in docs)]
+        rows = []
+        for k in order:
+            some = next(r[k] for r in per if k in r)
+            rows.append([some["label"], some["setting"] or "any",
+                         *(_ci(r[k]["success_rate"], r[k]["success_ci95"], 100.0) if k in r else "-"
+                           for r in per)])
+        out.append((key, title, header, rows))
+    return out
+
+
 def markdown(doc: dict[str, Any], bootstrap: dict | None = None, *, level: int = 3) -> list[str]:
     """The tables as Markdown lines (a heading of ``level`` over each, the caption under it),
     from :func:`tables`."""

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from .paper_tables import markdown as tables_markdown
+from .paper_tables import side_by_side
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_MD = Path("docs/results.md")
@@ -118,9 +119,9 @@ def _target_value(t: dict[str, Any], *, short: bool) -> str:
     if kind == "median per-step position error (m)":
         return f"{_f(100 * v, 2)} cm" + ("" if short or t.get("p90") is None
                                           else f" (p90 {_f(100 * t['p90'], 2)} cm, {t['steps']:,} steps)")
-    if kind in ("wrong-fix rate", "replan success rate", "episodes complete"):
+    if kind in ("wrong-fix rate", "replan success rate", "episodes complete", "episodes the same"):
         n = {"wrong-fix rate": "fixes", "replan success rate": "replans",
-             "episodes complete": "episodes"}[kind]
+             "episodes complete": "episodes", "episodes the same": "episodes"}[kind]
         return _pct(v) + ("" if short or n not in t else f" of {t[n]:,} {n}")
     if "learned" in t and "sift" in t:
         s = " / ".join(_f(x, 3) for x in t["learned"])
@@ -211,8 +212,10 @@ def _targets_section(name: str, d: dict[str, Any]) -> list[str]:
             bar = f"<= {_f(100 * thr, 0)} cm"
         elif t["kind"] == "wrong-fix rate":
             bar = f"<= {_pct(thr)}"
-        elif t["kind"] in ("replan success rate", "episodes complete"):
+        elif t["kind"] in ("replan success rate", "episodes complete", "episodes the same"):
             bar = f">= {_pct(thr)}"
+        elif "|.| <= bar" in t["kind"]:
+            bar = f"|.| <= {_pts(thr)} points"
         else:
             bar = f"> {_f(thr, 1)}"
         rows.append([t["target"], _target_value(t, short=False), bar, t["status"]])
@@ -432,6 +435,48 @@ def _families(d: dict[str, Any]) -> list[str]:
             table(d)]
 
 
+SENSING_TARGETS: tuple[tuple[str, str, str, Path], ...] = (
+    ("realistic", "realistic", "lattice", Path("bench/targets-realistic/test/targets.json")),
+    ("realistic + drift", "realistic", "drift", Path("bench/targets-realistic-drift/test/targets.json")))
+"""``(label, sensing mode, actuation mode, file)`` of ``compare targets --sensing ... --actuation
+...`` on test (issue 42), rendered beside the ideal run of :data:`TARGETS_DIR` when present."""
+
+
+def _modes(root: Path) -> list[tuple[str, Path, dict[str, Any]]]:
+    """The sensing modes' targets documents present, checked against the modes they claim."""
+    got = []
+    for label, sensing, actuation, rel in SENSING_TARGETS:
+        if not (root / rel).exists():
+            continue
+        d = _load(root, rel)
+        was = ((d.get("sensing") or {}).get("mode"), (d.get("actuation") or {}).get("mode"))
+        if was != (sensing, actuation):
+            raise ResultsDocError(f"{rel}: ran under sensing {was[0]!r} and actuation {was[1]!r}, not "
+                                  f"{sensing!r} and {actuation!r} as its place says")
+        got.append((label, rel, d))
+    return got
+
+
+def _sensing_sections(root: Path, ideal: dict[str, Any] | None) -> list[str]:
+    modes = _modes(root)
+    if not modes:
+        return []
+    docs = ([("ideal", ideal)] if ideal is not None else []) + [(label, d) for label, _, d in modes]
+    out = ["## The paper's tables under realistic sensing and drift (issue 42)", "",
+           "The same test episodes and shipped models in each mode: `ideal` (deterministic renders on "
+           "the lattice, the paper's setting), `realistic` (jittered cameras and photometric noise, "
+           "`sim.sensing`), `realistic + drift` (also a continuous true pose with noisy forwards and "
+           "turns). Success with its interval (two-stage bootstrap over buildings, then episodes); the "
+           "modes are not paired here (each file holds its own rows).", ""]
+    for _key, title, header, rows in side_by_side([(label, d.get("tables") or {}) for label, d in docs]):
+        out += [f"### {title}", "", *_table(header, rows), ""]
+    for label, rel, d in modes:
+        out += [f"## The paper's bars under {label} sensing", ""]
+        out += _render(rel, lambda rel=rel, d=d: _targets_section(str(rel), d))
+        out.append("")
+    return out
+
+
 SELECTION = Path("checkpoints/selection.json")
 """Which checkpoint each setting serves, decided on val (``compare select``)."""
 
@@ -517,6 +562,7 @@ def render_results(root: Path = ROOT) -> str:
     for rel, d in _targets(root).values():
         out += _render(rel, lambda rel=rel, d=d: _targets_section(str(rel), d))
         out.append("")
+    out += _sensing_sections(root, _targets(root)["test"][1] if "test" in TARGET_SPLITS else None)
     if (root / CLASSICAL_TARGETS).exists():
         d = _load(root, CLASSICAL_TARGETS)
         out += ["## The classical pipeline's bars (`compare targets --parts classical`)", "",

@@ -10,7 +10,12 @@ Runs what the bars need on one split, every row on the same episodes, and checks
   setting (5/10/all from path, 40 from env), plus ``ours-perturbed`` on all from path (and
   ``ours-uncalibrated-perturbed``, the network without its start-view calibration, shown
   beside the bar; and both again with a change drawn anew every step, ``--perturbation
-  step``, in ``...-perturbed-step``, shown as well), and the ablation rows :data:`ABLATION`;
+  step``, in ``...-perturbed-step``, shown as well), the ablation rows :data:`ABLATION`, and the
+  leak audit ``frame-identity`` on all from path (issue 42: within 3 points of open loop is a
+  bar under ``--sensing realistic``, shown under ideal, as is the network alone's drop with a
+  change drawn anew every step); under realistic sensing with lattice actuation also the oracle
+  again under ideal sensing (``path-following/ideal-sensing/oracle``), which must come out the
+  same on every episode;
 * **full system** (the paper's Table 2): ``learned+open-loop``, ``learned+ours`` and
   ``learned+open-loop-no-noise``, and the paper's planner ``learned-paper+open-loop``,
   ``learned-paper+ours``, ``learned-paper+ours-paper`` (shown, no bar), plans from 40 env images;
@@ -85,6 +90,14 @@ SWEEP_IMAGES = "5,10,20,40,80"
 OURS_BARS: dict[str, float] = {"all-from-path": 0.80, "10-from-path": 0.52, "5-from-path": 0.44,
                                "40-from-env": 0.37}
 PERTURBED_MAX_DROP = 0.10
+AUDIT = "frame-identity"
+"""The leak audit (:class:`sim.executors.FrameIdentityExecutor`), run on all from path where
+every path state has a registered image; an audit line, not a method of the tables."""
+AUDIT_MAX_GAP = 0.03
+IDEAL_ORACLE = "path-following/ideal-sensing/oracle"
+"""Under a sensing mode other than ideal (lattice actuation): the oracle again under ideal
+sensing on the same episodes; every episode must come out the same (the jitter must not change
+the true state)."""
 NO_NOISE_BAR = 0.70
 FULL_OURS_BAR = 0.27
 
@@ -126,19 +139,34 @@ def _rows(cfg_kw: dict, split: str, episodes: int, seed: int, checkpoints, sensi
             out.append((f"path-following/all-from-path/{m}-step", ("all-from-path", m, "step")))
         for m in ABLATION:
             out.append((f"path-following/all-from-path/{m}", ("all-from-path", m)))
+        out.append((f"path-following/all-from-path/{AUDIT}", ("all-from-path", AUDIT)))
+        if _is_realistic_lattice(sensing, actuation):
+            out.append((IDEAL_ORACLE, ("all-from-path", "oracle", None, "ideal")))
     else:
         for m in FULL:
             out.append((f"full-system/{m}", ("40-from-env", m)))
     rows = []
     task = cfg_kw["task"]
-    for d, (s, m, *per) in out:
+    for d, (s, m, *extra) in out:
+        per, mode = (extra + [None, None])[:2]
         miss = M.missing_checkpoints([m], task, s, checkpoints)
         if miss:
             rows.append((d, f"no checkpoint {miss[m]}"))
-        else:
-            rows.append((d, RunConfig(setting=s, methods=(m,), **common,
-                                      **({"perturbation": per[0]} if per else {}))))
+            continue
+        kw = dict(common, **({"perturbation": per} if per else {}))
+        if mode is not None:  # the same episodes under another sensing mode (the oracle's check)
+            from sim.sensing import SENSING_PRESETS
+
+            kw["sensing"] = SENSING_PRESETS[mode]
+        rows.append((d, RunConfig(setting=s, methods=(m,), **kw)))
     return rows
+
+
+def _is_realistic_lattice(sensing, actuation) -> bool:
+    """Whether ``sensing`` (a config or None: ideal) is other than ideal while ``actuation``
+    keeps the robot on the lattice: where the oracle must equal the ideal oracle."""
+    lattice = actuation is None or actuation.mode == "lattice"
+    return sensing is not None and sensing.mode != "ideal" and lattice
 
 
 def _sensing_kw(sensing, actuation) -> dict:
@@ -287,8 +315,33 @@ def _bar(name: str, kind: str, threshold: float | None, dirs: list[str], value=N
             "status": status, "runs": dirs, **({"why": why} if why else {}), **extra}
 
 
-def evaluate(out: Path, seed: int = 0) -> list[dict]:
-    """Every bar from the run and sweep directories under ``out`` (missing ones say so)."""
+def _same_outcomes(a: Path, b: Path) -> dict | None:
+    """Episodes two rows both ran and how many of them came out the same (final distance,
+    actions, collisions, failed forwards and the trajectory's states and actions), or None."""
+    cols = ["episode_id", "final_distance", "actions_taken", "collisions", "forward_failures", "trajectory"]
+    fa, fb = a / "episodes.parquet", b / "episodes.parquet"
+    if not fa.exists() or not fb.exists():
+        return None
+    da, db = (pd.read_parquet(f, columns=cols).set_index("episode_id") for f in (fa, fb))
+    common = da.index.intersection(db.index)
+    if len(common) == 0:
+        return None
+
+    def key(row) -> tuple:
+        t = json.loads(row["trajectory"]) if isinstance(row["trajectory"], str) else {}
+        return (float(row["final_distance"]), int(row["actions_taken"]), int(row["collisions"]),
+                int(row["forward_failures"]), json.dumps(t.get("states")), json.dumps(t.get("actions")))
+
+    same = sum(key(da.loc[i]) == key(db.loc[i]) for i in common)
+    return {"episodes": int(len(common)), "same": int(same)}
+
+
+def evaluate(out: Path, seed: int = 0, *, sensing: str = "ideal", actuation: str = "lattice") -> list[dict]:
+    """Every bar from the run and sweep directories under ``out`` (missing ones say so).
+    ``sensing`` / ``actuation``: the modes the rows ran in (preset names), which decide the
+    bars of realistic sensing (issue 42): the leak audit is a bar there and shown under ideal,
+    the oracle must equal the ideal oracle under realistic sensing with lattice actuation, and
+    the network alone's drop with a change drawn anew every step is a bar there."""
     out = Path(out)
     bars: list[dict] = []
 
@@ -342,8 +395,27 @@ def evaluate(out: Path, seed: int = 0) -> list[dict]:
          f"{PERTURBED_MAX_DROP:.0%}", clean, f"{pf}/all-from-path/ours-uncalibrated-perturbed")
     drop(f"(shown, not a bar of the issue) a change drawn anew every step: Ours loses at most "
          f"{PERTURBED_MAX_DROP:.0%}", clean, f"{pf}/all-from-path/ours-perturbed-step")
-    drop(f"(shown, not a bar of the issue) a change drawn anew every step: the network alone loses at most "
-         f"{PERTURBED_MAX_DROP:.0%}", clean, f"{pf}/all-from-path/ours-uncalibrated-perturbed-step")
+    realistic = sensing != "ideal"
+    shown = "" if realistic else "(shown, not a bar of the issue) "
+    drop(f"{shown}a change drawn anew every step: the network alone (no fit to the perturbation family) "
+         f"loses at most {PERTURBED_MAX_DROP:.0%}", clean,
+         f"{pf}/all-from-path/ours-uncalibrated-perturbed-step")
+    fi, ol = f"{pf}/all-from-path/{AUDIT}", f"{pf}/all-from-path/open-loop"
+    p = paired(fi, ol)
+    bars.append(_bar(f"{shown}Leak audit: {AUDIT} within {AUDIT_MAX_GAP:.0%} of open-loop (all-from-path, "
+                     f"{sensing} sensing)", "paired difference, |.| <= bar (frame-identity - open-loop)",
+                     AUDIT_MAX_GAP, [fi, ol], None if p is None else p["difference"],
+                     None if p is None else p["ci95"],
+                     None if p is None else bool(abs(p["difference"]) <= AUDIT_MAX_GAP),
+                     **({} if p is None else {"episodes": p["episodes"], "significant": p["significant"]})))
+    if realistic and actuation == "lattice":
+        a = f"{pf}/all-from-path/oracle"
+        same = _same_outcomes(out / a, out / IDEAL_ORACLE)
+        bars.append(_bar(f"The oracle under {sensing} sensing equals the ideal oracle (every episode)",
+                         "episodes the same", 1.0, [a, IDEAL_ORACLE],
+                         None if same is None else same["same"] / same["episodes"], None,
+                         None if same is None else same["same"] == same["episodes"],
+                         **({} if same is None else {"episodes": same["episodes"]})))
     d = f"full-system/{M.NO_NOISE}"
     v, ci = rate(d)
     bars.append(_bar(f"mapper+planner open-loop plans without noise succeed >= {NO_NOISE_BAR:.0%}",
@@ -488,7 +560,7 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
             continue
         sweep(kind, images=SWEEP_IMAGES, split=split, episodes=sweep_episodes, seed=seed, out=d, cache=cache,
               checkpoints=checkpoints, progress=progress, sensing=sensing)
-    bars = evaluate(out, seed=seed)
+    bars = evaluate(out, seed=seed, sensing=sensing, actuation=actuation)
     tabs = paper_tables(out, SETTINGS, POLICIES, FULL, seed=seed)
     seen = _buildings(out, [d for d, _ in plans])
     boot = bootstrap_info(seen)

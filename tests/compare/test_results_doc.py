@@ -228,3 +228,31 @@ def test_a_targets_file_says_which_rows_served_their_base(tmp_path, old_targets)
     assert ("Base or fine-tune per setting as `checkpoints/selection.json` (SHA-256 `abababababab`) decided "
             "on val: every row its setting's fine-tune except `gru` at all-from-path (the base).") \
         in results_doc.render_results(root)
+
+
+def test_the_sensing_modes_render_beside_ideal_and_a_file_in_the_wrong_place_is_refused(tmp_path):
+    """Issue 42: `compare targets --sensing realistic [--actuation drift]` on test renders its
+    bars, and Tables 1 and 2 side by side with ideal (one success column per mode)."""
+    root = _copy_inputs(tmp_path)
+    assert "under realistic sensing" not in results_doc.render_results(root)
+    ideal = json.loads((root / results_doc.TARGETS_DIR / "test" / "targets.json").read_text())
+    ours = next(r for r in ideal["tables"]["path-following"]["rows"]
+                if r["method"] == "ours" and r["setting"] == "all-from-path")
+    mine = {**ours, "success_rate": 0.5, "success_ci95": [0.45, 0.55]}
+    label, _, _, rel = results_doc.SENSING_TARGETS[0]
+    doc = {**ideal, "sensing": {"mode": "realistic"}, "actuation": {"mode": "lattice"},
+           "tables": {"path-following": {"rows": [mine]}}}
+    (root / rel).parent.mkdir(parents=True)
+    (root / rel).write_text(json.dumps(doc))
+    md = results_doc.render_results(root)
+    assert "## The paper's tables under realistic sensing and drift (issue 42)" in md
+    assert "| Method | Setting | ideal: success % [95% CI] | realistic: success % [95% CI] |" in md
+    lo, hi = (100 * v for v in ours["success_ci95"])
+    assert (f"| Ours | all-from-path | {100 * ours['success_rate']:.1f} [{lo:.1f}, {hi:.1f}] | "
+            f"50.0 [45.0, 55.0] |") in md
+    assert "| Oracle (true state) | any |" in md and "## The paper's bars under realistic sensing" in md
+    doc["sensing"] = {"mode": "ideal"}
+    (root / rel).write_text(json.dumps(doc))
+    with pytest.raises(ResultsDocError, match="ran under sensing 'ideal' and actuation 'lattice', not "
+                                              "'realistic' and 'lattice'"):
+        results_doc.render_results(root)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
@@ -18,9 +19,9 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     doc = targets(split=TEST0, episodes=3, out=out, parts=("path-following", "full-system"), progress=False,
                   log=lambda m: None)
     bars = {b["target"]: b for b in doc["targets"]}
-    # the issue's 15, the network alone beside the perturbation bar, per-step draws; the classical
-    # part's 5 bars and 4 shown rows (not asked for: missing)
-    assert len(bars) == 27
+    # the issue's 15, the network alone beside the perturbation bar, per-step draws, the leak audit
+    # (shown under ideal sensing); the classical part's 5 bars and 4 shown rows (not asked for: missing)
+    assert len(bars) == 28
     assert {b["status"] for n, b in bars.items() if "lassical" in n} == {"missing"}
     assert all(b["status"] in ("pass", "fail", "missing") for b in bars.values())
     # a success bar is the run's own summary, and its status follows the threshold
@@ -35,13 +36,13 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     assert bars["Mapper free-space AP increases with the number of images"]["status"] == "missing"
     # the bars' table, then Table 1 (initial, open-loop, oracle, 5 policies x 4 settings) and Table 2
     # (initial and the 6 full-system rows) and Table 3 (the 7 ablation rows), each with its header and rule
-    assert (out / "targets.md").read_text().count("\n|") == 29 + 25 + 9 + 9
+    assert (out / "targets.md").read_text().count("\n|") == 30 + 25 + 9 + 9
     t1 = doc["tables"]["path-following"]["rows"]
     assert [r["method"] for r in t1[:3]] == ["initial", "open-loop", "oracle"] and len(t1) == 23
     assert all(r["episodes"] == 3 for r in t1) and len(doc["tables"]["full-system"]["rows"]) == 7
     shown = [b for n, b in bars.items() if n.startswith("(shown, not a bar of the issue)")]
     assert [b["runs"][1].rsplit("/", 1)[1] for b in shown] == [
-        "ours-uncalibrated-perturbed", "ours-perturbed-step", "ours-uncalibrated-perturbed-step"]
+        "ours-uncalibrated-perturbed", "ours-perturbed-step", "ours-uncalibrated-perturbed-step", "open-loop"]
     assert all(b["episodes"] == 3 and b["status"] in ("pass", "fail") for b in shown)
     step = json.loads((out / "path-following/all-from-path/ours-perturbed-step/config.json").read_text())
     assert step["config"]["perturbation"] == "step" and step["config"]["methods"] == ["ours-perturbed"]
@@ -176,3 +177,60 @@ def test_the_classical_part_runs_its_rows(tmp_path, world):
     assert len(df) == 2 and all(len(t["loc"]) == len(t["actions"]) == len(t["fix_error_m"]) for t in traj)
     conf = json.loads((out / "classical/texture-0/classical/config.json").read_text())
     assert conf["config"]["world"]["building"]["texture_richness"] == 0.0
+
+
+def _oracle_row(path, finals, states):
+    import pandas as pd
+
+    path.mkdir(parents=True)
+    n = len(finals)
+    pd.DataFrame({"episode_id": [f"e{k:03d}" for k in range(n)], "building_seed": [k % 2 for k in range(n)],
+                  "final_distance": finals, "actions_taken": [3] * n, "collisions": [0] * n,
+                  "forward_failures": [1] * n,
+                  "trajectory": [json.dumps({"states": s, "actions": [3, 3, 3]}) for s in states]}
+                 ).to_parquet(path / "episodes.parquet")
+
+
+def test_realistic_sensing_makes_the_leak_audit_and_the_per_step_drop_bars_and_checks_the_oracle(tmp_path):
+    """Issue 42's bars: under ideal the audit and the network alone's per-step drop are shown;
+    under realistic sensing they are bars, and the oracle must come out the same as under ideal
+    sensing on every episode (with lattice actuation only)."""
+    pf = tmp_path / "path-following" / "all-from-path"
+    # the audit reads the leak under ideal: 4 of 4 against open loop's 1 of 4
+    _row(pf / "frame-identity", [1, 1, 1, 1], [0, 0, 1, 1])
+    _row(pf / "open-loop", [1, 0, 0, 0], [0, 0, 1, 1])
+    ideal = {b["target"]: b for b in evaluate(tmp_path)}
+    audit = ideal["(shown, not a bar of the issue) Leak audit: frame-identity within 3% of open-loop "
+                  "(all-from-path, ideal sensing)"]
+    assert audit["value"] == pytest.approx(0.75) and audit["status"] == "fail" and audit["episodes"] == 4
+    assert not any(n.startswith("The oracle under") for n in ideal)
+    real = {b["target"]: b for b in evaluate(tmp_path, sensing="realistic")}
+    assert real["Leak audit: frame-identity within 3% of open-loop (all-from-path, realistic sensing)"][
+        "status"] == "fail"
+    assert any(n.startswith("a change drawn anew every step: the network alone") for n in real)
+    oracle = "The oracle under realistic sensing equals the ideal oracle (every episode)"
+    assert real[oracle]["status"] == "missing"
+    walk = [[[0, 0, 0], [0, 1, 0]], [[0, 0, 0], [1, 0, 0]]]
+    _oracle_row(pf / "oracle", [0, 0], walk)
+    _oracle_row(tmp_path / "path-following" / "ideal-sensing" / "oracle", [0, 0], walk)
+    b = {b["target"]: b for b in evaluate(tmp_path, sensing="realistic")}[oracle]
+    assert b["value"] == 1.0 and b["status"] == "pass" and b["episodes"] == 2
+    shutil.rmtree(tmp_path / "path-following" / "ideal-sensing" / "oracle")
+    moved = [walk[0], [[0, 0, 0], [1, 1, 0]]]
+    _oracle_row(tmp_path / "path-following" / "ideal-sensing" / "oracle", [0, 0], moved)
+    b = {b["target"]: b for b in evaluate(tmp_path, sensing="realistic")}[oracle]
+    assert b["value"] == 0.5 and b["status"] == "fail"  # one trajectory moved
+    assert not any(n.startswith("The oracle under") for n in
+                   (b["target"] for b in evaluate(tmp_path, sensing="realistic", actuation="drift")))
+
+
+def test_targets_run_the_audit_and_under_realistic_sensing_the_ideal_oracle():
+    from compare.targets import IDEAL_ORACLE, _rows
+    from sim.sensing import DRIFT, IDEAL, REALISTIC
+
+    ideal = dict(_rows({"task": "path-following"}, "val", 2, 0, None, IDEAL))
+    assert "path-following/all-from-path/frame-identity" in ideal and IDEAL_ORACLE not in ideal
+    real = dict(_rows({"task": "path-following"}, "val", 2, 0, None, REALISTIC))
+    assert real[IDEAL_ORACLE].sensing == IDEAL and real[IDEAL_ORACLE].methods == ("oracle",)
+    assert real["path-following/all-from-path/oracle"].sensing == REALISTIC
+    assert IDEAL_ORACLE not in dict(_rows({"task": "path-following"}, "val", 2, 0, None, REALISTIC, DRIFT))
