@@ -227,7 +227,9 @@ def _targets_section(name: str, d: dict[str, Any]) -> list[str]:
         out += ["", "Skipped: " + "; ".join(f"{k}: {skipped[k]}" for k in sorted(skipped)) + "."]
     sel = d.get("checkpoint_selection")  # files from before the selection have none
     if sel:
-        base = [f"`{k}` at {s}" for k, per in sel["serve"].items() for s, v in per.items() if v == "base"]
+        ran = set(((d.get("tables") or {}).get("path-following") or {}).get("settings") or ())
+        base = [f"`{k}` at {s}" for k, per in sel["serve"].items() for s, v in per.items()
+                if v == "base" and (not ran or s in ran)]  # the settings the rows ran in
         where = "checkpoints/" + sel["path"].rsplit("checkpoints/", 1)[-1]
         out += ["", f"Base or fine-tune per setting as `{where}` "
                     f"(SHA-256 `{sel['sha256'][:12]}`) decided on val: every row its setting's fine-tune"

@@ -42,7 +42,8 @@ def test_the_shipped_targets_are_the_fair_protocol_set_on_the_fifty_test_buildin
         assert card["sha256"] == shipped["weights"]["sha256"], name
     md = results_doc.render_results(ROOT)
     assert "### Split `test`" in md and "#### Table 1: path following" in md
-    assert "except `gru` at all-from-path, `nearest-neighbor` at all-from-path (the base)" in md
+    assert ("except `ours` at 40-from-env, `gru` at all-from-path, `nearest-neighbor` at all-from-path "
+            "(the base)") in md
     # the classical part ran on its own on the same split: the headline takes its bars
     head = results_doc.render_headline(ROOT)
     assert "| Classical: median per-step position error <= 10 cm | 1.04 cm | pass |" in head
