@@ -106,7 +106,10 @@ MAKE_MODELS = ("mapper-free-space", "policy-ours", "policy-ours@5-from-path")
 def test_make_checkpoints_on_the_smoke_preset(tmp_path, cache_dir):
     env = {**os.environ, "NAVCOMPARE_CACHE": str(cache_dir)}
     out, work, curves = tmp_path / "ck", tmp_path / "runs", tmp_path / "curves.png"
-    cmd = ["make", "--no-print-directory", "checkpoints", "PRESET=smoke", f"CHECKPOINTS_DIR={out}",
+    # -o: the suite runs in an installed environment, so set-up is not remade (from a worktree
+    # sharing a venv, a remade set-up would re-point the editable install at the worktree)
+    cmd = ["make", "--no-print-directory", "-o", ".venv/.setup-stamp", "checkpoints", "PRESET=smoke",
+           f"CHECKPOINTS_DIR={out}",
            f"TRAIN_DIR={work}", f"CURVES={curves}", f"BIN={Path(sys.executable).parent}",
            f"ARGS=--models {','.join(MAKE_MODELS)}"]
     r = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=1200)
