@@ -171,6 +171,74 @@ def write_selection(doc: dict, checkpoints: str | Path | None = None, out: str |
     return p
 
 
+def unserved(doc: dict, checkpoints: str | Path | None = None) -> list[str]:
+    """The per-setting fine-tunes (``policy-KIND@SETTING``, not a family model) in ``checkpoints``
+    that the selection ``doc`` weighed and rejected at their setting and serves nowhere else
+    (e.g. not as the nearest count's model of another environment count). A setting the
+    document does not decide serves no such model: a path setting serves its own fine-tune
+    (which the document then decided), an environment count the family model ``policy-KIND@env``
+    (a per-count model is only ever rejected where the family model exists)."""
+    from learned.catalog import checkpoint_exists, checkpoint_path
+    from sim.episodes import SETTING_FAMILIES
+
+    per = [c for kinds in doc.get("choices", {}).values() for c in kinds.values()]
+    served = {c["base" if c["serve"] == "base" else "fine_tune"]["name"] for c in per}
+    rejected = {c["fine_tune"]["name"] for c in per if c["serve"] == "base"}
+    return sorted(n for n in rejected - served
+                  if "@" in n and n.split("@", 1)[1] not in SETTING_FAMILIES
+                  and checkpoint_exists(checkpoint_path(n, checkpoints)))
+
+
+def train_command(name: str, checkpoints: str | Path | None = None) -> str:
+    """The ``compare checkpoints`` command that trains ``name`` back into ``checkpoints`` as its
+    card records it was trained (preset, sensing, actuation, weights dtype)."""
+    from learned.catalog import checkpoint_dir, checkpoint_path, read_card
+    from learned.loops import POLICY_PRESETS
+    from learned.pretrained import is_finished
+
+    stem = checkpoint_path(name, checkpoints)
+    card = read_card(stem)
+    seeds = card.get("seeds") or {}
+    sensing, actuation = seeds.get("sensing", "ideal"), seeds.get("actuation", "lattice")
+    preset = next((p for p in POLICY_PRESETS if is_finished(stem, p, sensing, actuation)), "cpu")
+    parts = [f"compare checkpoints --preset {preset} --models {name} --out {checkpoint_dir(checkpoints)}"]
+    if sensing != "ideal" or actuation != "lattice":
+        parts.append(f"--sensing {sensing} --actuation {actuation}")
+    dtype = (card.get("weights") or {}).get("dtype", "float32")
+    if dtype != "float32":
+        parts.append(f"--weights-dtype {dtype}")
+    return " ".join(parts)
+
+
+def leave_out(doc: dict, names, checkpoints: str | Path | None = None) -> dict[str, dict]:
+    """Record ``names`` (from :func:`unserved`) as left out in ``doc`` (``doc["left_out"]``: each
+    one's weights SHA-256, bytes, why and the command that trains it back), write ``doc`` as the
+    directory's selection file, then delete the checkpoints' files. Returns the entries. The
+    file is written before anything is deleted, so an interruption leaves a consistent directory
+    (a left-out entry whose files are still there is ignored)."""
+    from learned.catalog import checkpoint_path, read_card
+
+    entries = {}
+    for n in names:
+        stem = checkpoint_path(n, checkpoints)
+        files = sorted(stem.parent.glob(f"{stem.name}.*"))
+        where = [f"{s} (serves {c['base']['name']}: {100 * c['base']['val_success']:.1f}% against "
+                 f"{100 * c['fine_tune']['val_success']:.1f}% on val)"
+                 for per in doc["choices"].values() for s, c in per.items() if c["fine_tune"]["name"] == n]
+        entries[n] = {"sha256": (read_card(stem).get("weights") or {}).get("sha256"),
+                      "bytes": int(sum(f.stat().st_size for f in files)),
+                      "why": "served at no setting: rejected at " + "; ".join(where),
+                      "train": train_command(n, checkpoints)}
+    doc = {**doc, "left_out": {**(doc.get("left_out") or {}), **entries}}
+    write_selection(doc, checkpoints)
+    for n in names:
+        stem = checkpoint_path(n, checkpoints)
+        for f in stem.parent.glob(f"{stem.name}.*"):
+            if f.name in (f"{stem.name}.pt", f"{stem.name}.json") or f.name.startswith(f"{stem.name}.state"):
+                f.unlink()
+    return entries
+
+
 def run_candidates(workdir: str | Path, *, settings=SETTINGS, episodes: int = 200, seed: int = 0,
                    checkpoints: str | Path | None = None, workers: int = 1, cache=None,
                    base_config=None, progress: bool = True) -> list[Path]:

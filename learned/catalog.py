@@ -120,16 +120,34 @@ def _weights_sha(stem: Path) -> str | None:
     return (read_card(stem).get("weights") or {}).get("sha256")
 
 
+def left_out(directory: str | Path | None = None) -> dict[str, dict]:
+    """The checkpoints the directory's selection file left out (``compare select
+    --leave-out-unserved``: fine-tunes its val selection serves at no setting) and that are not
+    in the directory now, ``{name: entry}`` (each entry: the weights' SHA-256, bytes and the
+    command that trains it back); {} without a file."""
+    gone = (read_selection(directory) or {}).get("left_out") or {}
+    return {n: e for n, e in gone.items() if not checkpoint_exists(checkpoint_path(n, directory))}
+
+
+def _decided_candidates(kind: str, setting: str, choice: dict, directory) -> tuple[tuple[Path, str], ...]:
+    """The candidates a choice was decided between, as the directory holds them now: ``(stem,
+    key)`` pairs; only the base where the choice's fine-tune was left out."""
+    base = (base_candidate(kind, setting, directory), "base")
+    if (choice.get("fine_tune") or {}).get("name") in left_out(directory):
+        return (base,)
+    return base, (fine_tune_candidate(kind, setting, directory), "fine_tune")
+
+
 def stale_selection(directory: str | Path | None = None) -> list[str]:
     """Names of the checkpoints whose weights differ from those the directory's selection file
-    was decided on (retrained since, or gone); [] without a file."""
+    was decided on (retrained since, or gone); [] without a file. A fine-tune the file left out
+    (:func:`left_out`) is not stale: the base its setting serves is checked instead."""
     doc = read_selection(directory)
     out = set()
     for kind, per in ((doc or {}).get("choices") or {}).items():
         for setting, choice in per.items():
-            pair = ((base_candidate(kind, setting, directory), "base"),
-                    (fine_tune_candidate(kind, setting, directory), "fine_tune"))
-            if pair[0][0] == pair[1][0]:
+            pair = _decided_candidates(kind, setting, choice, directory)
+            if len(pair) == 2 and pair[0][0] == pair[1][0]:
                 continue  # one candidate: it is served whatever the file says
             for stem, key in pair:
                 if not checkpoint_exists(stem) or (choice.get(key) or {}).get("sha256") != _weights_sha(stem):
@@ -203,8 +221,10 @@ def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Pa
     directory's selection file decides where it has a choice; where it is silent an environment
     setting serves its family model if there is one (what sweeps over N use), a path setting
     its fine-tune. A choice decided on other weights than the files now in the
-    directory raises a one-line CheckpointError (run ``compare select`` again). An image-free
-    kind (:data:`IMAGE_FREE_KINDS`) is always its ``policy-KIND``."""
+    directory raises a one-line CheckpointError (run ``compare select`` again). Where the file
+    left the setting's fine-tune out (:func:`left_out`), both ``val`` and ``fine-tune`` serve
+    the base the file chose (``compare run`` records it in config.json). An image-free kind
+    (:data:`IMAGE_FREE_KINDS`) is always its ``policy-KIND``."""
     if selection not in SELECTIONS:
         raise CheckpointError(f"checkpoint selection {selection!r} is not one of {', '.join(SELECTIONS)}")
     plain = checkpoint_path(f"policy-{kind}", directory)
@@ -214,23 +234,39 @@ def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Pa
     base = base_candidate(kind, setting, directory)
     if selection == "base":
         return base
+    choice = ((read_selection(directory) or {}).get("choices") or {}).get(kind, {}).get(setting)
+    gone = left_out(directory)
+    rejected = ((choice or {}).get("fine_tune") or {}).get("name")
+    if rejected in gone:  # the selection left this setting's fine-tune out: it served the base
+        if selection == "fine-tune":  # like any missing fine-tune: the base serves
+            return base
+        if choice.get("serve") != "base":
+            raise CheckpointError(f"{selection_path(directory)} serves {rejected} at {setting} but left it "
+                                  f"out; run `compare select` again")
+        _check_decided(kind, setting, choice, ((base, "base"),), directory)
+        return base
     tuned = fine_tune_candidate(kind, setting, directory)
     if not checkpoint_exists(tuned):
         fam = checkpoint_path(f"policy-{kind}@path", directory)
         return fam if family == "path" and checkpoint_exists(fam) else base
     if selection == "fine-tune" or base == tuned:  # base == tuned: one candidate, nothing chosen
         return tuned
-    choice = ((read_selection(directory) or {}).get("choices") or {}).get(kind, {}).get(setting)
     if choice is None:
         return base if family == "env" and base.name == f"policy-{kind}@env" and checkpoint_exists(base) \
             else tuned
-    for stem, key in ((base, "base"), (tuned, "fine_tune")):
+    _check_decided(kind, setting, choice, ((base, "base"), (tuned, "fine_tune")), directory)
+    return base if choice["serve"] == "base" else tuned
+
+
+def _check_decided(kind: str, setting: str, choice: dict, pairs, directory) -> None:
+    """Raise a one-line CheckpointError where a candidate's weights are not those ``choice`` was
+    decided on."""
+    for stem, key in pairs:
         decided = (choice.get(key) or {}).get("sha256")
         if checkpoint_exists(stem) and decided != _weights_sha(stem):
             raise CheckpointError(f"{selection_path(directory)} chose between {kind}'s base and fine-tune "
                                   f"at {setting} on other weights of {stem.name}; run `compare select` "
                                   f"again or pass --checkpoint-selection fine-tune")
-    return base if choice["serve"] == "base" else tuned
 
 
 def trained_references(card: dict) -> tuple[str, tuple[int, int] | None]:

@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                          "thread and its log in WORKDIR/MODEL.log (default 1: in this process)")
     ck.add_argument("--unfinished", action="store_true",
                     help="only the models whose checkpoint in --out is missing or unfinished (the "
-                         "finished ones stay as shipped); unfinished ones continue from their state")
+                         "finished ones stay as shipped, and so do those the directory's selection.json left "
+                         "out unless --models names them); unfinished ones continue from their state")
     ck.add_argument("--select", default="final",
                     help="what a finished run ships: final (its last iteration, the default) or best "
                          "(its best validation checkpoint, `best` in the run)")
@@ -63,6 +64,28 @@ def _store(args, models: tuple[str, ...]) -> None:
 
     for m, (a, b) in store_weights(args.out, models, args.weights_dtype).items():
         print(f"{m}: weights stored as {args.weights_dtype} ({a / 1e6:.2f} -> {b / 1e6:.2f} MB)")
+
+
+def unfinished(models: tuple[str, ...], out: Path, preset: str, sensing: str, actuation: str, *,
+               named: bool = False, log=print) -> tuple[str, ...]:
+    """The models of ``models`` that ``--unfinished`` trains: not finished in ``out`` with
+    ``preset`` under ``sensing`` / ``actuation``, and, unless ``named`` (``--models`` gave them),
+    not left out of ``out`` by its selection file (:func:`learned.catalog.left_out`)."""
+    from learned.catalog import left_out
+    from learned.pretrained import checkpoint_path, is_finished
+
+    done = [m for m in models if is_finished(checkpoint_path(m, out), preset, sensing,
+                                             actuation if m.startswith("policy-") else "lattice")]
+    for m in done:
+        log(f"{m}: finished in {out}; left as it is")
+    if not named:
+        gone = left_out(out)
+        for m in models:
+            if m in gone:
+                log(f"{m}: left out of {out} by its selection (served at no setting); pass --models {m} "
+                    f"to train it back")
+                done.append(m)
+    return tuple(m for m in models if m not in done)
 
 
 def run(args) -> int:
@@ -91,13 +114,8 @@ def run(args) -> int:
         raise UsageError(f"unknown --weights-dtype {args.weights_dtype!r}; choose one of "
                          f"{', '.join(WEIGHT_DTYPES)}")
     if args.unfinished:
-        from learned.pretrained import checkpoint_path, is_finished
-
-        done = [m for m in models if is_finished(checkpoint_path(m, args.out), args.preset, args.sensing,
-                                                 args.actuation if m.startswith("policy-") else "lattice")]
-        for m in done:
-            print(f"{m}: finished in {args.out}; left as it is")
-        requested, models = models, tuple(m for m in models if m not in done)
+        requested, models = models, unfinished(models, args.out, args.preset, args.sensing, args.actuation,
+                                               named=bool(args.models))
         if not models:
             _store(args, requested)
             return 0

@@ -35,15 +35,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="checkpoint directory whose selection.json is written (default: "
                         "$NAVCOMPARE_CHECKPOINTS or checkpoints/)")
     add_sensing_arguments(p)
+    p.add_argument("--leave-out-unserved", action="store_true",
+                   help="then delete from the checkpoint directory the per-setting fine-tunes the decision "
+                        "serves at no setting (each listed in selection.json's left_out with its SHA-256 "
+                        "and the command that trains it back); what fits two sets in the size budget")
     p.add_argument("--dry-run", action="store_true", help="print the decision, write nothing")
 
 
 def run(args) -> int:
+    from learned.catalog import left_out, selection_path
     from sim.episodes import parse_setting
 
     from ..executors import default_workers
     from ..run import RunConfig, RunError
-    from ..selection import SETTINGS, decide, run_candidates, table, write_selection
+    from ..selection import SETTINGS, decide, leave_out, run_candidates, table, unserved, write_selection
 
     settings = SETTINGS if args.settings is None else \
         tuple(v.strip() for v in args.settings.split(",") if v.strip())
@@ -67,8 +72,19 @@ def run(args) -> int:
         doc = decide(dirs, ck)
     except RunError as e:
         raise UsageError(str(e)) from None
+    kept = left_out(ck)  # left out before and still missing: the record stays
+    if kept:
+        doc["left_out"] = kept
     print(table(doc))
+    names = unserved(doc, ck) if args.leave_out_unserved else []
+    for n in names:
+        print(f"{'would leave' if args.dry_run else 'leaving'} out {n}: served at no setting")
     if args.dry_run:
         return 0
-    print(f"wrote {write_selection(doc, ck)}")
+    if names:
+        gone = leave_out(doc, names, ck)
+        print(f"left out {len(gone)} checkpoints ({sum(e['bytes'] for e in gone.values()) / 1e6:.1f} MB); "
+              f"wrote {selection_path(ck)}")
+    else:
+        print(f"wrote {write_selection(doc, ck)}")
     return 0

@@ -12,14 +12,16 @@ import pandas as pd
 import pytest
 
 from compare.cli import main
-from compare.selection import RULE, SETTINGS, SelectionError, decide, table, write_selection
+from compare.selection import RULE, SETTINGS, SelectionError, decide, table, unserved, write_selection
 from learned.catalog import (
     REPO_ROOT,
     SELECTION_FILE,
     base_candidate,
     fine_tune_candidate,
+    left_out,
     policy_checkpoint,
     read_selection,
+    stale_selection,
 )
 from learned.checkpoint import CARD_FORMAT, CheckpointError, read_card
 
@@ -153,6 +155,58 @@ def test_compare_select_refuses_a_test_run_in_one_line_and_writes_nothing(two_ca
     assert not (ck / SELECTION_FILE).exists()
 
 
+def test_a_selection_leaves_out_the_fine_tunes_it_serves_nowhere_and_still_serves_its_choice(
+        two_candidates, tmp_path, capsys):
+    from compare.commands.checkpoints import unfinished
+
+    ck, tuned, base = two_candidates  # gru's base wins at 10-from-path, ours's fine-tune
+    _fake_checkpoint(ck, "policy-gru@env", b"gru family")
+    _fake_checkpoint(ck, "policy-gru@40-from-env", b"gru 40")
+    runs = [tuned, base]
+    for n, fam, per in ((40, [0, 0, 0, 9], [0, 9, 9, 9]), (80, [0, 9, 9, 9], [0, 0, 9, 9])):
+        runs.append(_fake_run(tmp_path / f"{n}-base", ck, f"{n}-from-env", {"gru": "policy-gru@env"},
+                              {"gru": fam}))
+        runs.append(_fake_run(tmp_path / f"{n}-tuned", ck, f"{n}-from-env", {"gru": "policy-gru@40-from-env"},
+                              {"gru": per}))
+    doc = decide(runs, ck)
+    # policy-gru@40-from-env loses at 40 but serves 80: only gru's 10-from-path fine-tune serves nowhere
+    assert doc["choices"]["gru"]["40-from-env"]["serve"] == "base"
+    assert doc["choices"]["gru"]["80-from-env"]["serve"] == "fine-tune"
+    assert unserved(doc, ck) == ["policy-gru@10-from-path"]
+    args = ["select", "--runs", *map(str, runs), "--checkpoints", str(ck), "--leave-out-unserved"]
+    assert main([*args, "--dry-run"]) == 0
+    assert "would leave out policy-gru@10-from-path" in capsys.readouterr().out
+    assert (ck / "policy-gru@10-from-path.pt").exists() and not (ck / SELECTION_FILE).exists()
+    sha = read_card(ck / "policy-gru@10-from-path")["weights"]["sha256"]
+    assert main(args) == 0
+    assert "left out 1 checkpoints" in capsys.readouterr().out
+    assert not list(ck.glob("policy-gru@10-from-path.*"))
+    gone = left_out(ck)
+    assert list(gone) == ["policy-gru@10-from-path"] and gone["policy-gru@10-from-path"]["sha256"] == sha
+    assert "--models policy-gru@10-from-path" in gone["policy-gru@10-from-path"]["train"]
+    assert "rejected at 10-from-path (serves policy-gru: 75.0% against 25.0%" in \
+        gone["policy-gru@10-from-path"]["why"]
+    assert stale_selection(ck) == []
+    _fake_checkpoint(ck, "policy-gru@path", b"a path family model")  # would serve a missing fine-tune
+    for mode in ("val", "fine-tune"):  # the choice stands: the base it chose
+        assert policy_checkpoint("gru", "10-from-path", ck, mode).name == "policy-gru"
+    assert policy_checkpoint("gru", "80-from-env", ck).name == "policy-gru@40-from-env"
+    assert policy_checkpoint("ours", "10-from-path", ck).name == "policy-ours@10-from-path"
+    _fake_checkpoint(ck, "policy-gru", b"gru retrained")  # the base the choice kept is still checked
+    assert stale_selection(ck) == ["policy-gru"]
+    with pytest.raises(CheckpointError, match="other weights of policy-gru;"):
+        policy_checkpoint("gru", "10-from-path", ck)
+    _fake_checkpoint(ck, "policy-gru", b"gru base")
+    # deciding again on the pruned directory keeps the record (the fine-tune has no candidate now)
+    assert main(["select", "--runs", *map(str, runs), "--checkpoints", str(ck)]) == 0
+    assert "10-from-path" not in read_selection(ck)["choices"]["gru"]
+    assert list(left_out(ck)) == ["policy-gru@10-from-path"]
+    # `compare checkpoints --unfinished` leaves it out unless --models names it
+    models = ("policy-gru", "policy-gru@10-from-path")
+    assert unfinished(models, ck, "cpu", "ideal", "lattice", log=lambda m: None) == ("policy-gru",)
+    assert unfinished(models, ck, "cpu", "ideal", "lattice", named=True, log=lambda m: None) == models
+
+
 def test_compare_run_loads_and_records_what_the_selection_serves(tmp_path, world, smoke_checkpoints):
     from compare.run import RunConfig, run
 
@@ -184,12 +238,16 @@ def test_the_shipped_selection_was_decided_on_val_on_the_shipped_weights():
         for setting, c in per.items():
             ck = REPO_ROOT / "checkpoints"
             tuned = fine_tune_candidate(kind, setting, ck)
-            for key, stem in (("base", base_candidate(kind, setting, ck)), ("fine_tune", tuned)):
+            gone = left_out(ck).get(c["fine_tune"]["name"])
+            if gone is not None:  # left out: its record holds the weights it was decided on
+                assert gone["sha256"] == c["fine_tune"]["sha256"] and c["serve"] == "base", (kind, setting)
+            pairs = (("base", base_candidate(kind, setting, ck)),) + (() if gone else (("fine_tune", tuned),))
+            for key, stem in pairs:
                 card = read_card(stem)
                 assert c[key]["sha256"] == card["weights"]["sha256"], (kind, setting, key)
                 assert c[key]["name"] == stem.name, (kind, setting, key)
             b, t = c["base"]["val_success"], c["fine_tune"]["val_success"]
-            own = tuned.name == f"policy-{kind}@{setting}"
+            own = c["fine_tune"]["name"] == f"policy-{kind}@{setting}"
             assert c["serve"] == ("base" if b > t or (b == t and not own) else "fine-tune"), (kind, setting)
 
 

@@ -48,6 +48,14 @@ def test_every_shipped_checkpoint_loads_through_its_card_and_acts(world, tmp_pat
         assert set(cfg["checkpoints"]) == {want}, cfg["checkpoints"]
 
 
+def test_the_shipped_sets_together_fit_the_budget():
+    """Issue 42: the ideal set and the realistic one (``checkpoints/realistic``) together at most
+    120 MB (decimal), each file at most 10 MB."""
+    files = [p for p in SHIPPED_DIR.rglob("*") if p.is_file()]
+    assert files and max(p.stat().st_size for p in files) <= 10_000_000
+    assert sum(p.stat().st_size for p in files) <= 120_000_000, sum(p.stat().st_size for p in files)
+
+
 def test_every_finished_shipped_checkpoint_is_a_run_of_the_cpu_preset():
     """``compare checkpoints --unfinished`` leaves the shipped models alone: every card
     marked finished was trained with the cpu preset's trainer config, per-kind and
