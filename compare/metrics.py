@@ -65,6 +65,35 @@ def bootstrap_means(values, groups, *, n: int = BOOTSTRAP_RESAMPLES, seed: int =
     return means
 
 
+def bootstrap_counts(groups, *, n: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> np.ndarray:
+    """``(n, E)`` how often each of the ``E`` episodes (``groups``: the building of each) is drawn
+    in each resample of :func:`bootstrap_means`'s two-stage bootstrap, with the same draws: for
+    any values ``v`` of those episodes ``counts @ v / counts.sum(1)`` are its means. What pairs
+    many statistics of the same episodes (every method at every axis value of a sweep) in one
+    resample."""
+    g = np.asarray(groups).ravel()
+    e = g.size
+    if e == 0:
+        return np.zeros((int(n), 0), np.int32)
+    order = np.argsort(g, kind="stable")
+    _, start, count = np.unique(g[order], return_index=True, return_counts=True)
+    b = start.size
+    rng = np.random.default_rng(seed)
+    per = max(1, _DRAWS_PER_CHUNK // e)
+    sorted_counts = np.zeros((int(n), e), np.int32)
+    for r0 in range(0, int(n), per):
+        k = min(per, int(n) - r0)
+        drawn = rng.integers(0, b, size=(k, b))
+        c = count[drawn].ravel()
+        first = np.repeat(start[drawn].ravel(), c)
+        idx = first + rng.integers(0, np.repeat(c, c))
+        rows = np.repeat(np.arange(r0, r0 + k), count[drawn].sum(axis=1))
+        np.add.at(sorted_counts, (rows, idx), 1)
+    counts = np.empty_like(sorted_counts)
+    counts[:, order] = sorted_counts
+    return counts
+
+
 def bootstrap_ci(values, groups, *, n: int = BOOTSTRAP_RESAMPLES, seed: int = 0,
                  q: float = 0.95) -> tuple[float, float]:
     """Percentile interval (level ``q``) of the mean from :func:`bootstrap_means`

@@ -63,6 +63,7 @@ from sim.cache import Cache, atomic_write_bytes
 from sim.config import json_safe
 from sim.provenance import provenance
 
+from ..crossover import CrossoverConfig, crossovers
 from ..errors import SweepError
 from ..metrics import bootstrap_info
 from .common import (
@@ -160,6 +161,8 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, split: 
         "versions": prov["versions"], "git_commit": prov["git_commit"],
         "seeds": {"seed": cfg.seed, "split": cfg.split, "buildings": seeds_b, "episodes": ep_ids},
     }
+    if kind == "path-following":  # every pair's crossover with its interval, from the runs' episodes
+        doc["crossovers"] = crossovers(doc, _run_files(out, doc), config=CrossoverConfig(seed=cfg.seed))
     maps = extra.get("maps")
     if kind == "localization":
         doc["maps"] = None if maps is None else {"file": "localization_maps.npz", **maps["_info"]}
@@ -177,6 +180,25 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, split: 
     return doc
 
 
+def _run_files(out: Path, doc: dict) -> list[Path]:
+    """Each axis value's ``episodes.parquet`` of a path-following sweep in ``out``."""
+    return [out / "runs" / f"{doc['axis']}={_fmt(v)}" / "episodes.parquet" for v in doc["values"]]
+
+
+def sweep_crossovers(sweep_dir, pairs=None, config: CrossoverConfig | None = None) -> dict:
+    """:func:`compare.crossover.crossovers` of a finished path-following sweep directory (its
+    ``sweep.json`` and runs), e.g. with another metric or other pairs than ``sweep.json``'s."""
+    d = Path(sweep_dir)
+    p = d / "sweep.json"
+    if not p.is_file():
+        raise SweepError(f"{d}: no sweep.json (not a finished `compare sweep` directory)")
+    doc = json.loads(p.read_text())
+    try:
+        return crossovers(doc, _run_files(d, doc), pairs, config)
+    except SweepError as e:
+        raise SweepError(f"{d}: {e}") from None
+
+
 def table(doc: dict) -> str:
     """The terminal table of a sweep document."""
     vals = doc["values"]
@@ -187,6 +209,8 @@ def table(doc: dict) -> str:
         lines.append(f"{m:<{w}} " + " ".join(f"{'-' if y is None else f'{y:.3f}':>8}" for y in ys))
     c = doc["crossover"]
     lines.append(f"crossover ({c['challenger']} >= {c['reference']}): {c['classical_vs_learned']}")
+    for r in (doc.get("crossovers") or {}).get("pairs", []):
+        lines.append(r["sentence"])
     for m, why in doc.get("skipped", {}).items():
         lines.append(f"skipped {m}: {why}")
     return "\n".join(lines)
@@ -194,4 +218,4 @@ def table(doc: dict) -> str:
 
 __all__ = ["AXES", "CHECKPOINT", "CLASSICAL_ROWS", "CROSSOVER", "DEFAULT_EPISODES", "DEFAULT_IMAGES",
            "DEFAULT_P_FAIL", "FIXED_IMAGES", "MAX_IMAGES", "METHODS", "METRIC", "SWEEPS", "SWEEP_VERSION",
-           "TASK", "SweepConfig", "SweepError", "crossover", "sweep", "table"]
+           "TASK", "SweepConfig", "SweepError", "crossover", "sweep", "sweep_crossovers", "table"]

@@ -10,7 +10,7 @@ import pytest
 from compare.commands.common import Parser, UsageError
 from compare.commands.sweep import add_arguments
 from compare.commands.sweep import run as cmd
-from compare.sweep import SweepError, crossover, sweep
+from compare.sweep import SweepError, crossover, sweep, sweep_crossovers
 from sim.cache import Cache
 
 SPLIT = "seeds:200000-200000"  # test building 0 (sim.splits.building_seed("test", 0))
@@ -196,6 +196,11 @@ def test_path_following_sweep_over_images(tmp_path, use_smoke_checkpoints, cache
     assert doc["crossover"]["reference"] == "ours"
     assert set(doc["diagnostics"]["classical"]) >= {"points", "map_failures"}
     assert doc["checkpoint_per_value"] == {"ours": ["policy-ours@env"] * 2}  # the env family's model
+    # every pair's crossover with its interval, from the runs' episodes (what sweep_crossovers reads)
+    pairs = [(p["a"], p["b"]) for p in doc["crossovers"]["pairs"]]
+    assert pairs == [("ours", "classical"), ("ours", "open-loop"), ("classical", "open-loop")]
+    assert all(p["sentence"] and len(p["difference"]) == 2 for p in doc["crossovers"]["pairs"])
+    assert sweep_crossovers(tmp_path)["pairs"] == doc["crossovers"]["pairs"]
 
 
 def test_path_following_sweep_over_p_fail_and_texture(tmp_path, world, cache_dir):

@@ -1,0 +1,123 @@
+"""Crossovers with intervals (issue 43): where one method overtakes another along a sweep's axis,
+the bootstrap's paired draws, and the sentences."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from compare.crossover import CrossoverConfig, pair_crossover, sentence
+from compare.errors import SweepError
+from compare.metrics import bootstrap_counts, bootstrap_means
+from compare.sweep import sweep_crossovers
+from sim.config import ConfigError
+
+VALUES = (5, 10, 20, 40, 80)
+
+
+def test_bootstrap_counts_draw_what_bootstrap_means_draws():
+    rng = np.random.default_rng(3)
+    g, v = rng.integers(0, 7, size=53), rng.random(53)
+    c = bootstrap_counts(g, n=500, seed=4)
+    assert c.shape == (500, 53)
+    # each resample draws as many episodes as its drawn buildings hold, the same as bootstrap_means
+    np.testing.assert_allclose(c @ v / c.sum(1), bootstrap_means(v, g, n=500, seed=4), rtol=0, atol=1e-12)
+
+
+def _cols(per_value, episodes=40):
+    """Every episode scoring the value's fraction: every resample has the same means."""
+    return np.tile(np.asarray(per_value, float), (episodes, 1))
+
+
+def test_the_crossover_is_where_the_trailing_method_draws_level_interpolated_in_log_images():
+    groups = np.repeat(np.arange(8), 5)
+    a = _cols([0.6] * 5)
+    b = _cols([0.2, 0.4, 0.5, 0.7, 0.9])  # b - a: -0.4, -0.2, -0.1, +0.1, +0.3
+    r = pair_crossover(VALUES, a, b, groups, a="ours", b="classical", config=CrossoverConfig(resamples=200))
+    assert r["leader"] == "ours" and r["trailing"] == "classical" and r["reached"]
+    assert r["crossover"] == pytest.approx(np.sqrt(20 * 40), rel=1e-5)  # halfway between 20 and 40 in log
+    assert r["ci95"] == [pytest.approx(np.sqrt(800), rel=1e-5)] * 2 and r["reached_fraction"] == 1.0
+    assert not r["lower_censored"] and not r["upper_censored"]
+    lin = pair_crossover(VALUES, a, b, groups, config=CrossoverConfig(resamples=200, scale="linear"))
+    assert lin["crossover"] == pytest.approx(30.0)
+    assert "`classical` draws level with or overtakes `ours` in success at 28 images" in sentence(r)
+
+
+def test_a_leader_that_keeps_its_lead_is_not_overtaken_and_the_interval_says_beyond_the_axis():
+    rng = np.random.default_rng(0)
+    groups = np.repeat(np.arange(10), 20)
+    a = (rng.random((200, 5)) < 0.7).astype(float)
+    b = (rng.random((200, 5)) < 0.3).astype(float)
+    r = pair_crossover(VALUES, a, b, groups, a="ours", b="gru")
+    assert r["leader"] == "ours" and not r["reached"] and r["crossover"] is None
+    assert r["upper_censored"] and r["ci95"][1] is None and r["reached_fraction"] < 0.05
+    assert all(r["significant"])
+    assert "`ours` leads `gru` in success over images 5-80 and is not overtaken there" in sentence(r)
+
+
+def test_a_noisy_crossing_has_an_interval_around_it_and_the_direction_follows_the_leader():
+    rng = np.random.default_rng(1)
+    groups = np.repeat(np.arange(20), 30)
+    p_a = np.array([0.8, 0.7, 0.5, 0.3, 0.2])  # a leads at first, b (flat 0.5) catches up near 20
+    a = (rng.random((600, 5)) < p_a).astype(float)
+    b = (rng.random((600, 5)) < 0.5).astype(float)
+    r = pair_crossover(VALUES, b, a, groups, a="flat", b="falling")  # b of the pair leads here
+    assert r["leader"] == "falling" and r["trailing"] == "flat" and r["reached"]
+    lo, hi = r["ci95"]
+    assert 10 <= lo <= r["crossover"] <= hi <= 40
+    again = pair_crossover(VALUES, b, a, groups, a="flat", b="falling")
+    assert again == r  # seeded: the same draws
+
+
+def test_level_curves_have_no_leader():
+    groups = np.repeat(np.arange(4), 5)
+    r = pair_crossover(VALUES, _cols([0.5] * 5, 20), _cols([0.5] * 5, 20), groups, config=CrossoverConfig(
+        resamples=100))
+    assert r["leader"] is None and r["crossover"] is None and "level" in sentence(r)
+
+
+def test_bad_config_and_mismatched_outcomes_are_one_line_errors():
+    with pytest.raises(ConfigError, match="metric"):
+        CrossoverConfig(metric="accuracy")
+    with pytest.raises(ConfigError, match="resamples"):
+        CrossoverConfig(resamples=5)
+    with pytest.raises(SweepError, match="shapes"):
+        pair_crossover(VALUES, np.zeros((3, 5)), np.zeros((3, 4)), [0, 0, 1])
+
+
+def _fake_sweep(d, methods, success):
+    """A path-following sweep directory: ``success[m][vi]`` the final distances of 12 episodes."""
+    d.mkdir()
+    (d / "sweep.json").write_text(json.dumps({"sweep": "path-following", "axis": "images",
+                                              "values": list(VALUES), "methods": {m: [] for m in methods}}))
+    for vi, v in enumerate(VALUES):
+        rows = [{"method": m, "episode_id": f"test/path-following/{i:05d}", "building_seed": 200000 + i // 3,
+                 "final_distance": float(success[m][vi][i]), "start_distance": 8.0, "actions_taken": 10}
+                for m in methods if success[m][vi] is not None for i in range(12)]
+        (d / "runs" / f"images={v}").mkdir(parents=True)
+        pd.DataFrame(rows).to_parquet(d / "runs" / f"images={v}" / "episodes.parquet")
+
+
+def test_a_sweep_directory_gives_every_pair_and_leaves_out_a_method_not_run_everywhere(tmp_path):
+    far, near = [9.0] * 12, [0.0] * 12
+    half = [0.0] * 6 + [9.0] * 6
+    success = {"ours": [near, near, half, half, half], "classical": [far, half, half, near, near],
+               "open-loop": [half] * 5, "gru": [near, None, near, near, near]}
+    _fake_sweep(tmp_path / "s", list(success), success)
+    cfg = CrossoverConfig(resamples=200)
+    r = sweep_crossovers(tmp_path / "s", config=cfg)
+    assert [(p["a"], p["b"]) for p in r["pairs"]] == [("ours", "classical"), ("ours", "open-loop"),
+                                                      ("classical", "open-loop")]
+    assert list(r["not_compared"]) == ["gru"] and r["buildings"] == 4 and r["episodes"] == 12
+    oc = r["pairs"][0]
+    assert oc["leader"] == "ours" and oc["reached"] and oc["crossover"] == 20.0  # level at 20
+    assert oc["sentence"].startswith(
+        "`classical` draws level with or overtakes `ours` in success at 20 images")
+    assert json.dumps(sweep_crossovers(tmp_path / "s", config=cfg)) == json.dumps(r)
+    with pytest.raises(SweepError, match="no complete outcomes of 'gru'"):
+        sweep_crossovers(tmp_path / "s", pairs=[("ours", "gru")], config=cfg)
+    with pytest.raises(SweepError, match="no sweep.json"):
+        sweep_crossovers(tmp_path / "missing")
