@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from . import answer as answer_section
 from . import targets as targets_section
 from .diagnostics import geometry_breaks
 from .document import Block, Bullets, Figure, Heading, Para, Table, render_html, render_markdown
@@ -251,7 +252,10 @@ def report(dirs: Sequence[str | Path], out: str | Path, *, episodes_per_figure: 
         # the paper's tables first: what a paper takes
         tables = [b for t in inputs.targets for b in targets_section.blocks(t, figdir)] + tables
         tex = [x for t in inputs.targets for x in targets_section.latex(t)] + tex
-        blocks: list[Block] = [Heading(1, "Navigation comparison report"), *provenance_blocks(inputs, given),
+        answer, answer_tex = answer_section.blocks(inputs, figdir)  # the suite's answer comes first
+        tex = answer_tex + tex
+        blocks: list[Block] = [Heading(1, "Navigation comparison report"), *answer,
+                               *provenance_blocks(inputs, given),
                                *tables, *_figure_blocks(inputs, figdir, episodes_per_figure, gif, cache),
                                Heading(2, "Where geometry breaks"), Bullets(tuple(geometry_breaks(inputs)))]
         (tmp / "tables.tex").write_text("% compare report: booktabs tables (\\usepackage{booktabs})\n\n"

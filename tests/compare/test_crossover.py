@@ -89,10 +89,15 @@ def test_bad_config_and_mismatched_outcomes_are_one_line_errors():
 
 
 def _fake_sweep(d, methods, success):
-    """A path-following sweep directory: ``success[m][vi]`` the final distances of 12 episodes."""
+    """A path-following sweep directory: ``success[m][vi]`` the final distances of 12 episodes
+    (None: the method did not run at that value)."""
     d.mkdir()
-    (d / "sweep.json").write_text(json.dumps({"sweep": "path-following", "axis": "images",
-                                              "values": list(VALUES), "methods": {m: [] for m in methods}}))
+    means = {m: [None if f is None else float(np.mean(np.asarray(f) <= 3)) for f in success[m]]
+             for m in methods}
+    (d / "sweep.json").write_text(json.dumps({
+        "sweep": "path-following", "axis": "images", "values": list(VALUES), "metric": "success_rate",
+        "methods": means, "ci95": {m: [None] * len(VALUES) for m in methods},
+        "crossover": {"reference": "ours", "challenger": "classical"}, "config": {"seed": 0}}))
     for vi, v in enumerate(VALUES):
         rows = [{"method": m, "episode_id": f"test/path-following/{i:05d}", "building_seed": 200000 + i // 3,
                  "final_distance": float(success[m][vi][i]), "start_distance": 8.0, "actions_taken": 10}
@@ -101,12 +106,13 @@ def _fake_sweep(d, methods, success):
         pd.DataFrame(rows).to_parquet(d / "runs" / f"images={v}" / "episodes.parquet")
 
 
+FAR, NEAR, HALF = [9.0] * 12, [0.0] * 12, [0.0] * 6 + [9.0] * 6
+SUCCESS = {"ours": [NEAR, NEAR, HALF, HALF, HALF], "classical": [FAR, HALF, HALF, NEAR, NEAR],
+           "open-loop": [HALF] * 5, "gru": [NEAR, None, NEAR, NEAR, NEAR]}
+
+
 def test_a_sweep_directory_gives_every_pair_and_leaves_out_a_method_not_run_everywhere(tmp_path):
-    far, near = [9.0] * 12, [0.0] * 12
-    half = [0.0] * 6 + [9.0] * 6
-    success = {"ours": [near, near, half, half, half], "classical": [far, half, half, near, near],
-               "open-loop": [half] * 5, "gru": [near, None, near, near, near]}
-    _fake_sweep(tmp_path / "s", list(success), success)
+    _fake_sweep(tmp_path / "s", list(SUCCESS), SUCCESS)
     cfg = CrossoverConfig(resamples=200)
     r = sweep_crossovers(tmp_path / "s", config=cfg)
     assert [(p["a"], p["b"]) for p in r["pairs"]] == [("ours", "classical"), ("ours", "open-loop"),
@@ -121,3 +127,27 @@ def test_a_sweep_directory_gives_every_pair_and_leaves_out_a_method_not_run_ever
         sweep_crossovers(tmp_path / "s", pairs=[("ours", "gru")], config=cfg)
     with pytest.raises(SweepError, match="no sweep.json"):
         sweep_crossovers(tmp_path / "missing")
+
+
+def test_the_report_opens_with_where_learning_wins_from_the_sweep_file_alone(tmp_path):
+    from compare.report import report
+
+    _fake_sweep(tmp_path / "images", list(SUCCESS), SUCCESS)
+    report([tmp_path / "images"], tmp_path / "r1", gif=False, episodes_per_figure=0)
+    md = (tmp_path / "r1" / "report.md").read_text()
+    assert md.startswith("# Navigation comparison report\n\n## Where learning wins\n")
+    assert "`classical` draws level with or overtakes `ours` in success at 20 images" in md
+    assert "| ours vs classical | ours | 20 [" in md
+    assert (tmp_path / "r1" / "figures" / "answer-images.pdf").exists()
+    tex = (tmp_path / "r1" / "tables.tex").read_text()
+    assert "\\label{tab:crossovers-images}" in tex and "\\includegraphics" in tex
+    # shipped as data: the sweep file with its crossovers and no runs gives the same section
+    shipped = tmp_path / "shipped" / "images"
+    shipped.mkdir(parents=True)
+    doc = json.loads((tmp_path / "images" / "sweep.json").read_text())
+    doc["crossovers"] = sweep_crossovers(tmp_path / "images")
+    (shipped / "sweep.json").write_text(json.dumps(doc))
+    report([shipped], tmp_path / "r2", gif=False, episodes_per_figure=0)
+    md2 = (tmp_path / "r2" / "report.md").read_text()
+    section = md.split("## Provenance")[0]
+    assert md2.split("## Provenance")[0] == section
