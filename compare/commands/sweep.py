@@ -21,7 +21,7 @@ from ..sweep import (
 from .common import UsageError, add_sensing_arguments, sensed_checkpoints
 
 HELP = ("factored sweeps (mapping, planning, localization, path-following) "
-        "against the number of images, the noise or the texture richness")
+        "against the number of images, the noise, the texture richness or its repetition")
 
 
 def add_arguments(parser) -> None:
@@ -36,6 +36,9 @@ def add_arguments(parser) -> None:
                              f"several values sweep it")
     parser.add_argument("--texture-richness", default=None,
                         help="path-following: texture richness(es) in [0, 1]; several values sweep it")
+    parser.add_argument("--texture-repetition", default=None,
+                        help="path-following: share(s) of surface panels reusing one repetitive tile, in "
+                             "[0, 1]; several values sweep it")
     parser.add_argument("--methods", default=None,
                         help="comma-separated methods (default per sweep: "
                              + "; ".join(f"{k}: {','.join(v)}" for k, v in METHODS.items()) + ")")
@@ -64,6 +67,7 @@ def run(args) -> int:
     """``compare sweep``: run the sweep, print its table, return 0 (bad input: :class:`UsageError`
     or :class:`compare.errors.SweepError`)."""
     doc = sweep(args.kind, images=args.images, p_fail=args.p_fail, texture_richness=args.texture_richness,
+                texture_repetition=args.texture_repetition,
                 split=args.split, episodes=_int_arg("--episodes", args.episodes, 1, 100_000),
                 seed=_int_arg("--seed", args.seed, 0, 2**31 - 1), out=args.out,
                 cache=Cache(getattr(args, "cache_dir", None)), methods=args.methods,

@@ -2,10 +2,12 @@
 
     compare sweep {mapping,planning,localization,path-following} --images 5,10,20,40,80,160
                   [--p-fail 0.0,0.1,0.2,0.3] [--texture-richness 1.0,0.5,0.0]
+                  [--texture-repetition 0,0.5,1]
                   [--methods ...] [--split test|val|seeds:A-B] [--episodes N] [--seed S] --out DIR
 
-Exactly one axis is swept: the number of registered images by default; ``--p-fail`` or
-``--texture-richness`` with several values (path following only) instead. Every method
+Exactly one axis is swept: the number of registered images by default; ``--p-fail``,
+``--texture-richness`` or ``--texture-repetition`` with several values (path following only)
+instead. Every method
 meets the same held-out episodes (``sim.episodes.episode_set``) and the same registered
 images; image sets are nested (the first ``n`` of the episode's references).
 
@@ -100,12 +102,14 @@ from .planning import _sweep_planning
 
 
 # ----------------------------------------------------------------------------- entry points
-def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, split: str = "test",
+def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, texture_repetition=None,
+          split: str = "test",
           episodes: int | None = None, seed: int = 0, out, cache: Cache | None = None, checkpoints=None,
           progress: bool = True, methods=None, sensing: str = "ideal", actuation: str = "lattice") -> dict:
     """Run one sweep into ``out`` and return the ``sweep.json`` document.
 
-    ``images``/``p_fail``/``texture_richness``: comma-separated strings or sequences (see
+    ``images``/``p_fail``/``texture_richness``/``texture_repetition``: comma-separated strings or
+    sequences (see
     the module docstring for which is swept); ``episodes``: per axis value (default
     :data:`DEFAULT_EPISODES`); ``checkpoints``: the learned checkpoints' directory (default
     :func:`learned.pretrained.checkpoint_dir`); ``methods``: a subset of :data:`METHODS`
@@ -114,7 +118,7 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, split: 
     """
     t_start = time.perf_counter()
     cfg, models, skipped, run_cfgs = _resolve(kind, images, p_fail, texture_richness, split, episodes, seed,
-                                              methods, checkpoints, sensing, actuation)
+                                              methods, checkpoints, sensing, actuation, texture_repetition)
     out = Path(out)
     doc_cfg = _config_doc(cfg)
     _check_out(out, doc_cfg)

@@ -53,7 +53,7 @@ FIXED_IMAGES = 40
 DEFAULT_EPISODES: dict[str, int] = {"mapping": 3, "planning": 6, "localization": 4, "path-following": 4}
 DEFAULT_P_FAIL = 0.2
 MAX_IMAGES = 400
-AXES: tuple[str, ...] = ("images", "p_fail", "texture_richness")
+AXES: tuple[str, ...] = ("images", "p_fail", "texture_richness", "texture_repetition")
 
 
 def _usage(msg: str) -> SweepError:
@@ -68,7 +68,7 @@ class SweepConfig:
     sweep: str
     """mapping, planning, localization or path-following."""
     axis: str
-    """The swept axis: images, p_fail or texture_richness."""
+    """The swept axis: images, p_fail, texture_richness or texture_repetition."""
     values: tuple[float, ...]
     """The axis values, ascending."""
     images: tuple[int, ...]
@@ -77,6 +77,9 @@ class SweepConfig:
     """Forward failure rate(s) (path following)."""
     texture_richness: tuple[float, ...] | None = None
     """Texture richness(es) of the buildings (path following); None: the generator default."""
+    texture_repetition: tuple[float, ...] | None = None
+    """Share(s) of surface panels reusing one repetitive tile (path following), in [0, 1]; None:
+    the generator default (0)."""
     methods: tuple[str, ...] = ()
     """Methods compared."""
     split: str = "test"
@@ -172,12 +175,14 @@ def _card_entry(stem: Path, card: dict) -> dict:
             "iterations": card.get("iterations")}
 
 
-def _world_config(texture: float | None):
+def _world_config(texture: float | None, repetition: float | None = None):
     from sim.world import WorldConfig
 
     cfg = WorldConfig()
     if texture is not None:
         cfg = replace(cfg, building=replace(cfg.building, texture_richness=float(texture)))
+    if repetition is not None:
+        cfg = replace(cfg, building=replace(cfg.building, texture_repetition=float(repetition)))
     return cfg
 
 
@@ -191,7 +196,7 @@ def _episode_config(cfg: SweepConfig):
 
 
 def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, methods, checkpoints,
-             sensing="ideal", actuation="lattice"):
+             sensing="ideal", actuation="lattice", texture_repetition=None):
     """Validate everything (nothing is written before this returns); returns
     ``(config, models, skipped, run_configs)``."""
     from sim.sensing import ACTUATION_PRESETS, SENSING_PRESETS
@@ -207,12 +212,13 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
     imgs = _parse_list("--images", images, int, 1, MAX_IMAGES)
     pf = _parse_list("--p-fail", p_fail, float, 0.0, 1.0)
     tr = _parse_list("--texture-richness", texture_richness, float, 0.0, 1.0)
+    rep = _parse_list("--texture-repetition", texture_repetition, float, 0.0, 1.0)
     if kind != "path-following":
-        for name, v in (("--p-fail", pf), ("--texture-richness", tr)):
+        for name, v in (("--p-fail", pf), ("--texture-richness", tr), ("--texture-repetition", rep)):
             if v is not None:
                 raise _usage(f"{name} applies to the path-following sweep only, not {kind!r}")
-    multi = [n for n, v in (("--images", imgs), ("--p-fail", pf), ("--texture-richness", tr))
-             if v is not None and len(v) > 1]
+    multi = [n for n, v in (("--images", imgs), ("--p-fail", pf), ("--texture-richness", tr),
+                            ("--texture-repetition", rep)) if v is not None and len(v) > 1]
     if len(multi) > 1:
         raise _usage(f"{' and '.join(multi)} both have several values; sweep one axis at a time "
                      f"(give the others one value)")
@@ -220,6 +226,8 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
         axis, values = "p_fail", pf
     elif multi == ["--texture-richness"]:
         axis, values = "texture_richness", tr
+    elif multi == ["--texture-repetition"]:
+        axis, values = "texture_repetition", rep
     else:
         axis = "images"
     if imgs is None:
@@ -279,7 +287,8 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
             models[m], card = _load_checked(stem, name)
             cards[m] = _card_entry(stem, card)
     cfg = SweepConfig(sweep=kind, axis=axis, values=tuple(values), images=tuple(imgs), p_fail=tuple(pf),
-                      texture_richness=tr, methods=tuple(meths), split=split, episodes=n_eps, seed=seed,
+                      texture_richness=tr, texture_repetition=rep, methods=tuple(meths), split=split,
+                      episodes=n_eps, seed=seed,
                       sensing=sensing, actuation=actuation)
     run_cfgs: list[Any] = []
     if kind == "path-following":
@@ -291,7 +300,7 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
 
         served: dict[str, list] = {}
         for v in cfg.values:
-            n, p, t = _point(cfg, v)
+            n, p, t, r = _point(cfg, v)
             setting = f"{n}-from-env"
             here = []
             for m in meths:
@@ -326,7 +335,7 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
             try:
                 run_cfgs.append(RunConfig(setting=setting, task="path-following", methods=tuple(here),
                                           episodes=n_eps, split=split, p_fail=p, seed=seed,
-                                          world=_world_config(t),
+                                          world=_world_config(t, r),
                                           checkpoints=None if ck is None else str(ck),
                                           sensing=SENSING_PRESETS[sensing],
                                           actuation=ACTUATION_PRESETS[actuation]))
@@ -337,13 +346,15 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
     return cfg, models, skipped, run_cfgs
 
 
-def _point(cfg: SweepConfig, v) -> tuple[int, float, float | None]:
-    """``(images, p_fail, texture_richness)`` at axis value ``v``."""
+def _point(cfg: SweepConfig, v) -> tuple[int, float, float | None, float | None]:
+    """``(images, p_fail, texture_richness, texture_repetition)`` at axis value ``v``."""
     n = int(v) if cfg.axis == "images" else cfg.images[0]
     p = float(v) if cfg.axis == "p_fail" else cfg.p_fail[0]
     t = float(v) if cfg.axis == "texture_richness" else (
         None if cfg.texture_richness is None else cfg.texture_richness[0])
-    return n, p, t
+    r = float(v) if cfg.axis == "texture_repetition" else (
+        None if cfg.texture_repetition is None else cfg.texture_repetition[0])
+    return n, p, t, r
 
 
 def _fmt(v) -> str:
@@ -354,6 +365,8 @@ def _config_doc(cfg: SweepConfig) -> dict:
     d = to_dict(cfg)
     if not d.get("served"):  # sweeps without policies resume as they were
         d.pop("served", None)
+    if d.get("texture_repetition") is None:  # sweeps from before the axis resume as they were
+        d.pop("texture_repetition", None)
     for k, default in (("sensing", "ideal"), ("actuation", "lattice")):
         if d.get(k) == default:  # the paper's: sweeps from before the fields resume as they were
             d.pop(k)
@@ -363,8 +376,9 @@ def _config_doc(cfg: SweepConfig) -> dict:
     if cfg.sweep != "path-following":
         d["episode_config"] = to_dict(_episode_config(cfg))
         d["classical"] = to_dict(_classical_config("sfm", cfg.sensing))
-    d["world"] = to_dict(_world_config(None if cfg.texture_richness is None or cfg.axis == "texture_richness"
-                                       else cfg.texture_richness[0]))
+    fixed = _point(cfg, cfg.values[0])  # the world's fixed settings (the swept one: its default)
+    d["world"] = to_dict(_world_config(None if cfg.axis == "texture_richness" else fixed[2],
+                                       None if cfg.axis == "texture_repetition" else fixed[3]))
     d["success_actions"] = SUCCESS_ACTIONS
     return json_safe(d)
 
@@ -536,7 +550,7 @@ def _figure(doc: dict, figdir: Path) -> list[Path]:
         ax.text(0.02, 0.02, f"crossover ({c['challenger']} vs {c['reference']}): not reached",
                 transform=ax.transAxes, fontsize=8)
     label = {"images": "registered images", "p_fail": "forward failure rate p_fail",
-             "texture_richness": "texture richness"}[doc["axis"]]
+             "texture_richness": "texture richness", "texture_repetition": "texture repetition"}[doc["axis"]]
     for a in (ax, ax2):
         if doc["axis"] == "images" and len(x) > 1:
             a.set_xscale("log", base=2)

@@ -51,6 +51,9 @@ BAD = [
     ("path-following", {"p_fail": "0.1,0.2", "texture_richness": "0,1"}),
     ("path-following", {"p_fail": "0.5,1.5"}),
     ("path-following", {"texture_richness": "-0.5,1"}),
+    ("path-following", {"texture_richness": "0,1", "texture_repetition": "0,1"}),
+    ("path-following", {"texture_repetition": "0.5,2"}),
+    ("mapping", {"texture_repetition": "0.5"}),
     ("mapping", {"p_fail": "0.1"}),
     ("mapping", {"split": "train"}),
     ("mapping", {"methods": "learned,magic"}),
@@ -215,3 +218,10 @@ def test_path_following_sweep_over_p_fail_and_texture(tmp_path, world, cache_dir
     assert doc["axis"] == "texture_richness" and doc["values"] == [0.5, 1.0]
     run_cfg = json.loads((tmp_path / "t" / "runs" / "texture_richness=0.5" / "config.json").read_text())
     assert run_cfg["config"]["world"]["building"]["texture_richness"] == 0.5
+    doc = sweep("path-following", texture_repetition="0,1", texture_richness="0.5", images="40",
+                methods="open-loop", split=SPLIT, episodes=1, out=tmp_path / "r", cache=Cache(cache_dir),
+                progress=False)
+    assert doc["axis"] == "texture_repetition" and doc["values"] == [0.0, 1.0]
+    run_cfg = json.loads((tmp_path / "r" / "runs" / "texture_repetition=1" / "config.json").read_text())
+    building = run_cfg["config"]["world"]["building"]
+    assert building["texture_repetition"] == 1.0 and building["texture_richness"] == 0.5
