@@ -294,9 +294,13 @@ class ClassicalPathFollower:
                        gated=e.gated, relocalizations=e.relocalizations, lost=e.lost,
                        motion_still=e.motion_still, motion_moved=e.motion_moved)
         if self.world_map is not None:
+            info = self.world_map.info
+            sfm = info.get("sfm") or {}
+            per_view = (float(sfm["keypoints"]) / int(sfm["images"])
+                        if sfm.get("keypoints") is not None and sfm.get("images") else None)
             out.update(map_ok=self.world_map.ok, map_reason=self.world_map.reason,
-                       points=self.world_map.info.get("points"),
-                       coverage=self.world_map.info.get("coverage"))
+                       points=info.get("points"), coverage=info.get("coverage"),
+                       keypoints_per_view=per_view)
         return out
 
 

@@ -83,6 +83,38 @@ def answer_figure(sw: SweepDir, pair: dict, figdir: Path) -> Figure:
     return Figure(path, cap)
 
 
+UNITS = (("keypoints_per_view", "SIFT keypoints per view"), ("points", "points in the classical map"))
+"""The classical method's diagnostics a texture crossover is restated in (per axis value)."""
+
+
+def measured_units(doc: dict, pair: dict) -> str | None:
+    """A texture axis's crossover (and its interval's ends) restated in the classical map's
+    measured units, interpolated linearly between the axis values: mean SIFT keypoints per view
+    at the SfM resolution and triangulated points, so that it carries to other scenes."""
+    if not doc["axis"].startswith("texture") or not pair.get("reached"):
+        return None
+    diag = (doc.get("diagnostics") or {}).get(next((m for m in ("classical", "classical-oracle-loc")
+                                                    if m in (doc.get("diagnostics") or {})), ""), {})
+    x = np.asarray(doc["values"], float)
+    parts = []
+    lo, hi = pair["ci95"]
+    for key, label in UNITS:
+        ys = diag.get(key)
+        if not ys or any(y is None for y in ys):
+            continue
+        y = np.asarray(ys, float)
+
+        def at(v: float, y: np.ndarray = y) -> str:
+            return f"{float(np.interp(v, x, y)):.0f}"
+
+        lo_t = f"at most {at(x[0])}" if pair["lower_censored"] else at(lo)
+        hi_t = f"beyond {at(x[-1])}" if pair["upper_censored"] else at(hi)
+        if y[-1] < y[0]:  # the unit falls along the axis: the interval's ends swap
+            lo_t, hi_t = hi_t.replace("beyond", "below"), lo_t.replace("at most", "at least")
+        parts.append(f"{at(pair['crossover'])} {label} (interval {lo_t} to {hi_t})")
+    return ("In measured units the crossover lies at " + " and ".join(parts) + ".") if parts else None
+
+
 def _pair_rows(doc: dict) -> list[tuple[str, ...]]:
     rows = []
     for p in (doc.get("crossovers") or {}).get("pairs") or []:
@@ -111,6 +143,83 @@ def _with_crossovers(sw: SweepDir) -> SweepDir:
     return SweepDir(sw.path, sw.label, {**doc, "crossovers": got}, sw.maps)
 
 
+def _fixed_texture(doc: dict) -> float:
+    """The texture richness an images sweep ran at (the generator's default where not given)."""
+    from sim.building_config import BuildingConfig
+
+    tr = (doc.get("config") or {}).get("texture_richness")
+    return float(tr[0]) if tr else float(BuildingConfig().texture_richness)
+
+
+def _learned_minus_classical(doc: dict, pair: dict) -> tuple[list[float], list[bool], str, str]:
+    """The main pair's difference as learned (the sweep's crossover reference) minus classical."""
+    ref = (doc.get("crossover") or {}).get("reference", pair["a"])
+    sign = -1.0 if pair["a"] == ref else 1.0  # difference is b - a
+    learned, classical = (pair["a"], pair["b"]) if pair["a"] == ref else (pair["b"], pair["a"])
+    return [sign * d for d in pair["difference"]], list(pair["significant"]), learned, classical
+
+
+def win_map(sweeps: list[SweepDir], figdir: Path) -> tuple[Figure, str] | None:
+    """Images x texture richness from images sweeps run at several texture richnesses (same split
+    and sensing): each cell coloured by the side whose success is significantly higher (the
+    paired difference's 95% interval excludes 0), grey where neither is; the difference in
+    points written in it. None with fewer than two texture levels."""
+    imgs = [sw for sw in sweeps if sw.doc["axis"] == "images" and _main_pair(sw.doc) is not None]
+    if not imgs:
+        return None
+    key = [((sw.doc.get("config") or {}).get("split"), (sw.doc.get("config") or {}).get("sensing", "ideal"))
+           for sw in imgs]
+    group = [sw for sw, k in zip(imgs, key, strict=True) if k == key[0]]
+    by_t = {}
+    for sw in group:
+        by_t.setdefault(_fixed_texture(sw.doc), sw)
+    if len(by_t) < 2:
+        return None
+    textures = sorted(by_t, reverse=True)
+    values = sorted({float(v) for sw in by_t.values() for v in sw.doc["values"]})
+    grid = np.full((len(textures), len(values)), np.nan)
+    sig = np.zeros(grid.shape, bool)
+    names = None
+    for i, t in enumerate(textures):
+        doc = by_t[t].doc
+        diff, significant, learned, classical = _learned_minus_classical(doc, _main_pair(doc))
+        names = names or (learned, classical)
+        for v, d, s_ in zip(_main_pair(doc)["values"], diff, significant, strict=True):
+            j = values.index(float(v))
+            grid[i, j], sig[i, j] = d, s_
+    plt = _plt()
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    blue, orange = _colors(2)
+    code = np.where(np.isnan(grid), 0, np.where(~sig, 1, np.where(grid > 0, 2, 3)))
+    fig, ax = plt.subplots(figsize=(1.0 + 0.9 * len(values), 0.9 + 0.6 * len(textures)))
+    ax.imshow(code, cmap=ListedColormap(["white", "0.85", blue, orange]), vmin=0, vmax=3, aspect="auto")
+    for i in range(len(textures)):
+        for j in range(len(values)):
+            if np.isfinite(grid[i, j]):
+                ax.text(j, i, f"{100 * grid[i, j] + 0.0:+.0f}", ha="center", va="center", fontsize=8)
+    ax.set_xticks(range(len(values)), [_g(v) for v in values])
+    ax.set_yticks(range(len(textures)), [_g(t) for t in textures])
+    ax.set_xlabel("Registered images")
+    ax.set_ylabel("Texture richness")
+    ax.legend(handles=[Patch(color=blue, label=f"{names[0]} significantly ahead"),
+                       Patch(color=orange, label=f"{names[1]} significantly ahead"),
+                       Patch(color="0.85", label="no significant difference")],
+              fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    path = save_figure(fig, figdir, "answer-images-x-texture")
+    n_l, n_c = int((code == 2).sum()), int((code == 3).sum())
+    n_ns, n_all = int((code == 1).sum()), int(np.isfinite(grid).sum())
+    said = (f"Over {len(values)} image counts x {len(textures)} texture richnesses ({n_all} cells measured), "
+            f"`{names[0]}` has the significantly higher success in {n_l}, `{names[1]}` in {n_c}, and neither "
+            f"in {n_ns}.")
+    cap = (f"Which side wins, by registered images and texture richness: success of {names[0]} minus "
+           f"{names[1]} in points in each cell, coloured where its 95% interval (buildings, then episodes) "
+           f"excludes 0.")
+    return Figure(path, cap), said
+
+
 def blocks(inputs: Inputs, figdir: Path) -> tuple[list[Block], list[str]]:
     """The section's blocks and its LaTeX (a figure and a table per sweep); none without a sweep
     that carries crossovers (or, written before they were recorded, the runs to compute them)."""
@@ -131,15 +240,21 @@ def blocks(inputs: Inputs, figdir: Path) -> tuple[list[Block], list[str]]:
         title = AXIS_TITLE.get(doc["axis"], doc["axis"])
         fig = answer_figure(sw, pair, figdir)
         rows = _pair_rows(doc)
-        out += [Heading(3, f"{title} ({sw.label})"), Para(pair["sentence"]), fig,
-                Table(PAIR_HEADER, tuple(rows))]
-        tex += [_latex_figure(fig, pair), _latex_pairs(sw, rows)]
+        units = measured_units(doc, pair)
+        out += [Heading(3, f"{title} ({sw.label})"), Para(pair["sentence"] + (f" {units}" if units else "")),
+                fig, Table(PAIR_HEADER, tuple(rows))]
+        tex += [_latex_figure(fig, pair["sentence"]), _latex_pairs(sw, rows)]
+    grid = win_map(sweeps, figdir)
+    if grid is not None:
+        fig, said = grid
+        out += [Heading(3, "Registered images x texture richness"), Para(said), fig]
+        tex.append(_latex_figure(fig, said))
     return out, tex
 
 
-def _latex_figure(fig: Figure, pair: dict) -> str:
+def _latex_figure(fig: Figure, sentence: str) -> str:
     pdf = fig.path.removesuffix(".png") + ".pdf"
-    said = _latex_escape(pair["sentence"].replace("`", ""))
+    said = _latex_escape(sentence.replace("`", ""))
     return "\n".join([r"\begin{figure}[t]", r"\centering", rf"\includegraphics[width=0.8\linewidth]{{{pdf}}}",
                       rf"\caption{{{_latex_escape(fig.caption)} {said}}}",
                       rf"\label{{fig:{Path(fig.path).stem}}}", r"\end{figure}", ""])

@@ -26,7 +26,7 @@ def _sweep_path_following(cfg: SweepConfig, run_cfgs, out: Path, cache: Cache, p
     nv = len(cfg.values)
     rates: dict[str, list] = {m: [None] * nv for m in cfg.methods}
     cis: dict[str, list] = {m: [None] * nv for m in cfg.methods}
-    keys = ("points", "map_failures", "fix_failures", "replan_failures")
+    keys = ("points", "keypoints_per_view", "map_failures", "fix_failures", "replan_failures")
     diag: dict[str, dict[str, list]] = {}
     episodes_used: set[str] = set()
     buildings: set[int] = set()
@@ -51,6 +51,8 @@ def _sweep_path_following(cfg: SweepConfig, run_cfgs, out: Path, cache: Cache, p
                 c = diag.setdefault(m, {k: [None] * nv for k in keys})
                 pts = [r["points"] for r in rows if r.get("points") is not None]
                 c["points"][vi] = float(np.mean(pts)) if pts else 0.0
+                kps = [r["keypoints_per_view"] for r in rows if r.get("keypoints_per_view") is not None]
+                c["keypoints_per_view"][vi] = float(np.mean(kps)) if kps else None
                 c["map_failures"][vi] = float(sum(r.get("map_ok") is False for r in rows))
                 c["fix_failures"][vi] = float(sum(r.get("fix_failures") or 0 for r in rows))
                 c["replan_failures"][vi] = float(sum(r.get("replan_failures") or 0 for r in rows))

@@ -88,22 +88,26 @@ def test_bad_config_and_mismatched_outcomes_are_one_line_errors():
         pair_crossover(VALUES, np.zeros((3, 5)), np.zeros((3, 4)), [0, 0, 1])
 
 
-def _fake_sweep(d, methods, success):
+def _fake_sweep(d, methods, success, *, axis="images", values=VALUES, config=None, diagnostics=None):
     """A path-following sweep directory: ``success[m][vi]`` the final distances of 12 episodes
     (None: the method did not run at that value)."""
-    d.mkdir()
+    from compare.sweep.common import _fmt
+
+    d.mkdir(parents=True)
     means = {m: [None if f is None else float(np.mean(np.asarray(f) <= 3)) for f in success[m]]
              for m in methods}
     (d / "sweep.json").write_text(json.dumps({
-        "sweep": "path-following", "axis": "images", "values": list(VALUES), "metric": "success_rate",
-        "methods": means, "ci95": {m: [None] * len(VALUES) for m in methods},
-        "crossover": {"reference": "ours", "challenger": "classical"}, "config": {"seed": 0}}))
-    for vi, v in enumerate(VALUES):
+        "sweep": "path-following", "axis": axis, "values": list(values), "metric": "success_rate",
+        "methods": means, "ci95": {m: [None] * len(values) for m in methods},
+        "crossover": {"reference": "ours", "challenger": "classical"},
+        "config": {"seed": 0, **(config or {})},
+        "diagnostics": diagnostics or {}}))
+    for vi, v in enumerate(values):
         rows = [{"method": m, "episode_id": f"test/path-following/{i:05d}", "building_seed": 200000 + i // 3,
                  "final_distance": float(success[m][vi][i]), "start_distance": 8.0, "actions_taken": 10}
                 for m in methods if success[m][vi] is not None for i in range(12)]
-        (d / "runs" / f"images={v}").mkdir(parents=True)
-        pd.DataFrame(rows).to_parquet(d / "runs" / f"images={v}" / "episodes.parquet")
+        (d / "runs" / f"{axis}={_fmt(v)}").mkdir(parents=True)
+        pd.DataFrame(rows).to_parquet(d / "runs" / f"{axis}={_fmt(v)}" / "episodes.parquet")
 
 
 FAR, NEAR, HALF = [9.0] * 12, [0.0] * 12, [0.0] * 6 + [9.0] * 6
@@ -151,3 +155,30 @@ def test_the_report_opens_with_where_learning_wins_from_the_sweep_file_alone(tmp
     md2 = (tmp_path / "r2" / "report.md").read_text()
     section = md.split("## Provenance")[0]
     assert md2.split("## Provenance")[0] == section
+
+
+def test_image_sweeps_at_several_textures_give_the_win_map_and_a_texture_crossover_in_measured_units(
+        tmp_path):
+    from compare.report import report
+
+    pair = {"ours": SUCCESS["ours"], "classical": SUCCESS["classical"]}
+    _fake_sweep(tmp_path / "rich", list(pair), pair)  # the default texture richness (1.0)
+    poor = {"ours": SUCCESS["ours"], "classical": [FAR] * 5}
+    _fake_sweep(tmp_path / "poor", list(poor), poor, config={"texture_richness": [0.25]})
+    tex_vals = (0.0, 0.25, 0.5, 0.75, 1.0)
+    by_texture = {"ours": [HALF] * 5, "classical": [FAR, FAR, HALF, NEAR, NEAR]}
+    _fake_sweep(tmp_path / "texture", list(by_texture), by_texture, axis="texture_richness", values=tex_vals,
+                diagnostics={"classical": {"keypoints_per_view": [10, 60, 110, 160, 210],
+                                           "points": [0, 500, 1000, 1500, 2000]}})
+    report([tmp_path / "rich", tmp_path / "poor", tmp_path / "texture"], tmp_path / "r", gif=False,
+           episodes_per_figure=0)
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert "### Registered images x texture richness" in md
+    # significant only where every episode differs the same way (a half-successful method's
+    # episodes split by building): rich at 5 images, poor at 5 and 10
+    assert ("Over 5 image counts x 2 texture richnesses (10 cells measured), `ours` has the significantly "
+            "higher success in 3, `classical` in 0, and neither in 7.") in md
+    assert (tmp_path / "r" / "figures" / "answer-images-x-texture.png").exists()
+    # classical draws level at texture 0.5: 110 keypoints a view, 1000 map points
+    assert ("In measured units the crossover lies at 110 SIFT keypoints per view (interval at most 10 to "
+            "110) and 1000 points in the classical map (interval at most 0 to 1000).") in md
