@@ -193,9 +193,9 @@ def outcomes(doc: dict, run_files, metric: str = "success"):
     left out (the caller records it as not compared)."""
     import pandas as pd
 
-    if doc.get("sweep") != "path-following":
-        raise SweepError(f"a {doc.get('sweep')!r} sweep: crossovers with intervals read path-following "
-                         f"sweeps (their per-episode runs)")
+    if doc.get("sweep") not in ("path-following", "full-system"):  # the sweeps made of runs
+        raise SweepError(f"a {doc.get('sweep')!r} sweep: crossovers with intervals read path-following and "
+                         f"full-system sweeps (their per-episode runs)")
     run_files = [Path(f) for f in run_files]
     if len(run_files) != len(doc["values"]):
         raise SweepError(f"{len(run_files)} run files for {len(doc['values'])} axis values")

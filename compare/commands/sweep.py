@@ -20,7 +20,7 @@ from ..sweep import (
 )
 from .common import UsageError, add_sensing_arguments, sensed_checkpoints
 
-HELP = ("factored sweeps (mapping, planning, localization, path-following) "
+HELP = ("factored sweeps (mapping, planning, localization, path-following, full-system) "
         "against the number of images, the noise, the texture richness or its repetition")
 
 
@@ -32,13 +32,14 @@ def add_arguments(parser) -> None:
                              f"(default {','.join(map(str, DEFAULT_IMAGES))}; {FIXED_IMAGES} when another "
                              f"axis is swept)")
     parser.add_argument("--p-fail", default=None,
-                        help=f"path-following: forward failure rate(s) in [0, 1] (default {DEFAULT_P_FAIL}); "
-                             f"several values sweep it")
+                        help=f"path-following, full-system: forward failure rate(s) in [0, 1] (default "
+                             f"{DEFAULT_P_FAIL}); several values sweep it")
     parser.add_argument("--texture-richness", default=None,
-                        help="path-following: texture richness(es) in [0, 1]; several values sweep it")
+                        help="path-following, full-system: texture richness(es) in [0, 1]; several values "
+                             "sweep it")
     parser.add_argument("--texture-repetition", default=None,
-                        help="path-following: share(s) of surface panels reusing one repetitive tile, in "
-                             "[0, 1]; several values sweep it")
+                        help="path-following, full-system: share(s) of surface panels reusing one repetitive "
+                             "tile, in [0, 1]; several values sweep it")
     parser.add_argument("--methods", default=None,
                         help="comma-separated methods (default per sweep: "
                              + "; ".join(f"{k}: {','.join(v)}" for k, v in METHODS.items()) + ")")

@@ -133,7 +133,7 @@ def _with_crossovers(sw: SweepDir) -> SweepDir:
     """``sw`` with its ``crossovers``: a path-following sweep written before they were recorded
     gets them from its runs' episodes where those are there."""
     doc = sw.doc
-    if doc.get("crossovers") or doc.get("sweep") != "path-following":
+    if doc.get("crossovers") or doc.get("sweep") not in ("path-following", "full-system"):
         return sw
     seed = int((doc.get("config") or {}).get("seed", 0))
     try:
@@ -167,8 +167,8 @@ def win_map(sweeps: list[SweepDir], figdir: Path) -> tuple[Figure, str] | None:
     imgs = [sw for sw in sweeps if sw.doc["axis"] == "images" and _main_pair(sw.doc) is not None]
     if not imgs:
         return None
-    key = [((sw.doc.get("config") or {}).get("split"), (sw.doc.get("config") or {}).get("sensing", "ideal"))
-           for sw in imgs]
+    key = [(sw.doc["sweep"], (sw.doc.get("config") or {}).get("split"),
+            (sw.doc.get("config") or {}).get("sensing", "ideal")) for sw in imgs]
     group = [sw for sw, k in zip(imgs, key, strict=True) if k == key[0]]
     by_t = {}
     for sw in group:

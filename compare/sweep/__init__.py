@@ -1,6 +1,6 @@
 """``compare sweep``: the paper's factored experiments as curves against one swept axis.
 
-    compare sweep {mapping,planning,localization,path-following} --images 5,10,20,40,80,160
+    compare sweep {mapping,planning,localization,path-following,full-system} --images 5,10,20,40,80,160
                   [--p-fail 0.0,0.1,0.2,0.3] [--texture-richness 1.0,0.5,0.0]
                   [--texture-repetition 0,0.5,1]
                   [--methods ...] [--split test|val|seeds:A-B] [--episodes N] [--seed S] --out DIR
@@ -37,6 +37,9 @@ the area tasks' episodes with that many references instead (same areas, other re
   is the score). ``localization_maps.npz`` adds per-node maps for one episode.
 * **path-following**: success rate from :func:`compare.run.run` per axis value (setting
   ``"<n>-from-env"``), each run stored under ``DIR/runs/<axis>=<value>/``.
+* **full-system**: the same with ``compare run --task full-system``: success with noise of
+  planner+executor methods (default ``learned+ours``, ``learned-paper+ours``,
+  ``classical+classical``, ``classical-rgbd+classical``) per axis value.
 
 Output: ``DIR/sweep.json`` (per method and value the metric's mean and its 95% interval,
 ``ci95``, from a two-stage bootstrap over buildings, then episodes within them, recorded as
@@ -80,6 +83,7 @@ from .common import (
     MAX_IMAGES,
     METHODS,
     METRIC,
+    RUN_SWEEPS,
     SWEEP_VERSION,
     SWEEPS,
     TASK,
@@ -132,7 +136,7 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, texture
                                              + "\n").encode())
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
-    if kind == "path-following":
+    if kind in RUN_SWEEPS:
         ep_ids, seeds_b, vals, cis, counters = _sweep_path_following(cfg, run_cfgs, out, cache, progress)
         vals = {m: [_r(x) for x in v] for m, v in vals.items()}
         cis = {m: [None if c is None else [_r(c[0]), _r(c[1])] for c in v] for m, v in cis.items()}
@@ -165,7 +169,7 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, texture
         "versions": prov["versions"], "git_commit": prov["git_commit"],
         "seeds": {"seed": cfg.seed, "split": cfg.split, "buildings": seeds_b, "episodes": ep_ids},
     }
-    if kind == "path-following":  # every pair's crossover with its interval, from the runs' episodes
+    if kind in RUN_SWEEPS:  # every pair's crossover with its interval, from the runs' episodes
         doc["crossovers"] = crossovers(doc, _run_files(out, doc), config=CrossoverConfig(seed=cfg.seed))
     maps = extra.get("maps")
     if kind == "localization":
@@ -185,12 +189,12 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, texture
 
 
 def _run_files(out: Path, doc: dict) -> list[Path]:
-    """Each axis value's ``episodes.parquet`` of a path-following sweep in ``out``."""
+    """Each axis value's ``episodes.parquet`` of a path-following or full-system sweep in ``out``."""
     return [out / "runs" / f"{doc['axis']}={_fmt(v)}" / "episodes.parquet" for v in doc["values"]]
 
 
 def sweep_crossovers(sweep_dir, pairs=None, config: CrossoverConfig | None = None) -> dict:
-    """:func:`compare.crossover.crossovers` of a finished path-following sweep directory (its
+    """:func:`compare.crossover.crossovers` of a finished path-following or full-system sweep (its
     ``sweep.json`` and runs), e.g. with another metric or other pairs than ``sweep.json``'s."""
     d = Path(sweep_dir)
     p = d / "sweep.json"
@@ -222,4 +226,5 @@ def table(doc: dict) -> str:
 
 __all__ = ["AXES", "CHECKPOINT", "CLASSICAL_ROWS", "CROSSOVER", "DEFAULT_EPISODES", "DEFAULT_IMAGES",
            "DEFAULT_P_FAIL", "FIXED_IMAGES", "MAX_IMAGES", "METHODS", "METRIC", "SWEEPS", "SWEEP_VERSION",
-           "TASK", "SweepConfig", "SweepError", "crossover", "sweep", "sweep_crossovers", "table"]
+           "TASK", "RUN_SWEEPS", "SweepConfig", "SweepError", "crossover", "sweep", "sweep_crossovers",
+           "table"]

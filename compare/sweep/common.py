@@ -23,23 +23,29 @@ from ..errors import SweepError
 from ..metrics import bootstrap_ci
 
 SWEEP_VERSION = "1"
-SWEEPS: tuple[str, ...] = ("mapping", "planning", "localization", "path-following")
+SWEEPS: tuple[str, ...] = ("mapping", "planning", "localization", "path-following", "full-system")
+RUN_SWEEPS: tuple[str, ...] = ("path-following", "full-system")
+"""The sweeps made of one ``compare run`` per axis value (their episodes kept under ``runs/``)."""
 TASK: dict[str, str] = {"mapping": "mapping", "planning": "mapping-planning",
-                        "localization": "localization", "path-following": "path-following"}
+                        "localization": "localization", "path-following": "path-following",
+                        "full-system": "full-system"}
 METRIC: dict[str, str] = {"mapping": "free_space_ap", "planning": "plan_success",
-                          "localization": "localization_ap", "path-following": "success_rate"}
+                          "localization": "localization_ap", "path-following": "success_rate",
+                          "full-system": "success_rate"}
 #: the methods of each sweep (path following also takes any ``compare run`` method)
 METHODS: dict[str, tuple[str, ...]] = {
     "mapping": ("learned", "classical", "classical-rgbd"),
     "planning": ("learned", "classical", "gt-map"),
     "localization": ("learned", "sift"),
     "path-following": ("ours", "classical", "open-loop"),
+    "full-system": ("learned+ours", "learned-paper+ours", "classical+classical", "classical-rgbd+classical"),
 }
 #: (reference = learned, challenger = classical) of each sweep's crossover
 CROSSOVER: dict[str, tuple[str, str]] = {"mapping": ("learned", "classical"),
                                          "planning": ("learned", "classical"),
                                          "localization": ("learned", "sift"),
-                                         "path-following": ("ours", "classical")}
+                                         "path-following": ("ours", "classical"),
+                                         "full-system": ("learned+ours", "classical+classical")}
 #: checkpoint of each learned method (path-following policies: ``policy-KIND``)
 CHECKPOINT: dict[tuple[str, str], str] = {("mapping", "learned"): "mapper-free-space",
                                           ("planning", "learned"): "mapper-planner",
@@ -50,7 +56,8 @@ DEFAULT_IMAGES: tuple[int, ...] = (5, 10, 20, 40, 80, 160)
 #: images when another axis is swept (path following)
 FIXED_IMAGES = 40
 #: episodes per value: each default sweep runs in a few minutes on a 2-core CPU (test building)
-DEFAULT_EPISODES: dict[str, int] = {"mapping": 3, "planning": 6, "localization": 4, "path-following": 4}
+DEFAULT_EPISODES: dict[str, int] = {"mapping": 3, "planning": 6, "localization": 4, "path-following": 4,
+                                    "full-system": 4}
 DEFAULT_P_FAIL = 0.2
 MAX_IMAGES = 400
 AXES: tuple[str, ...] = ("images", "p_fail", "texture_richness", "texture_repetition")
@@ -66,7 +73,7 @@ class SweepConfig:
     """One sweep, resolved (recorded in ``sweep.json`` and ``config.json``)."""
 
     sweep: str
-    """mapping, planning, localization or path-following."""
+    """mapping, planning, localization, path-following or full-system."""
     axis: str
     """The swept axis: images, p_fail, texture_richness or texture_repetition."""
     values: tuple[float, ...]
@@ -190,7 +197,7 @@ def _episode_config(cfg: SweepConfig):
     from sim.episodes import EpisodeConfig
 
     d = EpisodeConfig()
-    if cfg.sweep == "path-following":
+    if cfg.sweep in RUN_SWEEPS:
         return d
     return replace(d, max_images=max(d.max_images, max(cfg.images)))
 
@@ -207,16 +214,17 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
         raise _usage(f"--sensing {sensing!r} is not one of {', '.join(SENSING_PRESETS)}")
     if actuation not in ACTUATION_PRESETS:
         raise _usage(f"--actuation {actuation!r} is not one of {', '.join(ACTUATION_PRESETS)}")
-    if kind != "path-following" and actuation != "lattice":
-        raise _usage(f"--actuation applies to the path-following sweep only, not {kind!r}")
+    if kind not in RUN_SWEEPS and actuation != "lattice":
+        raise _usage(f"--actuation applies to the path-following and full-system sweeps only, not {kind!r}")
     imgs = _parse_list("--images", images, int, 1, MAX_IMAGES)
     pf = _parse_list("--p-fail", p_fail, float, 0.0, 1.0)
     tr = _parse_list("--texture-richness", texture_richness, float, 0.0, 1.0)
     rep = _parse_list("--texture-repetition", texture_repetition, float, 0.0, 1.0)
-    if kind != "path-following":
+    if kind not in RUN_SWEEPS:
         for name, v in (("--p-fail", pf), ("--texture-richness", tr), ("--texture-repetition", rep)):
             if v is not None:
-                raise _usage(f"{name} applies to the path-following sweep only, not {kind!r}")
+                raise _usage(f"{name} applies to the path-following and full-system sweeps only, "
+                             f"not {kind!r}")
     multi = [n for n, v in (("--images", imgs), ("--p-fail", pf), ("--texture-richness", tr),
                             ("--texture-repetition", rep)) if v is not None and len(v) > 1]
     if len(multi) > 1:
@@ -260,14 +268,14 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
     skipped: dict[str, str] = {}
     cards: dict[str, Any] = {}
     ck = None if checkpoints is None else Path(checkpoints)
-    if kind == "path-following":
+    if kind in RUN_SWEEPS:
         from .. import methods as M
         from ..run import EXTRA_METHODS
 
-        allowed = (*M.methods_for("path-following"), *EXTRA_METHODS)
+        allowed = (*M.methods_for(TASK[kind]), *(EXTRA_METHODS if kind == "path-following" else ()))
         bad = [m for m in meths if m not in allowed and ":" not in m]
         if bad:
-            raise _usage(f"unknown method {bad[0]!r} for the path-following sweep; choose from "
+            raise _usage(f"unknown method {bad[0]!r} for the {kind} sweep; choose from "
                          f"{', '.join(allowed)} or give a factory as pkg.module:function")
     else:
         bad = [m for m in meths if m not in METHODS[kind]]
@@ -291,7 +299,7 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
                       episodes=n_eps, seed=seed,
                       sensing=sensing, actuation=actuation)
     run_cfgs: list[Any] = []
-    if kind == "path-following":
+    if kind in RUN_SWEEPS:
         from learned.catalog import IMAGE_FREE_KINDS, trained_references
         from learned.checkpoint import CheckpointError
 
@@ -305,7 +313,7 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
             here = []
             for m in meths:
                 try:
-                    stems = M.checkpoints_needed(m, "path-following", setting, ck) if ":" not in m else []
+                    stems = M.checkpoints_needed(m, TASK[kind], setting, ck) if ":" not in m else []
                 except CheckpointError as e:
                     raise _usage(f"{m} at {axis} = {_fmt(v)}: {e}") from None
                 gone = next((st for st in stems if _missing(st)), None)
@@ -316,15 +324,15 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
                 for st in stems:
                     card = _load_checked(st)[1]
                     cards.setdefault(m, _card_entry(st, card))
-                    kind = st.name.removeprefix("policy-").split("@")[0]
-                    if not st.name.startswith("policy-") or kind in IMAGE_FREE_KINDS:
+                    pkind = st.name.removeprefix("policy-").split("@")[0]
+                    if not st.name.startswith("policy-") or pkind in IMAGE_FREE_KINDS:
                         continue
                     family, counts = trained_references(card)
                     if family != "env":  # a sweep over N must not run a model of the path family
                         raise _usage(f"{m} at {axis} = {_fmt(v)} would run {st.name}, trained on "
                                      f"{'all-from-path' if counts is None else f'{counts[0]}-{counts[1]}'} "
-                                     f"path images, not environment images; give it a policy-{kind}@env or "
-                                     f"policy-{kind}@N-from-env")
+                                     f"path images, not environment images; give it a policy-{pkind}@env or "
+                                     f"policy-{pkind}@N-from-env")
                     served.setdefault(m, []).append(
                         {"value": v, "setting": setting, **_card_entry(st, card),
                          "trained_on": {"family": family, "counts": list(counts)}})
@@ -333,14 +341,14 @@ def _resolve(kind, images, p_fail, texture_richness, split, episodes, seed, meth
                 raise _usage(f"no method left to run at {axis} = {_fmt(v)}: "
                              + "; ".join(f"{m}: {w}" for m, w in skipped.items()))
             try:
-                run_cfgs.append(RunConfig(setting=setting, task="path-following", methods=tuple(here),
+                run_cfgs.append(RunConfig(setting=setting, task=TASK[kind], methods=tuple(here),
                                           episodes=n_eps, split=split, p_fail=p, seed=seed,
                                           world=_world_config(t, r),
                                           checkpoints=None if ck is None else str(ck),
                                           sensing=SENSING_PRESETS[sensing],
                                           actuation=ACTUATION_PRESETS[actuation]))
             except (RunError, ConfigError) as e:
-                raise _usage(f"path-following at {axis} = {_fmt(v)}: {e}") from None
+                raise _usage(f"{kind} at {axis} = {_fmt(v)}: {e}") from None
         cfg = replace(cfg, served=served)
     cfg = replace(cfg, checkpoints=cards)
     return cfg, models, skipped, run_cfgs
@@ -373,7 +381,7 @@ def _config_doc(cfg: SweepConfig) -> dict:
     d["sweep_version"] = SWEEP_VERSION
     d["task"] = TASK[cfg.sweep]
     d["metric"] = METRIC[cfg.sweep]
-    if cfg.sweep != "path-following":
+    if cfg.sweep not in RUN_SWEEPS:
         d["episode_config"] = to_dict(_episode_config(cfg))
         d["classical"] = to_dict(_classical_config("sfm", cfg.sensing))
     fixed = _point(cfg, cfg.values[0])  # the world's fixed settings (the swept one: its default)

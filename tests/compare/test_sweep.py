@@ -206,6 +206,17 @@ def test_path_following_sweep_over_images(tmp_path, use_smoke_checkpoints, cache
     assert sweep_crossovers(tmp_path)["pairs"] == doc["crossovers"]["pairs"]
 
 
+def test_full_system_sweep_over_images_runs_the_full_system_and_its_crossovers(
+        tmp_path, use_smoke_checkpoints, cache_dir):
+    doc = sweep("full-system", images="5,10", methods="learned+ours,gt-map+open-loop", split=SPLIT,
+                episodes=1, out=tmp_path, cache=Cache(cache_dir), progress=False)
+    assert doc["sweep"] == "full-system" and doc["values"] == [5, 10] and not doc["skipped"]
+    run_cfg = json.loads((tmp_path / "runs" / "images=10" / "config.json").read_text())
+    assert run_cfg["config"]["task"] == "full-system" and run_cfg["config"]["setting"] == "10-from-env"
+    assert doc["checkpoint_per_value"] == {"learned+ours": ["policy-ours@env"] * 2}  # the env family
+    assert [(p["a"], p["b"]) for p in doc["crossovers"]["pairs"]] == [("learned+ours", "gt-map+open-loop")]
+
+
 def test_path_following_sweep_over_p_fail_and_texture(tmp_path, world, cache_dir):
     doc = sweep("path-following", p_fail="0.0,0.4", methods="open-loop", split=SPLIT, episodes=2,
                 out=tmp_path / "p", cache=Cache(cache_dir), progress=False)
