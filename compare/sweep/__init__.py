@@ -26,8 +26,9 @@ the area tasks' episodes with that many references instead (same areas, other re
   plan success without noise: a plan from ``n`` images is executed on the true lattice
   from the episode's start; success = final geodesic distance <= ``SUCCESS_ACTIONS``.
   ``learned`` (``mapper-planner``: learned map + value iteration read-off),
-  ``classical`` (SfM occupancy + OMPL), ``gt-map`` (the lattice's optimal plan: the
-  upper bound, always 1).
+  ``learned-paper`` (the paper's ``mapper-planner-paper``), ``classical`` (SfM occupancy +
+  OMPL), ``classical-rgbd`` (rendered-depth occupancy + OMPL), ``gt-map`` (the lattice's
+  optimal plan: the upper bound, always 1).
 * **localization** (task ``localization``): average precision of the near/far decision
   for the episode's ``(theta, phi, near)`` pairs: ``learned`` (``synthesizer-
   localization``: synthesized feature at theta vs the real feature of phi's image) and

@@ -35,7 +35,7 @@ METRIC: dict[str, str] = {"mapping": "free_space_ap", "planning": "plan_success"
 #: the methods of each sweep (path following also takes any ``compare run`` method)
 METHODS: dict[str, tuple[str, ...]] = {
     "mapping": ("learned", "classical", "classical-rgbd"),
-    "planning": ("learned", "classical", "gt-map"),
+    "planning": ("learned", "learned-paper", "classical", "classical-rgbd", "gt-map"),
     "localization": ("learned", "sift"),
     "path-following": ("ours", "classical", "open-loop"),
     "full-system": ("learned+ours", "learned-paper+ours", "classical+classical", "classical-rgbd+classical"),
@@ -49,6 +49,7 @@ CROSSOVER: dict[str, tuple[str, str]] = {"mapping": ("learned", "classical"),
 #: checkpoint of each learned method (path-following policies: ``policy-KIND``)
 CHECKPOINT: dict[tuple[str, str], str] = {("mapping", "learned"): "mapper-free-space",
                                           ("planning", "learned"): "mapper-planner",
+                                          ("planning", "learned-paper"): "mapper-planner-paper",
                                           ("localization", "learned"): "synthesizer-localization"}
 #: the rows whose stage diagnostics the figure's second panel shows
 CLASSICAL_ROWS: tuple[str, ...] = ("classical", "classical-rgbd", "classical-oracle-loc", "sift")

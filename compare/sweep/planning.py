@@ -1,5 +1,6 @@
 """The planning sweep: open-loop success, without noise, of the plans from the learned
-mapper-planner, SfM occupancy + OMPL and the ground-truth map."""
+mapper-planner and the paper's, SfM occupancy + OMPL, rendered-depth occupancy + OMPL and the
+ground-truth map."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from sim.cache import Cache
 from sim.metrics import SUCCESS_ACTIONS
 
 from .common import (
+    CHECKPOINT,
     SweepConfig,
     _bar,
     _episodes,
@@ -42,7 +44,7 @@ def _sweep_planning(cfg: SweepConfig, models, cache: Cache, progress: bool, chec
     eps = _episodes(cfg, cache, progress)
     worlds = _Worlds(cache)
     res = _resolutions(cfg, models)
-    methods = [m for m in cfg.methods if m != "learned" or "learned" in models]
+    methods = [m for m in cfg.methods if ("planning", m) not in CHECKPOINT or m in models]
     ck = None if checkpoints is None else Path(checkpoints)
     nv, ne = len(cfg.values), len(eps)
     scores = {m: np.full((nv, ne), np.nan) for m in methods}

@@ -160,8 +160,9 @@ def test_planning_sweep(tmp_path, use_smoke_checkpoints, cache_dir):
                 progress=False)
     _check_doc(doc, tmp_path, 2)
     assert doc["methods"]["gt-map"] == [1.0, 1.0]
+    assert set(doc["methods"]) == {"learned", "learned-paper", "classical", "classical-rgbd", "gt-map"}
     assert doc["crossover"]["reference"] == "learned" and doc["crossover"]["challenger"] == "classical"
-    for m in ("learned", "classical"):
+    for m in ("learned", "learned-paper", "classical", "classical-rgbd"):
         fails = doc["diagnostics"][m]["plan_failures"]
         assert all(0 <= f <= 2 for f in fails)
         reasons = [k for k in doc["diagnostics"][m] if k.startswith("reason: ")]
