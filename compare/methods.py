@@ -374,6 +374,10 @@ EXECUTORS: dict[str, Callable[[Context], Any]] = {
     "ours": calibrated(learned_executor("ours")),
     "classical": _classical("track-replan"),
     "ours-paper": learned_executor("ours-paper"),
+    # oracle stages (opt-in rows, for the stage attribution): the expert from the TRUE state to
+    # the plan's end, and the classical executor with the true pose
+    "oracle": PATH_METHODS["oracle"],
+    "classical-oracle-loc": PATH_METHODS["classical-oracle-loc"],
 }
 EXTRA_PLANNERS: dict[str, Callable[[Context, Any, Any], Plan]] = {
     "classical-astar": _classical_planner("sfm", "lattice-astar"),
@@ -388,9 +392,14 @@ NO_NOISE = "learned+open-loop-no-noise"
 PAPER_FULL = "learned-paper+ours-paper"
 FULL_METHODS: tuple[str, ...] = (*(f"{p}+{e}" for p in PLANNERS for e in GRID_EXECUTORS), NO_NOISE,
                                  PAPER_FULL)
-EXTRA_FULL_METHODS: tuple[str, ...] = tuple(f"{p}+{e}" for p in EXTRA_PLANNERS
-                                             for e in ("open-loop", "classical"))
-"""Full-system rows run only when named (``--methods classical-astar+classical``)."""
+ORACLE_EXECUTORS: tuple[str, ...] = ("oracle", "classical-oracle-loc")
+"""Executors that read the true state (the environment exposes it to their rows only)."""
+EXTRA_FULL_METHODS: tuple[str, ...] = (
+    *(f"{p}+{e}" for p in EXTRA_PLANNERS for e in ("open-loop", "classical")),
+    *(f"{p}+{e}" for p in PLANNERS for e in ORACLE_EXECUTORS))
+"""Full-system rows run only when named (``--methods classical-astar+classical``): the A*
+planner's, and every planner with an oracle executor (``gt-map+oracle``: true map and true pose,
+the upper bound of :mod:`compare.attribution`)."""
 
 
 def is_full(name: str) -> bool:

@@ -193,7 +193,8 @@ class Worker:
                        wall_s=0.0, status="ok", reason=None, trajectory=None)
             return row
         world = ctx.world
-        needs_state = M.base_method(method) in M.NEEDS_STATE or getattr(factory, "needs_state", False)
+        needs_state = (M.base_method(method) in M.NEEDS_STATE or getattr(factory, "needs_state", False)
+                       or (M.is_full(method) and M.split_full(method)[1] in M.ORACLE_EXECUTORS))
         env = NavEnv([e], resolutions=tuple(self.res), p_fail=p_fail, world_loader=lambda s: world,
                      expose_state=needs_state, depth=_needs_depth(method), sensing=cfg.sensing,
                      actuation=cfg.actuation)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..attribution import attribution, sentences
 from ..crossover import CrossoverConfig
 from ..errors import SweepError
 from ..sweep import sweep_crossovers
@@ -221,19 +222,23 @@ def win_map(sweeps: list[SweepDir], figdir: Path) -> tuple[Figure, str] | None:
 
 
 def blocks(inputs: Inputs, figdir: Path) -> tuple[list[Block], list[str]]:
-    """The section's blocks and its LaTeX (a figure and a table per sweep); none without a sweep
-    that carries crossovers (or, written before they were recorded, the runs to compute them)."""
+    """The section's blocks and its LaTeX: per sweep with crossovers (or, written before they
+    were recorded, the runs to compute them) a figure and a table, the images x texture map, and
+    the stage attribution of each full-system run that has the oracle rows; nothing without
+    either."""
     sweeps = [sw for sw in map(_with_crossovers, inputs.sweeps)
               if (sw.doc.get("crossovers") or {}).get("pairs")]
-    if not sweeps:
+    stages, stage_tex = attribution_blocks(inputs)
+    if not sweeps and not stages:
         return [], []
-    out: list[Block] = [Heading(2, "Where learning wins"),
-                        Para("Per swept axis: the learned and the classical pipeline, where one overtakes "
-                             "the other, with a 95% interval from a bootstrap over buildings, then episodes "
-                             "(the same draws for both, so the pair stays paired). A crossover is the first "
-                             "axis value where the method behind at the start draws level or goes ahead, "
-                             "interpolated between the grid values (in log images on the images axis).")]
+    out: list[Block] = [Heading(2, "Where learning wins")]
     tex: list[str] = []
+    if sweeps:
+        out.append(Para("Per swept axis: the learned and the classical pipeline, where one overtakes "
+                        "the other, with a 95% interval from a bootstrap over buildings, then episodes "
+                        "(the same draws for both, so the pair stays paired). A crossover is the first "
+                        "axis value where the method behind at the start draws level or goes ahead, "
+                        "interpolated between the grid values (in log images on the images axis)."))
     for sw in sweeps:
         doc = sw.doc
         pair = _main_pair(doc)
@@ -249,7 +254,58 @@ def blocks(inputs: Inputs, figdir: Path) -> tuple[list[Block], list[str]]:
         fig, said = grid
         out += [Heading(3, "Registered images x texture richness"), Para(said), fig]
         tex.append(_latex_figure(fig, said))
+    return out + stages, tex + stage_tex
+
+
+STAGE_HEADER = ("Pipeline", "Stage replaced by its oracle", "Row", "Success [95% CI]", "Gain, pts [95% CI]",
+                "Share of the gap")
+
+
+def _pct_ci(v: float, ci: list[float], points: bool = False) -> str:
+    return (f"{100 * v:+.1f} [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]" if points
+            else f"{100 * v:.1f}% [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]")
+
+
+def attribution_blocks(inputs: Inputs) -> tuple[list[Block], list[str]]:
+    """Per full-system run with a pipeline's oracle rows (:data:`compare.attribution.CHAINS`):
+    the chain as a table, one sentence per pipeline, and the table in LaTeX."""
+    out: list[Block] = []
+    tex: list[str] = []
+    for r in inputs.runs:
+        if r.task != "full-system" or r.episodes is None or r.episodes.empty:
+            continue
+        doc = attribution(r.episodes, seed=int(r.summary.get("seed", 0) or 0))
+        if not doc["pipelines"]:
+            continue
+        rows = []
+        for name, p in doc["pipelines"].items():
+            for row in p["rows"]:
+                gain = "-" if "gain" not in row else _pct_ci(row["gain"], row["gain_ci95"], points=True)
+                share = "-" if row.get("share_of_gap") is None else f"{100 * row['share_of_gap']:.0f}%"
+                rows.append((name, row["stage"], row["method"], _pct_ci(row["success"], row["success_ci95"]),
+                             gain, share))
+        out += [Heading(3, f"Stage attribution ({r.label})"),
+                Para(f"Each stage replaced by its oracle in turn ({doc['order']}): the success each "
+                     f"substitution adds, paired over the same episodes, and its share of the pipeline's gap "
+                     f"to the upper bound. " + " ".join(sentences(doc))),
+                Table(STAGE_HEADER, tuple(rows))]
+        if doc["missing"]:
+            out.append(Para("Not attributed: " + "; ".join(f"{n} (no rows {', '.join(ms)})"
+                                                            for n, ms in doc["missing"].items()) + "."))
+        cap = (f"Stage attribution ({r.label}): each stage replaced by its oracle in turn ({doc['order']}); "
+               f"gains in points, paired, 95% intervals over buildings, then episodes.")
+        tex.append(_latex_rows(_latex_escape(cap), f"tab:stages-{_slug(r.label)}", STAGE_HEADER, rows,
+                               "lllrrr"))
     return out, tex
+
+
+def _latex_rows(caption: str, label: str, header, rows, cols: str) -> str:
+    lines = [r"\begin{table}[t]", r"\centering", r"\small", rf"\caption{{{caption}}}", rf"\label{{{label}}}",
+             rf"\begin{{tabular}}{{{cols}}}", r"\toprule",
+             " & ".join(_latex_escape(h) for h in header) + r" \\", r"\midrule"]
+    lines += [" & ".join(_latex_escape(c) for c in row) + r" \\" for row in rows]
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
+    return "\n".join(lines)
 
 
 def _latex_figure(fig: Figure, sentence: str) -> str:
