@@ -18,6 +18,7 @@ from sim.scans import SceneImportError
 from sim.splits import SplitError
 
 from .commands import (
+    answer,
     bench,
     checkpoints,
     episodes,
@@ -36,8 +37,8 @@ from .commands.common import Parser, UsageError
 from .errors import ReportError, SweepError, TrainingError, TuneError
 
 COMMANDS = {"scenes": scenes, "run": run, "episodes": episodes, "train": train, "checkpoints": checkpoints,
-            "probe": probe, "select": select, "targets": targets, "sweep": sweep, "report": report,
-            "bench": bench, "tune": tune, "export": export}
+            "probe": probe, "select": select, "targets": targets, "sweep": sweep, "answer": answer,
+            "report": report, "bench": bench, "tune": tune, "export": export}
 """Every subcommand's module (``HELP``, ``add_arguments``, ``run``), in ``--help`` order."""
 
 ERRORS = (UsageError, ConfigError, SplitError, SceneImportError, ExportError, ReportError, SweepError,

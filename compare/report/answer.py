@@ -161,20 +161,21 @@ def _learned_minus_classical(doc: dict, pair: dict) -> tuple[list[float], list[b
 
 
 def win_map(sweeps: list[SweepDir], figdir: Path) -> tuple[Figure, str] | None:
-    """Images x texture richness from images sweeps run at several texture richnesses (same split
-    and sensing): each cell coloured by the side whose success is significantly higher (the
-    paired difference's 95% interval excludes 0), grey where neither is; the difference in
-    points written in it. None with fewer than two texture levels."""
+    """Images x texture richness from images sweeps run at several texture richnesses (the first
+    sweep kind, split and sensing that has two or more): each cell coloured by the side whose
+    success is significantly higher (the paired difference's 95% interval excludes 0), grey where
+    neither is; the difference in points written in it. None with fewer than two texture levels."""
     imgs = [sw for sw in sweeps if sw.doc["axis"] == "images" and _main_pair(sw.doc) is not None]
     if not imgs:
         return None
-    key = [(sw.doc["sweep"], (sw.doc.get("config") or {}).get("split"),
-            (sw.doc.get("config") or {}).get("sensing", "ideal")) for sw in imgs]
-    group = [sw for sw, k in zip(imgs, key, strict=True) if k == key[0]]
-    by_t = {}
-    for sw in group:
-        by_t.setdefault(_fixed_texture(sw.doc), sw)
-    if len(by_t) < 2:
+    groups: dict[tuple, dict[float, SweepDir]] = {}
+    for sw in imgs:  # one map per sweep kind, split and sensing
+        cfg = sw.doc.get("config") or {}
+        key = (sw.doc["sweep"], cfg.get("split"), cfg.get("sensing", "ideal"),
+               cfg.get("actuation", "lattice"))
+        groups.setdefault(key, {}).setdefault(_fixed_texture(sw.doc), sw)
+    by_t = next((g for g in groups.values() if len(g) >= 2), None)
+    if by_t is None:
         return None
     textures = sorted(by_t, reverse=True)
     values = sorted({float(v) for sw in by_t.values() for v in sw.doc["values"]})

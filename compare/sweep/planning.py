@@ -58,7 +58,8 @@ def _sweep_planning(cfg: SweepConfig, models, cache: Cache, progress: bool, chec
         ctx = M.Context(world, cache, "area", ck, realistic=cfg.sensing_config.realistic)
         needs_images = bool(set(methods) - {"gt-map"})
         allim = registered_images(world, e.references["area"][:nmax], res, sensing=cfg.sensing_config,
-                                  noise_seed=e.noise_seed) if needs_images else None
+                                  noise_seed=e.noise_seed, depth="classical-rgbd" in methods) \
+            if needs_images else None
         for vi, v in enumerate(cfg.values):
             im = None if allim is None else _subset(allim, _point(cfg, v)[0])
             for m in methods:

@@ -167,6 +167,7 @@ def test_planning_sweep(tmp_path, use_smoke_checkpoints, cache_dir):
         assert all(0 <= f <= 2 for f in fails)
         reasons = [k for k in doc["diagnostics"][m] if k.startswith("reason: ")]
         assert sum(doc["diagnostics"][m][k][0] for k in reasons) == fails[0]
+        assert not [k for k in reasons if "needs depth" in k], reasons  # the depth planner gets its depth
 
 
 @pytest.mark.slow

@@ -1,0 +1,70 @@
+"""``compare answer`` (issue 43): the sweeps of the answer, what they run, the executors decided on
+val first, resumable into one directory that ``compare report`` renders."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from compare.answer import AnswerConfig, answer, plan
+from compare.cli import main
+from compare.errors import SweepError
+from sim.config import ConfigError
+
+SPLIT = "seeds:200000-200000"
+
+
+def test_the_plan_holds_every_sweep_of_the_issue_on_its_split():
+    cfg = AnswerConfig()
+    items = {name: (kind, kw) for name, kind, kw in plan(cfg, ("learned+ours", "classical+classical"))}
+    assert items["path-following-images"][1]["images"] == "5,10,20,40,80,160"
+    assert items["path-following-images"][1]["episodes"] == 200
+    assert items["path-following-texture-richness"][1]["texture_richness"] == "1.0,0.5,0.25,0.0"
+    assert items["path-following-texture-repetition"][1]["texture_repetition"] == "0.0,0.5,1.0"
+    assert items["path-following-p-fail"][1]["p_fail"] == "0.0,0.1,0.2,0.3"
+    assert {n for n in items if n.startswith("path-following-images-texture-")} == {
+        f"path-following-images-texture-{t}" for t in ("0.5", "0.25", "0")}
+    assert items["full-system-images"] == ("full-system", items["full-system-images"][1])
+    assert items["full-system-images"][1]["methods"] == "learned+ours,classical+classical"
+    assert items["attribution-40-from-env"][0] == "run"
+    assert all(kw.get("split", "test") == "test" for _, kw in items.values())
+    assert set(items["path-following-images"][1]["methods"].split(",")) == {
+        "classical", "classical-oracle-loc", "ours", "ours-paper", "gru", "open-loop", "oracle"}
+
+
+def test_bad_configs_and_items_are_one_line_errors(tmp_path, capsys):
+    with pytest.raises(ConfigError, match="images"):
+        AnswerConfig(images=(0, 5))
+    with pytest.raises(ConfigError, match="executors"):
+        AnswerConfig(executors="best")
+    assert main(["answer", "--out", str(tmp_path / "a"), "--executors", "own", "--only", "nope",
+                 "--split", SPLIT]) == 2
+    assert "unknown answer item 'nope'" in capsys.readouterr().err
+    assert not (tmp_path / "a" / "answer.json").exists()
+
+
+@pytest.mark.slow
+def test_a_small_answer_runs_resumes_and_renders(tmp_path, use_smoke_checkpoints, cache_dir):
+    from compare.report import report
+    from sim.cache import Cache
+
+    cfg = AnswerConfig(split=SPLIT, images=(5, 10), image_episodes=1, texture_richness=(0.0, 1.0),
+                       texture_repetition=(0.0, 1.0), p_fail=(0.0, 0.2), axis_episodes=1, map_textures=(0.0,),
+                       map_episodes=1, path_methods=("ours", "classical", "open-loop"), executors="val",
+                       val_episodes=1, attribution_episodes=1)
+    doc = answer(cfg, tmp_path / "ans", cache=Cache(cache_dir), progress=False, log=lambda m: None)
+    assert set(doc["items"]) == {n for n, _, _ in plan(cfg, ())}
+    assert len(doc["executors"]["rows"]) == 4 and doc["executors"]["run"].endswith("val-executors")
+    val = json.loads((tmp_path / "ans" / "val-executors" / "config.json").read_text())["config"]
+    assert val["split"] == "val"  # the decision reads val only
+    first = (tmp_path / "ans" / "answer.json").read_bytes()
+    answer(cfg, tmp_path / "ans", cache=Cache(cache_dir), progress=False, log=lambda m: None)  # resumed
+    assert (tmp_path / "ans" / "answer.json").read_bytes() == first
+    with pytest.raises(SweepError, match="another config"):
+        answer(AnswerConfig(split=SPLIT, image_episodes=2), tmp_path / "ans", cache=Cache(cache_dir),
+               progress=False)
+    rep = report([tmp_path / "ans"], tmp_path / "report", gif=False, episodes_per_figure=0)
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "## Where learning wins" in md and "### Stage attribution" in md
+    assert "### Registered images x texture richness" in md and rep["sweeps"]
