@@ -7,7 +7,8 @@ success without noise (the planning sweep) and the full systems' success with no
 full-system sweep) against the images; and one full-system run with each pipeline's oracle
 substitutions for the stage attribution (:mod:`compare.attribution`). Each goes to
 ``OUT/NAME`` (a ``compare sweep`` or ``compare run`` directory, resumed where it stopped) and
-``OUT/answer.json`` indexes them with the resolved config, versions and commit;
+``OUT/answer.json`` indexes them with the resolved config, versions and commit, ``OUT/cost.json``
+holds what each side cost (:mod:`compare.cost`);
 ``compare report OUT --out DIR`` renders the "Where learning wins" section from them.
 
 Which executor each planner's full system runs with is decided on **val** (``executors="val"``:
@@ -228,4 +229,17 @@ def answer(cfg: AnswerConfig, out: str | Path, *, checkpoints=None, cache: Cache
         atomic_write_bytes(index_path, (json.dumps(doc, indent=2) + "\n").encode())
         atomic_write_bytes(times_path, (json.dumps(times, indent=2) + "\n").encode())
         log(f"answer: {name} done ({time.perf_counter() - t0:.0f} s)")
+    _write_cost(cfg, out, checkpoints)
     return json.loads(index_path.read_text()) if index_path.is_file() else {}
+
+
+def _write_cost(cfg: AnswerConfig, out: Path, checkpoints) -> None:
+    """``OUT/cost.json``: the training and tuning cost of the models the answer ran
+    (:func:`compare.cost.training_cost`) and the seconds an episode took per method at each image
+    count of the path-following images sweep. Wall times: not part of ``answer.json``."""
+    from .cost import eval_compute, training_cost
+
+    runs = {f"{n} images": out / "path-following-images" / "runs" / f"images={n}" / "episodes.parquet"
+            for n in cfg.images}
+    doc = json_safe({"training": training_cost(checkpoints), "eval_seconds_per_episode": eval_compute(runs)})
+    atomic_write_bytes(out / "cost.json", (json.dumps(doc, indent=2) + "\n").encode())

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..attribution import attribution, sentences
+from ..cost import cost_figure
 from ..crossover import CrossoverConfig
 from ..errors import SweepError
 from ..sweep import sweep_crossovers
@@ -230,6 +231,8 @@ def blocks(inputs: Inputs, figdir: Path) -> tuple[list[Block], list[str]]:
     sweeps = [sw for sw in map(_with_crossovers, inputs.sweeps)
               if (sw.doc.get("crossovers") or {}).get("pairs")]
     stages, stage_tex = attribution_blocks(inputs)
+    costs, cost_tex = cost_blocks(inputs, figdir)
+    stages, stage_tex = stages + costs, stage_tex + cost_tex
     if not sweeps and not stages:
         return [], []
     out: list[Block] = [Heading(2, "Where learning wins")]
@@ -298,6 +301,61 @@ def attribution_blocks(inputs: Inputs) -> tuple[list[Block], list[str]]:
         tex.append(_latex_rows(_latex_escape(cap), f"tab:stages-{_slug(r.label)}", STAGE_HEADER, rows,
                                "lllrrr"))
     return out, tex
+
+
+COST_HEADER = ("Method", "CPU hours to train or tune", "Seconds per episode at 40 images", "Map, s")
+
+
+def _cost_doc(inputs: Inputs) -> tuple[Path, dict] | None:
+    """The first ``cost.json`` (of ``compare answer``) beside or above the inputs."""
+    import json
+
+    for p in [*(sw.path for sw in inputs.sweeps), *(r.path for r in inputs.runs)]:
+        for d in (p, p.parent):
+            f = d / "cost.json"
+            if f.is_file():
+                return f, json.loads(f.read_text())
+    return None
+
+
+def cost_blocks(inputs: Inputs, figdir: Path) -> tuple[list[Block], list[str]]:
+    """The cost of each side from an answer's ``cost.json``: the training-budget figure and a table
+    of training or tuning hours and seconds per episode at evaluation."""
+    got = _cost_doc(inputs)
+    if got is None:
+        return [], []
+    path, doc = got
+    tr = doc.get("training") or {}
+    if not tr.get("learned") and not tr.get("classical"):
+        return [], []
+    fig_path = cost_figure(tr, figdir, save_figure)
+    learned = tr.get("learned") or {}
+    eval40 = (doc.get("eval_seconds_per_episode") or {}).get("40 images") or {}
+    cl = tr.get("classical")
+    val_l = next(iter(learned.values()))["val"] if learned else None
+    cap = ("Val success against CPU hours: each policy's in-training validation (base, then its "
+           f"{tr.get('setting')} fine-tune"
+           + (f"; {val_l['episodes']} episodes on val buildings {val_l['buildings']}" if val_l else "")
+           + ") and the classical tuning's best so far"
+           + (f" ({cl['val']['episodes']} val episodes at {cl['val']['setting']}, p_fail "
+              f"{cl['val']['p_fail']}), flat after its search" if cl else "")
+           + ". The two sides validate on different episodes; wall times are the cards', not a quiet bench.")
+    rows = []
+    for kind, c in learned.items():
+        rows.append((kind, f"{c['hours']:.2f}", _num_s(eval40.get(kind)), "-"))
+    if cl:
+        rows.append(("classical", f"{cl['hours']:.2f}", _num_s(eval40.get("classical")),
+                     _num_s(eval40.get("classical (map)"))))
+    out: list[Block] = [Heading(3, "Cost of each side"), Figure(fig_path, cap),
+                        Table(COST_HEADER, tuple(rows)), Para(f"From {path}.")]
+    tex = [_latex_figure(Figure(fig_path, cap), ""), _latex_rows(_latex_escape(
+        "Training or tuning CPU hours and seconds per episode at evaluation (40 images)."),
+        "tab:cost", COST_HEADER, rows, "lrrr")]
+    return out, tex
+
+
+def _num_s(v) -> str:
+    return "-" if v is None else f"{float(v):.3f}"
 
 
 def _latex_rows(caption: str, label: str, header, rows, cols: str) -> str:

@@ -68,3 +68,22 @@ def test_a_small_answer_runs_resumes_and_renders(tmp_path, use_smoke_checkpoints
     md = (tmp_path / "report" / "report.md").read_text()
     assert "## Where learning wins" in md and "### Stage attribution" in md
     assert "### Registered images x texture richness" in md and rep["sweeps"]
+    cost = json.loads((tmp_path / "ans" / "cost.json").read_text())
+    assert set(cost["eval_seconds_per_episode"]) == {"5 images", "10 images"}
+    assert "### Cost of each side" in md
+
+
+def test_the_training_cost_of_the_shipped_set_chains_each_fine_tune_after_its_base():
+    from compare.cost import training_cost
+    from learned.catalog import REPO_ROOT
+
+    doc = training_cost(REPO_ROOT / "checkpoints")
+    ours = doc["learned"]["ours"]
+    assert ours["models"] == ["policy-ours", "policy-ours@40-from-env"]
+    hours = [h for h, _ in ours["curve"]]
+    assert hours == sorted(hours) and 0 < hours[-1] <= ours["hours"] + 1e-9
+    base_h = json.loads((REPO_ROOT / "checkpoints" / "policy-ours.json").read_text())["wall_time_s"] / 3600
+    assert min(h for h, _ in ours["curve"][-6:]) > base_h  # the fine-tune's points start after its base
+    cl = doc["classical"]
+    best = [v for _, v in cl["curve"]]
+    assert best == sorted(best) and best[-1] == pytest.approx(cl["val_success"])
