@@ -18,7 +18,7 @@ from ..crossover import CrossoverConfig
 from ..errors import SweepError
 from ..sweep import sweep_crossovers
 from .document import Block, Figure, Heading, Para, Table
-from .figures import _colors, _plt, _series, save_figure
+from .figures import _colors, _plt, plot_with_band, save_figure
 from .format import _g
 from .load import Inputs, SweepDir, _slug
 from .tables import _latex_escape
@@ -54,12 +54,7 @@ def answer_figure(sw: SweepDir, pair: dict, figdir: Path) -> Figure:
     fig, ax = plt.subplots(figsize=(5.6, 3.8))
     colors = dict(zip((pair["a"], pair["b"]), _colors(2), strict=True))
     for m in (pair["a"], pair["b"]):
-        ax.plot(x, _series(doc["methods"][m]), marker="o", label=m, color=colors[m])
-        ci = (doc.get("ci95") or {}).get(m)
-        if ci:
-            lo = _series([c[0] if c else None for c in ci])
-            hi = _series([c[1] if c else None for c in ci])
-            ax.fill_between(x, lo, hi, color=colors[m], alpha=0.18, linewidth=0)
+        plot_with_band(ax, x, doc, m, colors[m])
     if pair.get("reached"):
         lo, hi = pair["ci95"]
         left = x[0] if pair["lower_censored"] else lo

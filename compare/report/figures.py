@@ -95,6 +95,17 @@ def _series(ys: list) -> np.ndarray:
 # --------------------------------------------------------------------------- figure (1): sweeps
 
 
+def plot_with_band(ax, x: np.ndarray, doc: dict, method: str, color) -> None:
+    """A sweep method's curve, with its 95% band where ``doc["ci95"]`` has one."""
+    ax.plot(x, _series(doc["methods"][method]), marker="o", label=method, color=color)
+    ci = (doc.get("ci95") or {}).get(method)
+    if ci:
+        lo = _series([c[0] if c else None for c in ci])
+        hi = _series([c[1] if c else None for c in ci])
+        ax.fill_between(x, lo, hi, color=color, alpha=0.18, linewidth=0)
+
+
+
 def sweep_figure(sw: SweepDir, figdir: Path) -> Figure:
     """Metric against the sweep axis per method (95% bands where given, crossovers dashed),
     and up to three stage-diagnostic counters against the same axis."""
@@ -108,12 +119,7 @@ def sweep_figure(sw: SweepDir, figdir: Path) -> Figure:
     colors = dict(zip(methods, _colors(len(methods)), strict=True))
     ax = axes[0]
     for m in methods:
-        ax.plot(x, _series(doc["methods"][m]), marker="o", label=m, color=colors[m])
-        ci = (doc.get("ci95") or {}).get(m)
-        if ci:
-            lo = _series([c[0] if c else None for c in ci])
-            hi = _series([c[1] if c else None for c in ci])
-            ax.fill_between(x, lo, hi, color=colors[m], alpha=0.18, linewidth=0)
+        plot_with_band(ax, x, doc, m, colors[m])
     for label, xc in crossovers(doc):
         if xc is not None and ticks is None:
             ax.axvline(xc, color="k", ls="--", lw=1)
