@@ -138,7 +138,9 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, texture
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
     if kind in RUN_SWEEPS:
-        ep_ids, seeds_b, vals, cis, counters = _sweep_path_following(cfg, run_cfgs, out, cache, progress)
+        ep_ids, seeds_b, vals, cis, counters, more = _sweep_path_following(cfg, run_cfgs, out, cache,
+                                                                           progress)
+        extra["other_metrics"] = {k: {m: [_r(x) for x in v] for m, v in d.items()} for k, d in more.items()}
         vals = {m: [_r(x) for x in v] for m, v in vals.items()}
         cis = {m: [None if c is None else [_r(c[0]), _r(c[1])] for c in v] for m, v in cis.items()}
         counters = {m: {k: [_r(x) for x in ys] for k, ys in c.items()} for m, c in counters.items()}
@@ -170,6 +172,8 @@ def sweep(kind: str, *, images=None, p_fail=None, texture_richness=None, texture
         "versions": prov["versions"], "git_commit": prov["git_commit"],
         "seeds": {"seed": cfg.seed, "split": cfg.split, "buildings": seeds_b, "episodes": ep_ids},
     }
+    if "other_metrics" in extra:  # SPL and mean final distance beside the success rate
+        doc.update(extra["other_metrics"])
     if kind in RUN_SWEEPS:  # every pair's crossover with its interval, from the runs' episodes
         doc["crossovers"] = crossovers(doc, _run_files(out, doc), config=CrossoverConfig(seed=cfg.seed))
     maps = extra.get("maps")

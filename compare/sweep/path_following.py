@@ -19,6 +19,9 @@ def _run_dir(cfg: SweepConfig, v) -> str:
 
 
 def _sweep_path_following(cfg: SweepConfig, run_cfgs, out: Path, cache: Cache, progress: bool):
+    """One ``compare run`` per axis value (resumed): episode ids, buildings, success rates and
+    their intervals, the classical rows' stage counters and, per method and value, SPL and the
+    mean final distance (``{"spl": ..., "mean_distance": ...}``)."""
     import pandas as pd
 
     from ..run import RunError, run
@@ -26,6 +29,8 @@ def _sweep_path_following(cfg: SweepConfig, run_cfgs, out: Path, cache: Cache, p
     nv = len(cfg.values)
     rates: dict[str, list] = {m: [None] * nv for m in cfg.methods}
     cis: dict[str, list] = {m: [None] * nv for m in cfg.methods}
+    more: dict[str, dict[str, list]] = {k: {m: [None] * nv for m in cfg.methods}
+                                        for k in ("spl", "mean_distance")}
     keys = ("points", "keypoints_per_view", "map_failures", "fix_failures", "replan_failures")
     diag: dict[str, dict[str, list]] = {}
     episodes_used: set[str] = set()
@@ -40,6 +45,8 @@ def _sweep_path_following(cfg: SweepConfig, run_cfgs, out: Path, cache: Cache, p
             if m in rates:
                 rates[m][vi] = float(s["success_rate"])
                 cis[m][vi] = [float(x) for x in s["success_ci95"]]
+                for k in more:
+                    more[k][m][vi] = float(s[k])
         df = pd.read_parquet(sub / "episodes.parquet")
         episodes_used |= {str(x) for x in df["episode_id"]}
         buildings |= {int(x) for x in df["building_seed"]}
@@ -56,4 +63,4 @@ def _sweep_path_following(cfg: SweepConfig, run_cfgs, out: Path, cache: Cache, p
                 c["map_failures"][vi] = float(sum(r.get("map_ok") is False for r in rows))
                 c["fix_failures"][vi] = float(sum(r.get("fix_failures") or 0 for r in rows))
                 c["replan_failures"][vi] = float(sum(r.get("replan_failures") or 0 for r in rows))
-    return sorted(episodes_used), sorted(buildings), rates, cis, diag
+    return sorted(episodes_used), sorted(buildings), rates, cis, diag, more

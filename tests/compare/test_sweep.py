@@ -201,6 +201,11 @@ def test_path_following_sweep_over_images(tmp_path, use_smoke_checkpoints, cache
     assert doc["crossover"]["reference"] == "ours"
     assert set(doc["diagnostics"]["classical"]) >= {"points", "map_failures"}
     assert doc["checkpoint_per_value"] == {"ours": ["policy-ours@env"] * 2}  # the env family's model
+    for v in (5, 10):  # SPL and the mean final distance beside the success rate, as the runs' summaries
+        s = json.loads((tmp_path / "runs" / f"images={v}" / "summary.json").read_text())["methods"]["ours"]
+        vi = doc["values"].index(v)
+        assert doc["spl"]["ours"][vi] == pytest.approx(s["spl"])
+        assert doc["mean_distance"]["ours"][vi] == pytest.approx(s["mean_distance"])
     # every pair's crossover with its interval, from the runs' episodes (what sweep_crossovers reads)
     pairs = [(p["a"], p["b"]) for p in doc["crossovers"]["pairs"]]
     assert pairs == [("ours", "classical"), ("ours", "open-loop"), ("classical", "open-loop")]
