@@ -129,17 +129,20 @@ def pair_crossover(values, a_cols: np.ndarray, b_cols: np.ndarray, groups, *, a:
     }
     nz = np.nonzero(point != 0)[0]
     if nz.size == 0:
-        rec.update(leader=None, trailing=None, crossover=None, reached=False, ci95=None,
+        rec.update(leader=None, trailing=None, lead_changes=0, crossover=None, reached=False, ci95=None,
                    reached_fraction=None, lower_censored=False, upper_censored=False)
         return rec
     lead = float(np.sign(point[nz[0]]))
+    signs = np.sign(point[nz])
+    changes = int((signs[1:] != signs[:-1]).sum())  # how often the lead passes between the two
     leader, trailing = (b, a) if lead > 0 else (a, b)
     at = _first_crossing(point[None, :], xt, lead)[0]
     # the point estimate's leader leads at the first differing value; before it the two are level
     reached = bool(np.isfinite(at))
     cross = _first_crossing(boot, xt, lead)
     lo, hi = np.quantile(cross, [q, 1 - q], method="inverted_cdf")
-    rec.update(leader=leader, trailing=trailing, crossover=_untransform(at, log) if reached else None,
+    rec.update(leader=leader, trailing=trailing, lead_changes=changes,
+               crossover=_untransform(at, log) if reached else None,
                reached=reached,
                ci95=[_untransform(lo, log), _untransform(hi, log) if np.isfinite(hi) else None],
                reached_fraction=float(np.isfinite(cross).mean()),
@@ -171,9 +174,11 @@ def sentence(rec: dict) -> str:
     if not rec["reached"]:
         return (f"`{lead}` leads `{trail}` in {metric} over {unit} {x0}-{xn} and is not overtaken there "
                 f"(overtaken in {100 * rec['reached_fraction']:.0f}% of the bootstrap resamples){sig_txt}.")
+    back = (f"; the lead passes between them {rec['lead_changes']} times in [{x0}, {xn}]"
+            if rec.get("lead_changes", 0) > 1 else "")
     return (f"`{trail}` draws level with or overtakes `{lead}` in {metric} at {_fmt(rec['crossover'], ax)} "
             f"{unit} ({pct}% interval {lo_txt} to {hi_txt}; reached within [{x0}, {xn}] in "
-            f"{100 * rec['reached_fraction']:.0f}% of the resamples){sig_txt}.")
+            f"{100 * rec['reached_fraction']:.0f}% of the resamples){back}{sig_txt}.")
 
 
 def _episode_metric(df, metric: str) -> np.ndarray:

@@ -44,6 +44,10 @@ def test_the_crossover_is_where_the_trailing_method_draws_level_interpolated_in_
     lin = pair_crossover(VALUES, a, b, groups, config=CrossoverConfig(resamples=200, scale="linear"))
     assert lin["crossover"] == pytest.approx(30.0)
     assert "`classical` draws level with or overtakes `ours` in success at 28 images" in sentence(r)
+    assert r["lead_changes"] == 1 and "passes between" not in sentence(r)
+    back = pair_crossover(VALUES, a, _cols([0.2, 0.7, 0.5, 0.7, 0.5]), groups, a="ours", b="classical",
+                          config=CrossoverConfig(resamples=200))
+    assert back["lead_changes"] == 4 and "the lead passes between them 4 times in [5, 80]" in sentence(back)
 
 
 def test_a_leader_that_keeps_its_lead_is_not_overtaken_and_the_interval_says_beyond_the_axis():
