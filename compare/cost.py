@@ -101,7 +101,7 @@ def eval_compute(run_files: dict[str, Path]) -> dict[str, dict[str, float]]:
     return out
 
 
-def cost_figure(doc: dict, figdir: Path, save) -> str:
+def cost_figure(doc: dict, figdir: Path, save, name: str = "cost-training") -> str:
     """Val success against CPU hours for each learned chain and the classical tuning (flat from
     the end of its search); ``save(fig, figdir, name)`` stores it and returns its path."""
     import matplotlib
@@ -126,4 +126,4 @@ def cost_figure(doc: dict, figdir: Path, save) -> str:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return save(fig, figdir, "cost-training")
+    return save(fig, figdir, name)

@@ -156,23 +156,34 @@ def _learned_minus_classical(doc: dict, pair: dict) -> tuple[list[float], list[b
     return [sign * d for d in pair["difference"]], list(pair["significant"]), learned, classical
 
 
-def win_map(sweeps: list[SweepDir], figdir: Path) -> tuple[Figure, str] | None:
-    """Images x texture richness from images sweeps run at several texture richnesses (the first
-    sweep kind, split and sensing that has two or more): each cell coloured by the side whose
-    success is significantly higher (the paired difference's 95% interval excludes 0), grey where
-    neither is; the difference in points written in it. None with fewer than two texture levels."""
+def win_maps(sweeps: list[SweepDir], figdir: Path) -> list[tuple[str, Figure, str]]:
+    """One :func:`win_map` per sweep kind, split, sensing and actuation with images sweeps at two
+    or more texture richnesses: ``(title, figure, sentence)``."""
     imgs = [sw for sw in sweeps if sw.doc["axis"] == "images" and _main_pair(sw.doc) is not None]
-    if not imgs:
-        return None
     groups: dict[tuple, dict[float, SweepDir]] = {}
-    for sw in imgs:  # one map per sweep kind, split and sensing
+    for sw in imgs:
         cfg = sw.doc.get("config") or {}
         key = (sw.doc["sweep"], cfg.get("split"), cfg.get("sensing", "ideal"),
                cfg.get("actuation", "lattice"))
         groups.setdefault(key, {}).setdefault(_fixed_texture(sw.doc), sw)
-    by_t = next((g for g in groups.values() if len(g) >= 2), None)
-    if by_t is None:
-        return None
+    groups = {k: g for k, g in groups.items() if len(g) >= 2}
+    out = []
+    for key, by_t in groups.items():
+        parts = [str(k) for k in key if k is not None]  # kind, split, sensing, actuation
+        name = "answer-images-x-texture" + ("" if len(groups) == 1 else "-" + _slug("-".join(parts)))
+        title = "Registered images x texture richness" + (
+            "" if len(groups) == 1 else f" ({', '.join(parts)})")
+        fig, said = win_map(by_t, figdir, name)
+        out.append((title, fig, said))
+    return out
+
+
+def win_map(by_t: dict[float, SweepDir], figdir: Path,
+            name: str = "answer-images-x-texture") -> tuple[Figure, str]:
+    """Images x texture richness from images sweeps run at several texture richnesses (``by_t``:
+    texture richness to its sweep): each cell coloured by the side whose success is
+    significantly higher (the paired difference's 95% interval excludes 0), grey where neither
+    is; the difference in points written in it."""
     textures = sorted(by_t, reverse=True)
     values = sorted({float(v) for sw in by_t.values() for v in sw.doc["values"]})
     grid = np.full((len(textures), len(values)), np.nan)
@@ -206,7 +217,7 @@ def win_map(sweeps: list[SweepDir], figdir: Path) -> tuple[Figure, str] | None:
                        Patch(color="0.85", label="no significant difference")],
               fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    path = save_figure(fig, figdir, "answer-images-x-texture")
+    path = save_figure(fig, figdir, name)
     n_l, n_c = int((code == 2).sum()), int((code == 3).sum())
     n_ns, n_all = int((code == 1).sum()), int(np.isfinite(grid).sum())
     said = (f"Over {len(values)} image counts x {len(textures)} texture richnesses ({n_all} cells measured), "
@@ -248,10 +259,8 @@ def blocks(inputs: Inputs, figdir: Path) -> tuple[list[Block], list[str]]:
         out += [Heading(3, f"{title} ({sw.label})"), Para(pair["sentence"] + (f" {units}" if units else "")),
                 fig, Table(PAIR_HEADER, tuple(rows))]
         tex += [_latex_figure(fig, pair["sentence"]), _latex_pairs(sw, rows)]
-    grid = win_map(sweeps, figdir)
-    if grid is not None:
-        fig, said = grid
-        out += [Heading(3, "Registered images x texture richness"), Para(said), fig]
+    for title, fig, said in win_maps(sweeps, figdir):
+        out += [Heading(3, title), Para(said), fig]
         tex.append(_latex_figure(fig, said))
     return out + stages, tex + stage_tex
 
@@ -301,29 +310,37 @@ def attribution_blocks(inputs: Inputs) -> tuple[list[Block], list[str]]:
 COST_HEADER = ("Method", "CPU hours to train or tune", "Seconds per episode at 40 images", "Map, s")
 
 
-def _cost_doc(inputs: Inputs) -> tuple[Path, dict] | None:
-    """The first ``cost.json`` (of ``compare answer``) beside or above the inputs."""
+def _cost_docs(inputs: Inputs) -> list[tuple[Path, dict]]:
+    """Every ``cost.json`` (of ``compare answer``) beside or above the inputs, once each, in the
+    inputs' order."""
     import json
 
+    found: list[Path] = []
     for p in [*(sw.path for sw in inputs.sweeps), *(r.path for r in inputs.runs)]:
-        for d in (p, p.parent):
-            f = d / "cost.json"
-            if f.is_file():
-                return f, json.loads(f.read_text())
-    return None
+        f = next((d / "cost.json" for d in (p, p.parent) if (d / "cost.json").is_file()), None)
+        if f is not None and f.resolve() not in [g.resolve() for g in found]:
+            found.append(f)
+    return [(f, json.loads(f.read_text())) for f in found]
 
 
 def cost_blocks(inputs: Inputs, figdir: Path) -> tuple[list[Block], list[str]]:
-    """The cost of each side from an answer's ``cost.json``: the training-budget figure and a table
-    of training or tuning hours and seconds per episode at evaluation."""
-    got = _cost_doc(inputs)
-    if got is None:
-        return [], []
-    path, doc = got
+    """The cost of each side from each answer's ``cost.json``: the training-budget figure and a
+    table of training or tuning hours and seconds per episode at evaluation."""
+    docs = _cost_docs(inputs)
+    out: list[Block] = []
+    tex: list[str] = []
+    for path, doc in docs:
+        got = _cost_section(path, doc, figdir, None if len(docs) == 1 else _slug(path.parent.name))
+        out += got[0]
+        tex += got[1]
+    return out, tex
+
+
+def _cost_section(path: Path, doc: dict, figdir: Path, tag: str | None) -> tuple[list[Block], list[str]]:
     tr = doc.get("training") or {}
     if not tr.get("learned") and not tr.get("classical"):
         return [], []
-    fig_path = cost_figure(tr, figdir, save_figure)
+    fig_path = cost_figure(tr, figdir, save_figure, name="cost-training" + (f"-{tag}" if tag else ""))
     learned = tr.get("learned") or {}
     eval40 = (doc.get("eval_seconds_per_episode") or {}).get("40 images") or {}
     cl = tr.get("classical")
@@ -341,11 +358,11 @@ def cost_blocks(inputs: Inputs, figdir: Path) -> tuple[list[Block], list[str]]:
     if cl:
         rows.append(("classical", f"{cl['hours']:.2f}", _num_s(eval40.get("classical")),
                      _num_s(eval40.get("classical (map)"))))
-    out: list[Block] = [Heading(3, "Cost of each side"), Figure(fig_path, cap),
-                        Table(COST_HEADER, tuple(rows)), Para(f"From {path}.")]
+    out: list[Block] = [Heading(3, "Cost of each side" + (f" ({path.parent.name})" if tag else "")),
+                        Figure(fig_path, cap), Table(COST_HEADER, tuple(rows)), Para(f"From {path}.")]
     tex = [_latex_figure(Figure(fig_path, cap), ""), _latex_rows(_latex_escape(
         "Training or tuning CPU hours and seconds per episode at evaluation (40 images)."),
-        "tab:cost", COST_HEADER, rows, "lrrr")]
+        "tab:cost" + (f"-{tag}" if tag else ""), COST_HEADER, rows, "lrrr")]
     return out, tex
 
 

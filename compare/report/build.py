@@ -182,7 +182,9 @@ def _figure_blocks(inputs: Inputs, figdir: Path, episodes_per_figure: int, gif: 
             if cs:
                 blocks.append(Para("Crossover: " + "; ".join(
                     f"{lab} at {sw.doc['axis']} = {_g(x)}" if x is not None else f"{lab}: none in the range"
-                    for lab, x in cs) + "."))
+                    for lab, x in cs) + "."
+                    + (" Interpolated between the grid values; its interval and every other pair are in "
+                       "'Where learning wins'." if (sw.doc.get("crossovers") or {}).get("pairs") else "")))
     longs = [r for r in inputs.runs if r.task == "long"]
     if longs:
         blocks.append(Heading(2, "Long paths: distribution of the final distance"))

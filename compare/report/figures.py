@@ -60,6 +60,21 @@ def _axis_positions(values: list) -> tuple[np.ndarray, list[str] | None]:
     return np.arange(len(values), dtype=float), [str(v) for v in values]
 
 
+def _sweep_crossover(doc: dict, c: dict) -> tuple[str, float | None]:
+    """A ``compare sweep`` document's learned-against-classical crossover: the interpolated one of
+    its pair analysis (``crossovers``) where the document has it, else the first grid value where
+    the challenger's mean is at least the reference's."""
+    pair = next((p for p in (doc.get("crossovers") or {}).get("pairs") or []
+                 if {p.get("a"), p.get("b")} == {c["reference"], c["challenger"]}), None)
+    if pair is not None:
+        label = f"{pair['trailing']} reaches {pair['leader']}" if pair.get("leader") else \
+            f"{c['challenger']} vs {c['reference']}"
+        return label, float(pair["crossover"]) if pair.get("reached") and _finite(pair.get("crossover")) \
+            else None
+    v = c["classical_vs_learned"]
+    return f"{c['challenger']} >= {c['reference']}", float(v) if _finite(v) else None
+
+
 def crossovers(doc: dict) -> list[tuple[str, float | None]]:
     """``(label, axis value or None)`` pairs from a sweep's ``crossover`` entry, which may be
     a number, ``{"value"|"at"|"x": v, "methods": [...]}``, or a mapping of labels to either."""
@@ -73,6 +88,8 @@ def crossovers(doc: dict) -> list[tuple[str, float | None]]:
         return [("crossover", float(c))]
     if not isinstance(c, dict) or not c:
         return []
+    if {"reference", "challenger", "classical_vs_learned"} <= set(c):  # compare sweep's own form
+        return [_sweep_crossover(doc, c)]
     if any(k in c for k in keys):
         between = c.get("methods") or c.get("between") or []
         label = " vs ".join(map(str, between)) if isinstance(between, list) and between else "crossover"

@@ -243,9 +243,17 @@ def load_targets(path: Path, label: str) -> TargetsDir:
     return TargetsDir(path, label, doc)
 
 
+def _kids(p: Path) -> list[tuple[Path, str]]:
+    """``p``'s run and sweep subdirectories, in task order, with their names."""
+    kids = sorted((c for c in p.iterdir() if c.is_dir() and (_is_run(c) or _is_sweep(c))),
+                  key=lambda c: (TASK_ORDER.index(c.name) if c.name in TASK_ORDER else 99, c.name))
+    return [(c, c.name) for c in kids]
+
+
 def load_inputs(dirs: Sequence[str | Path]) -> Inputs:
     """Read every input directory (a parent of run/sweep directories expands to its
-    children, in task order; a ``compare targets`` directory gives its tables and its sweeps).
+    children, in task order, and a folder of such parents to its grandchildren, as
+    ``bench/answer``; a ``compare targets`` directory gives its tables and its sweeps).
     Raises the one-line usage error on the first bad one."""
     if not dirs:
         raise _error("give at least one run or sweep directory")
@@ -263,12 +271,14 @@ def load_inputs(dirs: Sequence[str | Path]) -> Inputs:
             found += [(c, f"{p.resolve().name}/{c.name}", "sweep") for c in sorted(p.iterdir())
                       if c.is_dir() and _is_sweep(c)]
             continue
-        kids = sorted((c for c in p.iterdir() if c.is_dir() and (_is_run(c) or _is_sweep(c))),
-                      key=lambda c: (TASK_ORDER.index(c.name) if c.name in TASK_ORDER else 99, c.name))
+        kids = _kids(p)
+        prefix = p.resolve().name
+        if not kids:  # a folder of such parents, as bench/answer/{ideal,realistic}/
+            kids = [(g, f"{c.name}/{g.name}") for c in sorted(p.iterdir()) if c.is_dir() for g, _ in _kids(c)]
         if not kids:
-            raise _error(f"{p} holds neither summary.json nor sweep.json (nor subdirectories with them); "
-                         f"expected a compare run or compare sweep directory")
-        found += [(c, f"{p.resolve().name}/{c.name}", "run" if _is_run(c) else "sweep") for c in kids]
+            raise _error(f"{p} holds neither summary.json nor sweep.json (nor subdirectories with them, one "
+                         f"or two levels down); expected a compare run or compare sweep directory")
+        found += [(c, f"{prefix}/{name}", "run" if _is_run(c) else "sweep") for c, name in kids]
     out, seen, labels = Inputs(), set(), set()
     for p, label, kind in found:
         key = p.resolve()

@@ -186,3 +186,26 @@ def test_image_sweeps_at_several_textures_give_the_win_map_and_a_texture_crossov
     # classical draws level at texture 0.5: 110 keypoints a view, 1000 map points
     assert ("In measured units the crossover lies at 110 SIFT keypoints per view (interval at most 10 to "
             "110) and 1000 points in the classical map (interval at most 0 to 1000).") in md
+
+
+def test_each_sensing_mode_gets_its_own_win_map_and_its_own_cost(tmp_path):
+    from compare.report import report
+
+    pair = {"ours": SUCCESS["ours"], "classical": SUCCESS["classical"]}
+    poor = {"ours": SUCCESS["ours"], "classical": [FAR] * 5}
+    for mode in ("ideal", "realistic"):
+        root = tmp_path / "answer" / mode
+        _fake_sweep(root / "rich", list(pair), pair, config={"sensing": mode})
+        _fake_sweep(root / "poor", list(poor), poor, config={"sensing": mode, "texture_richness": [0.25]})
+        curve = {"hours": 1.0, "curve": [[0.5, 0.4], [1.0, 0.6]], "val": None}
+        cost = {"training": {"learned": {"ours": curve}, "classical": None}, "eval_seconds_per_episode": {}}
+        (root / "cost.json").write_text(json.dumps(cost))
+    report([tmp_path / "answer"], tmp_path / "r", gif=False, episodes_per_figure=0)
+    md = (tmp_path / "r" / "report.md").read_text()
+    for mode in ("ideal", "realistic"):
+        assert f"### Registered images x texture richness (path-following, {mode}, lattice)" in md
+        assert f"### Cost of each side ({mode})" in md
+        assert (tmp_path / "r" / "figures" / f"cost-training-{mode}.png").exists()
+    maps = sorted(p.name for p in (tmp_path / "r" / "figures").glob("answer-images-x-texture*.png"))
+    assert maps == ["answer-images-x-texture-path-following-ideal-lattice.png",
+                    "answer-images-x-texture-path-following-realistic-lattice.png"]

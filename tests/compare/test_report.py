@@ -408,6 +408,19 @@ def test_crossover_forms(crossover, expected):
     assert crossovers({"axis": "images", "crossover": crossover}) == expected
 
 
+def test_sweep_crossover_is_labelled_by_its_methods_and_prefers_the_pair_analysis():
+    c = {"classical_vs_learned": 5, "reference": "ours", "challenger": "classical", "compared": [5, 10]}
+    assert crossovers({"axis": "images", "crossover": c}) == [("classical >= ours", 5.0)]
+    c_none = dict(c, classical_vs_learned="not reached")
+    assert crossovers({"axis": "images", "crossover": c_none}) == [("classical >= ours", None)]
+    pair = {"a": "classical", "b": "ours", "leader": "classical", "trailing": "ours", "reached": False,
+            "crossover": None}
+    doc = {"axis": "images", "crossover": c, "crossovers": {"pairs": [pair]}}
+    assert crossovers(doc) == [("ours reaches classical", None)]
+    doc["crossovers"]["pairs"] = [dict(pair, reached=True, crossover=14.1)]
+    assert crossovers(doc) == [("ours reaches classical", 14.1)]
+
+
 def test_episode_choice_prefers_disagreement():
     rows = [{"method": m, "episode_id": e, "final_distance": d, "success": d <= 3, "trajectory": "{}"}
             for e, (a, b) in {"e0": (1, 1), "e1": (2, 9), "e2": (1, 2), "e3": (5, 5)}.items()
@@ -487,3 +500,16 @@ def test_a_targets_directory_gives_the_papers_tables_a_figure_and_latex(tmp_path
     tex = (out / "tables.tex").read_text()
     assert r"\label{tab:targets-targets-val-path-following}" in tex and r"Success \% [95\% CI]" in tex
     assert "| targets-val | targets | " in md  # provenance names it
+
+
+def test_a_folder_of_answer_folders_expands_two_levels(tmp_path):
+    from compare.report.load import load_inputs
+
+    _sweep(tmp_path / "answer" / "ideal" / "mapping")
+    _sweep(tmp_path / "answer" / "realistic" / "mapping")
+    (tmp_path / "answer" / "notes").mkdir()
+    got = load_inputs([tmp_path / "answer"])
+    assert [s.label for s in got.sweeps] == ["answer-ideal-mapping", "answer-realistic-mapping"]
+    (tmp_path / "empty" / "ideal").mkdir(parents=True)
+    with pytest.raises(ReportError, match="two levels down"):
+        load_inputs([tmp_path / "empty"])
