@@ -41,6 +41,11 @@ CLASSICAL_TARGETS = Path("bench/targets-classical/test/targets.json")
 """``compare targets --parts classical`` on test (issue 41's bars); rendered when present."""
 HEADLINE_BEGIN = "<!-- results:headline -->"
 HEADLINE_END = "<!-- /results:headline -->"
+ANSWER_DIR = Path("bench/answer")
+"""``compare answer --out bench/answer/MODE`` (issue 43), rendered when present."""
+ANSWER_FIGURES = Path("docs/figures")
+ANSWER_BEGIN = "<!-- results:answer -->"
+ANSWER_END = "<!-- /results:answer -->"
 
 
 class ResultsDocError(Exception):
@@ -545,8 +550,29 @@ def render_headline(root: Path = ROOT) -> str:
     return "\n".join(lines) + "\n"
 
 
-def render_results(root: Path = ROOT) -> str:
-    """The whole of ``docs/results.md``."""
+def render_answer(root: Path = ROOT) -> tuple[list[str], str, dict[Path, bytes]]:
+    """``(results.md section lines, README answer block, {figure: PNG bytes})`` from
+    :data:`ANSWER_DIR`; a block that says what to run while it is absent.
+
+    Only then are the plotting and report modules imported (:mod:`compare.report.answer_doc`),
+    so the other tables render without them."""
+    if not (root / ANSWER_DIR).is_dir():
+        return [], ("Not measured yet: `compare answer --out bench/answer/ideal` and `compare answer --out "
+                    "bench/answer/realistic --sensing realistic` write what goes here "
+                    "([the machinery](docs/notes/2026-12-25-the-answer-machinery.md)).\n"), {}
+    from .report.answer_doc import AnswerDocError, render
+
+    try:
+        md, readme, figures = render(root, ANSWER_DIR, ANSWER_FIGURES)
+    except (AnswerDocError, KeyError, TypeError, ValueError) as e:
+        raise ResultsDocError(f"{ANSWER_DIR}: cannot render ({e})") from None
+    return md, "\n".join(readme).rstrip("\n") + "\n", figures
+
+
+def render_results(root: Path = ROOT, answer: list[str] | None = None) -> str:
+    """The whole of ``docs/results.md`` (``answer``: :func:`render_answer`'s section, rendered
+    here when not given)."""
+    answer = render_answer(root)[0] if answer is None else answer
     out = [
         "# Measured results",
         "",
@@ -558,6 +584,7 @@ def render_results(root: Path = ROOT) -> str:
         "`+export` was an exported tree, `unknown` was not recorded. Measurements with no JSON behind "
         "them are in the dated notes of their investigations (`docs/notes/`).",
         "",
+        *answer,
         "## The paper's bars (`compare targets`)",
         "",
     ]
@@ -600,20 +627,24 @@ def render_results(root: Path = ROOT) -> str:
     return "\n".join(out).rstrip("\n") + "\n"
 
 
-def replace_headline(readme: str, block: str) -> str:
-    """``readme`` with the text between the headline markers replaced by ``block``."""
-    i, j = readme.find(HEADLINE_BEGIN), readme.find(HEADLINE_END)
+def replace_headline(readme: str, block: str, begin: str = HEADLINE_BEGIN, end: str = HEADLINE_END) -> str:
+    """``readme`` with the text between the markers (the headline's by default) replaced by ``block``."""
+    i, j = readme.find(begin), readme.find(end)
     if i < 0 or j < i:
-        raise ResultsDocError(f"{README}: no {HEADLINE_BEGIN} ... {HEADLINE_END} block")
-    return readme[: i + len(HEADLINE_BEGIN)] + "\n" + block + readme[j:]
+        raise ResultsDocError(f"{README}: no {begin} ... {end} block")
+    return readme[: i + len(begin)] + "\n" + block + readme[j:]
 
 
-def outputs(root: Path = ROOT) -> dict[Path, str]:
-    """What the generator writes: ``{path relative to root: content}``."""
+def outputs(root: Path = ROOT, figures: bool = False) -> dict[Path, str | bytes]:
+    """What the generator writes: ``{path relative to root: content}`` (text; with ``figures``,
+    also the answer's PNG figures as bytes)."""
     readme = (root / README).read_text(encoding="utf-8") if (root / README).exists() else ""
     if not readme:
         raise ResultsDocError(f"{README}: file not found")
-    return {RESULTS_MD: render_results(root), README: replace_headline(readme, render_headline(root))}
+    md, block, figs = render_answer(root)
+    readme = replace_headline(readme, render_headline(root))
+    readme = replace_headline(readme, block, ANSWER_BEGIN, ANSWER_END)
+    return {RESULTS_MD: render_results(root, md), README: readme, **(figs if figures else {})}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -622,19 +653,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file is out of date")
     a = p.parse_args(argv)
     try:
-        outs = outputs(a.root)
+        outs = outputs(a.root, figures=True)
     except ResultsDocError as e:
         print(f"results_doc: error: {e}", file=sys.stderr)
         return 2
-    stale = [rel for rel, text in outs.items()
-             if not (a.root / rel).exists() or (a.root / rel).read_text(encoding="utf-8") != text]
+
+    def as_bytes(v: str | bytes) -> bytes:
+        return v if isinstance(v, bytes) else v.encode("utf-8")
+
+    stale = [rel for rel, v in outs.items()
+             if not (a.root / rel).exists() or (a.root / rel).read_bytes() != as_bytes(v)]
     if a.check:
         for rel in stale:
             print(f"results_doc: {rel} is out of date; run `make results`", file=sys.stderr)
         return 1 if stale else 0
     for rel in stale:
         (a.root / rel).parent.mkdir(parents=True, exist_ok=True)
-        (a.root / rel).write_text(outs[rel], encoding="utf-8")
+        (a.root / rel).write_bytes(as_bytes(outs[rel]))
     return 0
 
 

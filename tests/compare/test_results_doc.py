@@ -257,3 +257,65 @@ def test_the_sensing_modes_render_beside_ideal_and_a_file_in_the_wrong_place_is_
     with pytest.raises(ResultsDocError, match="ran under sensing 'ideal' and actuation 'lattice', not "
                                               "'realistic' and 'lattice'"):
         results_doc.render_results(root)
+
+
+def _answer_folder(d: Path, sensing: str, actuation: str = "lattice", *, texture: bool = False) -> None:
+    """What ``compare answer`` ships: its record and sweep files with their crossovers, no runs."""
+    from compare.sweep import sweep_crossovers
+    from tests.compare.test_crossover import FAR, HALF, NEAR, SUCCESS, _fake_sweep
+
+    config = {"split": "test", "image_episodes": 12, "axis_episodes": 12, "map_episodes": 12,
+              "val_episodes": 12, "attribution_episodes": 0, "executors": "val", "seed": 0,
+              "sensing": sensing, "actuation": actuation}
+    d.mkdir(parents=True)
+    (d / "answer.json").write_text(json.dumps({"format": "navcompare-answer/1", "config": config,
+                                               "git_commit": "0123456789abcdef"}))
+    sweeps = {"path-following-images": ({"ours": SUCCESS["ours"], "classical": SUCCESS["classical"]}, {})}
+    if texture:
+        sweeps["path-following-texture-richness"] = (
+            {"ours": [HALF] * 5, "classical": [FAR, FAR, HALF, NEAR, NEAR]},
+            {"axis": "texture_richness", "values": (0.0, 0.25, 0.5, 0.75, 1.0),
+             "diagnostics": {"classical": {"keypoints_per_view": [10, 60, 110, 160, 210],
+                                           "points": [0, 500, 1000, 1500, 2000]}}})
+    for name, (success, kw) in sweeps.items():
+        _fake_sweep(d / name, list(success), success, config={"sensing": sensing, "split": "test"}, **kw)
+        doc = json.loads((d / name / "sweep.json").read_text())
+        doc["crossovers"] = sweep_crossovers(d / name)
+        shutil.rmtree(d / name / "runs")
+        (d / name / "sweep.json").write_text(json.dumps(doc))
+
+
+def test_the_answer_renders_into_results_and_the_readme_from_the_shipped_files(tmp_path):
+    root = _copy_inputs(tmp_path)
+    md0, block0, figs0 = results_doc.render_answer(root)
+    assert md0 == [] and figs0 == {} and block0.startswith("Not measured yet: `compare answer")
+    _answer_folder(root / "bench/answer/ideal", "ideal")
+    _answer_folder(root / "bench/answer/realistic", "realistic", texture=True)
+    assert results_doc.main(["--root", str(root)]) == 0
+    md = (root / results_doc.RESULTS_MD).read_text()
+    assert "## Where learning wins (`compare answer`, issue 43)" in md
+    assert "### ideal sensing" in md and "### realistic" in md
+    assert ("*Produced by `compare answer --out bench/answer/realistic --split test --episodes 12 --axis-episodes "
+            "12 --map-episodes 12 --val-episodes 12 --attribution-episodes 0 --executors val --seed 0 --sensing "
+            "realistic` at commit `0123456`.*") in md
+    for name in ("answer-ideal-path-following-images.png", "answer-realistic-path-following-images.png"):
+        assert f"(figures/{name})" in md and (root / "docs/figures" / name).stat().st_size > 0
+    readme = (root / "README.md").read_text()
+    block = readme.split(results_doc.ANSWER_BEGIN)[1].split(results_doc.ANSWER_END)[0]
+    # the most realistic mode measured; its figure; the images and the texture sentence, in units
+    assert "under **realistic** sensing, split `test`" in block
+    assert "![" in block and "(docs/figures/answer-realistic-path-following-images.png)" in block
+    assert ("- Success over images 5-80: `ours` 50-100%, `classical` 0-100%. `classical` draws level with or "
+            "overtakes `ours` in success at 20 images") in block
+    assert "#### The sweeps in numbers" in md
+    assert "| ours | 100.0% | 100.0% | 50.0% | 50.0% | 50.0% |" in md
+    assert "In measured units the crossover lies at 110 SIFT keypoints per view" in block
+    # same files, same bytes (figures included); a changed figure is out of date
+    assert results_doc.main(["--root", str(root), "--check"]) == 0
+    (root / "docs/figures/answer-ideal-path-following-images.png").write_bytes(b"x")
+    assert results_doc.main(["--root", str(root), "--check"]) == 1
+    # a folder whose record ran in another mode is refused, naming it
+    rec = root / "bench/answer/ideal/answer.json"
+    rec.write_text(rec.read_text().replace('"sensing": "ideal"', '"sensing": "realistic"'))
+    with pytest.raises(ResultsDocError, match="bench/answer.*not 'ideal' and 'lattice' as its folder"):
+        results_doc.render_answer(root)
