@@ -28,6 +28,7 @@ from sim.cache import Cache, atomic_write_bytes
 from sim.config import ConfigError, check_choice, check_range, json_safe, to_dict
 from sim.metrics import SUCCESS_ACTIONS
 from sim.provenance import provenance
+from sim.splits import SplitError, resolve_buildings
 
 from . import methods as M
 from .attribution import chain_methods
@@ -103,6 +104,10 @@ class AnswerConfig:
         check_choice(o, "sensing", self.sensing, tuple(SENSING_PRESETS))
         check_choice(o, "actuation", self.actuation, tuple(ACTUATION_PRESETS))
         check_range(o, "seed", self.seed, 0, 2**31 - 1, integer=True)
+        try:
+            resolve_buildings(self.split, 1, for_eval=True)
+        except SplitError as e:
+            raise ConfigError(f"AnswerConfig.split: {e}") from None
         if not self.path_methods:
             raise ConfigError("AnswerConfig.path_methods is empty; give at least one method")
 
@@ -243,3 +248,59 @@ def _write_cost(cfg: AnswerConfig, out: Path, checkpoints) -> None:
             for n in cfg.images}
     doc = json_safe({"training": training_cost(checkpoints), "eval_seconds_per_episode": eval_compute(runs)})
     atomic_write_bytes(out / "cost.json", (json.dumps(doc, indent=2) + "\n").encode())
+
+
+SHIP_DROP_COLUMNS: tuple[str, ...] = ("trajectory",)
+"""Episode columns a shipped run leaves out (the states of every step: most of the bytes)."""
+
+
+def ship(out: str | Path, dest: str | Path) -> dict[str, Any]:
+    """Copy the finished answer in ``out`` to ``dest`` in the form that ships in ``bench/answer``:
+    its records (``answer.json``, ``cost.json``, ``timings.json``), each sweep's ``sweep.json``
+    (means, intervals, counters and every pair's crossover: all that the report reads) and
+    ``config.json`` without its per-value runs, and each run's ``summary.json``, ``config.json``
+    and episodes without :data:`SHIP_DROP_COLUMNS`. ``compare report dest`` gives the same "Where
+    learning wins" section as ``compare report out``. Refuses, writing nothing, an answer with an
+    item not finished; ``dest`` is replaced as a whole (written beside it, then renamed)."""
+    import shutil
+
+    import pandas as pd
+
+    out, dest = Path(out), Path(dest)
+    try:
+        doc = json.loads((out / "answer.json").read_text())
+        cfg = AnswerConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in doc["config"].items()})
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SweepError(f"{out}: no answer to ship ({e}); run compare answer --out {out} first") from None
+    planned = [(n, k) for n, k, _ in plan(cfg, tuple(doc["executors"]["rows"]))]
+    done = {n: (out / n / ("summary.json" if k == "run" else "sweep.json")).is_file() for n, k in planned}
+    missing = [n for n, ok in done.items() if not ok or n not in doc.get("items", {})]
+    if missing:
+        raise SweepError(f"{out}: not finished: {', '.join(missing)}; run the same compare answer command "
+                         f"without --ship to finish it")
+    tmp = dest.parent / f".{dest.name}.shipping"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for f in ("answer.json", "cost.json", "timings.json"):
+        if (out / f).is_file():
+            shutil.copy2(out / f, tmp / f)
+    runs = [n for n, k in planned if k == "run"] + [doc["executors"]["run"]] * (cfg.executors == "val")
+    for name in [n for n, k in planned if k != "run"]:
+        (tmp / name).mkdir()
+        for f in ("sweep.json", "config.json", "timings.json"):
+            if (out / name / f).is_file():
+                shutil.copy2(out / name / f, tmp / name / f)
+    for rel in runs:
+        src = out / Path(rel).name
+        (tmp / src.name).mkdir()
+        for f in ("summary.json", "config.json"):
+            if (src / f).is_file():
+                shutil.copy2(src / f, tmp / src.name / f)
+        eps = pd.read_parquet(src / "episodes.parquet")
+        eps.drop(columns=[c for c in SHIP_DROP_COLUMNS if c in eps.columns]).to_parquet(
+            tmp / src.name / "episodes.parquet", index=False)
+    if dest.exists():
+        shutil.rmtree(dest)
+    tmp.rename(dest)
+    return {"items": len(planned), "runs": len(runs),
+            "bytes": sum(p.stat().st_size for p in dest.rglob("*") if p.is_file())}

@@ -35,6 +35,9 @@ def add_arguments(parser) -> None:
     p.add_argument("--checkpoints", type=Path, default=None)
     p.add_argument("--seed", type=int, default=0)
     add_sensing_arguments(p)
+    p.add_argument("--ship", type=Path, default=None, metavar="DEST",
+                   help="then copy the finished answer to DEST in the form that ships (bench/answer/MODE): "
+                        "records, sweep.json files and runs without their trajectories")
     p.add_argument("--dry-run", action="store_true",
                    help="print the items and their arguments, run nothing")
 
@@ -42,7 +45,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from sim.config import ConfigError
 
-    from ..answer import AnswerConfig, answer, plan
+    from ..answer import AnswerConfig, answer, plan, ship
 
     try:
         cfg = AnswerConfig(split=args.split, image_episodes=args.episodes, axis_episodes=args.axis_episodes,
@@ -64,4 +67,7 @@ def run(args) -> int:
                  log=lambda m: print(m, file=sys.stderr))
     print(f"wrote {args.out}/answer.json ({len(doc.get('items', {}))} items); render it with `compare report "
           f"{args.out} --out DIR`")
+    if args.ship is not None:
+        got = ship(args.out, args.ship)
+        print(f"shipped {got['items']} items to {args.ship} ({got['bytes'] / 1e6:.2f} MB)")
     return 0

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from compare.answer import AnswerConfig, answer, plan
+from compare.answer import AnswerConfig, answer, plan, ship
 from compare.cli import main
 from compare.errors import SweepError
 from sim.config import ConfigError
@@ -38,10 +38,29 @@ def test_bad_configs_and_items_are_one_line_errors(tmp_path, capsys):
         AnswerConfig(images=(0, 5))
     with pytest.raises(ConfigError, match="executors"):
         AnswerConfig(executors="best")
+    with pytest.raises(ConfigError, match=r"split.*seeds:9-2.*is empty"):
+        AnswerConfig(split="seeds:9-2")
+    with pytest.raises(ConfigError, match="'train' is refused"):
+        AnswerConfig(split="train")
     assert main(["answer", "--out", str(tmp_path / "a"), "--executors", "own", "--only", "nope",
                  "--split", SPLIT]) == 2
     assert "unknown answer item 'nope'" in capsys.readouterr().err
     assert not (tmp_path / "a" / "answer.json").exists()
+
+
+def test_an_unfinished_answer_does_not_ship(tmp_path):
+    from sim.config import json_safe, to_dict
+
+    with pytest.raises(SweepError, match="no answer to ship"):
+        ship(tmp_path / "none", tmp_path / "dest")
+    cfg = AnswerConfig(split=SPLIT, executors="own")
+    (tmp_path / "a").mkdir()
+    rows = [f"{p}+{e}" for p, e in (("learned", "ours"), ("classical", "classical"))]
+    (tmp_path / "a" / "answer.json").write_text(json.dumps(
+        {"config": json_safe(to_dict(cfg)), "executors": {"rows": rows}, "items": {}}))
+    with pytest.raises(SweepError, match="not finished: path-following-images, "):
+        ship(tmp_path / "a", tmp_path / "dest")
+    assert not (tmp_path / "dest").exists() and not list(tmp_path.glob(".dest*"))
 
 
 @pytest.mark.slow
@@ -71,6 +90,18 @@ def test_a_small_answer_runs_resumes_and_renders(tmp_path, use_smoke_checkpoints
     cost = json.loads((tmp_path / "ans" / "cost.json").read_text())
     assert set(cost["eval_seconds_per_episode"]) == {"5 images", "10 images"}
     assert "### Cost of each side" in md
+    # shipped as data: no per-value runs, no trajectories, and the same section from it alone
+    got = ship(tmp_path / "ans", tmp_path / "shipped" / "ans")
+    assert got["items"] == len(plan(cfg, ()))
+    assert not list((tmp_path / "shipped" / "ans").glob("*/runs"))
+    import pandas as pd
+
+    eps = pd.read_parquet(tmp_path / "shipped" / "ans" / "attribution-40-from-env" / "episodes.parquet")
+    assert "trajectory" not in eps.columns and len(eps)
+    report([tmp_path / "shipped" / "ans"], tmp_path / "report2", gif=False, episodes_per_figure=0)
+    md2 = (tmp_path / "report2" / "report.md").read_text()
+    section = md.split("## Provenance")[0].replace(str(tmp_path / "ans"), str(tmp_path / "shipped" / "ans"))
+    assert md2.split("## Provenance")[0] == section
 
 
 def test_the_training_cost_of_the_shipped_set_chains_each_fine_tune_after_its_base():
