@@ -55,6 +55,10 @@ def answer_figure(sw: SweepDir, pair: dict, figdir: Path) -> Figure:
     colors = dict(zip((pair["a"], pair["b"]), _colors(2), strict=True))
     for m in (pair["a"], pair["b"]):
         plot_with_band(ax, x, doc, m, colors[m])
+    context = [m for m in CONTEXT if m in doc["methods"] and m not in colors]
+    for m, ls in zip(context, (":", "-."), strict=False):  # the bounds, without bands
+        ys = np.asarray([np.nan if y is None else y for y in doc["methods"][m]], float)
+        ax.plot(x, ys, color="0.45", ls=ls, lw=1.2, label=m)
     if pair.get("reached"):
         lo, hi = pair["ci95"]
         left = x[0] if pair["lower_censored"] else lo
@@ -75,10 +79,14 @@ def answer_figure(sw: SweepDir, pair: dict, figdir: Path) -> Figure:
     fig.tight_layout()
     path = save_figure(fig, figdir, f"answer-{sw.label}")
     cap = (f"{pair['a']} and {pair['b']} against {AXIS_TITLE.get(doc['axis'], doc['axis']).lower()} "
-           f"({sw.label}); shaded bands: 95% intervals (buildings, then episodes); dashed: the crossover, "
-           f"grey: its 95% interval.")
+           f"({sw.label}); shaded bands: 95% intervals (buildings, then episodes)"
+           + (f"; grey lines: {' and '.join(context)} for reference" if context else "")
+           + ("; dashed: the crossover, grey band: its 95% interval" if pair.get("reached") else "") + ".")
     return Figure(path, cap)
 
+
+CONTEXT = ("open-loop", "oracle")
+"""Methods drawn without bands beside the pair where a sweep ran them: the lower and upper bound."""
 
 UNITS = (("keypoints_per_view", "SIFT keypoints per view"), ("points", "points in the classical map"))
 """The classical method's diagnostics a texture crossover is restated in (per axis value)."""
