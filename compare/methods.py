@@ -128,12 +128,18 @@ def learned_executor(kind: str, **policy_options):
     return make
 
 
-def calibrated(factory):
+def calibrated(factory, decided: bool = False):
     """``factory`` behind a start-view calibration (:class:`sim.calibration.CalibratedExecutor`);
-    keeps its ``kind`` and ``policy_options`` (the checkpoint it loads and how)."""
+    keeps its ``kind`` and ``policy_options`` (the checkpoint it loads and how). ``decided``: only
+    where the checkpoint directory's selection keeps it for the setting
+    (:func:`learned.catalog.start_view_calibration`, decided on val by ``compare select``; on
+    where the file is silent); otherwise always."""
     def make(ctx: Context):
+        from learned.catalog import start_view_calibration
         from sim.calibration import CalibratedExecutor
 
+        if decided and not start_view_calibration(factory.kind, ctx.setting, ctx.checkpoints, ctx.selection):
+            return factory(ctx)
         return CalibratedExecutor(factory(ctx))
 
     make.kind = factory.kind
@@ -209,7 +215,7 @@ PATH_METHODS: dict[str, Callable[[Context], Any] | None] = {
     "learned-action": learned_executor("learned-action"),
     "gru": learned_executor("gru"),
     "nearest-neighbor": learned_executor("nearest-neighbor"),
-    "ours": calibrated(learned_executor("ours")),
+    "ours": calibrated(learned_executor("ours"), decided=True),
     # the paper's policy (policy-ours-paper[@SETTING]): no matched pointer, no match loss, no
     # stay-at-goal, no start-view calibration
     "ours-paper": learned_executor("ours-paper"),
@@ -371,7 +377,7 @@ PLANNERS: dict[str, Callable[[Context, Any, Any], Plan]] = {
 }
 EXECUTORS: dict[str, Callable[[Context], Any]] = {
     "open-loop": lambda ctx: OpenLoopExecutor(),
-    "ours": calibrated(learned_executor("ours")),
+    "ours": calibrated(learned_executor("ours"), decided=True),
     "classical": _classical("track-replan"),
     "ours-paper": learned_executor("ours-paper"),
     # oracle stages (opt-in rows, for the stage attribution): the expert from the TRUE state to

@@ -45,6 +45,12 @@ SETTINGS: tuple[str, ...] = ("5-from-path", "10-from-path", "all-from-path",
                              *(f"{n}-from-env" for n in FAMILY_EVAL_COUNTS["env"]))
 """The settings ``compare select`` decides by default: the paper's memory settings and the
 environment counts of the sweeps (:data:`learned.data.FAMILY_EVAL_COUNTS`)."""
+CALIBRATED: dict[str, str] = {"ours": "ours-no-calibration"}
+"""The kinds whose row runs behind a start-view calibration (:func:`compare.methods.calibrated`),
+with the row of the same weights without it. ``compare select`` decides on val, for the candidate
+a setting serves, whether the calibration stays (:data:`CALIBRATION_RULE`)."""
+CALIBRATION_RULE = ("keep the start-view calibration of a calibrated kind (ours) unless the same served "
+                    "weights without it have the higher val success on the same episodes (a tie keeps it)")
 RULE = ("serve the per-count model (the fine-tune policy-KIND@SETTING; for an environment count without "
         "one, the per-count policy-KIND@M-from-env of the nearest count M) unless the base of its setting "
         "family (policy-KIND in a path setting, policy-KIND@env in an environment setting) has the higher "
@@ -86,7 +92,26 @@ def _candidate(run: dict, kind: str, name: str) -> dict:
                           seed=int(run["config"].get("seed", 0)))
     return {"name": name, "sha256": run["checkpoints"][name].get("sha256"), "run": str(run["dir"]),
             "episodes": int(len(d)), "val_success": float(success.mean()), "val_success_ci95": [lo, hi],
-            "_frame": d}
+            "_frame": d, "_episodes": df}
+
+
+def _calibration(kind: str, served: dict, seed: int) -> dict | None:
+    """The start-view calibration's choice for ``served`` (a candidate of a calibrated kind),
+    from its run's rows with and without it; None where the run has no row without it."""
+    plain = CALIBRATED.get(kind)
+    df = served["_episodes"]
+    if plain is None or plain not in set(df["method"]):
+        return None
+    on = df[df["method"] == kind].set_index("episode_id").sort_index()
+    off = df[df["method"] == plain].set_index("episode_id").sort_index()
+    if list(on.index) != list(off.index):
+        raise SelectionError(f"{served['run']}: {kind} and {plain} ran other episodes")
+    s_on = (on["final_distance"] <= SUCCESS_ACTIONS).astype(float)
+    s_off = (off["final_distance"] <= SUCCESS_ACTIONS).astype(float)
+    diff = paired_difference(s_off, s_on, groups=on["building_seed"], seed=seed)
+    return {"serve": "off" if s_off.mean() > s_on.mean() else "on", "row_without": plain,
+            "val_success_on": float(s_on.mean()), "val_success_off": float(s_off.mean()),
+            "off_minus_on": diff, "episodes": int(len(on))}
 
 
 def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
@@ -148,6 +173,7 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
         if list(fb.index) != list(ft.index):
             raise SelectionError(f"{b['run']} and {t['run']} hold other episodes of {kind}")
         b.pop("_key"), t.pop("_key")
+        eps_b, eps_t = b.pop("_episodes"), t.pop("_episodes")
         diff = paired_difference((ft["final_distance"] <= SUCCESS_ACTIONS).astype(float),
                                  (fb["final_distance"] <= SUCCESS_ACTIONS).astype(float),
                                  groups=fb["building_seed"], seed=int(runs[0]["config"].get("seed", 0)))
@@ -156,8 +182,13 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
         serve = "base" if ahead else "fine-tune"
         choices.setdefault(kind, {})[setting] = {"serve": serve, "base": b, "fine_tune": t,
                                                  "fine_tune_minus_base": diff}
+        served = {**(b if ahead else t), "_episodes": eps_b if ahead else eps_t}
+        cal = _calibration(kind, served, int(runs[0]["config"].get("seed", 0)))
+        if cal is not None:
+            choices[kind][setting]["calibration"] = cal
     prov = provenance()
-    return json_safe({"format": "navcompare-selection/1", "rule": RULE, "split": "val",
+    return json_safe({"format": "navcompare-selection/1", "rule": RULE, "calibration_rule": CALIBRATION_RULE,
+                      "split": "val",
                       "choices": choices, "runs": [str(r["dir"]) for r in runs],
                       "versions": prov["versions"], "git_commit": prov["git_commit"]})
 
@@ -251,7 +282,8 @@ def run_candidates(workdir: str | Path, *, settings=SETTINGS, episodes: int = 20
     out = []
     for setting in settings:
         for selection in ("fine-tune", "base"):
-            cfg = RunConfig(setting=setting, task="path-following", methods=KINDS, episodes=episodes,
+            cfg = RunConfig(setting=setting, task="path-following", methods=(*KINDS, *CALIBRATED.values()),
+                            episodes=episodes,
                             split="val", seed=seed, selection=selection,
                             checkpoints=None if checkpoints is None else str(checkpoints))
             if base_config is not None:
@@ -269,6 +301,10 @@ def table(doc: dict) -> str:
         for setting, c in per.items():
             d = c["fine_tune_minus_base"]
             ci = f"{100 * d['difference']:+6.1f} [{100 * d['ci95'][0]:+6.1f}, {100 * d['ci95'][1]:+6.1f}]"
+            cal = c.get("calibration")
+            said = "" if cal is None else (
+                f"; calibration {cal['serve']} (on {100 * cal['val_success_on']:.1f}%, "
+                f"off {100 * cal['val_success_off']:.1f}%)")
             lines.append(f"{kind:<18} {setting:<14} {100 * c['base']['val_success']:6.1f}% "
-                         f"{100 * c['fine_tune']['val_success']:9.1f}% {ci:>26}  {c['serve']}")
+                         f"{100 * c['fine_tune']['val_success']:9.1f}% {ci:>26}  {c['serve']}{said}")
     return "\n".join(lines)

@@ -258,6 +258,26 @@ def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Pa
     return base if choice["serve"] == "base" else tuned
 
 
+def start_view_calibration(kind: str, setting: str | None, directory: str | Path | None = None,
+                           selection: str = "val") -> bool:
+    """Whether ``kind``'s row in ``setting`` runs behind its start-view calibration: as the
+    directory's selection file decided on val for the candidate it serves (``choices.KIND.
+    SETTING.calibration.serve``: ``on`` or ``off``), on wherever the file is silent or another
+    ``selection`` than ``val`` picks the checkpoint. A choice decided on other weights raises as
+    :func:`policy_checkpoint` does (it is called first)."""
+    if selection != "val" or setting is None:
+        return True
+    choice = ((read_selection(directory) or {}).get("choices") or {}).get(kind, {}).get(setting) or {}
+    cal = choice.get("calibration")
+    if cal is None:
+        return True
+    if cal.get("serve") not in ("on", "off"):
+        raise CheckpointError(f"{selection_path(directory)}: {kind} at {setting}: calibration.serve "
+                              f"{cal.get('serve')!r} is not on or off")
+    policy_checkpoint(kind, setting, directory, selection)  # the weights it was decided on
+    return cal["serve"] == "on"
+
+
 def _check_decided(kind: str, setting: str, choice: dict, pairs, directory) -> None:
     """Raise a one-line CheckpointError where a candidate's weights are not those ``choice`` was
     decided on."""

@@ -128,6 +128,60 @@ def test_the_file_decides_what_a_setting_loads_and_stale_weights_are_refused(two
         read_selection(ck)
 
 
+def test_the_start_view_calibration_is_kept_unless_the_served_weights_do_better_without_it_on_val(tmp_path):
+    from types import SimpleNamespace
+
+    from compare.methods import calibrated
+    from compare.selection import CALIBRATION_RULE
+    from learned.catalog import start_view_calibration
+    from sim.calibration import CalibratedExecutor
+
+    ck = tmp_path / "ck"
+    for setting in ("10-from-path", "5-from-path"):
+        _fake_checkpoint(ck, f"policy-ours@{setting}", f"tuned {setting}".encode())
+    _fake_checkpoint(ck, "policy-ours", b"base")
+    runs = []
+    # 10 from path: the fine-tune serves (3/4 against 1/4) and is better without the calibration
+    # (4/4); 5 from path: the base serves and ties without it (the calibration stays)
+    for setting, tuned_s, base_s, off_s in (("10-from-path", [0, 0, 0, 9], [0, 9, 9, 9], [0, 0, 0, 0]),
+                                           ("5-from-path", [9, 9, 9, 9], [0, 0, 9, 9], [0, 9, 0, 9])):
+        t, b = f"policy-ours@{setting}", "policy-ours"
+        off_t, off_b = (off_s, tuned_s) if setting == "10-from-path" else (tuned_s, off_s)
+        plain = "ours-no-calibration"
+        runs.append(_fake_run(tmp_path / f"{setting}-ft", ck, setting, {"ours": t, plain: t},
+                              {"ours": tuned_s, plain: off_t}))
+        runs.append(_fake_run(tmp_path / f"{setting}-base", ck, setting, {"ours": b, plain: b},
+                              {"ours": base_s, plain: off_b}))
+    doc = decide(runs, ck)
+    assert doc["calibration_rule"] == CALIBRATION_RULE
+    c10, c5 = doc["choices"]["ours"]["10-from-path"], doc["choices"]["ours"]["5-from-path"]
+    assert c10["serve"] == "fine-tune" and c10["calibration"]["serve"] == "off"
+    assert c10["calibration"]["val_success_on"] == 0.75 and c10["calibration"]["val_success_off"] == 1.0
+    assert c10["calibration"]["off_minus_on"]["difference"] == pytest.approx(0.25)
+    assert c5["serve"] == "base" and c5["calibration"]["serve"] == "on"  # a tie keeps it
+    assert "calibration off (on 75.0%, off 100.0%)" in table(doc)
+    assert start_view_calibration("ours", "10-from-path", ck)  # no file yet: on
+    write_selection(doc, ck)
+    assert not start_view_calibration("ours", "10-from-path", ck)
+    assert start_view_calibration("ours", "5-from-path", ck)
+    assert start_view_calibration("ours", "10-from-path", ck, "fine-tune")  # not the val selection: on
+    # the ours row follows the file; an ablation row that names its calibration keeps it
+    inner = SimpleNamespace(reset=lambda *a, **k: None, act=lambda o: 0)
+
+    def factory(ctx):
+        return inner
+
+    factory.kind = "ours"
+    ctx = SimpleNamespace(setting="10-from-path", checkpoints=ck, selection="val")
+    assert calibrated(factory, decided=True)(ctx) is inner
+    assert isinstance(calibrated(factory)(ctx), CalibratedExecutor)
+    ctx5 = SimpleNamespace(**{**vars(ctx), "setting": "5-from-path"})
+    assert isinstance(calibrated(factory, decided=True)(ctx5), CalibratedExecutor)
+    _fake_checkpoint(ck, "policy-ours@10-from-path", b"retrained")  # decided on other weights
+    with pytest.raises(CheckpointError, match="compare select"):
+        start_view_calibration("ours", "10-from-path", ck)
+
+
 def test_a_selection_is_decided_on_paired_val_runs_of_the_current_weights(two_candidates, tmp_path):
     ck, tuned, base = two_candidates
     with pytest.raises(SelectionError, match="no val run of its base"):
