@@ -131,14 +131,16 @@ def learned_executor(kind: str, **policy_options):
 def calibrated(factory, decided: bool = False):
     """``factory`` behind a start-view calibration (:class:`sim.calibration.CalibratedExecutor`);
     keeps its ``kind`` and ``policy_options`` (the checkpoint it loads and how). ``decided``: only
-    where the checkpoint directory's selection keeps it for the setting
-    (:func:`learned.catalog.start_view_calibration`, decided on val by ``compare select``; on
-    where the file is silent); otherwise always."""
+    where the checkpoint directory's selection keeps it for the setting and the run's sensing
+    mode (:func:`learned.catalog.start_view_calibration`, decided on val by ``compare select``;
+    on where the file is silent or was decided under the other mode); otherwise always."""
     def make(ctx: Context):
         from learned.catalog import start_view_calibration
         from sim.calibration import CalibratedExecutor
 
-        if decided and not start_view_calibration(factory.kind, ctx.setting, ctx.checkpoints, ctx.selection):
+        mode = "realistic" if getattr(ctx, "realistic", False) else "ideal"
+        if decided and not start_view_calibration(factory.kind, ctx.setting, ctx.checkpoints, ctx.selection,
+                                                  mode):
             return factory(ctx)
         return CalibratedExecutor(factory(ctx))
 

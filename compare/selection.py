@@ -129,6 +129,10 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
     runs = [_read_run(Path(d)) for d in run_dirs]
     if not runs:
         raise SelectionError("no run directory given")
+    modes = sorted({str((r["config"].get("sensing") or {}).get("mode", "ideal")) for r in runs})
+    if len(modes) > 1:
+        raise SelectionError(f"the runs were sensed in several modes ({', '.join(modes)}); decide each mode "
+                             f"from its own runs")
     found: dict[tuple[str, str], dict[str, dict]] = {}
     for run in runs:
         c = run["config"]
@@ -188,7 +192,7 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
             choices[kind][setting]["calibration"] = cal
     prov = provenance()
     return json_safe({"format": "navcompare-selection/1", "rule": RULE, "calibration_rule": CALIBRATION_RULE,
-                      "split": "val",
+                      "split": "val", "sensing": modes[0],
                       "choices": choices, "runs": [str(r["dir"]) for r in runs],
                       "versions": prov["versions"], "git_commit": prov["git_commit"]})
 

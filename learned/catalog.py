@@ -259,15 +259,19 @@ def policy_checkpoint(kind: str, setting: str | None = None, directory: str | Pa
 
 
 def start_view_calibration(kind: str, setting: str | None, directory: str | Path | None = None,
-                           selection: str = "val") -> bool:
+                           selection: str = "val", sensing: str = "ideal") -> bool:
     """Whether ``kind``'s row in ``setting`` runs behind its start-view calibration: as the
     directory's selection file decided on val for the candidate it serves (``choices.KIND.
-    SETTING.calibration.serve``: ``on`` or ``off``), on wherever the file is silent or another
-    ``selection`` than ``val`` picks the checkpoint. A choice decided on other weights raises as
-    :func:`policy_checkpoint` does (it is called first)."""
+    SETTING.calibration.serve``: ``on`` or ``off``), when the file was decided under the run's
+    ``sensing`` mode (its ``sensing`` field; ideal where it has none). On wherever the file is
+    silent, was decided under the other mode, or another ``selection`` than ``val`` picks the
+    checkpoint. A choice decided on other weights raises as :func:`policy_checkpoint` does."""
     if selection != "val" or setting is None:
         return True
-    choice = ((read_selection(directory) or {}).get("choices") or {}).get(kind, {}).get(setting) or {}
+    doc = read_selection(directory) or {}
+    if doc.get("sensing", "ideal") != sensing:
+        return True
+    choice = (doc.get("choices") or {}).get(kind, {}).get(setting) or {}
     cal = choice.get("calibration")
     if cal is None:
         return True

@@ -165,6 +165,8 @@ def test_the_start_view_calibration_is_kept_unless_the_served_weights_do_better_
     assert not start_view_calibration("ours", "10-from-path", ck)
     assert start_view_calibration("ours", "5-from-path", ck)
     assert start_view_calibration("ours", "10-from-path", ck, "fine-tune")  # not the val selection: on
+    assert doc["sensing"] == "ideal"  # decided under ideal sensing: not applied under realistic
+    assert start_view_calibration("ours", "10-from-path", ck, sensing="realistic")
     # the ours row follows the file; an ablation row that names its calibration keeps it
     inner = SimpleNamespace(reset=lambda *a, **k: None, act=lambda o: 0)
 
@@ -177,6 +179,11 @@ def test_the_start_view_calibration_is_kept_unless_the_served_weights_do_better_
     assert isinstance(calibrated(factory)(ctx), CalibratedExecutor)
     ctx5 = SimpleNamespace(**{**vars(ctx), "setting": "5-from-path"})
     assert isinstance(calibrated(factory, decided=True)(ctx5), CalibratedExecutor)
+    conf = json.loads((runs[0] / "config.json").read_text())  # one mode per decision
+    conf["config"]["sensing"] = {"mode": "realistic"}
+    (runs[0] / "config.json").write_text(json.dumps(conf))
+    with pytest.raises(SelectionError, match="several modes"):
+        decide(runs, ck)
     _fake_checkpoint(ck, "policy-ours@10-from-path", b"retrained")  # decided on other weights
     with pytest.raises(CheckpointError, match="compare select"):
         start_view_calibration("ours", "10-from-path", ck)
