@@ -147,7 +147,19 @@ def calibrated(factory, decided: bool = False):
     make.kind = factory.kind
     make.policy_options = dict(getattr(factory, "policy_options", {}))
     make.calibrated = True
+    make.decided = decided
     return make
+
+
+def runs_calibrated(factory, setting: str, checkpoints: Path | None, selection: str, realistic: bool) -> bool:
+    """Whether a path factory's row puts a start-view calibration in front of its policy in
+    ``setting`` (:func:`calibrated`; a decided one as the selection file says)."""
+    from learned.catalog import start_view_calibration
+
+    if not getattr(factory, "calibrated", False):
+        return False
+    return not getattr(factory, "decided", False) or start_view_calibration(
+        factory.kind, setting, checkpoints, selection, "realistic" if realistic else "ideal")
 
 
 def classical_card_path(checkpoints: Path | str | None = None, realistic: bool = False) -> Path:

@@ -324,6 +324,7 @@ def batched_methods(cfg: RunConfig) -> set[str]:
     if not cfg.batched or cfg.task not in ("path-following", "long"):
         return set()
     sensed = cfg.sensing.realistic or cfg.actuation.drift
+    ck = None if cfg.checkpoints is None else Path(cfg.checkpoints)
     out = set()
     for m in cfg.methods:
         try:
@@ -332,7 +333,8 @@ def batched_methods(cfg: RunConfig) -> set[str]:
             continue
         # sensed frames: the batch renders every view live as the environment does, but a
         # start-view calibration is no longer the identity, so calibrated rows run one by one
-        if not perturbed and hasattr(f, "kind") and not (sensed and getattr(f, "calibrated", False)):
+        if not perturbed and hasattr(f, "kind") and not (
+                sensed and M.runs_calibrated(f, cfg.setting, ck, cfg.selection, cfg.sensing.realistic)):
             out.add(m)
     return out
 

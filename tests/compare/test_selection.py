@@ -189,6 +189,26 @@ def test_the_start_view_calibration_is_kept_unless_the_served_weights_do_better_
         start_view_calibration("ours", "10-from-path", ck)
 
 
+def test_a_row_whose_calibration_val_turned_off_runs_in_the_batch_when_sensed(tmp_path):
+    from compare.run import RunConfig, batched_methods
+    from sim.sensing import REALISTIC
+
+    ck = tmp_path / "ck"
+    base = _fake_checkpoint(ck, "policy-ours", b"base")
+    tuned = _fake_checkpoint(ck, "policy-ours@10-from-path", b"tuned")
+    cfg = RunConfig(setting="10-from-path", methods=("ours",), episodes=1, split="val", sensing=REALISTIC,
+                    checkpoints=str(ck))
+    assert batched_methods(cfg) == set()  # calibrated: one episode at a time
+    choice = {"serve": "fine-tune", "base": {"name": "policy-ours", "sha256": base},
+              "fine_tune": {"name": "policy-ours@10-from-path", "sha256": tuned},
+              "calibration": {"serve": "off"}}
+    doc = {"sensing": "realistic", "choices": {"ours": {"10-from-path": choice}}}
+    (ck / SELECTION_FILE).write_text(json.dumps(doc))
+    assert batched_methods(cfg) == {"ours"}
+    (ck / SELECTION_FILE).write_text(json.dumps({**doc, "sensing": "ideal"}))  # decided under the other mode
+    assert batched_methods(cfg) == set()
+
+
 def test_a_selection_is_decided_on_paired_val_runs_of_the_current_weights(two_candidates, tmp_path):
     ck, tuned, base = two_candidates
     with pytest.raises(SelectionError, match="no val run of its base"):
