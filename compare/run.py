@@ -275,9 +275,24 @@ def _served(cfg: RunConfig) -> tuple[dict, list[str]]:
             out[m] = {"setting": cfg.setting, "checkpoint": stem.name,
                       "trained_on": {"family": family, "counts": None if counts is None else list(counts)},
                       "note": note}
+            factory = _executor_factory(m, cfg.task)
+            if getattr(factory, "calibrated", False):  # ours' start-view calibration, as served
+                out[m]["start_view_calibration"] = M.runs_calibrated(factory, cfg.setting, ck, cfg.selection,
+                                                                     cfg.sensing.realistic)
             if note is not None:
                 notes.append(f"{m}: {note}")
     return out, notes
+
+
+def _executor_factory(method: str, task: str):
+    """The executor factory a named row runs (its path method, or a full system's executor);
+    None for a name without one."""
+    try:
+        if task in ("path-following", "long"):
+            return M.path_factory(method)[0]
+        return M.EXECUTORS.get(M.split_full(method)[1])
+    except KeyError:
+        return None
 
 
 def _selection_record(cfg: RunConfig) -> dict:

@@ -312,6 +312,25 @@ def test_compare_run_loads_and_records_what_the_selection_serves(tmp_path, world
     assert "selection" not in conf["config"]  # the default: runs from before the field resume
 
 
+def test_a_run_records_whether_ours_ran_behind_its_calibration(tmp_path, smoke_checkpoints):
+    from compare.run import RunConfig, _served
+
+    ck = tmp_path / "ck"
+    shutil.copytree(smoke_checkpoints, ck)
+    sha = {n: read_card(ck / n)["weights"]["sha256"] for n in ("policy-ours", "policy-ours@10-from-path")}
+    cfg = RunConfig(setting="10-from-path", methods=("ours", "gru", "ours-no-calibration"), episodes=1,
+                    split="val", checkpoints=str(ck))
+    served, _ = _served(cfg)
+    assert served["ours"]["start_view_calibration"] is True and "start_view_calibration" not in served["gru"]
+    assert "start_view_calibration" not in served["ours-no-calibration"]
+    choice = {"serve": "fine-tune", "base": {"sha256": sha["policy-ours"]},
+              "fine_tune": {"sha256": sha["policy-ours@10-from-path"]}, "calibration": {"serve": "off"}}
+    write_selection({"sensing": "ideal", "choices": {"ours": {"10-from-path": choice}}}, ck)
+    served, _ = _served(cfg)
+    assert served["ours"]["start_view_calibration"] is False
+    assert served["ours"]["checkpoint"] == "policy-ours@10-from-path"
+
+
 def test_the_shipped_selection_was_decided_on_val_on_the_shipped_weights():
     doc = read_selection(REPO_ROOT / "checkpoints")
     assert doc is not None and doc["split"] == "val" and doc["rule"] == RULE
