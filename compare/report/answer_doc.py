@@ -157,7 +157,7 @@ def render(root: Path, answer_rel: Path, figures_rel: Path) -> tuple[list[str], 
                 numbers += [Para(f"`{key}` ({_g(len(sw.doc['seeds']['episodes']))} episodes a value):"
                                  if (sw.doc.get("seeds") or {}).get("episodes") else f"`{key}`:"),
                             numbers_table(sw.doc)]
-        md += [f"### {name} sensing" if name == "ideal" else f"### {name.replace('-', ' + ')}", "",
+        md += [f"### Mode: {name.replace('-', ' + ')}", "",
                render_markdown(got + (numbers if len(numbers) > 2 else [])).rstrip("\n"), "",
                f"*Produced by `{command(doc, name)}` at commit `{str(doc.get('git_commit'))[:7]}`.*", ""]
         said = []

@@ -294,7 +294,7 @@ def test_the_answer_renders_into_results_and_the_readme_from_the_shipped_files(t
     assert results_doc.main(["--root", str(root)]) == 0
     md = (root / results_doc.RESULTS_MD).read_text()
     assert "## Where learning wins (`compare answer`, issue 43)" in md
-    assert "### ideal sensing" in md and "### realistic" in md
+    assert "### Mode: ideal\n" in md and "### Mode: realistic\n" in md
     assert ("*Produced by `compare answer --out bench/answer/realistic --split test --episodes 12 "
             "--axis-episodes 12 --map-episodes 12 --val-episodes 12 --attribution-episodes 0 --executors val "
             "--seed 0 --sensing realistic` at commit `0123456`.*") in md
