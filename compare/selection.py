@@ -198,10 +198,22 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
 
 
 def write_selection(doc: dict, checkpoints: str | Path | None = None, out: str | Path | None = None) -> Path:
-    """Write ``doc`` to ``out`` (default: the checkpoint directory's selection file)."""
+    """Write ``doc`` to ``out`` (default: the checkpoint directory's selection file). A file there
+    decided under another sensing mode (``sensing``; ideal where it has none) is refused, not
+    replaced: each mode's decision belongs to the set that serves it."""
     from learned.catalog import selection_path
 
     p = Path(out) if out is not None else selection_path(checkpoints)
+    if p.is_file():
+        try:
+            was = json.loads(p.read_text()).get("sensing", "ideal")
+        except (OSError, ValueError, AttributeError):
+            was = None  # not a selection file: read_selection says so where it is read
+        now = doc.get("sensing", "ideal")
+        if was is not None and was != now:
+            raise SelectionError(f"{p} was decided under {was} sensing; a decision under {now} sensing goes "
+                                 f"to the set that serves it (pass --checkpoints; under realistic sensing, "
+                                 f"checkpoints/realistic once it holds models)")
     atomic_write_bytes(p, (json.dumps(doc, indent=2, sort_keys=False) + "\n").encode())
     return p
 

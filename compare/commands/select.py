@@ -81,10 +81,13 @@ def run(args) -> int:
         print(f"{'would leave' if args.dry_run else 'leaving'} out {n}: served at no setting")
     if args.dry_run:
         return 0
-    if names:
-        gone = leave_out(doc, names, ck)
-        print(f"left out {len(gone)} checkpoints ({sum(e['bytes'] for e in gone.values()) / 1e6:.1f} MB); "
-              f"wrote {selection_path(ck)}")
-    else:
-        print(f"wrote {write_selection(doc, ck)}")
+    try:
+        if names:
+            gone = leave_out(doc, names, ck)
+            mb = sum(e["bytes"] for e in gone.values()) / 1e6
+            print(f"left out {len(gone)} checkpoints ({mb:.1f} MB); wrote {selection_path(ck)}")
+        else:
+            print(f"wrote {write_selection(doc, ck)}")
+    except RunError as e:  # a selection file of the other sensing mode is there
+        raise UsageError(str(e)) from None
     return 0

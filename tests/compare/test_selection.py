@@ -179,6 +179,9 @@ def test_the_start_view_calibration_is_kept_unless_the_served_weights_do_better_
     assert isinstance(calibrated(factory)(ctx), CalibratedExecutor)
     ctx5 = SimpleNamespace(**{**vars(ctx), "setting": "5-from-path"})
     assert isinstance(calibrated(factory, decided=True)(ctx5), CalibratedExecutor)
+    with pytest.raises(SelectionError, match="decided under ideal sensing"):  # not over the other mode's
+        write_selection({**doc, "sensing": "realistic"}, ck)
+    assert read_selection(ck)["sensing"] == "ideal"
     conf = json.loads((runs[0] / "config.json").read_text())  # one mode per decision
     conf["config"]["sensing"] = {"mode": "realistic"}
     (runs[0] / "config.json").write_text(json.dumps(conf))
