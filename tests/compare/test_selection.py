@@ -187,6 +187,13 @@ def test_the_start_view_calibration_is_kept_unless_the_served_weights_do_better_
     (runs[0] / "config.json").write_text(json.dumps(conf))
     with pytest.raises(SelectionError, match="several modes"):
         decide(runs, ck)
+    for r in runs[1:]:  # all realistic now: the command refuses to write over the ideal decision
+        conf = json.loads((r / "config.json").read_text())
+        conf["config"]["sensing"] = {"mode": "realistic"}
+        (r / "config.json").write_text(json.dumps(conf))
+    before = (ck / SELECTION_FILE).read_bytes()
+    assert main(["select", "--runs", *map(str, runs), "--checkpoints", str(ck)]) == 2
+    assert (ck / SELECTION_FILE).read_bytes() == before
     _fake_checkpoint(ck, "policy-ours@10-from-path", b"retrained")  # decided on other weights
     with pytest.raises(CheckpointError, match="compare select"):
         start_view_calibration("ours", "10-from-path", ck)
