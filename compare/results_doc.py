@@ -557,8 +557,9 @@ def render_answer(root: Path = ROOT) -> tuple[list[str], str, dict[Path, bytes]]
     Only then are the plotting and report modules imported (:mod:`compare.report.answer_doc`),
     so the other tables render without them."""
     if not (root / ANSWER_DIR).is_dir():
-        return [], ("Not measured yet: `compare answer --out bench/answer/ideal` and `compare answer --out "
-                    "bench/answer/realistic --sensing realistic` write what goes here "
+        return [], ("Where learning wins is not measured yet: `compare answer --out runs/answer/ideal --ship "
+                    "bench/answer/ideal` (and `--sensing realistic` into `bench/answer/realistic`), then "
+                    "`make results`, put it here "
                     "([the machinery](docs/notes/2026-12-25-the-answer-machinery.md)).\n"), {}
     from .report.answer_doc import AnswerDocError, render
 
