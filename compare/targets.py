@@ -579,9 +579,12 @@ def targets(*, split: str = "test", episodes: int = 1000, out: Path, parts=PARTS
                      "versions": prov["versions"], "git_commit": prov["git_commit"]})
     flags = "".join(f" --{k} {v}" for k, v, d in (("sensing", sensing, "ideal"),
                                                    ("actuation", actuation, "lattice")) if v != d)
+    also = (f" --parts {','.join(parts)}" if tuple(parts) != tuple(PARTS) else "") + \
+        (f" --seed {seed}" if seed != 0 else "")
     header = (f"# Targets on split `{split}` ({episodes} episodes per row, seed {seed}"
               f"{flags.replace(' --', ', ')})\n\n"
-              f"Produced by `compare targets --split {split} --episodes {episodes}{flags} --out {out}`.")
+              f"Produced by `compare targets --split {split} --episodes {episodes}{also}{flags} "
+              f"--out {out}`.")
     md = markdown(bars, header, boot) + "\n".join(["", *tables_markdown(tabs, boot)])
     atomic_write_bytes(out / "targets.md", md.encode())
     atomic_write_bytes(out / "targets.json", (json.dumps(doc, indent=2) + "\n").encode())

@@ -288,7 +288,8 @@ def _answer_folder(d: Path, sensing: str, actuation: str = "lattice", *, texture
 def test_the_answer_renders_into_results_and_the_readme_from_the_shipped_files(tmp_path):
     root = _copy_inputs(tmp_path)
     md0, block0, figs0 = results_doc.render_answer(root)
-    assert md0 == [] and figs0 == {} and block0.startswith("Where learning wins is not measured yet: `compare answer")
+    assert md0 == [] and figs0 == {}
+    assert block0.startswith("Where learning wins is not measured yet: `compare answer")
     _answer_folder(root / "bench/answer/ideal", "ideal")
     _answer_folder(root / "bench/answer/realistic", "realistic", texture=True)
     assert results_doc.main(["--root", str(root)]) == 0

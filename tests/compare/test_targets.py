@@ -37,6 +37,7 @@ def test_targets_runs_every_row_checks_every_bar_and_resumes(tmp_path, world, us
     # the bars' table, then Table 1 (initial, open-loop, oracle, 5 policies x 4 settings) and Table 2
     # (initial and the 6 full-system rows) and Table 3 (the 7 ablation rows), each with its header and rule
     assert (out / "targets.md").read_text().count("\n|") == 30 + 25 + 9 + 9
+    assert f"--episodes 3 --parts path-following,full-system --out {out}`" in (out / "targets.md").read_text()
     t1 = doc["tables"]["path-following"]["rows"]
     assert [r["method"] for r in t1[:3]] == ["initial", "open-loop", "oracle"] and len(t1) == 23
     assert all(r["episodes"] == 3 for r in t1) and len(doc["tables"]["full-system"]["rows"]) == 7
