@@ -96,11 +96,20 @@ def measured_units(doc: dict, pair: dict) -> str | None:
     """A texture axis's crossover (and its interval's ends) restated in the classical map's
     measured units, interpolated linearly between the axis values: mean SIFT keypoints per view
     at the SfM resolution and triangulated points, so that it carries to other scenes."""
-    if not doc["axis"].startswith("texture") or not pair.get("reached"):
+    if not doc["axis"].startswith("texture"):
         return None
     diag = (doc.get("diagnostics") or {}).get(next((m for m in ("classical", "classical-oracle-loc")
                                                     if m in (doc.get("diagnostics") or {})), ""), {})
     x = np.asarray(doc["values"], float)
+    if not pair.get("reached"):  # no crossover: the range the axis spans in the same units
+        spans = []
+        for key, label in UNITS:
+            ys = diag.get(key)
+            if ys and not any(y is None for y in ys):
+                y = np.asarray(ys, float)
+                spans.append(f"{y[np.argmin(x)]:.0f} to {y[np.argmax(x)]:.0f} {label}")
+        return (f"In measured units, {doc['axis'].replace('_', ' ')} {_g(x.min())} to {_g(x.max())} spans "
+                + " and ".join(spans) + ".") if spans else None
     parts = []
     lo, hi = pair["ci95"]
     for key, label in UNITS:

@@ -209,3 +209,16 @@ def test_each_sensing_mode_gets_its_own_win_map_and_its_own_cost(tmp_path):
     maps = sorted(p.name for p in (tmp_path / "r" / "figures").glob("answer-images-x-texture*.png"))
     assert maps == ["answer-images-x-texture-path-following-ideal-lattice.png",
                     "answer-images-x-texture-path-following-realistic-lattice.png"]
+
+
+def test_a_texture_sweep_without_a_crossover_still_states_its_range_in_measured_units(tmp_path):
+    from compare.report import report
+
+    tex_vals = (0.0, 0.5, 1.0)
+    lead = {"ours": [HALF] * 3, "classical": [NEAR] * 3}
+    _fake_sweep(tmp_path / "texture", list(lead), lead, axis="texture_richness", values=tex_vals,
+                diagnostics={"classical": {"keypoints_per_view": [10, 110, 210], "points": [0, 1000, 2000]}})
+    report([tmp_path / "texture"], tmp_path / "r", gif=False, episodes_per_figure=0)
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert ("In measured units, texture richness 0 to 1 spans 10 to 210 SIFT keypoints per view and 0 to "
+            "2000 points in the classical map.") in md
