@@ -237,6 +237,18 @@ PATH_METHODS: dict[str, Callable[[Context], Any] | None] = {
     "classical-oracle-loc": _classical("oracle-loc"),
 }
 NEEDS_STATE = {"oracle", "classical-oracle-loc"}
+READS_NO_FRAMES = frozenset({"oracle", "open-loop"})
+"""Executors (path rows, and full-system executors) that never look at an image: the expert
+acts from the true state, open loop replays the plan. Their environment renders no frames, and
+a path-following episode whose rows are all of them renders no registered images (the same
+rows, without the renders: every draw is keyed by seed and step, none is consumed by a render)."""
+
+
+def reads_frames(name: str) -> bool:
+    """Whether the row ``name`` (a path row, ``NAME-perturbed`` or ``PLANNER+EXECUTOR``) reads
+    images; False for :data:`READS_NO_FRAMES`' executors."""
+    ex = split_full(name)[1] if is_full(name) else base_method(name)
+    return ex not in READS_NO_FRAMES
 #: Opt-in path-following rows (not run by default): ``ours`` with one addition that acts at
 #: evaluation time switched off, for the ablation from ``ours-paper`` to ``ours``:
 #: ``ours-no-calibration`` (its network without the start-view calibration; ``ours-uncalibrated``

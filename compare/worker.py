@@ -147,7 +147,9 @@ class Worker:
                         cfg.selection)
         depth = (cfg.task == "full-system" and any(m.startswith("classical-rgbd+") for m in methods)) or any(
             _needs_depth(m) for m in methods)
-        images = registered_images(world, self.references(world, e), self.res, depth=depth,
+        # a path-following episode whose rows read no images gets the registered states alone
+        seen = cfg.task == "full-system" or any(M.reads_frames(m) for m in methods)
+        images = registered_images(world, self.references(world, e), self.res if seen else (), depth=depth,
                                    sensing=cfg.sensing, noise_seed=e.noise_seed)
         rows = []
         if cfg.task == "full-system":
@@ -195,7 +197,8 @@ class Worker:
         world = ctx.world
         needs_state = (M.base_method(method) in M.NEEDS_STATE or getattr(factory, "needs_state", False)
                        or (M.is_full(method) and M.split_full(method)[1] in M.ORACLE_EXECUTORS))
-        env = NavEnv([e], resolutions=tuple(self.res), p_fail=p_fail, world_loader=lambda s: world,
+        res = tuple(self.res) if M.reads_frames(method) else ()  # the oracle, open loop: no frames
+        env = NavEnv([e], resolutions=res, p_fail=p_fail, world_loader=lambda s: world,
                      expose_state=needs_state, depth=_needs_depth(method), sensing=cfg.sensing,
                      actuation=cfg.actuation)
         if perturb:

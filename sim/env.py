@@ -77,14 +77,14 @@ class NavEnv(gym.Env):
         defaults to :func:`sim.world.load_world` with the default config.
         ``expose_state=True`` adds the true ``state`` (3,) int64 and ``pose`` (3,)
         float64 to observations: only for oracle baselines (e.g. oracle localization).
+        ``resolutions=()``: observations without images, and nothing rendered (an agent that
+        reads no images: an oracle, open loop; the draws are the same, keyed by seed and step).
         ``sensing`` / ``actuation``: :class:`~sim.sensing.SensingConfig` and
         :class:`~sim.sensing.ActuationConfig` (default ``ideal`` and ``lattice``, the paper's)."""
         if len(episodes) == 0:
             raise ValueError("NavEnv needs at least one episode")
         check_range("NavEnv", "p_fail", p_fail, 0.0, 1.0)
         res = tuple(int(r) for r in resolutions)
-        if not res:
-            raise ValueError("NavEnv.resolutions must name at least one resolution")
         for r in res:
             check_range("NavEnv", "resolutions", r, 8, 1024, integer=True)
         if render_mode not in (None, "rgb_array"):
@@ -225,7 +225,7 @@ class NavEnv(gym.Env):
         return self._obs, reward, False, truncated, info
 
     def render(self):
-        if self.render_mode == "rgb_array" and self._obs is not None:
+        if self.render_mode == "rgb_array" and self._obs is not None and self.resolutions:
             return self._obs[f"rgb_{max(self.resolutions)}"]
         return None
 

@@ -138,6 +138,35 @@ def test_frame_identity_audit_reads_the_ideal_leak_and_is_open_loop_under_realis
     pd.testing.assert_frame_equal(real["frame-identity"], real["open-loop"])
 
 
+def test_rows_that_read_no_images_render_none_and_keep_their_numbers(tmp_path, world, monkeypatch):
+    """The oracle and open loop read no images: run alone they render no frame and no
+    registered image, and give the same rows as beside a row that reads frames (realistic
+    sensing and drift, where every frame's draw is keyed by seed and step)."""
+    from sim.renderer import Renderer
+    from sim.sensing import DRIFT, REALISTIC
+
+    kw = dict(setting="all-from-path", episodes=3, split="seeds:200000-200000", p_fail=0.4,
+              sensing=REALISTIC, actuation=DRIFT)
+    run(_cfg(methods=("oracle", "open-loop", "frame-identity"), **kw), tmp_path / "mixed", progress=False)
+    calls = []
+    real_render = Renderer.render
+
+    def counted(self, *a, **k):
+        calls.append(1)
+        return real_render(self, *a, **k)
+
+    monkeypatch.setattr(Renderer, "render", counted)
+    run(_cfg(methods=("oracle", "open-loop"), **kw), tmp_path / "blind", progress=False)
+    assert calls == []
+    cols = ["episode_id", "final_distance", "forward_failures", "collisions", "actions_taken", "trajectory"]
+    a = pd.read_parquet(tmp_path / "blind" / "episodes.parquet")
+    b = pd.read_parquet(tmp_path / "mixed" / "episodes.parquet")
+    for m in ("oracle", "open-loop"):
+        pd.testing.assert_frame_equal(a[a["method"] == m][cols].reset_index(drop=True),
+                                      b[b["method"] == m][cols].reset_index(drop=True))
+    assert a["forward_failures"].sum() > 0
+
+
 SEEN_THREADS: list[int] = []
 
 

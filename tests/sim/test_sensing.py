@@ -205,3 +205,25 @@ def test_drift_pose_statistics_and_the_snapped_state(world, episodes):
 def test_check_env_passes_with_realistic_sensing_and_drift(world, episodes):
     check_env(_env(world, episodes, resolutions=(64,), sensing=REALISTIC, actuation=DRIFT),
               skip_render_check=True)
+
+
+def test_an_env_without_resolutions_renders_nothing_and_moves_the_same(world, episodes, monkeypatch):
+    """``resolutions=()`` (an agent that reads no images): the same states, poses and infos as
+    with images, under realistic sensing and drift, and the renderer is never called."""
+    actions = ([FORWARD, FORWARD, LEFT, FORWARD, FORWARD, LEFT, FORWARD] * 4)[: episodes[2].steps]
+    kw = dict(p_fail=0.9, sensing=REALISTIC, actuation=DRIFT, expose_state=True)
+    seen = _env(world, episodes, resolutions=(64,), **kw)
+    infos_seen = [seen.reset(options={"episode": 2})[1]] + [seen.step(a)[4] for a in actions]
+
+    def no_render(*a, **k):
+        raise AssertionError("rendered a frame no one reads")
+
+    monkeypatch.setattr(world.renderer, "render", no_render)
+    blind = _env(world, episodes, resolutions=(), **kw)
+    obs, info = blind.reset(options={"episode": 2})
+    assert set(obs) == {"state", "pose"} and blind.observation_space.contains(obs)
+    infos = [info] + [blind.step(a)[4] for a in actions]
+    for a, b in zip(infos_seen, infos, strict=True):
+        assert a["state"] == b["state"] and a["collision"] == b["collision"]
+        assert a["forward_failed"] == b["forward_failed"] and np.array_equal(a["pose"], b["pose"])
+    assert any(i["forward_failed"] for i in infos) and len({i["state"] for i in infos}) > 2
