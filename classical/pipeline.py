@@ -119,7 +119,7 @@ def _map_to_bytes(m: MapOutput) -> bytes:
         return np.frombuffer(dump(obj), np.uint8) if obj is not None else np.zeros(0, np.uint8)
 
     parts = {"sparse": blob(d.sparse, sparse_map_to_bytes), "occ": blob(d.occupancy, occupancy_to_bytes)}
-    return _pack(parts, {"ok": m.ok, "reason": m.reason, "info": json_safe(m.info)})
+    return _pack(parts, {"ok": m.ok, "reason": m.reason, "info": json_safe(m.info)}, compress=False)
 
 
 def _map_from_bytes(data: bytes) -> MapOutput:
@@ -149,7 +149,8 @@ class ClassicalMapper:
         if self.cache is None:
             return self._build(images)
         name = f"classical-map-{self.cfg.source}-{reference_key(images, self.cfg)}.npz"
-        return self.cache.get_or_build(name, lambda: self._build(images), _map_to_bytes, _map_from_bytes)
+        return self.cache.get_or_build(name, lambda: self._build(images), _map_to_bytes, _map_from_bytes,
+                                       evictable=True)  # one episode's map: the cache's LRU part
 
     def _build(self, images: RegisteredImages) -> MapOutput:
         with one_blas_thread():  # the matcher's products are small (classical.threads)

@@ -72,12 +72,15 @@ class OccupancyGrid:
         return np.stack([row, col], axis=-1)
 
 
-def _pack(arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> bytes:
+def _pack(arrays: dict[str, np.ndarray], meta: dict[str, Any], *, compress: bool = True) -> bytes:
+    """``.npz`` bytes of ``arrays`` and ``meta`` (JSON); ``compress=False`` for a container of
+    parts that are compressed already (deflating them again doubles the time and saves nothing)."""
     import io
     import json
 
     buf = io.BytesIO()
-    np.savez_compressed(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+    save = np.savez_compressed if compress else np.savez
+    save(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
     return buf.getvalue()
 
 

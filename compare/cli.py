@@ -11,6 +11,7 @@ import logging
 import sys
 from pathlib import Path
 
+from sim.cache import CacheError, lru_budget_bytes
 from sim.config import ConfigError
 from sim.export import ExportError
 from sim.provenance import pin_commit
@@ -41,8 +42,8 @@ COMMANDS = {"scenes": scenes, "run": run, "episodes": episodes, "train": train, 
             "report": report, "bench": bench, "tune": tune, "export": export}
 """Every subcommand's module (``HELP``, ``add_arguments``, ``run``), in ``--help`` order."""
 
-ERRORS = (UsageError, ConfigError, SplitError, SceneImportError, ExportError, ReportError, SweepError,
-          TrainingError, TuneError)
+ERRORS = (UsageError, CacheError, ConfigError, SplitError, SceneImportError, ExportError, ReportError,
+          SweepError, TrainingError, TuneError)
 """What ``main`` reports as ``compare: error: ...`` with exit status 2."""
 
 
@@ -62,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
         pin_commit()  # the files of a long run name the code it started with
+        lru_budget_bytes()  # a bad $NAVCOMPARE_CACHE_LRU_GB fails before anything runs
         logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                             format="%(levelname)s %(name)s: %(message)s")
         return COMMANDS[args.command].run(args)

@@ -7,10 +7,17 @@ resolved config. Every file carries a SHA-256 of its payload; a file whose
 hash does not match (truncated, corrupt, hand-edited) is discarded and
 rebuilt, never trusted. Writes go to a temporary file in the same directory
 and are moved into place atomically.
+
+Entries made for one episode (a classical map from that episode's registered images: up to
+20 MB each at 160 images, and a sweep makes thousands) are *evictable*: they live in
+``lru/`` under the root and are kept within a disk budget (``$NAVCOMPARE_CACHE_LRU_GB``,
+default :data:`DEFAULT_LRU_GB`); past it the least recently used are deleted. Losing one
+costs its rebuild, never a result.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -26,6 +33,30 @@ log = logging.getLogger(__name__)
 
 _MAGIC = b"NAVCACHE1\n"
 ENV_VAR = "NAVCOMPARE_CACHE"
+LRU_DIR = "lru"
+"""The folder, under the cache root, of the evictable entries."""
+LRU_ENV_VAR = "NAVCOMPARE_CACHE_LRU_GB"
+DEFAULT_LRU_GB = 16.0
+"""The evictable entries' disk budget in GB (10^9 bytes) when ``$NAVCOMPARE_CACHE_LRU_GB`` is
+unset; range (0, 10^6]."""
+
+
+class CacheError(ValueError):
+    """A cache setting that is out of range (one line naming it)."""
+
+
+def lru_budget_bytes() -> int:
+    """The evictable entries' budget: ``$NAVCOMPARE_CACHE_LRU_GB`` GB, else :data:`DEFAULT_LRU_GB`."""
+    raw = os.environ.get(LRU_ENV_VAR)
+    if raw is None or raw == "":
+        return int(DEFAULT_LRU_GB * 1e9)
+    try:
+        gb = float(raw)
+    except ValueError:
+        gb = float("nan")
+    if not 0.0 < gb <= 1e6:
+        raise CacheError(f"{LRU_ENV_VAR}={raw!r} is not a number of gigabytes in (0, 1000000]")
+    return int(gb * 1e9)
 
 
 def default_cache_dir() -> Path:
@@ -63,12 +94,48 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 class Cache:
     """A directory of checksummed blobs. ``get_or_build(name, build)`` is the main entry point."""
 
-    def __init__(self, root: str | Path | None = None, *, enabled: bool = True) -> None:
+    def __init__(self, root: str | Path | None = None, *, enabled: bool = True,
+                 lru_bytes: int | None = None) -> None:
+        """``lru_bytes``: the evictable entries' budget (default :func:`lru_budget_bytes`)."""
         self.root = Path(root) if root is not None else default_cache_dir()
         self.enabled = enabled
+        self.lru_bytes = lru_budget_bytes() if lru_bytes is None else int(lru_bytes)
+        if self.lru_bytes <= 0:
+            raise CacheError(f"Cache.lru_bytes {lru_bytes} must be > 0")
 
     def path(self, name: str) -> Path:
         return self.root / name
+
+    def evict(self, keep: str | None = None) -> int:
+        """Delete the least recently used evictable entries (``lru/``, by modification time,
+        which a hit refreshes) until they fit :attr:`lru_bytes`; never ``keep``. Returns the
+        bytes freed. Safe beside other processes doing the same (a file already gone is
+        skipped)."""
+        entries = []
+        try:
+            with os.scandir(self.root / LRU_DIR) as it:
+                for d in it:
+                    if d.name.startswith(".") or not d.is_file(follow_symlinks=False):
+                        continue
+                    try:
+                        st = d.stat(follow_symlinks=False)
+                    except FileNotFoundError:
+                        continue
+                    entries.append((st.st_mtime_ns, d.name, st.st_size))
+        except FileNotFoundError:
+            return 0
+        total = sum(e[2] for e in entries)
+        freed = 0
+        for _, name, size in sorted(entries):
+            if total - freed <= self.lru_bytes:
+                break
+            if name == keep:
+                continue
+            (self.root / LRU_DIR / name).unlink(missing_ok=True)
+            freed += size
+        if freed:
+            log.debug("cache: evicted %d bytes of %s", freed, self.root / LRU_DIR)
+        return freed
 
     def write(self, name: str, payload: bytes) -> None:
         digest = hashlib.sha256(payload).hexdigest().encode()
@@ -164,17 +231,28 @@ class Cache:
         build: Callable[[], Any],
         dump: Callable[[Any], bytes],
         load: Callable[[bytes], Any],
+        *,
+        evictable: bool = False,
     ) -> Any:
-        """Load ``name`` if present and intact (and ``load`` accepts it), else build and store it."""
+        """Load ``name`` if present and intact (and ``load`` accepts it), else build and store it.
+        ``evictable``: the entry is kept in ``lru/`` within the budget (:meth:`evict`)."""
+        key = f"{LRU_DIR}/{name}" if evictable else name
         if self.enabled:
-            payload = self.read(name)
+            payload = self.read(key)
             if payload is not None:
                 try:
-                    return load(payload)
+                    obj = load(payload)
                 except (ValueError, KeyError, OSError) as e:
-                    log.warning("cache file %s failed to load (%s); rebuilding it", self.path(name), e)
-                    self.path(name).unlink(missing_ok=True)
+                    log.warning("cache file %s failed to load (%s); rebuilding it", self.path(key), e)
+                    self.path(key).unlink(missing_ok=True)
+                else:
+                    if evictable:  # a hit is a use: the entry goes to the back of the queue
+                        with contextlib.suppress(FileNotFoundError):
+                            os.utime(self.path(key))
+                    return obj
         obj = build()
         if self.enabled:
-            self.write(name, dump(obj))
+            self.write(key, dump(obj))
+            if evictable:
+                self.evict(keep=name)
         return obj

@@ -30,6 +30,15 @@ def test_bad_input_exits_2_with_one_line(argv, needle, capsys, tmp_path, monkeyp
     assert not (tmp_path / "X").exists()  # nothing half-written
 
 
+def test_a_bad_cache_budget_stops_any_command_before_it_writes(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("NAVCOMPARE_CACHE_LRU_GB", "-3")
+    assert main(["run", "--setting", "40-from-env", "--episodes", "1", "--out", "X"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "NAVCOMPARE_CACHE_LRU_GB='-3'" in err
+    assert not (tmp_path / "X").exists()
+
+
 def test_console_script_exit_status(tmp_path):
     r = subprocess.run([sys.executable, "-m", "compare.cli", "scenes", "--split", "nope", "--out",
                         str(tmp_path / "o")], capture_output=True, text=True)

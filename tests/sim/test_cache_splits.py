@@ -115,3 +115,43 @@ def test_an_array_entry_is_memory_mapped_checked_and_rebuilt_when_corrupt(tmp_pa
 def test_atomic_write_leaves_no_temp(tmp_path):
     atomic_write_bytes(tmp_path / "f", b"abc")
     assert [p.name for p in tmp_path.iterdir()] == ["f"]
+
+
+def test_evictable_entries_keep_to_their_budget_least_recently_used_first(tmp_path):
+    """Five 1 kB evictable entries in a 2.5 kB budget: the two most recently used stay (a hit
+    counts as a use), a plain entry is never evicted, and an evicted entry is rebuilt."""
+    import os
+
+    from sim.cache import LRU_DIR
+
+    c = Cache(tmp_path, lru_bytes=2500)
+    built = []
+
+    def entry(name):
+        def build():
+            built.append(name)
+            return name.encode() * (1000 // len(name))
+        return c.get_or_build(name, build, lambda b: b, lambda b: b, evictable=True)
+
+    c.get_or_build("plain", lambda: b"x" * 5000, lambda b: b, lambda b: b)
+    for k, name in enumerate(["a0", "b1", "c2"]):
+        entry(name)  # then given distinct old times in the order written, whatever the clock
+        os.utime(tmp_path / LRU_DIR / name, ns=(10**18 + k, 10**18 + k))
+    assert sorted(p.name for p in (tmp_path / LRU_DIR).iterdir()) == ["b1", "c2"]
+    entry("b1")  # a hit: b1 is now the most recently used
+    assert built == ["a0", "b1", "c2"]
+    entry("d3")
+    assert sorted(p.name for p in (tmp_path / LRU_DIR).iterdir()) == ["b1", "d3"]
+    assert (tmp_path / "plain").exists()
+    entry("a0")  # evicted before: rebuilt, and the same bytes
+    assert built == ["a0", "b1", "c2", "d3", "a0"] and entry("a0") == b"a0" * 500
+
+
+@pytest.mark.parametrize("raw", ["0", "-1", "lots", "nan", "1e7"])
+def test_a_bad_lru_budget_is_one_line_naming_it(raw, monkeypatch):
+    from sim.cache import LRU_ENV_VAR, CacheError
+
+    monkeypatch.setenv(LRU_ENV_VAR, raw)
+    with pytest.raises(CacheError, match=LRU_ENV_VAR) as e:
+        Cache()
+    assert "\n" not in str(e.value)
