@@ -283,10 +283,7 @@ class _RayWorker:
             if p not in sys.path and os.path.isdir(p):
                 sys.path.append(p)
         if checkpoints:
-            d = Path(tempfile.mkdtemp(prefix="navcompare-ckpt-"))
-            for name, data in checkpoints.items():
-                (d / name).write_bytes(data)
-            cfg = dataclasses.replace(cfg, checkpoints=str(d))
+            cfg = dataclasses.replace(cfg, checkpoints=str(node_checkpoints(checkpoints)))
         from .worker import Worker
 
         self.worker = Worker(cfg, cache_root, torch_threads=torch_threads)
@@ -296,6 +293,34 @@ class _RayWorker:
 
     def episode(self, e, methods) -> list[dict]:
         return self.worker.episode(e, methods)
+
+
+def node_checkpoints(checkpoints: dict[str, bytes]) -> Path:
+    """The folder on this node holding ``checkpoints`` (``{file name: bytes}``): one per user
+    and set of contents (a hash of names and bytes) under the temporary directory, so the
+    actors and runs of a node share one copy and leave no new folder behind (a folder per actor
+    filled /tmp with a copy of the weights per actor and run). Files are written atomically
+    and only where they differ; a folder another user owns is not used (a private one then)."""
+    import hashlib
+
+    from sim.cache import atomic_write_bytes
+
+    h = hashlib.sha256()
+    for name in sorted(checkpoints):
+        h.update(name.encode() + b"\0" + hashlib.sha256(checkpoints[name]).digest())
+    d = Path(tempfile.gettempdir()) / f"navcompare-ckpt-{os.getuid()}-{h.hexdigest()[:16]}"
+    try:
+        d.mkdir(mode=0o700, exist_ok=True)
+        ok = not d.is_symlink() and d.stat().st_uid == os.getuid()
+    except OSError:
+        ok = False
+    if not ok:
+        d = Path(tempfile.mkdtemp(prefix="navcompare-ckpt-"))
+    for name, data in checkpoints.items():
+        p = d / name
+        if not (p.is_file() and p.stat().st_size == len(data) and p.read_bytes() == data):
+            atomic_write_bytes(p, data)
+    return d
 
 
 def checkpoint_files(cfg) -> dict[str, bytes]:

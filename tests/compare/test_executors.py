@@ -25,6 +25,7 @@ from compare.executors import (
     LocalPool,
     check_executor,
     make_executor,
+    node_checkpoints,
     ray_available,
 )
 from compare.run import TIMING_COLUMNS, RunConfig, RunError, run
@@ -224,3 +225,21 @@ def test_compare_run_on_ray_gives_the_in_process_summary_and_resumes_across_exec
                  "--out", str(part)]) == 0
     _once_each(part, ("open-loop", "oracle"), 3)
     assert _summary(part) == _summary(tmp_path / "inproc")
+
+
+def test_node_checkpoints_are_one_shared_copy_per_set_of_contents(tmp_path, monkeypatch):
+    """Ray actors used to write the run's checkpoints into a new temporary folder each, and
+    never removed it: a copy of the weights per actor and run. Now the same contents give the
+    same folder (written once), other contents another one, and a changed file is rewritten."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    files = {"policy-ours.pt": b"w" * 1000, "policy-ours.json": b'{"name": "policy-ours"}'}
+    a = node_checkpoints(files)
+    b = node_checkpoints(dict(reversed(list(files.items()))))
+    assert a == b and a.parent == tmp_path and sorted(p.name for p in tmp_path.iterdir()) == [a.name]
+    assert {p.name: p.read_bytes() for p in a.iterdir()} == files
+    c = node_checkpoints({**files, "policy-ours.pt": b"v" * 1000})
+    assert c != a and (c / "policy-ours.pt").read_bytes() == b"v" * 1000
+    (a / "policy-ours.pt").write_bytes(b"torn")  # a file that does not match is written again
+    assert node_checkpoints(files) == a and (a / "policy-ours.pt").read_bytes() == b"w" * 1000
