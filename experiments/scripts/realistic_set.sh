@@ -18,6 +18,10 @@ compare=.venv/bin/compare
 step() { echo "== $(date -u +%FT%TZ) $*"; }
 
 step "1/3 train and ship the realistic set"
+if [[ -n "${FIRST:-}" ]]; then  # FIRST=A,B: train these first (ours' all-from-path for an early look)
+    $compare checkpoints --preset cpu --sensing realistic --actuation drift --jobs 2 --unfinished \
+        --workdir runs/train-realistic --weights-dtype float16 --models "$FIRST"
+fi
 $compare checkpoints --preset cpu --sensing realistic --actuation drift --jobs 2 --unfinished \
     --workdir runs/train-realistic --weights-dtype float16
 
