@@ -259,6 +259,10 @@ EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
     "ours-no-match": calibrated(learned_executor("ours", pointer_match="none")),
     "ours-no-match-no-calibration": learned_executor("ours", pointer_match="none"),
     "ours-uncalibrated": learned_executor("ours"),
+    # the matched pointer's window two entries ahead instead of one (evaluation time only, no
+    # weight changes): a pointer that fell behind catches up (docs/notes/2026-12-25-pointer-window.md)
+    "ours-ahead-2": calibrated(learned_executor("ours", pointer_match_ahead=2)),
+    "ours-ahead-2-no-calibration": learned_executor("ours", pointer_match_ahead=2),
     # the first classical draft: PnP of the whole view against the whole map at every step
     # (kidnapped-robot relocalization), OMPL replanning only (no way back onto the plan)
     "classical-unguided": _classical("relocalize-replan"),

@@ -592,7 +592,7 @@ def signature_from_plan(plan: Plan, images: RegisteredImages | None, *, uses_fea
     return Signature(actions, poses, f_hat), w
 
 
-EVAL_OPTIONS: tuple[str, ...] = ("pointer_match",)
+EVAL_OPTIONS: tuple[str, ...] = ("pointer_match", "pointer_match_behind", "pointer_match_ahead")
 """The :class:`PolicyConfig` fields :func:`with_options` may set on a trained policy: they act
 at evaluation time only and change no weight."""
 

@@ -166,3 +166,29 @@ def test_missing_checkpoints_of_the_new_rows_are_named_and_skipped(tmp_path, smo
     full = resolve_methods(None, "full-system", "40-from-env", ck, warn=said.append)
     assert not [m for m in full if "paper" in m] and "learned+ours" in full
     assert len(said) == 1 and "learned-paper+open-loop" in said[0] and "mapper-planner-paper" in said[0]
+
+
+@pytest.mark.slow
+def test_ours_ahead_2_widens_the_matched_window_batched_and_one_episode_at_a_time(tmp_path, world,
+                                                                                 use_smoke_checkpoints,
+                                                                                 monkeypatch):
+    """``ours-ahead-2[-no-calibration]`` runs the card's matched pointer with a window two
+    entries ahead (an evaluation-time option), where ``ours`` keeps the card's one."""
+    import learned.policy
+
+    seen = []
+    real = learned.policy.match_pointer
+
+    def spy(*a, **k):
+        seen.append(k.get("ahead"))
+        return real(*a, **k)
+
+    monkeypatch.setattr(learned.policy, "match_pointer", spy)
+    for batched in (True, False):
+        for method, ahead in (("ours-ahead-2-no-calibration", 2), ("ours-no-calibration", 1)):
+            seen.clear()
+            out = tmp_path / f"{method}-{int(batched)}"
+            cfg = RunConfig(setting="all-from-path", methods=(method,), episodes=1, split=TEST0,
+                            batched=batched)
+            run(cfg, out, progress=False)
+            assert seen and set(seen) == {ahead}, (method, batched, set(seen))
