@@ -100,31 +100,53 @@ class PolicyParts:
         self.policy, self.synthesizer, self.encoder = policy, synthesizer, encoder
 
 
-def policy_parts(factory, setting: str, checkpoints: Path | None, selection: str = "val") -> PolicyParts:
-    """The modules a learned path factory (``factory.kind``, ``factory.policy_options``) runs
-    in ``setting``: the cached checkpoint's, its policy with the options over its config (the
-    weights shared, the cached model unchanged). The one-episode executor and the batched
+def served_options(factory, setting: str, checkpoints: Path | None, selection: str = "val",
+                   realistic: bool = False) -> dict:
+    """The evaluation-time options a learned path factory's policy runs with in ``setting``:
+    ``factory.policy_options``, and for a factory with ``decided_window`` the matched pointer's
+    window as the selection file decided on val under the run's sensing mode
+    (:func:`learned.catalog.pointer_window`; the card's where it is silent)."""
+    from learned.catalog import pointer_window
+
+    options = dict(getattr(factory, "policy_options", {}))
+    if getattr(factory, "decided_window", False):
+        ahead = pointer_window(factory.kind, setting, checkpoints, selection,
+                               "realistic" if realistic else "ideal")
+        if ahead is not None:
+            options["pointer_match_ahead"] = ahead
+    return options
+
+
+def policy_parts(factory, setting: str, checkpoints: Path | None, selection: str = "val",
+                 realistic: bool = False) -> PolicyParts:
+    """The modules a learned path factory (``factory.kind``, its options: :func:`served_options`)
+    runs in ``setting``: the cached checkpoint's, its policy with the options over its config
+    (the weights shared, the cached model unchanged). The one-episode executor and the batched
     rows of :mod:`compare.worker` both take them from here."""
     from learned.policy import with_options
 
     kind = factory.kind
     model, _ = load_cached(policy_stem(kind, setting, checkpoints, selection), f"policy-{kind}")
-    policy = with_options(model.policy, **getattr(factory, "policy_options", {}))
+    policy = with_options(model.policy, **served_options(factory, setting, checkpoints, selection, realistic))
     return PolicyParts(policy, model.synthesizer, model.encoder)
 
 
-def learned_executor(kind: str, **policy_options):
+def learned_executor(kind: str, *, decided_window: bool = False, **policy_options):
     """The factory of a learned policy row: checkpoint ``policy-KIND[@SETTING]``;
     ``policy_options``: :class:`learned.policy.PolicyConfig` fields that act at evaluation
-    time set over the card's (``pointer_match="none"``: without the matched pointer)."""
+    time set over the card's (``pointer_match="none"``: without the matched pointer).
+    ``decided_window``: the matched pointer's window as ``compare select`` decided it on val
+    (:func:`served_options`)."""
     def make(ctx: Context):
         from learned.policy import LearnedExecutor
 
-        parts = policy_parts(make, ctx.setting, ctx.checkpoints, ctx.selection)
+        parts = policy_parts(make, ctx.setting, ctx.checkpoints, ctx.selection,
+                             getattr(ctx, "realistic", False))
         return LearnedExecutor(parts.policy, parts.synthesizer, parts.encoder)
 
     make.kind = kind
     make.policy_options = dict(policy_options)
+    make.decided_window = bool(decided_window)
     return make
 
 
@@ -146,6 +168,7 @@ def calibrated(factory, decided: bool = False):
 
     make.kind = factory.kind
     make.policy_options = dict(getattr(factory, "policy_options", {}))
+    make.decided_window = bool(getattr(factory, "decided_window", False))
     make.calibrated = True
     make.decided = decided
     return make
@@ -229,7 +252,7 @@ PATH_METHODS: dict[str, Callable[[Context], Any] | None] = {
     "learned-action": learned_executor("learned-action"),
     "gru": learned_executor("gru"),
     "nearest-neighbor": learned_executor("nearest-neighbor"),
-    "ours": calibrated(learned_executor("ours"), decided=True),
+    "ours": calibrated(learned_executor("ours", decided_window=True), decided=True),
     # the paper's policy (policy-ours-paper[@SETTING]): no matched pointer, no match loss, no
     # stay-at-goal, no start-view calibration
     "ours-paper": learned_executor("ours-paper"),
@@ -407,7 +430,7 @@ PLANNERS: dict[str, Callable[[Context, Any, Any], Plan]] = {
 }
 EXECUTORS: dict[str, Callable[[Context], Any]] = {
     "open-loop": lambda ctx: OpenLoopExecutor(),
-    "ours": calibrated(learned_executor("ours"), decided=True),
+    "ours": calibrated(learned_executor("ours", decided_window=True), decided=True),
     "classical": _classical("track-replan"),
     "ours-paper": learned_executor("ours-paper"),
     # oracle stages (opt-in rows, for the stage attribution): the expert from the TRUE state to

@@ -279,6 +279,10 @@ def _served(cfg: RunConfig) -> tuple[dict, list[str]]:
             if getattr(factory, "calibrated", False):  # ours' start-view calibration, as served
                 out[m]["start_view_calibration"] = M.runs_calibrated(factory, cfg.setting, ck, cfg.selection,
                                                                      cfg.sensing.realistic)
+            if getattr(factory, "decided_window", False):  # ours' matched-pointer window, as served
+                out[m]["pointer_match_ahead"] = M.served_options(factory, cfg.setting, ck, cfg.selection,
+                                                                 cfg.sensing.realistic).get(
+                    "pointer_match_ahead", "card")
             if note is not None:
                 notes.append(f"{m}: {note}")
     return out, notes

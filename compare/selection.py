@@ -51,6 +51,15 @@ with the row of the same weights without it. ``compare select`` decides on val, 
 a setting serves, whether the calibration stays (:data:`CALIBRATION_RULE`)."""
 CALIBRATION_RULE = ("keep the start-view calibration of a calibrated kind (ours) unless the same served "
                     "weights without it have the higher val success on the same episodes (a tie keeps it)")
+WINDOWED: dict[str, tuple[str, str, int]] = {
+    "ours": ("ours-no-calibration", "ours-ahead-2-no-calibration", 2)}
+"""The kinds whose matched pointer's window ``compare select`` decides on val: the row of the
+served weights with the card's window, the row with the wider one, and how many entries ahead
+that one looks (both rows without the start-view calibration, so that each option is decided on
+its own; docs/notes/2026-12-25-pointer-window.md)."""
+WINDOW_RULE = ("keep the card's matched-pointer window (one entry ahead) unless the same served weights "
+               "with a window two entries ahead have the higher val success on the same episodes (a tie "
+               "keeps the card's); decided without the calibration, and applied with it as decided")
 RULE = ("serve the per-count model (the fine-tune policy-KIND@SETTING; for an environment count without "
         "one, the per-count policy-KIND@M-from-env of the nearest count M) unless the base of its setting "
         "family (policy-KIND in a path setting, policy-KIND@env in an environment setting) has the higher "
@@ -112,6 +121,25 @@ def _calibration(kind: str, served: dict, seed: int) -> dict | None:
     return {"serve": "off" if s_off.mean() > s_on.mean() else "on", "row_without": plain,
             "val_success_on": float(s_on.mean()), "val_success_off": float(s_off.mean()),
             "off_minus_on": diff, "episodes": int(len(on))}
+
+
+def _window(kind: str, served: dict, seed: int) -> dict | None:
+    """The matched pointer's window for ``served`` (a candidate of a :data:`WINDOWED` kind), from
+    its run's rows with the card's window and the wider one; None where the run lacks either."""
+    rows = WINDOWED.get(kind)
+    df = served["_episodes"]
+    if rows is None or not {rows[0], rows[1]} <= set(df["method"]):
+        return None
+    card = df[df["method"] == rows[0]].set_index("episode_id").sort_index()
+    wide = df[df["method"] == rows[1]].set_index("episode_id").sort_index()
+    if list(card.index) != list(wide.index):
+        raise SelectionError(f"{served['run']}: {rows[0]} and {rows[1]} ran other episodes")
+    s_card = (card["final_distance"] <= SUCCESS_ACTIONS).astype(float)
+    s_wide = (wide["final_distance"] <= SUCCESS_ACTIONS).astype(float)
+    diff = paired_difference(s_wide, s_card, groups=card["building_seed"], seed=seed)
+    return {"ahead": rows[2] if s_wide.mean() > s_card.mean() else None, "rows": list(rows[:2]),
+            "val_success_card": float(s_card.mean()), "val_success_wide": float(s_wide.mean()),
+            "wide_minus_card": diff, "episodes": int(len(card))}
 
 
 def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
@@ -190,9 +218,12 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
         cal = _calibration(kind, served, int(runs[0]["config"].get("seed", 0)))
         if cal is not None:
             choices[kind][setting]["calibration"] = cal
+        win = _window(kind, served, int(runs[0]["config"].get("seed", 0)))
+        if win is not None:
+            choices[kind][setting]["window"] = win
     prov = provenance()
     return json_safe({"format": "navcompare-selection/1", "rule": RULE, "calibration_rule": CALIBRATION_RULE,
-                      "split": "val", "sensing": modes[0],
+                      "window_rule": WINDOW_RULE, "split": "val", "sensing": modes[0],
                       "choices": choices, "runs": [str(r["dir"]) for r in runs],
                       "versions": prov["versions"], "git_commit": prov["git_commit"]})
 
@@ -298,7 +329,8 @@ def run_candidates(workdir: str | Path, *, settings=SETTINGS, episodes: int = 20
     out = []
     for setting in settings:
         for selection in ("fine-tune", "base"):
-            cfg = RunConfig(setting=setting, task="path-following", methods=(*KINDS, *CALIBRATED.values()),
+            rows = dict.fromkeys([*KINDS, *CALIBRATED.values(), *(w[1] for w in WINDOWED.values())])
+            cfg = RunConfig(setting=setting, task="path-following", methods=tuple(rows),
                             episodes=episodes,
                             split="val", seed=seed, selection=selection,
                             checkpoints=None if checkpoints is None else str(checkpoints))
@@ -321,6 +353,10 @@ def table(doc: dict) -> str:
             said = "" if cal is None else (
                 f"; calibration {cal['serve']} (on {100 * cal['val_success_on']:.1f}%, "
                 f"off {100 * cal['val_success_off']:.1f}%)")
+            win = c.get("window")
+            if win is not None:
+                said += (f"; window {'+' + str(win['ahead']) if win['ahead'] else 'card'} (card "
+                         f"{100 * win['val_success_card']:.1f}%, wide {100 * win['val_success_wide']:.1f}%)")
             lines.append(f"{kind:<18} {setting:<14} {100 * c['base']['val_success']:6.1f}% "
                          f"{100 * c['fine_tune']['val_success']:9.1f}% {ci:>26}  {c['serve']}{said}")
     return "\n".join(lines)

@@ -272,7 +272,8 @@ class Worker:
         cfg = self.cfg
         t0 = time.perf_counter()
         # options as the executor's
-        model = M.policy_parts(M.path_factory(method)[0], cfg.setting, self.ckpt, cfg.selection)
+        model = M.policy_parts(M.path_factory(method)[0], cfg.setting, self.ckpt, cfg.selection,
+                               cfg.sensing.realistic)
         res = int(model.encoder.cfg.resolution)
         seeds = sorted({e.building_seed for e in eps})
         pool = self._pools.get(res)

@@ -282,6 +282,30 @@ def start_view_calibration(kind: str, setting: str | None, directory: str | Path
     return cal["serve"] == "on"
 
 
+def pointer_window(kind: str, setting: str | None, directory: str | Path | None = None,
+                   selection: str = "val", sensing: str = "ideal") -> int | None:
+    """How many entries ahead ``kind``'s matched pointer may move in ``setting``, as the
+    directory's selection file decided on val for the candidate it serves (``choices.KIND.
+    SETTING.window.ahead``) under the run's ``sensing`` mode; None (the card's window) wherever
+    the file is silent, was decided under the other mode, or another ``selection`` than ``val``
+    picks the checkpoint. A choice decided on other weights raises as :func:`policy_checkpoint`
+    does."""
+    if selection != "val" or setting is None:
+        return None
+    doc = read_selection(directory) or {}
+    if doc.get("sensing", "ideal") != sensing:
+        return None
+    win = ((doc.get("choices") or {}).get(kind, {}).get(setting) or {}).get("window")
+    if win is None or win.get("ahead") is None:
+        return None
+    ahead = win["ahead"]
+    if not isinstance(ahead, int) or not 1 <= ahead <= 64:
+        raise CheckpointError(f"{selection_path(directory)}: {kind} at {setting}: window.ahead {ahead!r} is "
+                              f"not a whole number in [1, 64]")
+    policy_checkpoint(kind, setting, directory, selection)  # the weights it was decided on
+    return ahead
+
+
 def _check_decided(kind: str, setting: str, choice: dict, pairs, directory) -> None:
     """Raise a one-line CheckpointError where a candidate's weights are not those ``choice`` was
     decided on."""

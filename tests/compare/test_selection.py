@@ -199,6 +199,50 @@ def test_the_start_view_calibration_is_kept_unless_the_served_weights_do_better_
         start_view_calibration("ours", "10-from-path", ck)
 
 
+def test_the_pointer_window_widens_only_where_the_served_weights_do_better_with_it_on_val(tmp_path):
+    """The matched pointer's window (two entries ahead instead of the card's one) is decided like
+    the calibration: for the served candidate, on the same val episodes, under one sensing mode;
+    the ``ours`` row's policy then runs with it, batched or not, and nowhere else."""
+    from compare.methods import PATH_METHODS, served_options
+    from compare.selection import WINDOW_RULE
+    from learned.catalog import pointer_window
+
+    ck = tmp_path / "ck"
+    _fake_checkpoint(ck, "policy-ours", b"base")
+    for setting in ("10-from-path", "5-from-path"):
+        _fake_checkpoint(ck, f"policy-ours@{setting}", f"tuned {setting}".encode())
+    card, wide = "ours-no-calibration", "ours-ahead-2-no-calibration"
+    runs = []
+    # 10 from path: the fine-tune serves, and does better with the wide window (4/4 against
+    # 2/4); 5 from path: the fine-tune serves and ties with it (the card's window stays)
+    for setting, rows in (("10-from-path", {"ours": [0, 0, 0, 9], card: [0, 0, 9, 9], wide: [0, 0, 0, 0]}),
+                          ("5-from-path", {"ours": [0, 0, 0, 9], card: [0, 9, 0, 9], wide: [9, 0, 0, 9]})):
+        t = f"policy-ours@{setting}"
+        runs.append(_fake_run(tmp_path / f"{setting}-ft", ck, setting, dict.fromkeys(rows, t), rows))
+        runs.append(_fake_run(tmp_path / f"{setting}-base", ck, setting, dict.fromkeys(rows, "policy-ours"),
+                              {m: [9, 9, 9, 9] for m in rows}))
+    doc = {**decide(runs, ck), "sensing": "realistic"}
+    assert doc["window_rule"] == WINDOW_RULE
+    per = doc["choices"]["ours"]
+    w10, w5 = per["10-from-path"]["window"], per["5-from-path"]["window"]
+    assert w10["ahead"] == 2 and w10["val_success_card"] == 0.5 and w10["val_success_wide"] == 1.0
+    assert w10["wide_minus_card"]["difference"] == pytest.approx(0.5)
+    assert w5["ahead"] is None  # a tie keeps the card's window
+    assert "window +2 (card 50.0%, wide 100.0%)" in table(doc) and "window card" in table(doc)
+    write_selection(doc, ck)
+    assert pointer_window("ours", "10-from-path", ck, sensing="realistic") == 2
+    assert pointer_window("ours", "5-from-path", ck, sensing="realistic") is None
+    assert pointer_window("ours", "10-from-path", ck, sensing="ideal") is None  # the other mode's decision
+    assert pointer_window("ours", "10-from-path", ck, "fine-tune", sensing="realistic") is None
+    ours = PATH_METHODS["ours"]
+    assert served_options(ours, "10-from-path", ck, "val", realistic=True) == {"pointer_match_ahead": 2}
+    assert served_options(ours, "10-from-path", ck, "val", realistic=False) == {}
+    assert served_options(PATH_METHODS["gru"], "10-from-path", ck, "val", realistic=True) == {}
+    _fake_checkpoint(ck, "policy-ours@10-from-path", b"retrained")  # decided on other weights
+    with pytest.raises(CheckpointError, match="compare select"):
+        pointer_window("ours", "10-from-path", ck, sensing="realistic")
+
+
 def test_a_row_whose_calibration_val_turned_off_runs_in_the_batch_when_sensed(tmp_path):
     from compare.run import RunConfig, batched_methods
     from sim.sensing import REALISTIC
@@ -339,6 +383,11 @@ def test_a_run_records_whether_ours_ran_behind_its_calibration(tmp_path, smoke_c
     served, _ = _served(cfg)
     assert served["ours"]["start_view_calibration"] is False
     assert served["ours"]["checkpoint"] == "policy-ours@10-from-path"
+    assert served["ours"]["pointer_match_ahead"] == "card" and "pointer_match_ahead" not in served["gru"]
+    window = {"ahead": 2}  # and its matched pointer's window, as decided
+    write_selection({"sensing": "ideal", "choices": {"ours": {"10-from-path": {**choice, "window": window}}}},
+                    ck)
+    assert _served(cfg)[0]["ours"]["pointer_match_ahead"] == 2
 
 
 def test_the_shipped_selection_was_decided_on_val_on_the_shipped_weights():
