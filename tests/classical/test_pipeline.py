@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from classical.pipeline import ClassicalConfig, ClassicalMapper, ClassicalPathFollower, localization_errors
-from sim.cache import Cache
+from sim.cache import LRU_DIR, Cache
 from sim.env import NavEnv
 from sim.episodes import EpisodeConfig, make_episode
 from sim.executors import OpenLoopExecutor, check_executor
@@ -67,8 +67,9 @@ def test_map_cache_per_reference_set(world, episodes, tmp_path):
     e = episodes[1]
     images = registered_images(world, e.references["10-from-path"], (224,))
     mapper = ClassicalMapper(cache=Cache(tmp_path))
+    maps = tmp_path / LRU_DIR  # one episode's map: an evictable entry
     a = mapper.build_map(images)
-    files = list(tmp_path.iterdir())
+    files = list(maps.iterdir())
     assert len(files) == 1
     b = mapper.build_map(images)
     assert np.array_equal(a.data.sparse.points, b.data.sparse.points)
@@ -76,7 +77,7 @@ def test_map_cache_per_reference_set(world, episodes, tmp_path):
     assert a.ok == b.ok and a.reason == b.reason
     other = registered_images(world, e.references["5-from-path"], (224,))
     mapper.build_map(other)
-    assert len(list(tmp_path.iterdir())) == 2
+    assert len(list(maps.iterdir())) == 2
     # tracking and replanning settings share the map; SfM settings do not
     import dataclasses
 
@@ -84,10 +85,10 @@ def test_map_cache_per_reference_set(world, episodes, tmp_path):
 
     cfg = ClassicalConfig(tracker=TrackerConfig(min_inliers=6))
     ClassicalMapper(cfg, cache=Cache(tmp_path)).build_map(images)
-    assert len(list(tmp_path.iterdir())) == 2
+    assert len(list(maps.iterdir())) == 2
     cfg = dataclasses.replace(cfg, sfm=dataclasses.replace(cfg.sfm, ratio=0.7))
     ClassicalMapper(cfg, cache=Cache(tmp_path)).build_map(images)
-    assert len(list(tmp_path.iterdir())) == 3
+    assert len(list(maps.iterdir())) == 3
 
 
 @pytest.mark.slow
