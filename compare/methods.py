@@ -278,10 +278,11 @@ def reads_frames(name: str) -> bool:
 #: is the same row under its older name) and ``ours-no-match`` (calibrated, the pointer not
 #: matched to the observation: the paper's sequential pointer on the same weights).
 EXTRA_PATH_METHODS: dict[str, Callable[[Context], Any]] = {
-    "ours-no-calibration": learned_executor("ours"),
+    # the network alone: ours as served (its window as decided on val) without the calibration
+    "ours-no-calibration": learned_executor("ours", decided_window=True),
     "ours-no-match": calibrated(learned_executor("ours", pointer_match="none")),
     "ours-no-match-no-calibration": learned_executor("ours", pointer_match="none"),
-    "ours-uncalibrated": learned_executor("ours"),
+    "ours-uncalibrated": learned_executor("ours", decided_window=True),
     # the matched pointer's window two entries ahead instead of one (evaluation time only, no
     # weight changes): a pointer that fell behind catches up (docs/notes/2026-12-25-pointer-window.md)
     "ours-ahead-2": calibrated(learned_executor("ours", pointer_match_ahead=2)),

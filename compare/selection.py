@@ -56,7 +56,9 @@ WINDOWED: dict[str, tuple[str, str, int]] = {
 """The kinds whose matched pointer's window ``compare select`` decides on val: the row of the
 served weights with the card's window, the row with the wider one, and how many entries ahead
 that one looks (both rows without the start-view calibration, so that each option is decided on
-its own; docs/notes/2026-12-25-pointer-window.md)."""
+its own; docs/notes/2026-12-25-pointer-window.md). ``ours-no-calibration`` follows a decided
+window, but candidate runs pick their checkpoint by ``fine-tune`` or ``base``, where none
+applies (:func:`_window` refuses a run whose card row ran a decided one)."""
 WINDOW_RULE = ("keep the card's matched-pointer window (one entry ahead) unless the same served weights "
                "with a window two entries ahead have the higher val success on the same episodes (a tie "
                "keeps the card's); decided without the calibration, and applied with it as decided")
@@ -83,7 +85,7 @@ def _read_run(d: Path) -> dict:
     if c.get("task") != "path-following":
         raise SelectionError(f"{d} ran task {c.get('task')!r}; a selection is decided on path-following runs")
     return {"dir": d, "config": c, "checkpoints": doc.get("checkpoints") or {},
-            "episodes": pd.read_parquet(eps)}
+            "served": doc.get("checkpoint_served") or {}, "episodes": pd.read_parquet(eps)}
 
 
 def _pairing_key(c: dict) -> str:
@@ -101,7 +103,7 @@ def _candidate(run: dict, kind: str, name: str) -> dict:
                           seed=int(run["config"].get("seed", 0)))
     return {"name": name, "sha256": run["checkpoints"][name].get("sha256"), "run": str(run["dir"]),
             "episodes": int(len(d)), "val_success": float(success.mean()), "val_success_ci95": [lo, hi],
-            "_frame": d, "_episodes": df}
+            "_frame": d, "_episodes": df, "_served": run["served"]}
 
 
 def _calibration(kind: str, served: dict, seed: int) -> dict | None:
@@ -130,6 +132,11 @@ def _window(kind: str, served: dict, seed: int) -> dict | None:
     df = served["_episodes"]
     if rows is None or not {rows[0], rows[1]} <= set(df["method"]):
         return None
+    ran = (served["_served"].get(rows[0]) or {}).get("pointer_match_ahead", "card")
+    if ran != "card":  # a run made with --checkpoint-selection val: the window decided before
+        raise SelectionError(f"{served['run']}: {rows[0]} ran with the window a selection decided "
+                             f"({ran} ahead), not the card's; decide from runs made with "
+                             f"--checkpoint-selection fine-tune or base")
     card = df[df["method"] == rows[0]].set_index("episode_id").sort_index()
     wide = df[df["method"] == rows[1]].set_index("episode_id").sort_index()
     if list(card.index) != list(wide.index):
@@ -206,6 +213,7 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
             raise SelectionError(f"{b['run']} and {t['run']} hold other episodes of {kind}")
         b.pop("_key"), t.pop("_key")
         eps_b, eps_t = b.pop("_episodes"), t.pop("_episodes")
+        srv_b, srv_t = b.pop("_served"), t.pop("_served")
         diff = paired_difference((ft["final_distance"] <= SUCCESS_ACTIONS).astype(float),
                                  (fb["final_distance"] <= SUCCESS_ACTIONS).astype(float),
                                  groups=fb["building_seed"], seed=int(runs[0]["config"].get("seed", 0)))
@@ -214,7 +222,8 @@ def decide(run_dirs, checkpoints: str | Path | None = None) -> dict:
         serve = "base" if ahead else "fine-tune"
         choices.setdefault(kind, {})[setting] = {"serve": serve, "base": b, "fine_tune": t,
                                                  "fine_tune_minus_base": diff}
-        served = {**(b if ahead else t), "_episodes": eps_b if ahead else eps_t}
+        served = {**(b if ahead else t), "_episodes": eps_b if ahead else eps_t,
+                  "_served": srv_b if ahead else srv_t}
         cal = _calibration(kind, served, int(runs[0]["config"].get("seed", 0)))
         if cal is not None:
             choices[kind][setting]["calibration"] = cal

@@ -238,6 +238,16 @@ def test_the_pointer_window_widens_only_where_the_served_weights_do_better_with_
     assert served_options(ours, "10-from-path", ck, "val", realistic=True) == {"pointer_match_ahead": 2}
     assert served_options(ours, "10-from-path", ck, "val", realistic=False) == {}
     assert served_options(PATH_METHODS["gru"], "10-from-path", ck, "val", realistic=True) == {}
+    from compare.methods import EXTRA_PATH_METHODS  # the network alone keeps ours' window as decided
+
+    alone = EXTRA_PATH_METHODS[card]
+    assert served_options(alone, "10-from-path", ck, "val", True) == {"pointer_match_ahead": 2}
+    assert served_options(alone, "10-from-path", ck, "fine-tune", True) == {}
+    conf = json.loads((runs[0] / "config.json").read_text())  # a card row that ran a decided window
+    conf["checkpoint_served"] = {card: {"pointer_match_ahead": 2}}
+    (runs[0] / "config.json").write_text(json.dumps(conf))
+    with pytest.raises(SelectionError, match="not the card's"):
+        decide(runs, ck)
     _fake_checkpoint(ck, "policy-ours@10-from-path", b"retrained")  # decided on other weights
     with pytest.raises(CheckpointError, match="compare select"):
         pointer_window("ours", "10-from-path", ck, sensing="realistic")
